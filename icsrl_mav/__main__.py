@@ -1,0 +1,5 @@
+import sys
+
+from icsrl_mav.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Non-learning planners: straight line, random, PSO, game theory."""

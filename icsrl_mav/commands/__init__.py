@@ -1,0 +1,1 @@
+"""One module per ``icsrl`` sub-command; see ``icsrl_mav/cli.py``."""

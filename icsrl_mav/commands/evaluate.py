@@ -1,0 +1,76 @@
+"""``icsrl evaluate``: seeded Monte Carlo evaluation of one method on one scenario."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from icsrl_mav.methods import METHODS
+from icsrl_mav.scenario import SCENARIOS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    methods = "; ".join(f"{k}: {v[1]}" for k, v in METHODS.items())
+    p = sub.add_parser(
+        "evaluate",
+        help="Monte Carlo evaluation of a method (table + JSON)",
+        description="Run N seeded episodes of a method on a scenario; print the metric table and optionally "
+        "write JSON. Methods: " + methods + ".",
+    )
+    p.add_argument("--method", default="straight", choices=sorted(METHODS), help="decision method (default: straight)")
+    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
+    p.add_argument("--episodes", type=int, default=1000, help="number of episodes (default: 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode layouts and of the method (default: 0)")
+    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the metrics as JSON to PATH")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def format_table(summary: dict) -> str:
+    lo, hi = summary["success_rate_ci95"]
+
+    def num(v: float | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    rows = [
+        ("method", summary["method"]),
+        ("scenario", summary["scenario"]),
+        ("episodes / seed", f"{summary['episodes']} / {summary['seed']}"),
+        ("success rate", f"{100 * summary['success_rate']:.1f}%  (95% CI {100 * lo:.1f}-{100 * hi:.1f}%)"),
+        ("AEC (exposures/episode)", num(summary["aec"], ".2f")),
+        ("exposure time (s)", num(summary["exposure_time_s_mean"], ".1f")),
+        ("time to target (s)", num(summary["time_to_target_s_mean"], ".1f")),
+        ("path length (m)", num(summary["path_length_m_mean"], ".0f")),
+        ("return (mean)", num(summary["return_mean"], ".1f")),
+        ("decision time (ms/step)", num(summary["decision_time_ms_per_step"], ".3f")),
+        ("failures", ", ".join(f"{k} {v}" for k, v in summary["failures"].items()) or "none"),
+    ]
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.evaluate import run_episodes
+    from icsrl_mav.methods import make_policy
+    from icsrl_mav.scenario import get_scenario
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    config = get_scenario(args.scenario)
+    result = run_episodes(
+        lambda cfg, seed: make_policy(args.method, cfg, seed=seed),
+        config,
+        args.episodes,
+        args.seed,
+        progress=not args.no_progress,
+    )
+    summary = {"method": args.method, "scenario": args.scenario, "seed": args.seed, **result.summary()}
+    summary["scenario_digest"] = config.digest()
+    print(format_table(summary))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0

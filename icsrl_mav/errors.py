@@ -1,0 +1,23 @@
+"""The project's one errors module: a base error and a few meaningful subclasses."""
+
+from __future__ import annotations
+
+
+class IcsrlError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class ConfigError(IcsrlError, ValueError):
+    """A configuration value is invalid; the message names the field and the value."""
+
+
+class CheckpointError(IcsrlError):
+    """A checkpoint is missing, corrupt, or does not match what the caller expects."""
+
+
+class LinkError(IcsrlError):
+    """A MAVLink/MQTT link could not be opened, or a peer sent something unusable."""
+
+
+class TrackingError(IcsrlError, ValueError):
+    """A measurement was rejected by the tracker (the message says why)."""

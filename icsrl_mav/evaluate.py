@@ -1,0 +1,132 @@
+"""Seeded Monte Carlo evaluation of a method on a scenario.
+
+Episodes are run in batches of ``EVAL_BATCH`` worlds; batch ``b`` of seed ``s`` is spawned
+from ``SeedSequence([s, b])`` before any policy acts, so every method meets exactly the same
+start, target and patrol layouts for the same ``(seed, episodes)``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from icsrl_mav.methods import Policy
+from icsrl_mav.metrics import concat_stats, summarize
+from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.world import EpisodeStats, RewardWeights, World
+
+EVAL_BATCH = 100
+
+
+@dataclass
+class Trajectory:
+    """One recorded episode: positions per step (``[north_m, east_m]``)."""
+
+    friendly: np.ndarray  # (T, 2)
+    hostiles: np.ndarray  # (T, K, 2)
+    target: np.ndarray  # (T, 2)
+    waypoints: np.ndarray  # (K, 4, 2)
+    outcome: int
+
+
+@dataclass
+class EvaluationResult:
+    stats: EpisodeStats
+    returns: np.ndarray
+    decision_s_per_step: float
+    trajectories: list[Trajectory] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        out = summarize(self.stats)
+        out["return_mean"] = float(self.returns.mean()) if self.returns.size else None
+        out["decision_time_ms_per_step"] = 1e3 * self.decision_s_per_step
+        return out
+
+
+def world_seed(seed: int, batch: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([seed, batch])
+
+
+def run_episodes(
+    make_policy: Callable[[ScenarioConfig, int], Policy],
+    config: ScenarioConfig,
+    episodes: int,
+    seed: int,
+    *,
+    weights: RewardWeights | None = None,
+    record: int = 0,
+    progress: bool = False,
+    batch: int = EVAL_BATCH,
+) -> EvaluationResult:
+    """Run ``episodes`` episodes; record the trajectories of the first ``record`` of them."""
+    from tqdm import tqdm
+
+    weights = weights or RewardWeights()
+    parts, returns, trajectories = [], [], []
+    policy_s, decisions = 0.0, 0
+    bar = tqdm(total=episodes, desc="episodes", unit="ep", disable=not progress, leave=False)
+    for b, start in enumerate(range(0, episodes, batch)):
+        n = min(batch, episodes - start)
+        world = World(config, n, seed=world_seed(seed, b))
+        policy = make_policy(config, seed + b)
+        policy.reset(None)
+        n_rec = max(0, min(record - start, n))
+        rec_f, rec_h, rec_t = [world.pos[:n_rec].copy()], [world.h_pos[:n_rec].copy()], [world.target[:n_rec].copy()]
+        waypoints = world.h_waypoints[:n_rec].copy()
+        finished = np.zeros(n, dtype=bool)
+        ret = np.zeros(n)
+        captured: dict[str, np.ndarray] = {f: np.zeros(n) for f in EpisodeStats.__dataclass_fields__}
+        end_step = np.full(n, -1)
+        while not finished.all():
+            obs = world.observe()
+            t0 = time.perf_counter()
+            cmd = policy(obs)
+            policy_s += time.perf_counter() - t0
+            decisions += int((~finished).sum())
+            terms = world.step(cmd)
+            ret += np.where(finished, 0.0, weights.total(terms))
+            if n_rec:
+                rec_f.append(world.pos[:n_rec].copy())
+                rec_h.append(world.h_pos[:n_rec].copy())
+                rec_t.append(world.target[:n_rec].copy())
+            new = world.done & ~finished
+            if new.any():
+                s = world.episode_stats()
+                for f in captured:
+                    captured[f][new] = getattr(s, f)[new]
+                end_step[new] = len(rec_f) - 1
+                finished |= new
+                bar.update(int(new.sum()))
+        parts.append(
+            EpisodeStats(
+                outcome=captured["outcome"].astype(np.int8),
+                time_s=captured["time_s"],
+                exposure_events=captured["exposure_events"].astype(np.int64),
+                exposure_time_s=captured["exposure_time_s"],
+                attack_time_s=captured["attack_time_s"],
+                path_length_m=captured["path_length_m"],
+            )
+        )
+        returns.append(ret)
+        for i in range(n_rec):
+            end = end_step[i] + 1
+            trajectories.append(
+                Trajectory(
+                    friendly=np.array([p[i] for p in rec_f[:end]]),
+                    hostiles=np.array([p[i] for p in rec_h[:end]]),
+                    target=np.array([p[i] for p in rec_t[:end]]),
+                    waypoints=waypoints[i],
+                    outcome=int(captured["outcome"][i]),
+                )
+            )
+    bar.close()
+    return EvaluationResult(
+        stats=concat_stats(parts),
+        returns=np.concatenate(returns),
+        decision_s_per_step=policy_s / max(decisions, 1),
+        trajectories=trajectories,
+    )
