@@ -33,7 +33,7 @@ class ScenarioConfig:
     """Side of the square mission area Omega (paper: 10 km x 10 km)."""
     dt_s: float = 1.0
     """Decision step (ours; the paper does not state it)."""
-    substeps: int = 2
+    substeps: int = 1
     """Physics sub-steps per decision step (ours): hostile steering is integrated at dt/substeps."""
     time_limit_s: float = 600.0
     """Episode truncation (ours): about twice the straight-line flight time to the target."""
@@ -129,7 +129,7 @@ class ScenarioConfig:
     @property
     def max_steps(self) -> int:
         """Decision steps before truncation."""
-        return int(round(self.time_limit_s / self.dt_s))
+        return round(self.time_limit_s / self.dt_s)
 
     def replace(self, **changes: object) -> ScenarioConfig:
         """A copy with some fields changed (validated again)."""

@@ -168,9 +168,28 @@ class World:
 
     Randomness (spawn, sensor noise, target relocation) comes from one generator seeded
     by ``seed``: the same seed and the same commands give the same trajectories.
+
+    Friendly state is float64 ``(N,)``/``(N, 2)``. Hostile state is kept hostile-major,
+    ``(K, N)`` float32 component arrays (``_hn``, ``_he``, unit heading ``_dn``/``_de``):
+    reductions over hostiles then run along contiguous rows, which with float32 and no
+    trigonometry in the loop makes a step several times faster. The public views
+    ``h_pos``, ``h_heading``, ``h_mode``, ``hostile_velocity()``, ``meas_pos``, ``meas_vel``
+    and ``visible`` are world-major ``(N, K, ...)`` new arrays.
+
+    Measurements: each step draws noisy hostile positions/velocities (the scenario's sensor
+    noise) for the hostiles inside the friendly's sensor range (``visible``); ``meas_pos``
+    and ``meas_vel`` are NaN elsewhere (not measured). ``measure_all=True`` measures every
+    hostile (for building intent-model data sets); ``visible`` still marks the sensor range.
     """
 
-    def __init__(self, config: ScenarioConfig, n: int = 1, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        config: ScenarioConfig,
+        n: int = 1,
+        seed: int | np.random.SeedSequence | None = None,
+        *,
+        measure_all: bool = False,
+    ) -> None:
         if n < 1:
             raise ConfigError(f"World: n must be >= 1, got {n}")
         self.config = config
@@ -178,20 +197,28 @@ class World:
         self.k = config.n_hostiles
         self.layout = ObservationLayout(config.n_hostiles)
         self.rng = np.random.default_rng(seed)
-        n, k = self.n, self.k
+        self.measure_all = measure_all
+        n, k, f32 = self.n, self.k, np.float32
         self.pos = np.zeros((n, 2))
         self.speed = np.zeros(n)
         self.heading = np.zeros(n)
         self.target = np.zeros((n, 2))
         self.centre = np.zeros((n, 2))
-        self.h_pos = np.zeros((n, k, 2))
-        self.h_heading = np.zeros((n, k))
-        self.h_mode = np.zeros((n, k), dtype=np.int8)
-        self.h_waypoints = np.zeros((n, k, 4, 2))
-        self.h_wp_idx = np.zeros((n, k), dtype=np.int64)
-        self.h_seen_pos = np.zeros((n, k, 2))
-        self.h_seen_vel = np.zeros((n, k, 2))
-        self.h_lost_s = np.zeros((n, k))
+        self._hn = np.zeros((k, n), f32)  # hostile north_m
+        self._he = np.zeros((k, n), f32)  # hostile east_m
+        self._dn = np.ones((k, n), f32)  # unit heading vector, north component
+        self._de = np.zeros((k, n), f32)  # unit heading vector, east component
+        self._mode = np.zeros((k, n), np.int8)
+        self._lost_s = np.zeros((k, n), f32)
+        self._seen = np.zeros((4, k, n), f32)  # last sighting: north, east, vn, ve
+        self._wp = np.zeros((k, n, 4, 2), f32)  # patrol loop corners
+        self._wp_idx = np.zeros((k, n), np.int64)
+        self._wp_n = np.zeros((k, n), f32)  # current patrol waypoint (cache of _wp[_wp_idx])
+        self._wp_e = np.zeros((k, n), f32)
+        self._meas = np.zeros((4, k, n), f32)  # measured north, east, vn, ve (valid where _measured)
+        self._measured = np.zeros((k, n), bool)
+        self._visible = np.zeros((k, n), bool)
+        self._d2 = np.zeros((k, n), f32)  # squared friendly-hostile distance at the last score
         self.t_s = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
         self.prev_dist = np.zeros(n)
@@ -201,11 +228,56 @@ class World:
         self.exposure_events = np.zeros(n, dtype=np.int64)
         self.path_length_m = np.zeros(n)
         self.outcome = np.zeros(n, dtype=np.int8)
-        self.meas_pos = np.zeros((n, k, 2))
-        self.meas_vel = np.zeros((n, k, 2))
-        self.visible = np.zeros((n, k), dtype=bool)
         self._all = np.ones(n, dtype=bool)
+        self._slot_base = np.arange(n)
         self.reset()
+
+    # ------------------------------------------------------------------------------------
+    # public world-major views (new arrays)
+    # ------------------------------------------------------------------------------------
+    @property
+    def h_pos(self) -> np.ndarray:
+        """True hostile positions ``(N, K, 2)`` [north_m, east_m]."""
+        return np.stack([self._hn.T, self._he.T], axis=-1).astype(float)
+
+    @property
+    def h_heading(self) -> np.ndarray:
+        """True hostile headings ``(N, K)``, radians from north, clockwise."""
+        return np.arctan2(self._de.T, self._dn.T).astype(float)
+
+    @property
+    def h_mode(self) -> np.ndarray:
+        """Hostile behaviour ``(N, K)``: PATROL, INTERCEPT or SEARCH."""
+        return self._mode.T.copy()
+
+    @property
+    def h_waypoints(self) -> np.ndarray:
+        """Patrol loop corners ``(N, K, 4, 2)`` [north_m, east_m]."""
+        return self._wp.transpose(1, 0, 2, 3).astype(float)
+
+    def hostile_velocity(self) -> np.ndarray:
+        """True hostile velocities ``(N, K, 2)`` [vn_m_s, ve_m_s]."""
+        v = self.config.hostile_speed_m_s
+        return (v * np.stack([self._dn.T, self._de.T], axis=-1)).astype(float)
+
+    @property
+    def visible(self) -> np.ndarray:
+        """``(N, K)``: hostile inside the friendly's sensor range at the last step."""
+        return self._visible.T.copy()
+
+    @property
+    def meas_pos(self) -> np.ndarray:
+        """Measured hostile positions ``(N, K, 2)`` [north_m, east_m]; NaN where not measured."""
+        out = np.stack([self._meas[0].T, self._meas[1].T], axis=-1).astype(float)
+        out[~self._measured.T] = np.nan
+        return out
+
+    @property
+    def meas_vel(self) -> np.ndarray:
+        """Measured hostile velocities ``(N, K, 2)`` [vn_m_s, ve_m_s]; NaN where not measured."""
+        out = np.stack([self._meas[2].T, self._meas[3].T], axis=-1).astype(float)
+        out[~self._measured.T] = np.nan
+        return out
 
     # ------------------------------------------------------------------------------------
     # reset / spawn
@@ -236,21 +308,24 @@ class World:
         corner_a = np.where(reverse[..., None], corner_a[..., ::-1], corner_a)
         corner_r = np.where(reverse[..., None], corner_r[..., ::-1], corner_r)
         wps = centre[:, None, None, :] + corner_r[..., None] * np.stack([np.cos(corner_a), np.sin(corner_a)], -1)
-        wps = np.clip(wps, 200.0, c.area_m - 200.0)
+        wps = np.clip(wps, 200.0, c.area_m - 200.0)  # (m, K, 4, 2)
         wp_idx = rng.integers(0, 4, (m, k))
         prev_wp = np.take_along_axis(wps, ((wp_idx - 1) % 4)[..., None, None], axis=2)[:, :, 0]
         next_wp = np.take_along_axis(wps, wp_idx[..., None, None], axis=2)[:, :, 0]
-        frac = rng.random((m, k, 1))
-        h_pos = prev_wp + frac * (next_wp - prev_wp)
+        h_pos = prev_wp + rng.random((m, k, 1)) * (next_wp - prev_wp)
         leg = next_wp - h_pos
-        self.h_waypoints[idx] = wps
-        self.h_wp_idx[idx] = wp_idx
-        self.h_pos[idx] = h_pos
-        self.h_heading[idx] = np.arctan2(leg[..., 1], leg[..., 0])
-        self.h_mode[idx] = PATROL
-        self.h_seen_pos[idx] = 0.0
-        self.h_seen_vel[idx] = 0.0
-        self.h_lost_s[idx] = 0.0
+        leg /= np.maximum(np.linalg.norm(leg, axis=-1, keepdims=True), 1e-9)
+        self._wp[:, idx] = wps.transpose(1, 0, 2, 3)
+        self._wp_idx[:, idx] = wp_idx.T
+        self._wp_n[:, idx] = next_wp[..., 0].T
+        self._wp_e[:, idx] = next_wp[..., 1].T
+        self._hn[:, idx] = h_pos[..., 0].T
+        self._he[:, idx] = h_pos[..., 1].T
+        self._dn[:, idx] = leg[..., 0].T
+        self._de[:, idx] = leg[..., 1].T
+        self._mode[:, idx] = PATROL
+        self._lost_s[:, idx] = 0.0
+        self._seen[:, :, idx] = 0.0
 
         self.t_s[idx] = 0.0
         self.steps[idx] = 0
@@ -261,6 +336,7 @@ class World:
         self.exposure_events[idx] = 0
         self.path_length_m[idx] = 0.0
         self.outcome[idx] = RUNNING
+        self._update_d2()
         self._measure(idx)
 
     # ------------------------------------------------------------------------------------
@@ -279,24 +355,25 @@ class World:
 
         ``a`` is the longitudinal acceleration (m/s^2), ``w`` the turn rate (rad/s, positive
         turns clockwise seen from above, i.e. towards east when heading north). Worlds whose
-        episode already ended are stepped too; callers reset them (see ``env.py``).
+        episode already ended are stepped too (their outcome stays); callers reset them.
         """
         commands = np.asarray(commands, dtype=float)
         if commands.shape != (self.n, 2):
             raise ConfigError(f"World.step: commands must have shape ({self.n}, 2), got {commands.shape}")
-        if not np.isfinite(commands).all():
-            bad = np.flatnonzero(~np.isfinite(commands).all(axis=1))
-            raise ConfigError(f"World.step: non-finite command in world(s) {bad[:10].tolist()}")
+        finite = np.isfinite(commands).all(axis=1)
+        if not finite.all():
+            raise ConfigError(f"World.step: non-finite command in world(s) {np.flatnonzero(~finite)[:10].tolist()}")
         a, w = self.clip_command(commands[:, 0], commands[:, 1])
         c = self.config
         h = c.dt_s / c.substeps
         for _ in range(c.substeps):
             self.speed = np.clip(self.speed + a * h, c.v_min_m_s, c.v_max_m_s)
             self.heading = wrap_angle(self.heading + w * h)
-            self.pos += (self.speed * h)[:, None] * np.stack([np.cos(self.heading), np.sin(self.heading)], 1)
+            self.pos[:, 0] += self.speed * h * np.cos(self.heading)
+            self.pos[:, 1] += self.speed * h * np.sin(self.heading)
             self._advance_hostiles(h)
         self.path_length_m += self.speed * c.dt_s
-        return self._score()
+        return self._score(c.dt_s)
 
     def step_external(self, pos: np.ndarray, speed: np.ndarray, heading: np.ndarray, dt_s: float) -> RewardTerms:
         """Advance the worlds ``dt_s`` with the friendly state set from outside.
@@ -305,52 +382,72 @@ class World:
         ``pos`` with ``speed``/``heading`` (arrays ``(N, 2)``, ``(N,)``, ``(N,)``), then the
         hostiles move, and the step is scored like :meth:`step`.
         """
-        if dt_s <= 0:
+        if not dt_s > 0:
             raise ConfigError(f"World.step_external: dt_s must be positive, got {dt_s}")
         pos = np.asarray(pos, dtype=float).reshape(self.n, 2)
+        speed = np.asarray(speed, dtype=float).reshape(self.n)
+        heading = np.asarray(heading, dtype=float).reshape(self.n)
+        if not (np.isfinite(pos).all() and np.isfinite(speed).all() and np.isfinite(heading).all()):
+            raise ConfigError("World.step_external: non-finite friendly state")
         moved = np.linalg.norm(pos - self.pos, axis=1)
         self.pos = pos.copy()
-        self.speed = np.asarray(speed, dtype=float).reshape(self.n).copy()
-        self.heading = wrap_angle(np.asarray(heading, dtype=float).reshape(self.n))
-        n_sub = max(1, int(np.ceil(dt_s / (self.config.dt_s / self.config.substeps))))
+        self.speed = speed.copy()
+        self.heading = wrap_angle(heading)
+        n_sub = max(1, int(np.ceil(dt_s / (self.config.dt_s / self.config.substeps) - 1e-9)))
         for _ in range(n_sub):
             self._advance_hostiles(dt_s / n_sub)
         self.path_length_m += moved
         return self._score(dt_s)
 
     def _advance_hostiles(self, h: float) -> None:
-        c = self.config
-        rel = self.pos[:, None, :] - self.h_pos  # (N, K, 2) friendly relative to hostile
-        dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-        sees = dist < c.detect_radius_m
-        vel = (self.speed[:, None] * np.stack([np.cos(self.heading), np.sin(self.heading)], 1))[:, None, :]
+        """Mode switching, aim point, turn-rate-limited steering and motion, for ``h`` seconds."""
+        c, f32 = self.config, np.float32
+        fn, fe = self.pos[:, 0].astype(f32), self.pos[:, 1].astype(f32)  # (N,), broadcast over (K, N)
+        f_vn = (self.speed * np.cos(self.heading)).astype(f32)
+        f_ve = (self.speed * np.sin(self.heading)).astype(f32)
+        rn, re = fn - self._hn, fe - self._he  # friendly relative to each hostile
+        d2 = rn * rn + re * re
+        sees = d2 < c.detect_radius_m**2
 
-        lost = (self.h_mode == INTERCEPT) & ~sees
-        self.h_lost_s = np.where(sees, 0.0, np.where(self.h_mode == SEARCH, self.h_lost_s + h, 0.0))
-        self.h_mode = np.where(sees, INTERCEPT, np.where(lost, SEARCH, self.h_mode)).astype(np.int8)
-        self.h_seen_pos = np.where(sees[..., None], self.pos[:, None, :], self.h_seen_pos)
-        self.h_seen_vel = np.where(sees[..., None], vel, self.h_seen_vel)
-        self.h_mode = np.where((self.h_mode == SEARCH) & (self.h_lost_s > c.give_up_s), PATROL, self.h_mode).astype(
-            np.int8
-        )
+        # Modes: seeing -> intercept; lost contact -> search; searched give_up_s -> patrol.
+        search = (self._mode != PATROL) & ~sees
+        self._lost_s = (self._lost_s + f32(h)) * search
+        search &= self._lost_s <= c.give_up_s
+        self._mode = (INTERCEPT * sees + SEARCH * search).astype(np.int8)
+        if sees.any():
+            np.copyto(self._seen, np.stack([fn, fe, f_vn, f_ve])[:, None, :], where=sees)
 
-        lead_s = np.minimum(dist / c.hostile_speed_m_s, c.intercept_lead_max_s)[..., None]
-        aim_intercept = self.pos[:, None, :] + vel * lead_s
-        aim_search = self.h_seen_pos + self.h_seen_vel * np.minimum(self.h_lost_s, c.intercept_lead_max_s)[..., None]
-        aim_patrol = np.take_along_axis(self.h_waypoints, self.h_wp_idx[..., None, None], axis=2)[:, :, 0]
-        mode = self.h_mode[..., None]
-        aim = np.where(mode == INTERCEPT, aim_intercept, np.where(mode == SEARCH, aim_search, aim_patrol))
+        # Aim points: lead pursuit, dead-reckoned last sighting, or the patrol waypoint.
+        lead_s = np.minimum(np.sqrt(d2) * f32(1.0 / c.hostile_speed_m_s), f32(c.intercept_lead_max_s))
+        dr_s = np.minimum(self._lost_s, f32(c.intercept_lead_max_s))
+        patrol = ~(sees | search)
+        aim_n = sees * (fn + f_vn * lead_s) + search * (self._seen[0] + self._seen[2] * dr_s) + patrol * self._wp_n
+        aim_e = sees * (fe + f_ve * lead_s) + search * (self._seen[1] + self._seen[3] * dr_s) + patrol * self._wp_e
 
-        to_aim = aim - self.h_pos
-        desired = np.arctan2(to_aim[..., 1], to_aim[..., 0])
-        turn = np.clip(wrap_angle(desired - self.h_heading), -c.hostile_w_max_rad_s * h, c.hostile_w_max_rad_s * h)
-        self.h_heading = wrap_angle(self.h_heading + turn)
-        step = c.hostile_speed_m_s * h
-        self.h_pos = self.h_pos + step * np.stack([np.cos(self.h_heading), np.sin(self.h_heading)], -1)
+        # Steering: turn the unit heading vector towards the aim, by at most w_max * h.
+        tn, te = aim_n - self._hn, aim_e - self._he
+        inv = 1.0 / np.maximum(np.sqrt(tn * tn + te * te), f32(1e-6))
+        un, ue = tn * inv, te * inv
+        dn, de = self._dn, self._de
+        max_turn = c.hostile_w_max_rad_s * h
+        cos_m, sin_m = f32(np.cos(max_turn)), f32(np.sin(max_turn))
+        within = dn * un + de * ue >= cos_m
+        s = sin_m * (2 * (dn * ue - de * un >= 0) - 1).astype(f32)  # > 0: turn clockwise (towards east)
+        rot_n, rot_e = dn * cos_m - de * s, de * cos_m + dn * s
+        self._dn = np.where(within, un, rot_n)
+        self._de = np.where(within, ue, rot_e)
+        step_m = f32(c.hostile_speed_m_s * h)
+        self._hn += step_m * self._dn
+        self._he += step_m * self._de
 
-        to_wp = aim_patrol - self.h_pos
-        reached = (self.h_mode == PATROL) & (to_wp[..., 0] ** 2 + to_wp[..., 1] ** 2 < c.waypoint_radius_m**2)
-        self.h_wp_idx = np.where(reached, (self.h_wp_idx + 1) % 4, self.h_wp_idx)
+        wn, we = self._wp_n - self._hn, self._wp_e - self._he
+        reached = patrol & (wn * wn + we * we < c.waypoint_radius_m**2)
+        if reached.any():
+            ki, wi = np.nonzero(reached)
+            self._wp_idx[ki, wi] = (self._wp_idx[ki, wi] + 1) % 4
+            nxt = self._wp[ki, wi, self._wp_idx[ki, wi]]
+            self._wp_n[ki, wi] = nxt[:, 0]
+            self._wp_e[ki, wi] = nxt[:, 1]
 
     def _relocate_targets(self, dt_s: float) -> None:
         c = self.config
@@ -365,40 +462,44 @@ class World:
         self.target[move] = self.centre[move] + np.stack([r * np.cos(ang), r * np.sin(ang)], 1)
         self.prev_dist[move] = np.linalg.norm(self.target[move] - self.pos[move], axis=1)
 
-    def _score(self, dt_s: float | None = None) -> RewardTerms:
+    def _update_d2(self) -> None:
+        rn = self._hn - self.pos[:, 0].astype(np.float32)
+        re = self._he - self.pos[:, 1].astype(np.float32)
+        self._d2 = rn * rn + re * re
+
+    def _score(self, dt_s: float) -> RewardTerms:
         c = self.config
-        dt_s = c.dt_s if dt_s is None else dt_s
         self.t_s += dt_s
         self.steps += 1
-        rel = self.h_pos - self.pos[:, None, :]
-        dist_h = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-        d_min = dist_h.min(axis=1)
-        exposed = d_min < c.detect_radius_m
-        attacked = d_min < c.attack_radius_m
+        self._update_d2()
+        d2_min = self._d2.min(axis=0)
+        exposed = d2_min < c.detect_radius_m**2
+        attacked = d2_min < c.attack_radius_m**2
         self.attack_time_s += dt_s * attacked
         self.exposure_time_s += dt_s * exposed
         self.exposure_events += exposed & ~self.prev_exposed
         self.prev_exposed = exposed
 
         self._relocate_targets(dt_s)
-        dist = np.linalg.norm(self.target - self.pos, axis=1)
+        to_t = self.target - self.pos
+        dist = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
         progress = self.prev_dist - dist
         self.prev_dist = dist
 
-        out = (self.pos < 0).any(axis=1) | (self.pos > c.area_m).any(axis=1)
+        pn, pe = self.pos[:, 0], self.pos[:, 1]
+        out = (pn < 0) | (pe < 0) | (pn > c.area_m) | (pe > c.area_m)
         fail = self.attack_time_s > c.t_safe_s
         success = dist < c.success_radius_m
-        timeout = self.steps >= c.max_steps
         # Failures take precedence over success on the same step (conservative).
-        outcome = np.where(
-            out, OUT_OF_AREA, np.where(fail, SHOT_DOWN, np.where(success, SUCCESS, np.where(timeout, TIMEOUT, RUNNING)))
+        outcome = np.select(
+            [out, fail, success, self.steps >= c.max_steps], [OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT], RUNNING
         )
-        self.outcome = np.where(self.outcome == RUNNING, outcome, self.outcome).astype(np.int8)
-        goal = success & ~out & ~fail
-        self._measure(None, rel, dist_h)
+        running = self.outcome == RUNNING
+        self.outcome[running] = outcome[running]
+        self._measure(None)
         return RewardTerms(
             progress_m=progress,
-            goal=goal.astype(float),
+            goal=(success & ~out & ~fail).astype(float),
             threat=exposed.astype(float),
             out=out.astype(float),
             fail=fail.astype(float),
@@ -407,55 +508,87 @@ class World:
     # ------------------------------------------------------------------------------------
     # sensing and observations
     # ------------------------------------------------------------------------------------
-    def hostile_velocity(self) -> np.ndarray:
-        """True hostile velocities ``(N, K, 2)`` [vn, ve] in m/s."""
-        return self.config.hostile_speed_m_s * np.stack([np.cos(self.h_heading), np.sin(self.h_heading)], -1)
-
-    def _measure(self, idx: np.ndarray | None, rel: np.ndarray | None = None, dist: np.ndarray | None = None) -> None:
-        """Draw noisy measurements of the hostiles; ``visible`` marks those in sensor range."""
+    def _measure(self, idx: np.ndarray | None) -> None:
+        """Draw noisy measurements from ``_d2`` for the worlds ``idx`` (all if None)."""
         c = self.config
-        sel = slice(None) if idx is None else idx
-        h_pos = self.h_pos[sel]
-        if dist is None:
-            rel = h_pos - self.pos[sel][:, None, :]
-            dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-        m = h_pos.shape[0]
-        noise = self.rng.standard_normal((m, self.k, 4), dtype=np.float32)
-        self.meas_pos[sel] = h_pos + c.pos_noise_m * noise[..., :2]
-        self.meas_vel[sel] = self.hostile_velocity()[sel] + c.vel_noise_m_s * noise[..., 2:]
-        self.visible[sel] = dist < c.sensor_range_m
+        if idx is None:
+            visible = self._d2 < c.sensor_range_m**2
+            self._visible = visible
+        else:
+            visible = np.zeros_like(self._visible)
+            visible[:, idx] = self._d2[:, idx] < c.sensor_range_m**2
+            self._visible[:, idx] = visible[:, idx]
+        which = visible.copy()
+        if self.measure_all:
+            which[:] = False
+            which[:, slice(None) if idx is None else idx] = True
+        if idx is None:
+            self._measured = which
+        else:
+            self._measured[:, idx] = which[:, idx]
+        m = int(which.sum())
+        if not m:
+            return
+        noise = self.rng.standard_normal((4, m), dtype=np.float32)
+        v = np.float32(c.hostile_speed_m_s)
+        sp, sv = np.float32(c.pos_noise_m), np.float32(c.vel_noise_m_s)
+        self._meas[0][which] = self._hn[which] + sp * noise[0]
+        self._meas[1][which] = self._he[which] + sp * noise[1]
+        self._meas[2][which] = v * self._dn[which] + sv * noise[2]
+        self._meas[3][which] = v * self._de[which] + sv * noise[3]
 
-    def observe(self) -> np.ndarray:
-        """The flat, normalised observation ``(N, layout.size)`` (see :class:`ObservationLayout`)."""
-        c = self.config
-        n, k = self.n, self.k
-        obs = np.zeros((n, self.layout.size), dtype=np.float32)
-        cos_h, sin_h = np.cos(self.heading), np.sin(self.heading)
-        to_t = self.target - self.pos
+    @staticmethod
+    def obs_size(config: ScenarioConfig) -> int:
+        """Length of the flat observation for ``config``."""
+        return ObservationLayout(config.n_hostiles).size
+
+    def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """The flat, normalised observation (see :class:`ObservationLayout`).
+
+        ``(N, size)`` for all worlds, or ``(len(rows), size)`` for the given row indices.
+        """
+        c, k, f32 = self.config, self.k, np.float32
+        sel = slice(None) if rows is None else rows
+        pos, heading, speed = self.pos[sel], self.heading[sel], self.speed[sel]
+        n = pos.shape[0]
+        obs = np.empty((n, self.layout.size), dtype=f32)
+        to_t = self.target[sel] - pos
         d_t = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
-        brg = np.arctan2(to_t[:, 1], to_t[:, 0]) - self.heading
-        obs[:, 0:2] = self.pos / c.area_m
-        obs[:, 2] = self.speed / c.v_max_m_s
-        obs[:, 3] = cos_h
-        obs[:, 4] = sin_h
+        brg = np.arctan2(to_t[:, 1], to_t[:, 0]) - heading
+        obs[:, 0:2] = pos / c.area_m
+        obs[:, 2] = speed / c.v_max_m_s
+        obs[:, 3] = np.cos(heading)
+        obs[:, 4] = np.sin(heading)
         obs[:, 5:7] = to_t / c.area_m
         obs[:, 7] = d_t / c.area_m
         obs[:, 8] = np.cos(brg)
         obs[:, 9] = np.sin(brg)
-        obs[:, 10] = self.attack_time_s / max(c.t_safe_s, 1e-9)
-        obs[:, 11] = self.t_s / c.time_limit_s
+        obs[:, 10] = self.attack_time_s[sel] / max(c.t_safe_s, 1e-9)
+        obs[:, 11] = self.t_s[sel] / c.time_limit_s
 
-        rel = self.meas_pos - self.pos[:, None, :]
-        rng_m = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-        order = np.argsort(np.where(self.visible, rng_m, np.inf), axis=1, kind="stable")
-        vis = np.take_along_axis(self.visible, order, 1)
-        feats = np.empty((n, k, 6), dtype=np.float32)
-        feats[..., 0] = 1.0
-        feats[..., 1:3] = np.take_along_axis(rel, order[..., None], 1) / c.sensor_range_m
-        feats[..., 3:5] = np.take_along_axis(self.meas_vel, order[..., None], 1) / c.hostile_speed_m_s
-        feats[..., 5] = np.take_along_axis(rng_m, order, 1) / c.sensor_range_m
-        feats *= vis[..., None]
-        obs[:, self.layout.n_own :] = feats.reshape(n, -1)
+        # Hostile slots, nearest visible first: rank each hostile by measured range (ties by
+        # index), then scatter its features into slot ``rank``. All (K, n) arrays.
+        vis = self._visible[:, sel]
+        meas = self._meas[:, :, sel]
+        rel_n = (meas[0] - pos[:, 0].astype(f32)) * vis
+        rel_e = (meas[1] - pos[:, 1].astype(f32)) * vis
+        rng_m = np.sqrt(rel_n * rel_n + rel_e * rel_e)
+        key = np.where(vis, rng_m, np.inf)
+        hk = np.arange(k)
+        before = (key[None, :, :] < key[:, None, :]) | (
+            (key[None, :, :] == key[:, None, :]) & (hk[None, :, None] < hk[:, None, None])
+        )
+        rank = before.sum(axis=1)  # (K, n): how many hostiles come before hostile k
+        feats = np.empty((k, n, len(HOSTILE_FEATURES)), dtype=f32)
+        feats[..., 0] = vis
+        feats[..., 1] = rel_n * f32(1.0 / c.sensor_range_m)
+        feats[..., 2] = rel_e * f32(1.0 / c.sensor_range_m)
+        feats[..., 3] = meas[2] * vis * f32(1.0 / c.hostile_speed_m_s)
+        feats[..., 4] = meas[3] * vis * f32(1.0 / c.hostile_speed_m_s)
+        feats[..., 5] = rng_m * f32(1.0 / c.sensor_range_m)
+        slots = np.empty((n, k, len(HOSTILE_FEATURES)), dtype=f32)
+        slots[self._slot_base[:n][None, :], rank] = feats
+        obs[:, self.layout.n_own :] = slots.reshape(n, -1)
         return obs
 
     def episode_stats(self, mask: np.ndarray | None = None) -> EpisodeStats:

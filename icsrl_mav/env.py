@@ -1,0 +1,215 @@
+"""Gymnasium environments over :mod:`icsrl_mav.world`.
+
+Registered ids (importing ``icsrl_mav`` registers them):
+
+- ``icsrl/Infiltration-static-v0``: target fixed.
+- ``icsrl/Infiltration-dynamic-v0``: target relocates at random during the episode.
+
+``gymnasium.make(id)`` gives :class:`InfiltrationEnv` (one world);
+``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the
+native :class:`InfiltrationVectorEnv` (N worlds in one numpy state), and
+``vectorization_mode="sync"`` gymnasium's ``SyncVectorEnv`` of the single env.
+
+Autoreset: the native vector env uses ``AutoresetMode.SAME_STEP``. When a sub-env's episode
+ends, the returned observation of that row is already the first observation of the next
+episode; the last observation is in ``infos["final_obs"]`` and the episode summary in
+``infos["episode"]`` (rows flagged by ``infos["_final_obs"]`` / ``infos["_episode"]``).
+This is what off-policy training wants: ``(obs, action, reward, final_obs, terminated)``
+is a valid transition with no dummy step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from icsrl_mav.errors import ConfigError
+from icsrl_mav.scenario import ScenarioConfig, get_scenario
+from icsrl_mav.world import OUT_OF_AREA, OUTCOMES, RUNNING, SHOT_DOWN, SUCCESS, TIMEOUT, RewardWeights, World
+
+OBS_BOUND = 5.0
+"""Observations are clipped to [-OBS_BOUND, OBS_BOUND]; normalised features stay well inside."""
+
+ACCEL_LEVELS = (-1.0, 0.0, 1.0)
+"""Action grid accelerations, as fractions of a_max."""
+TURN_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+"""Action grid turn rates, as fractions of w_max."""
+
+
+def action_grid(config: ScenarioConfig) -> np.ndarray:
+    """The discrete action set, ``(15, 2)`` rows of (a [m/s^2], w [rad/s]).
+
+    Index ``i = 5 * ia + iw`` for accel level ``ia`` in ACCEL_LEVELS and turn level ``iw`` in
+    TURN_LEVELS; index 7 is (0, 0): hold speed and heading.
+    """
+    a = np.array(ACCEL_LEVELS) * config.a_max_m_s2
+    w = np.array(TURN_LEVELS) * config.w_max_rad_s
+    return np.stack(np.meshgrid(a, w, indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+def _config(scenario: str | ScenarioConfig) -> ScenarioConfig:
+    return get_scenario(scenario) if isinstance(scenario, str) else scenario
+
+
+def _terminal_flags(outcome: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    terminated = (outcome == SUCCESS) | (outcome == SHOT_DOWN) | (outcome == OUT_OF_AREA)
+    truncated = outcome == TIMEOUT
+    return terminated, truncated
+
+
+class InfiltrationEnv(gym.Env[np.ndarray, np.int64]):
+    """One UAV infiltration episode (the paper's Sec. 5.1 scenario).
+
+    ## Action space
+    ``Discrete(15)``: a 3 x 5 grid of (longitudinal acceleration, turn rate), see
+    :func:`action_grid`. Limits (a_max, w_max, lateral acceleration) are applied by the world.
+
+    ## Observation space
+    ``Box(-5, 5, (42,), float32)``: 12 own/target features followed by 5 hostile slots of 6
+    features, nearest visible hostile first, masked to zero beyond the 2 km sensor range.
+    ``ObservationLayout.names()`` names every index; ``docs/scenario.md`` tabulates them.
+
+    ## Rewards
+    ``RewardWeights.total``: R_nav + R_threat + R_const (paper Eq. 9-12). ``info["reward_terms"]``
+    carries the raw terms.
+
+    ## Episode end
+    Terminated on success (within 1 km of the target), when the time under attack exceeds
+    T_safe, or on leaving the area; truncated at the scenario's time limit. ``info["outcome"]``
+    names which.
+    """
+
+    metadata = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+
+    def __init__(self, scenario: str | ScenarioConfig = "static", weights: RewardWeights | None = None) -> None:
+        self.config = _config(scenario)
+        self.weights = weights or RewardWeights()
+        self.grid = action_grid(self.config)
+        self.action_space = spaces.Discrete(len(self.grid))
+        self._world: World | None = None
+        size = World.obs_size(self.config)
+        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(size,), dtype=np.float32)
+
+    @property
+    def world(self) -> World:
+        if self._world is None:
+            raise gym.error.ResetNeeded("call reset() before using the world")
+        return self._world
+
+    def _obs(self) -> np.ndarray:
+        return np.clip(self.world.observe()[0], -OBS_BOUND, OBS_BOUND)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        world_seed = int(self.np_random.integers(2**63 - 1))
+        self._world = World(self.config, 1, seed=world_seed)
+        return self._obs(), {"outcome": OUTCOMES[RUNNING]}
+
+    def step(self, action: np.int64 | int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if not self.action_space.contains(np.int64(action)):
+            raise ConfigError(f"InfiltrationEnv.step: action {action!r} is not in {self.action_space}")
+        if self.world.done[0]:
+            raise gym.error.ResetNeeded("episode has ended; call reset()")
+        terms = self.world.step(self.grid[int(action)][None, :])
+        terminated, truncated = _terminal_flags(self.world.outcome)
+        info = {
+            "outcome": OUTCOMES[int(self.world.outcome[0])],
+            "reward_terms": {k: float(v[0]) for k, v in vars(terms).items()},
+            "exposure_events": int(self.world.exposure_events[0]),
+            "t_s": float(self.world.t_s[0]),
+        }
+        return self._obs(), float(self.weights.total(terms)[0]), bool(terminated[0]), bool(truncated[0]), info
+
+
+class InfiltrationVectorEnv(VectorEnv):
+    """``num_envs`` infiltration episodes in one vectorised :class:`World` (SAME_STEP autoreset)."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self, num_envs: int = 1, scenario: str | ScenarioConfig = "static", weights: RewardWeights | None = None
+    ) -> None:
+        if num_envs < 1:
+            raise ConfigError(f"InfiltrationVectorEnv: num_envs must be >= 1, got {num_envs}")
+        self.config = _config(scenario)
+        self.weights = weights or RewardWeights()
+        self.num_envs = num_envs
+        self.grid = action_grid(self.config)
+        size = World.obs_size(self.config)
+        self.single_observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(size,), dtype=np.float32)
+        self.single_action_space = spaces.Discrete(len(self.grid))
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._world: World | None = None
+        self._returns = np.zeros(num_envs)
+
+    @property
+    def world(self) -> World:
+        if self._world is None:
+            raise gym.error.ResetNeeded("call reset() before using the world")
+        return self._world
+
+    def _obs(self) -> np.ndarray:
+        return np.clip(self.world.observe(), -OBS_BOUND, OBS_BOUND)
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        if isinstance(seed, list):
+            raise ConfigError("InfiltrationVectorEnv.reset: pass one int seed (worlds share one generator)")
+        super().reset(seed=seed)
+        world_seed = int(self.np_random.integers(2**63 - 1))
+        self._world = World(self.config, self.num_envs, seed=world_seed)
+        self._returns[:] = 0.0
+        return self._obs(), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
+            raise ConfigError(f"InfiltrationVectorEnv.step: need {self.num_envs} integer actions, got {actions!r}")
+        if ((actions < 0) | (actions >= len(self.grid))).any():
+            raise ConfigError(f"InfiltrationVectorEnv.step: actions must lie in [0, {len(self.grid)})")
+        world = self.world
+        terms = world.step(self.grid[actions])
+        rewards = self.weights.total(terms)
+        self._returns += rewards
+        terminated, truncated = _terminal_flags(world.outcome)
+        done = terminated | truncated
+        obs = self._obs()
+        infos: dict[str, Any] = {}
+        if done.any():
+            rows = np.flatnonzero(done)
+            stats = world.episode_stats()
+            infos["final_obs"] = obs.copy()
+            infos["_final_obs"] = done.copy()
+            infos["episode"] = {
+                "return": self._returns.copy(),
+                "outcome": stats.outcome,
+                "length": world.steps.copy(),
+                "exposure_events": stats.exposure_events,
+                "exposure_time_s": stats.exposure_time_s,
+                "path_length_m": stats.path_length_m,
+            }
+            infos["_episode"] = done.copy()
+            world.reset(done)
+            self._returns[done] = 0.0
+            obs[rows] = np.clip(world.observe(rows), -OBS_BOUND, OBS_BOUND)
+        return obs, rewards, terminated, truncated, infos
+
+
+def register_envs() -> None:
+    """Register the two scenario ids with gymnasium (idempotent)."""
+    for name in ("static", "dynamic"):
+        env_id = f"icsrl/Infiltration-{name}-v0"
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="icsrl_mav.env:InfiltrationEnv",
+            vector_entry_point="icsrl_mav.env:InfiltrationVectorEnv",
+            kwargs={"scenario": name},
+        )
