@@ -1,0 +1,111 @@
+"""``icsrl train-intent``: record tracker histories from world rollouts and train the intent LSTM."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from icsrl_mav.scenario import SCENARIOS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train-intent",
+        help="train the LSTM intent model on tracker histories (writes a checkpoint)",
+        description="Roll out N seeded episodes (straight-line friendly with a random turn perturbation), run every "
+        "hostile's measurements through the Kalman track manager, cut windows of L tracker states with the true "
+        "positions over the next K steps, train the LSTM to correct the filter's constant-velocity forecast, and "
+        "write OUT/checkpoint.json + OUT/model.safetensors. Optionally evaluates on held-out seeds and stores the "
+        "metrics in the checkpoint.",
+    )
+    p.add_argument("--episodes", type=int, default=300, help="training episodes (default: 300)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rollouts and of training (default: 0)")
+    p.add_argument("--out", type=Path, default=Path("policies/intent"), help="checkpoint directory")
+    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
+    p.add_argument("--window", type=int, default=16, help="history window L in decision steps (default: 16)")
+    p.add_argument("--horizon-steps", type=int, default=10, help="predicted leads K (default: 10)")
+    p.add_argument("--hidden-size", type=int, default=64, help="LSTM hidden units (default: 64)")
+    p.add_argument("--layers", type=int, default=1, help="LSTM layers (default: 1)")
+    p.add_argument("--steps", type=int, default=3000, help="gradient steps (default: 3000)")
+    p.add_argument("--batch-size", type=int, default=512, help="batch size (default: 512)")
+    p.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default: 2e-3)")
+    p.add_argument("--stride", type=int, default=1, help="keep every stride-th prediction time (default: 1)")
+    p.add_argument("--q", type=float, default=None, help="tracker process noise q in m^2/s^3 (default: tracker's)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    p.add_argument(
+        "--eval-episodes", type=int, default=0, help="also evaluate on this many held-out episodes (default: 0)"
+    )
+    p.add_argument("--eval-seed", type=int, default=None, help="seed of the held-out episodes (default: seed + 1000)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.intent.dataset import RolloutConfig, collect
+    from icsrl_mav.intent.evaluate import prediction_errors, summarise
+    from icsrl_mav.intent.features import IntentLayout
+    from icsrl_mav.intent.model import IntentModelConfig
+    from icsrl_mav.intent.predictor import IntentPredictor
+    from icsrl_mav.intent.train import TrainConfig, train
+    from icsrl_mav.scenario import get_scenario
+    from icsrl_mav.tracking import TrackerConfig
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    torch.set_num_threads(args.threads)
+    started = time.perf_counter()
+    config = get_scenario(args.scenario)
+    layout = IntentLayout(window_steps=args.window, horizon_steps=args.horizon_steps, dt_s=config.dt_s)
+    tracker = TrackerConfig(pos_noise_m=config.pos_noise_m, vel_noise_m_s=config.vel_noise_m_s)
+    if args.q is not None:
+        tracker = TrackerConfig(q_m2_s3=args.q, pos_noise_m=config.pos_noise_m, vel_noise_m_s=config.vel_noise_m_s)
+    rollout = RolloutConfig()
+    progress = not args.no_progress
+    dataset = collect(config, args.episodes, args.seed, layout, tracker, rollout, args.stride, progress=progress)
+    print(f"dataset: {len(dataset)} samples from {args.episodes} episodes ({dataset.track.shape[0]} tracks)")
+    model_config = IntentModelConfig(
+        input_size=layout.n_features,
+        hidden_size=args.hidden_size,
+        num_layers=args.layers,
+        horizon_steps=layout.horizon_steps,
+    )
+    train_config = TrainConfig(
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads
+    )
+    result = train(dataset, model_config, train_config, progress=progress)
+    predictor = IntentPredictor(result.model, layout)
+    metrics: dict[str, object] = {"training": result.summary(), "train_episodes": args.episodes}
+    if args.eval_episodes > 0:
+        eval_seed = args.seed + 1000 if args.eval_seed is None else args.eval_seed
+        held_out = collect(config, args.eval_episodes, eval_seed, layout, tracker, rollout, progress=progress)
+        summary = summarise(prediction_errors(predictor, held_out), held_out, 5.0, 25.0)
+        metrics["held_out"] = {"episodes": args.eval_episodes, "seed": eval_seed, **summary}
+        print(json.dumps({k: summary[k] for k in ("pa", "ade_m", "fde_m", "kf_cv", "last_position")}, indent=1))
+    metrics["wall_s"] = round(time.perf_counter() - started, 1)
+    command = "icsrl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "icsrl train-intent"
+    path = predictor.save(
+        args.out,
+        scenario_digest=config.digest(),
+        command=command,
+        seed=args.seed,
+        metrics=metrics,
+        extra={
+            "scenario": config.to_dict(),
+            "tracker": tracker.__dict__,
+            "rollout": rollout.__dict__,
+            "torch_version": torch.__version__,
+        },
+    )
+    print(
+        f"trained in {result.wall_s:.0f} s (total {metrics['wall_s']} s); loss {result.first_loss:.4f} -> "
+        f"{result.final_loss:.4f}; wrote {path}"
+    )
+    return 0

@@ -1,0 +1,153 @@
+"""What the intent LSTM reads and writes: features in a track-centred, heading-aligned frame.
+
+Inputs per sample are two histories over a window of ``L`` decision steps, oldest first:
+
+- ``track`` ``(L, 4)``: the tracker's posterior ``[north_m, east_m, vn_m_s, ve_m_s]`` of one hostile;
+- ``own`` ``(L, 4)``: the friendly's ``[north_m, east_m, vn_m_s, ve_m_s]`` at the same times
+  (hostiles react to the friendly, so the model sees where it is).
+
+Both are expressed in the *anchor frame*: origin at the track's latest position, x axis along its
+latest velocity (y to the right of it, like north-east), so the model is translation- and
+rotation-invariant. The network predicts, for each lead ``k dt`` (k = 1..K), a correction to the
+filter's constant-velocity extrapolation in that frame; :func:`decode_positions` turns it back
+into local-frame positions. A zero output therefore reproduces the Kalman filter's own forecast.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from icsrl_mav.errors import ConfigError
+
+FEATURE_NAMES = (
+    "track_dx",  # track position minus latest track position, anchor frame, / POS_SCALE_M
+    "track_dy",
+    "track_vx",  # track velocity, anchor frame, / VEL_SCALE_M_S
+    "track_vy",
+    "own_ux",  # unit vector from the track (at that step) to the friendly, anchor frame
+    "own_uy",
+    "own_range",  # distance to the friendly / RANGE_SCALE_M, clipped at RANGE_CLIP
+    "own_vx",  # friendly velocity, anchor frame, / OWN_VEL_SCALE_M_S
+    "own_vy",
+)
+POS_SCALE_M = 100.0
+VEL_SCALE_M_S = 15.0
+RANGE_SCALE_M = 1_500.0
+RANGE_CLIP = 3.0
+OWN_VEL_SCALE_M_S = 25.0
+OUT_SCALE_M = 10.0
+"""Network outputs are corrections in units of 10 m."""
+
+
+@dataclass(frozen=True)
+class IntentLayout:
+    """Window, horizon and feature order the model was built for (stored in checkpoints)."""
+
+    window_steps: int = 16
+    """History length L (decision steps, oldest first; the last is the prediction time t)."""
+    horizon_steps: int = 10
+    """Number of predicted leads K: positions at t + dt, t + 2 dt, ..., t + K dt."""
+    dt_s: float = 1.0
+    """Decision step (s); leads are multiples of it."""
+
+    def __post_init__(self) -> None:
+        if self.window_steps < 2:
+            raise ConfigError(f"IntentLayout: window_steps must be >= 2, got {self.window_steps}")
+        if self.horizon_steps < 1:
+            raise ConfigError(f"IntentLayout: horizon_steps must be >= 1, got {self.horizon_steps}")
+        if self.dt_s <= 0:
+            raise ConfigError(f"IntentLayout: dt_s must be positive, got {self.dt_s}")
+
+    @property
+    def n_features(self) -> int:
+        return len(FEATURE_NAMES)
+
+    @property
+    def lead_s(self) -> np.ndarray:
+        """Leads ``(K,)`` in seconds: dt, 2 dt, ..., K dt."""
+        return self.dt_s * np.arange(1, self.horizon_steps + 1)
+
+    def horizon_index(self, horizon_s: float) -> int:
+        """Index into the K leads of ``horizon_s`` (must be a multiple of dt inside the horizon)."""
+        k = horizon_s / self.dt_s
+        if abs(k - round(k)) > 1e-9 or not 1 <= round(k) <= self.horizon_steps:
+            raise ConfigError(
+                f"horizon {horizon_s} s is not a multiple of dt={self.dt_s} s "
+                f"in [dt, {self.horizon_steps * self.dt_s}] s"
+            )
+        return round(k) - 1
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "features": list(FEATURE_NAMES),
+            "window_steps": self.window_steps,
+            "horizon_steps": self.horizon_steps,
+            "dt_s": self.dt_s,
+            "frame": "anchor: origin latest track position, x along latest track velocity",
+            "inputs": "track posterior [north_m, east_m, vn_m_s, ve_m_s]; own [north_m, east_m, vn_m_s, ve_m_s]",
+            "output": "correction to constant-velocity extrapolation per lead, anchor frame, x OUT_SCALE_M",
+            "scales": {
+                "pos_m": POS_SCALE_M,
+                "vel_m_s": VEL_SCALE_M_S,
+                "range_m": RANGE_SCALE_M,
+                "range_clip": RANGE_CLIP,
+                "own_vel_m_s": OWN_VEL_SCALE_M_S,
+                "out_m": OUT_SCALE_M,
+            },
+        }
+
+
+def anchor_rotation(track_last: np.ndarray) -> np.ndarray:
+    """Rotation ``(B, 2, 2)`` taking local north-east vectors into each anchor frame.
+
+    The anchor x axis is the direction of the latest velocity ``track_last[:, 2:4]``; a
+    (near-)zero velocity gives the north-aligned identity.
+    """
+    v = track_last[:, 2:4]
+    speed = np.linalg.norm(v, axis=1, keepdims=True)
+    u = np.where(speed > 1e-6, v / np.maximum(speed, 1e-6), np.array([[1.0, 0.0]]))
+    c, s = u[:, 0], u[:, 1]
+    # Rows are the anchor axes expressed in north-east: x = u, y = u rotated +90 deg (to the right).
+    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
+
+
+def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Features ``(B, L, F)`` float32 and the rotation ``(B, 2, 2)`` used, from histories ``(B, L, 4)``."""
+    track = np.asarray(track, dtype=float)
+    own = np.asarray(own, dtype=float)
+    if track.ndim != 3 or track.shape[-1] != 4 or own.shape != track.shape:
+        raise ConfigError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
+    rot = anchor_rotation(track[:, -1])
+    anchor = track[:, -1:, :2]
+
+    def to_anchor(vec: np.ndarray) -> np.ndarray:  # (B, L, 2) north-east -> anchor frame
+        return np.einsum("bij,blj->bli", rot, vec)
+
+    rel_track = to_anchor(track[..., :2] - anchor) / POS_SCALE_M
+    vel_track = to_anchor(track[..., 2:4]) / VEL_SCALE_M_S
+    to_own = own[..., :2] - track[..., :2]
+    dist = np.linalg.norm(to_own, axis=-1, keepdims=True)
+    unit_own = to_anchor(to_own / np.maximum(dist, 1e-6))
+    range_own = np.minimum(dist / RANGE_SCALE_M, RANGE_CLIP)
+    vel_own = to_anchor(own[..., 2:4]) / OWN_VEL_SCALE_M_S
+    feats = np.concatenate([rel_track, vel_track, unit_own, range_own, vel_own], axis=-1)
+    return feats.astype(np.float32), rot
+
+
+def cv_positions(track_last: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
+    """Constant-velocity positions ``(B, K, 2)`` from the latest track states ``(B, 4)``."""
+    return track_last[:, None, :2] + lead_s[None, :, None] * track_last[:, None, 2:4]
+
+
+def decode_positions(out: np.ndarray, track_last: np.ndarray, rot: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
+    """Local-frame positions ``(B, K, 2)`` from network outputs ``(B, K, 2)`` (anchor frame, /OUT_SCALE_M)."""
+    correction = np.einsum("bji,bkj->bki", rot, np.asarray(out, dtype=float) * OUT_SCALE_M)
+    return cv_positions(track_last, lead_s) + correction
+
+
+def encode_targets(future: np.ndarray, track_last: np.ndarray, rot: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
+    """Training targets ``(B, K, 2)`` float32: the inverse of :func:`decode_positions` for true positions."""
+    residual = np.asarray(future, dtype=float) - cv_positions(track_last, lead_s)
+    return (np.einsum("bij,bkj->bki", rot, residual) / OUT_SCALE_M).astype(np.float32)

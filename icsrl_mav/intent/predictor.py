@@ -1,0 +1,177 @@
+"""Pure, synchronous intent inference for the decision pipeline.
+
+``IntentPredictor.load(dir)`` reads a checkpoint (safetensors + JSON, no pickle) and checks its
+architecture and observation layout; ``predict(track, own)`` maps histories to predicted
+hostile positions at every lead, deterministically (eval mode, no dropout, no sampling).
+:class:`HistoryBuffer` turns per-decision-step tracker snapshots into those histories.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, save_checkpoint
+from icsrl_mav.errors import CheckpointError, ConfigError
+from icsrl_mav.intent.features import IntentLayout, build_features, decode_positions
+from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
+from icsrl_mav.tracking import TrackSnapshot
+
+MODEL_CLASS = f"{IntentLSTM.__module__}.{IntentLSTM.__qualname__}"
+
+
+@dataclass(frozen=True, eq=False)
+class IntentForecast:
+    """Predicted hostile positions ``(B, K, 2)`` [north_m, east_m] at leads ``lead_s`` ``(K,)`` after t."""
+
+    positions_m: np.ndarray
+    lead_s: np.ndarray
+
+    @property
+    def next_step_m(self) -> np.ndarray:
+        """Positions ``(B, 2)`` one decision step ahead (the paper's S^_{t+1})."""
+        return self.positions_m[:, 0]
+
+    @property
+    def next_heading_rad(self) -> np.ndarray:
+        """Heading ``(B,)`` (from north, clockwise) of the predicted motion between leads 1 and 2."""
+        if self.positions_m.shape[1] < 2:
+            raise ConfigError("next_heading_rad needs at least two predicted leads")
+        d = self.positions_m[:, 1] - self.positions_m[:, 0]
+        return np.arctan2(d[:, 1], d[:, 0])
+
+    def at(self, horizon_s: float) -> np.ndarray:
+        """Positions ``(B, 2)`` at lead ``horizon_s`` (a multiple of dt)."""
+        k = np.flatnonzero(np.isclose(self.lead_s, horizon_s))
+        if k.size != 1:
+            raise ConfigError(f"horizon {horizon_s} s is not one of the predicted leads {self.lead_s.tolist()}")
+        return self.positions_m[:, int(k[0])]
+
+
+class IntentPredictor:
+    """A trained :class:`IntentLSTM` with its layout; stateless between calls."""
+
+    def __init__(self, model: IntentLSTM, layout: IntentLayout, meta: CheckpointMeta | None = None) -> None:
+        if model.config.horizon_steps != layout.horizon_steps or model.config.input_size != layout.n_features:
+            raise ConfigError("IntentPredictor: model and layout disagree on horizon or feature count")
+        self.model = model.eval()
+        self.layout = layout
+        self.meta = meta
+
+    @classmethod
+    def load(cls, directory: str | Path, layout: IntentLayout | None = None) -> IntentPredictor:
+        """Load from a checkpoint directory. With ``layout`` given, a different stored layout is an error."""
+        meta = read_meta(directory)
+        stored = meta.observation_layout
+        try:
+            own_layout = layout or IntentLayout(
+                window_steps=int(stored["window_steps"]),
+                horizon_steps=int(stored["horizon_steps"]),
+                dt_s=float(stored["dt_s"]),
+            )
+            model_config = IntentModelConfig(**{k: int(v) for k, v in meta.model_config.items()})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{directory}: unusable intent metadata ({exc})") from None
+        ckpt = load_checkpoint(
+            directory,
+            model_class=MODEL_CLASS,
+            model_config=model_config.to_dict(),
+            observation_layout=own_layout.to_dict(),
+        )
+        model = IntentLSTM(model_config)
+        ckpt.load_into(model, "model")
+        return cls(model, own_layout, ckpt.meta)
+
+    def save(
+        self,
+        directory: str | Path,
+        *,
+        scenario_digest: str,
+        command: str,
+        seed: int,
+        metrics: Mapping[str, Any] | None = None,
+        extra: Mapping[str, Any] | None = None,
+    ) -> Path:
+        """Write the model as a checkpoint (see :mod:`icsrl_mav.checkpoint`)."""
+        meta = CheckpointMeta(
+            model_class=MODEL_CLASS,
+            model_config=self.model.config.to_dict(),
+            observation_layout=self.layout.to_dict(),
+            scenario_digest=scenario_digest,
+            command=command,
+            seed=seed,
+            metrics=dict(metrics or {}),
+            extra=dict(extra or {}),
+        )
+        self.meta = meta
+        return save_checkpoint(directory, {"model": self.model}, meta)
+
+    def predict(self, track: np.ndarray, own: np.ndarray) -> IntentForecast:
+        """Forecast from histories ``(B, L, 4)`` (tracker posterior and friendly state, oldest first).
+
+        ``L`` must equal the layout's window; every value must be finite.
+        """
+        track = np.asarray(track, dtype=float)
+        own = np.asarray(own, dtype=float)
+        if track.ndim == 2:
+            track, own = track[None], own[None]
+        want = (track.shape[0], self.layout.window_steps, 4)
+        if track.shape != want or own.shape != want:
+            raise ConfigError(f"predict: need track and own shaped {want}, got {track.shape} and {own.shape}")
+        if not (np.isfinite(track).all() and np.isfinite(own).all()):
+            raise ConfigError("predict: histories contain non-finite values")
+        feats, rot = build_features(track, own)
+        with torch.inference_mode():
+            out = self.model(torch.from_numpy(feats)).numpy()
+        positions = decode_positions(out, track[:, -1], rot, self.layout.lead_s)
+        return IntentForecast(positions_m=positions, lead_s=self.layout.lead_s.copy())
+
+
+class HistoryBuffer:
+    """Per-track windows of tracker states and the friendly's state, one entry per decision step.
+
+    ``push`` once per decision step with the tracker's snapshots and the friendly's
+    ``[north_m, east_m, vn_m_s, ve_m_s]``; ``ready`` lists tracks with a full window. Tracks
+    that disappear from the snapshots are dropped. Steps must be ``dt_s`` apart.
+    """
+
+    def __init__(self, window_steps: int, dt_s: float) -> None:
+        self.window_steps = window_steps
+        self.dt_s = dt_s
+        self._t_s: float | None = None
+        self._track: dict[str, deque[np.ndarray]] = {}
+        self._own: dict[str, deque[np.ndarray]] = {}
+
+    def push(self, t_s: float, tracks: Sequence[TrackSnapshot], own_state: np.ndarray) -> None:
+        if self._t_s is not None and not np.isclose(t_s - self._t_s, self.dt_s):
+            # A gap or a repeat breaks the fixed-step window: start the histories again.
+            self._track.clear()
+            self._own.clear()
+        self._t_s = t_s
+        own_state = np.asarray(own_state, dtype=float).reshape(4)
+        live = {t.track_id for t in tracks}
+        for gone in set(self._track) - live:
+            del self._track[gone], self._own[gone]
+        for snap in tracks:
+            self._track.setdefault(snap.track_id, deque(maxlen=self.window_steps)).append(np.array(snap.state))
+            self._own.setdefault(snap.track_id, deque(maxlen=self.window_steps)).append(own_state.copy())
+
+    def ready(self) -> list[str]:
+        return sorted(k for k, v in self._track.items() if len(v) == self.window_steps)
+
+    def windows(self, track_ids: Sequence[str] | None = None) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """(ids, track ``(B, L, 4)``, own ``(B, L, 4)``) for ``track_ids`` (default: all ready)."""
+        ids = list(self.ready() if track_ids is None else track_ids)
+        if not ids:
+            return ids, np.zeros((0, self.window_steps, 4)), np.zeros((0, self.window_steps, 4))
+        return (
+            ids,
+            np.stack([np.stack(self._track[k]) for k in ids]),
+            np.stack([np.stack(self._own[k]) for k in ids]),
+        )
