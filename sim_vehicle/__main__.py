@@ -1,0 +1,9 @@
+"""``python -m sim_vehicle``."""
+
+from __future__ import annotations
+
+import sys
+
+from sim_vehicle.cli import main
+
+sys.exit(main())

@@ -1,0 +1,87 @@
+"""The vehicle's parameter set: a few real parameters that take effect when set.
+
+Parameters are MAVLink REAL32 values. Each has a range; PARAM_SET outside it is clipped to
+the range (and the clipped value is echoed in PARAM_VALUE, as ArduPilot does for bounded
+parameters). The vehicle reads its limits from here on every physics tick, so a change acts
+at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sim_vehicle.config import VehicleConfig
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: MAVLink id (<= 16 chars), range, unit and meaning."""
+
+    name: str
+    min_value: float
+    max_value: float
+    unit: str
+    doc: str
+
+
+SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("GUID_TIMEOUT", 0.1, 30.0, "s", "velocity/acceleration setpoint older than this: hold position"),
+    ParamSpec("SIM_SPD_XY_MS", 0.5, 60.0, "m/s", "horizontal speed limit"),
+    ParamSpec("SIM_SPD_UP_MS", 0.1, 20.0, "m/s", "climb rate limit"),
+    ParamSpec("SIM_SPD_DN_MS", 0.1, 20.0, "m/s", "descent rate limit"),
+    ParamSpec("SIM_ACC_XY_MSS", 0.1, 20.0, "m/s/s", "horizontal acceleration limit"),
+    ParamSpec("SIM_YAWRATE_DPS", 1.0, 360.0, "deg/s", "yaw rate limit"),
+    ParamSpec("SIM_LAND_SPD_MS", 0.1, 10.0, "m/s", "descent rate in LAND and at the end of RTL"),
+    ParamSpec("SIM_RTL_ALT_M", 2.0, 500.0, "m", "RTL climbs to at least this altitude above home"),
+    ParamSpec("SIM_ADSB_ALT_M", 0.0, 5000.0, "m", "altitude above home reported for hostiles"),
+    ParamSpec("SIM_SEED", 0.0, 16_777_215.0, "", "scenario seed; setting it while disarmed starts a new episode"),
+)
+"""The parameter set, in PARAM_VALUE index order."""
+
+_BY_NAME = {s.name: i for i, s in enumerate(SPECS)}
+
+
+def initial_values(config: VehicleConfig) -> dict[str, float]:
+    """Parameter values implied by a vehicle configuration."""
+    sc = config.scenario
+    return {
+        "GUID_TIMEOUT": config.setpoint_timeout_s,
+        "SIM_SPD_XY_MS": sc.v_max_m_s if config.speed_xy_max_m_s is None else config.speed_xy_max_m_s,
+        "SIM_SPD_UP_MS": config.speed_up_max_m_s,
+        "SIM_SPD_DN_MS": config.speed_down_max_m_s,
+        "SIM_ACC_XY_MSS": sc.lat_acc_max_m_s2 if config.accel_xy_max_m_s2 is None else config.accel_xy_max_m_s2,
+        "SIM_YAWRATE_DPS": config.yaw_rate_max_deg_s,
+        "SIM_LAND_SPD_MS": config.land_speed_m_s,
+        "SIM_RTL_ALT_M": config.rtl_alt_m,
+        "SIM_ADSB_ALT_M": config.hostile_alt_m,
+        "SIM_SEED": float(config.seed),
+    }
+
+
+class ParamStore:
+    """Current parameter values, by name; values are floats (MAVLink REAL32)."""
+
+    def __init__(self, values: dict[str, float]) -> None:
+        self.values = {s.name: float(values[s.name]) for s in SPECS}
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def __len__(self) -> int:
+        return len(SPECS)
+
+    def index(self, name: str) -> int | None:
+        return _BY_NAME.get(name)
+
+    def name_at(self, index: int) -> str | None:
+        return SPECS[index].name if 0 <= index < len(SPECS) else None
+
+    def clipped(self, name: str, value: float) -> float | None:
+        """``value`` clipped to the parameter's range; None if ``name`` is unknown or ``value`` not finite."""
+        i = _BY_NAME.get(name)
+        if i is None or not math.isfinite(value):
+            return None
+        spec = SPECS[i]
+        value = min(max(value, spec.min_value), spec.max_value)
+        return float(round(value)) if name == "SIM_SEED" else value

@@ -1,0 +1,556 @@
+"""The autopilot: ArduCopter-like modes, arming, commands, guided setpoints, telemetry scheduling.
+
+No sockets and no wall clock: :meth:`Vehicle.handle` takes a decoded pymavlink message,
+:meth:`Vehicle.advance` moves vehicle time, and everything to send is appended to
+:attr:`Vehicle.outbox` (drained by the server). Same seed, same inputs -> same outputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from icsrl_mav.geo import NedFrame
+from sim_vehicle import telemetry as tm
+from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
+from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
+from sim_vehicle.params import SPECS, ParamStore, initial_values
+from sim_vehicle.scenario_link import ScenarioLink
+from sim_vehicle.setpoints import Decoded, decode_global, decode_local
+
+# ArduCopter custom modes we fly.
+STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9
+MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND"}
+NOT_ARMABLE = {RTL, LAND}
+
+ARM_FORCE_MAGIC = 2989
+DISARM_FORCE_MAGIC = 21196
+
+STREAM_IDS: dict[str, int] = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
+
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+CLIP_REPORT_INTERVAL_S = 5.0
+
+
+class Vehicle:
+    """One simulated multicopter on one scenario world."""
+
+    def __init__(self, config: VehicleConfig, lockstep: bool = False) -> None:
+        self.config = config
+        self.lockstep = lockstep
+        self.frame = NedFrame(config.home)
+        self.params = ParamStore(initial_values(config))
+        self.outbox: list[mav.MAVLink_message] = []
+        self.t_s = 0.0
+        self._tick_count = 0
+        self.state = KinematicState()
+        self.armed = False
+        self.mode = STABILIZE
+        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        self.setpoint: Setpoint = hold_at((0.0, 0.0, 0.0))
+        self.setpoint_time_s = 0.0
+        self.timed_out = False
+        self.takeoff_alt_m: float | None = None
+        self.rtl_phase = ""
+        self._last_clip_report_s = -math.inf
+        self._last_reject_report_s = -math.inf
+        self.scenario = ScenarioLink(config.scenario, config.seed)
+        self.intervals_s: dict[str, float] = {}
+        self.next_due_s: dict[str, float] = {}
+        for name in DEFAULT_RATES_HZ:
+            self._set_rate(name, config.rates_hz.get(name, 0.0))
+        self._dispatch: dict[str, Callable[[mav.MAVLink_message], None]] = {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_local_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_target,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_COUNT": self._on_mission_count,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "MISSION_REQUEST_INT": self._on_mission_request_item,
+            "MISSION_REQUEST": self._on_mission_request_item,
+            "TIMESYNC": self._on_timesync,
+        }
+
+    # ------------------------------------------------------------------------------------
+    # state queries
+    # ------------------------------------------------------------------------------------
+    @property
+    def time_boot_ms(self) -> int:
+        return round(self.t_s * 1000.0) & 0xFFFFFFFF
+
+    @property
+    def ready(self) -> bool:
+        return self.t_s >= self.config.ready_after_s
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+
+    @property
+    def limits(self) -> Limits:
+        p = self.params
+        return Limits(
+            speed_xy_max_m_s=p["SIM_SPD_XY_MS"],
+            speed_up_max_m_s=p["SIM_SPD_UP_MS"],
+            speed_down_max_m_s=p["SIM_SPD_DN_MS"],
+            accel_xy_max_m_s2=p["SIM_ACC_XY_MSS"],
+            accel_z_max_m_s2=self.config.accel_z_max_m_s2,
+            yaw_rate_max_rad_s=math.radians(p["SIM_YAWRATE_DPS"]),
+        )
+
+    def system_status(self) -> int:
+        if not self.ready:
+            return mav.MAV_STATE_BOOT
+        return mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
+
+    # ------------------------------------------------------------------------------------
+    # output helpers
+    # ------------------------------------------------------------------------------------
+    def send(self, msg: mav.MAVLink_message) -> None:
+        self.outbox.append(msg)
+
+    def text(self, severity: int, text: str) -> None:
+        self.send(tm.statustext(severity, text))
+
+    def ack(self, src: mav.MAVLink_message, command: int, result: int, result_param2: int = 0) -> None:
+        self.send(
+            mav.MAVLink_command_ack_message(
+                command, result, 0, result_param2, src.get_srcSystem(), src.get_srcComponent()
+            )
+        )
+
+    # ------------------------------------------------------------------------------------
+    # time
+    # ------------------------------------------------------------------------------------
+    def advance(self, duration_s: float) -> None:
+        """Fly ``duration_s`` of vehicle time in physics ticks (rounded to whole ticks)."""
+        n = max(1, round(duration_s * self.config.physics_rate_hz))
+        for _ in range(n):
+            self.tick()
+
+    def tick(self) -> None:
+        """One physics step: mode logic, dynamics, world, telemetry."""
+        dt = self.config.physics_dt_s
+        sp = self._active_setpoint()
+        if self.armed and not self.landed:
+            step(self.state, sp, self.limits, dt)
+        elif not self.armed and self.state.down_m < 0.0:
+            self._fall(dt)
+        self._tick_count += 1
+        self.t_s = self._tick_count * dt
+        self._update_flight_phase()
+        if self.armed:
+            s = self.state
+            for ev in self.scenario.advance(s.north_m, s.east_m, s.vn_m_s, s.ve_m_s, s.yaw_rad, dt):
+                self.text(ev.severity, ev.text)
+        self._stream_telemetry()
+
+    def _fall(self, dt: float) -> None:
+        s = self.state
+        s.vn_m_s = s.ve_m_s = 0.0
+        s.vd_m_s = min(s.vd_m_s + 9.80665 * dt, 30.0)
+        s.down_m = min(0.0, s.down_m + s.vd_m_s * dt)
+        if s.down_m >= 0.0:
+            s.vd_m_s = 0.0
+            self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+
+    # ------------------------------------------------------------------------------------
+    # modes and setpoints
+    # ------------------------------------------------------------------------------------
+    def _hold_here(self) -> Setpoint:
+        s = self.state
+        return hold_at((s.north_m, s.east_m, s.down_m))
+
+    def _active_setpoint(self) -> Setpoint:
+        if self.mode == GUIDED:
+            if (
+                not self.timed_out
+                and self.setpoint.uses_velocity_or_accel
+                and self.t_s - self.setpoint_time_s > self.params["GUID_TIMEOUT"]
+            ):
+                self.timed_out = True
+                self.setpoint = self._stopping_point()
+                self.text(SEV_WARNING, "Guided: setpoint timeout, holding position")
+            return self.setpoint
+        if self.mode == LAND:
+            n, e, _ = self.setpoint.hold_ned_m
+            return Setpoint(
+                pos_ned_m=(n, e, None), vel_ned_m_s=(None, None, self.params["SIM_LAND_SPD_MS"]), hold_ned_m=(n, e, 0.0)
+            )
+        if self.mode == RTL:
+            return self._rtl_setpoint()
+        return self.setpoint  # STABILIZE (no sticks) and LOITER hold where they were entered
+
+    def _stopping_point(self) -> Setpoint:
+        """Hold where the vehicle comes to rest braking at half its acceleration limit."""
+        s = self.state
+        a = 0.5 * self.limits.accel_xy_max_m_s2
+        speed = s.ground_speed_m_s
+        d = speed * speed / (2.0 * a) if speed > 0 else 0.0
+        k = d / speed if speed > 0 else 0.0
+        return hold_at((s.north_m + s.vn_m_s * k, s.east_m + s.ve_m_s * k, s.down_m), s.yaw_rad)
+
+    def _rtl_setpoint(self) -> Setpoint:
+        s = self.state
+        rtl_alt = max(self.params["SIM_RTL_ALT_M"], -self.setpoint.hold_ned_m[2])
+        if self.rtl_phase == "climb":
+            n, e, _ = self.setpoint.hold_ned_m
+            if -s.down_m >= rtl_alt - 0.5:
+                self.rtl_phase = "return"
+            return hold_at((n, e, -rtl_alt))
+        if self.rtl_phase == "return":
+            if math.hypot(s.north_m, s.east_m) < 1.0 and s.ground_speed_m_s < 0.5:
+                self.rtl_phase = "land"
+                self.text(SEV_INFO, "RTL: landing")
+            return hold_at((0.0, 0.0, -rtl_alt))
+        return Setpoint(pos_ned_m=(0.0, 0.0, None), vel_ned_m_s=(None, None, self.params["SIM_LAND_SPD_MS"]))
+
+    def _update_flight_phase(self) -> None:
+        s = self.state
+        taking_off = self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF and self.takeoff_alt_m is not None
+        if taking_off and -s.down_m >= self.takeoff_alt_m - 0.5:
+            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+            self.takeoff_alt_m = None
+        landing = self.mode == LAND or (self.mode == RTL and self.rtl_phase == "land")
+        if self.armed and not self.landed and landing:
+            self.landed_state = mav.MAV_LANDED_STATE_LANDING
+            if s.down_m >= -0.05:
+                s.down_m, s.vn_m_s, s.ve_m_s, s.vd_m_s = 0.0, 0.0, 0.0, 0.0
+                self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+                self.armed = False
+                self.text(SEV_INFO, "Landed, disarmed")
+
+    def set_mode(self, mode: int) -> bool:
+        if mode not in MODE_NAMES:
+            return False
+        if mode != self.mode:
+            self.mode = mode
+            self.setpoint = self._hold_here()
+            self.setpoint_time_s = self.t_s
+            self.timed_out = False
+            self.rtl_phase = "climb"
+            self.takeoff_alt_m = None if mode != GUIDED else self.takeoff_alt_m
+            if self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF:
+                self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+        return True
+
+    def accept_setpoint(self, decoded: Decoded) -> None:
+        if self.mode != GUIDED or not self.armed or self.landed:
+            return  # ArduCopter ignores guided targets unless flying in GUIDED
+        self.setpoint = decoded.setpoint
+        self.setpoint_time_s = self.t_s
+        self.timed_out = False
+        if self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF:
+            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+            self.takeoff_alt_m = None
+        if decoded.clipped and self.t_s - self._last_clip_report_s >= CLIP_REPORT_INTERVAL_S:
+            self._last_clip_report_s = self.t_s
+            self.text(SEV_WARNING, "Guided: clipped " + ", ".join(decoded.clipped))
+
+    def reject_setpoint(self, reason: str) -> None:
+        if self.t_s - self._last_reject_report_s >= CLIP_REPORT_INTERVAL_S:
+            self._last_reject_report_s = self.t_s
+            self.text(SEV_WARNING, f"Guided: setpoint rejected: {reason}")
+
+    # ------------------------------------------------------------------------------------
+    # incoming messages
+    # ------------------------------------------------------------------------------------
+    def handle(self, msg: mav.MAVLink_message) -> None:
+        """Act on one message from a ground station (anything unknown is ignored)."""
+        handler = self._dispatch.get(msg.get_type())
+        if handler is None:
+            return
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.config.system_id):
+            return
+        handler(msg)
+
+    def _on_local_target(self, msg: mav.MAVLink_message) -> None:
+        result = decode_local(msg, self.state, self.limits)
+        if isinstance(result, Decoded):
+            self.accept_setpoint(result)
+        else:
+            self.reject_setpoint(result.reason)
+
+    def _on_global_target(self, msg: mav.MAVLink_message) -> None:
+        result = decode_global(msg, self.state, self.limits, self.frame)
+        if isinstance(result, Decoded):
+            self.accept_setpoint(result)
+        else:
+            self.reject_setpoint(result.reason)
+
+    def _on_set_mode(self, msg: mav.MAVLink_message) -> None:
+        ok = self.set_mode(int(msg.custom_mode))
+        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id.
+        self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED)
+
+    def _on_command_long(self, msg: mav.MAVLink_message) -> None:
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(msg, int(msg.command), params)
+
+    def _on_command_int(self, msg: mav.MAVLink_message) -> None:
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command(msg, int(msg.command), params)
+
+    def _command(self, msg: mav.MAVLink_message, command: int, p: tuple[float, ...]) -> None:
+        handlers: dict[int, Callable[[tuple[float, ...], mav.MAVLink_message], int | None]] = {
+            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mav.MAV_CMD_NAV_LAND: lambda p, m: self._mode_result(LAND),
+            mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, m: self._mode_result(RTL),
+            mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, m: self._send_requested(148),
+            mav.MAV_CMD_GET_HOME_POSITION: lambda p, m: self._send_requested(242),
+            LOCKSTEP_STEP_CMD: self._cmd_step,
+        }
+        handler = handlers.get(command)
+        if handler is None:
+            self.ack(msg, command, mav.MAV_RESULT_UNSUPPORTED)
+            return
+        result = handler(p, msg)
+        if result is not None:
+            self.ack(msg, command, result)
+
+    def _mode_result(self, mode: int) -> int:
+        return mav.MAV_RESULT_ACCEPTED if self.set_mode(mode) else mav.MAV_RESULT_FAILED
+
+    def _cmd_set_mode(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        if not math.isfinite(p[0]) or not math.isfinite(p[1]) or not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mav.MAV_RESULT_DENIED
+        return self._mode_result(int(p[1]))
+
+    def _cmd_arm(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        if p[0] == 1.0:
+            return self.arm(force=p[1] == ARM_FORCE_MAGIC)
+        if p[0] == 0.0:
+            return self.disarm(force=p[1] == DISARM_FORCE_MAGIC)
+        return mav.MAV_RESULT_DENIED
+
+    def arm(self, force: bool = False) -> int:
+        if self.armed:
+            return mav.MAV_RESULT_ACCEPTED
+        reason = None
+        if not self.ready:
+            reason = f"PreArm: waiting for GPS/EKF ({self.t_s:.1f}/{self.config.ready_after_s:.1f} s)"
+        elif self.mode in NOT_ARMABLE:
+            reason = f"Arm: mode {MODE_NAMES[self.mode]} not armable"
+        elif not self.scenario.running:
+            reason = f"PreArm: scenario over ({self.scenario.outcome}); set SIM_SEED"
+        if reason and not force:
+            self.text(SEV_CRITICAL, reason)
+            return mav.MAV_RESULT_FAILED
+        self.armed = True
+        self.setpoint = self._hold_here()
+        self.setpoint_time_s = self.t_s
+        self.text(SEV_INFO, "Arming motors")
+        return mav.MAV_RESULT_ACCEPTED
+
+    def disarm(self, force: bool = False) -> int:
+        if not self.armed:
+            return mav.MAV_RESULT_ACCEPTED
+        if not self.landed and not force:
+            self.text(SEV_CRITICAL, f"Disarm: not landed (alt {-self.state.down_m:.1f} m)")
+            return mav.MAV_RESULT_FAILED
+        self.armed = False
+        self.takeoff_alt_m = None
+        self.text(SEV_INFO, "Disarming motors")
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_takeoff(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        alt = p[6]
+        if self.mode != GUIDED or not self.armed:
+            self.text(SEV_WARNING, "Takeoff: needs GUIDED and armed")
+            return mav.MAV_RESULT_FAILED
+        if not math.isfinite(alt) or alt <= 0.0 or alt > 1000.0:
+            return mav.MAV_RESULT_DENIED
+        if not self.landed:
+            return mav.MAV_RESULT_FAILED  # ArduCopter refuses a takeoff when already flying
+        s = self.state
+        self.takeoff_alt_m = alt
+        self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
+        self.setpoint = hold_at((s.north_m, s.east_m, -alt))
+        self.setpoint_time_s = self.t_s
+        self.timed_out = False
+        self.text(SEV_INFO, f"Takeoff to {alt:.1f} m")
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_request_message(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        if not math.isfinite(p[0]):
+            return mav.MAV_RESULT_DENIED
+        return self._send_requested(int(p[0]))
+
+    def _send_requested(self, msg_id: int) -> int:
+        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send(tm.autopilot_version(uid=self.config.system_id))
+            return mav.MAV_RESULT_ACCEPTED
+        name = STREAM_BY_ID.get(msg_id)
+        if name is None:
+            return mav.MAV_RESULT_DENIED
+        self._emit(name)
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _set_rate(self, name: str, rate_hz: float) -> None:
+        interval = 1.0 / rate_hz if rate_hz > 0 else 0.0
+        self.intervals_s[name] = interval
+        self.next_due_s[name] = self.t_s
+
+    def _cmd_set_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            return mav.MAV_RESULT_DENIED
+        name = STREAM_BY_ID.get(int(p[0]))
+        if name is None:
+            return mav.MAV_RESULT_DENIED
+        interval_us = p[1]
+        if interval_us < 0:
+            self._set_rate(name, 0.0)
+        elif interval_us == 0:
+            self._set_rate(name, self.config.rates_hz.get(name, DEFAULT_RATES_HZ[name]))
+        else:
+            self._set_rate(name, 1e6 / max(interval_us, 1e6 * self.config.physics_dt_s))
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_get_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        name = STREAM_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
+        if name is None:
+            return mav.MAV_RESULT_DENIED
+        interval = self.intervals_s[name]
+        self.send(mav.MAVLink_message_interval_message(int(p[0]), int(interval * 1e6) if interval else -1))
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_step(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int | None:
+        """Lockstep: advance ``p1`` steps (default 1) of ``p2`` seconds (default scenario dt_s)."""
+        if not self.lockstep:
+            self.text(SEV_WARNING, "Step: vehicle not in lockstep")
+            return mav.MAV_RESULT_DENIED
+        steps = int(p[0]) if math.isfinite(p[0]) and p[0] >= 1 else 1
+        step_s = p[1] if math.isfinite(p[1]) and p[1] > 0 else self.config.scenario.dt_s
+        if steps > 100_000 or step_s > 3600.0:
+            return mav.MAV_RESULT_DENIED
+        for _ in range(steps):
+            self.advance(step_s)
+        self.ack(msg, LOCKSTEP_STEP_CMD, mav.MAV_RESULT_ACCEPTED, result_param2=self.time_boot_ms)
+        return None
+
+    # --- parameters -----------------------------------------------------------------------
+    def _param_value(self, name: str) -> mav.MAVLink_message:
+        index = self.params.index(name)
+        return mav.MAVLink_param_value_message(
+            name.encode(), self.params[name], mav.MAV_PARAM_TYPE_REAL32, len(SPECS), -1 if index is None else index
+        )
+
+    def _on_param_request_list(self, msg: mav.MAVLink_message) -> None:
+        for spec in SPECS:
+            self.send(self._param_value(spec.name))
+
+    def _on_param_request_read(self, msg: mav.MAVLink_message) -> None:
+        name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else _param_name(msg.param_id)
+        if name is not None and self.params.index(name) is not None:
+            self.send(self._param_value(name))
+
+    def _on_param_set(self, msg: mav.MAVLink_message) -> None:
+        name = _param_name(msg.param_id)
+        value = self.params.clipped(name, float(msg.param_value))
+        if value is None:
+            if self.params.index(name) is not None:
+                self.send(self._param_value(name))  # non-finite value: echo the unchanged one
+            return
+        if name == "SIM_SEED" and value != self.params[name]:
+            if self.armed:
+                self.text(SEV_WARNING, "SIM_SEED: disarm first")
+                self.send(self._param_value(name))
+                return
+            self.scenario = ScenarioLink(self.config.scenario, int(value))
+            self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
+        self.params.values[name] = value
+        self.send(self._param_value(name))
+
+    # --- mission protocol (always empty) ----------------------------------------------------
+    def _on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
+        self.send(
+            mav.MAVLink_mission_count_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0), 0
+            )
+        )
+
+    def _mission_ack(self, msg: mav.MAVLink_message, result: int) -> None:
+        self.send(
+            mav.MAVLink_mission_ack_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0), 0
+            )
+        )
+
+    def _on_mission_count(self, msg: mav.MAVLink_message) -> None:
+        self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED if msg.count == 0 else mav.MAV_MISSION_NO_SPACE)
+
+    def _on_mission_clear_all(self, msg: mav.MAVLink_message) -> None:
+        self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)
+
+    def _on_mission_request_item(self, msg: mav.MAVLink_message) -> None:
+        self._mission_ack(msg, mav.MAV_MISSION_INVALID_SEQUENCE)
+
+    def _on_timesync(self, msg: mav.MAVLink_message) -> None:
+        if msg.tc1 == 0:
+            self.send(mav.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+
+    # ------------------------------------------------------------------------------------
+    # telemetry
+    # ------------------------------------------------------------------------------------
+    def _stream_telemetry(self) -> None:
+        t = self.t_s + 1e-9
+        for name, interval in self.intervals_s.items():
+            if interval <= 0.0 or t < self.next_due_s[name]:
+                continue
+            due = self.next_due_s[name] + interval
+            self.next_due_s[name] = due if due > t else self.t_s + interval
+            self._emit(name)
+
+    def heartbeat(self) -> mav.MAVLink_message:
+        return tm.heartbeat(self.mode, self.armed, self.mode in (GUIDED, RTL, LAND), self.system_status())
+
+    def _emit(self, name: str) -> None:
+        s, t_ms = self.state, self.time_boot_ms
+        if name == "HEARTBEAT":
+            self.send(self.heartbeat())
+        elif name == "SYS_STATUS":
+            self.send(tm.sys_status(self.ready, max(0, 100 - int(self.scenario.episode_time_s / 12))))
+        elif name == "SYSTEM_TIME":
+            self.send(tm.system_time(self.config.epoch_unix_s, self.t_s))
+        elif name == "GPS_RAW_INT":
+            self.send(tm.gps_raw_int(self.frame, s, self.t_s, self.ready))
+        elif name == "GLOBAL_POSITION_INT":
+            self.send(tm.global_position_int(self.frame, s, t_ms))
+        elif name == "LOCAL_POSITION_NED":
+            self.send(tm.local_position_ned(s, t_ms))
+        elif name == "ATTITUDE":
+            self.send(tm.attitude(s, t_ms))
+        elif name == "VFR_HUD":
+            self.send(tm.vfr_hud(self.frame, s, self.armed))
+        elif name == "HOME_POSITION":
+            if self.ready:
+                self.send(tm.home_position(self.frame, self.t_s))
+        elif name == "EXTENDED_SYS_STATE":
+            self.send(tm.extended_sys_state(self.landed_state))
+        elif name == "POSITION_TARGET_LOCAL_NED":
+            if self.mode == GUIDED and self.armed:
+                self.send(tm.position_target_local_ned(self._active_setpoint(), t_ms))
+        elif name == "ADSB_VEHICLE":
+            alt = self.params["SIM_ADSB_ALT_M"]
+            for h in self.scenario.visible_hostiles():
+                self.send(tm.adsb_vehicle(self.frame, h, alt))
+
+
+def _param_name(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0].strip()
