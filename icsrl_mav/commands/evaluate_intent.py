@@ -1,0 +1,96 @@
+"""``icsrl evaluate-intent``: PA/ADE/FDE of a trained intent model vs the filter's own forecasts."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from icsrl_mav.scenario import SCENARIOS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate-intent",
+        help="score an intent checkpoint against Kalman CV extrapolation and last position",
+        description="Roll out N seeded episodes (use seeds not used for training), run every hostile through the "
+        "Kalman track manager and score, at every prediction time with a full window and horizon: the LSTM, the "
+        "filter's constant-velocity extrapolation (kf_cv) and the last tracked position (last_position). PA is the "
+        "share of predictions within RADIUS metres of the true position at HORIZON seconds; ADE averages the error "
+        "over leads dt..HORIZON, FDE is the error at HORIZON. JSON keys: pa, ade_m, fde_m (LSTM), the same under "
+        "kf_cv and last_position, horizon_s, radius_m, samples, plus next_step, by_horizon_s and by_segment tables.",
+    )
+    p.add_argument("--checkpoint", type=Path, default=Path("policies/intent"), metavar="DIR", help="checkpoint dir")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default: 100)")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation episodes (default: 1000)")
+    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
+    p.add_argument("--horizon", type=float, default=5.0, metavar="SECONDS", help="PA/FDE horizon H (default: 5)")
+    p.add_argument("--radius", type=float, default=25.0, metavar="METRES", help="PA radius r (default: 25)")
+    p.add_argument("--q", type=float, default=None, help="tracker q in m^2/s^3 (default: the checkpoint's)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the result as JSON to PATH")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def format_table(result: dict) -> str:
+    lines = [
+        f"samples {result['samples']} from {result['episodes']} episodes (seed {result['seed']}), "
+        f"H = {result['horizon_s']:g} s, r = {result['radius_m']:g} m",
+        f"{'predictor':<15}{'PA':>8}{'ADE (m)':>10}{'FDE (m)':>10}",
+    ]
+    for name, scores in (("lstm", result), ("kf_cv", result["kf_cv"]), ("last_position", result["last_position"])):
+        lines.append(f"{name:<15}{100 * scores['pa']:>7.1f}%{scores['ade_m']:>10.2f}{scores['fde_m']:>10.2f}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from icsrl_mav.checkpoint import read_meta
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.intent.dataset import RolloutConfig, collect
+    from icsrl_mav.intent.evaluate import prediction_errors, summarise
+    from icsrl_mav.intent.predictor import IntentPredictor
+    from icsrl_mav.scenario import get_scenario
+    from icsrl_mav.tracking import TrackerConfig
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.radius <= 0:
+        raise ConfigError(f"--radius must be positive, got {args.radius}")
+    torch.set_num_threads(args.threads)
+    predictor = IntentPredictor.load(args.checkpoint)
+    predictor.layout.horizon_index(args.horizon)  # fail early on a horizon the model does not predict
+    meta = read_meta(args.checkpoint)
+    config = get_scenario(args.scenario)
+    stored_tracker = dict(meta.extra.get("tracker", {}))
+    tracker = TrackerConfig(**stored_tracker) if stored_tracker else TrackerConfig()
+    if args.q is not None:
+        tracker = TrackerConfig(**{**tracker.__dict__, "q_m2_s3": args.q})
+    stored_rollout = dict(meta.extra.get("rollout", {}))
+    rollout = RolloutConfig(**stored_rollout) if stored_rollout else RolloutConfig()
+    dataset = collect(
+        config, args.episodes, args.seed, predictor.layout, tracker, rollout, progress=not args.no_progress
+    )
+    result = summarise(prediction_errors(predictor, dataset), dataset, args.horizon, args.radius)
+    result |= {
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "scenario": args.scenario,
+        "scenario_digest": config.digest(),
+        "checkpoint": str(args.checkpoint),
+        "checkpoint_scenario_digest": meta.scenario_digest,
+        "training_seed": meta.seed,
+        "tracker_q_m2_s3": tracker.q_m2_s3,
+    }
+    if meta.scenario_digest != config.digest():
+        print(
+            f"note: checkpoint was trained on scenario digest {meta.scenario_digest}, evaluating on {config.digest()}"
+        )
+    print(format_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
