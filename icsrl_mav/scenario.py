@@ -98,8 +98,9 @@ class ScenarioConfig:
     # --- dynamic target ----------------------------------------------------------------------
     relocate_mean_interval_s: float = 0.0
     """Mean time between target relocations (Poisson); 0 disables them (static scenario)."""
-    relocate_radius_m: float = 1_800.0
-    """A relocated target is drawn uniformly in this disc around the defended-zone centre."""
+    relocate_radius_m: float = 1_000.0
+    """A relocated target is drawn uniformly in this disc around the defended-zone centre (ours:
+    its 1 km zone then stays inside the inner patrol legs, so hostiles patrol outside it)."""
 
     # --- sensing -----------------------------------------------------------------------------
     pos_noise_m: float = 10.0
@@ -117,6 +118,7 @@ class ScenarioConfig:
             (0 < self.v_min_m_s <= self.cruise_speed_m_s <= self.v_max_m_s, "need 0 < v_min <= cruise <= v_max"),
             (self.a_max_m_s2 > 0 and self.w_max_rad_s > 0, "a_max and w_max must be positive"),
             (self.n_hostiles >= 1, "n_hostiles must be >= 1"),
+            (self.hostile_speed_m_s > 0 and self.hostile_w_max_rad_s > 0, "hostile speed and turn rate must be > 0"),
             (self.attack_radius_m <= self.detect_radius_m, "attack radius must not exceed detection radius"),
             (self.t_safe_s >= 0, "t_safe_s must be >= 0"),
             (self.pos_noise_m >= 0 and self.vel_noise_m_s >= 0, "noise must be >= 0"),

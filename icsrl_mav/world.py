@@ -339,6 +339,22 @@ class World:
         self._update_d2()
         self._measure(idx)
 
+    def set_hostiles(self, pos: np.ndarray, heading_rad: np.ndarray) -> None:
+        """Place every hostile (scripted scenarios and tests): ``pos (N, K, 2)``, ``heading (N, K)``.
+
+        Hostiles restart in PATROL towards their current waypoint; measurements are redrawn.
+        """
+        pos = np.asarray(pos, dtype=float).reshape(self.n, self.k, 2)
+        heading = np.asarray(heading_rad, dtype=float).reshape(self.n, self.k)
+        self._hn[:] = pos[..., 0].T
+        self._he[:] = pos[..., 1].T
+        self._dn[:] = np.cos(heading).T
+        self._de[:] = np.sin(heading).T
+        self._mode[:] = PATROL
+        self._lost_s[:] = 0.0
+        self._update_d2()
+        self._measure(None)
+
     # ------------------------------------------------------------------------------------
     # stepping
     # ------------------------------------------------------------------------------------
