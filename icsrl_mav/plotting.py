@@ -1,0 +1,75 @@
+"""Drawing recorded episodes on matplotlib Axes (the paper's Fig. 16 style).
+
+Axes show east (x, m) against north (y, m), so the picture reads like a map. Callers own
+the figure; nothing here selects a backend or writes files.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from icsrl_mav.evaluate import Trajectory
+from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.world import OUTCOMES
+
+OUTCOME_COLOURS = {"success": "tab:green", "shot_down": "tab:red", "out_of_area": "tab:purple", "timeout": "tab:gray"}
+
+
+def draw_trajectory(
+    ax: Any,
+    trajectory: Trajectory,
+    config: ScenarioConfig,
+    *,
+    title: str | None = None,
+    circles: bool = True,
+    legend: bool = False,
+) -> None:
+    """Draw one episode: area, target zone, hostile patrol loops and tracks, detection and
+    attack circles (around each hostile's final position), and the friendly's track.
+
+    The target zone is drawn at its final position (solid) and, when it moved, at its first
+    position (dashed). The friendly track ends in a marker coloured by the outcome.
+    """
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    c = config
+    ax.add_patch(Rectangle((0, 0), c.area_m, c.area_m, fill=False, edgecolor="black", linewidth=1.0))
+    first_t, last_t = trajectory.target[0], trajectory.target[-1]
+    if np.linalg.norm(first_t - last_t) > 1.0:
+        ax.add_patch(
+            Circle((first_t[1], first_t[0]), c.success_radius_m, fill=False, edgecolor="tab:green", linestyle="--")
+        )
+    ax.add_patch(
+        Circle((last_t[1], last_t[0]), c.success_radius_m, facecolor="tab:green", alpha=0.15, edgecolor="tab:green")
+    )
+    ax.plot([last_t[1]], [last_t[0]], marker="*", color="tab:green", markersize=9, linestyle="none", label="target")
+
+    for k in range(trajectory.hostiles.shape[1]):
+        loop = trajectory.waypoints[k][:, ::-1]  # (4, 2) as (east, north)
+        ax.add_patch(Polygon(loop, closed=True, fill=False, edgecolor="tab:orange", linestyle=":", linewidth=0.8))
+        track = trajectory.hostiles[:, k]
+        ax.plot(track[:, 1], track[:, 0], color="tab:orange", linewidth=0.9, label="hostile" if k == 0 else None)
+        end = track[-1]
+        ax.plot([end[1]], [end[0]], marker="^", color="tab:orange", markersize=5, linestyle="none")
+        if circles:
+            ax.add_patch(Circle((end[1], end[0]), c.detect_radius_m, fill=False, edgecolor="tab:orange", linewidth=0.6))
+            ax.add_patch(Circle((end[1], end[0]), c.attack_radius_m, facecolor="tab:red", alpha=0.12, linewidth=0))
+
+    f = trajectory.friendly
+    outcome = OUTCOMES[trajectory.outcome]
+    ax.plot(f[:, 1], f[:, 0], color="tab:blue", linewidth=1.4, label="friendly")
+    ax.plot([f[0, 1]], [f[0, 0]], marker="o", color="tab:blue", markersize=5, linestyle="none")
+    ax.plot(
+        [f[-1, 1]], [f[-1, 0]], marker="X", color=OUTCOME_COLOURS.get(outcome, "black"), markersize=8, linestyle="none"
+    )
+    ax.set_xlim(0, c.area_m)
+    ax.set_ylim(0, c.area_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    duration_s = (len(f) - 1) * c.dt_s
+    ax.set_title(f"{title + ': ' if title else ''}{outcome}, {duration_s:.0f} s", fontsize=9)
+    if legend:
+        ax.legend(loc="lower right", fontsize=7)
