@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import select
+import subprocess
 import threading
 import time
 from collections import deque
@@ -172,3 +173,91 @@ def lockstep_vehicle(config: VehicleConfig | None = None, tlog_path: Path | None
             yield client
         finally:
             client.close()
+
+
+class VehicleProcess:
+    """``python -m sim_vehicle`` (or another launcher) as a subprocess on a free TCP port.
+
+    ``argv_prefix`` is the command up to the options, e.g. ``[sys.executable, "-m", "sim_vehicle"]``
+    or ``["icsrl", "sim"]``; ``--tcp 127.0.0.1:0`` is added and the port read from its first line.
+    """
+
+    def __init__(self, argv_prefix: list[str], *options: str, log_path: Path | None = None) -> None:
+        self.argv = [*argv_prefix, "--tcp", "127.0.0.1:0", *options]
+        self.log_path = log_path
+        self.proc: subprocess.Popen[str] | None = None
+        self.port = 0
+
+    def __enter__(self) -> VehicleProcess:
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            if "listening on tcp:" in line:
+                self.port = int(line.rsplit(":", 1)[1])
+                return self
+        self.__exit__()
+        raise LinkError(f"{' '.join(self.argv)} did not report its TCP port")
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is None:
+            return
+        stop_process(self.proc)
+
+
+def stop_process(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """Terminate a child process, kill it if it does not exit within ``grace_s``."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=grace_s)
+    for stream in (proc.stdin, proc.stdout, proc.stderr):
+        if stream is not None:
+            stream.close()
+
+
+class VehicleClock:
+    """Tracks vehicle time from the ``time_boot_ms`` of received telemetry (real-time runs)."""
+
+    def __init__(self) -> None:
+        self.time_boot_ms = 0
+
+    def update(self, msg: mav.MAVLink_message) -> None:
+        t = getattr(msg, "time_boot_ms", None)
+        if t is not None and t > self.time_boot_ms:
+            self.time_boot_ms = t
+
+    @property
+    def t_s(self) -> float:
+        return self.time_boot_ms / 1000.0
+
+
+def wait_for(
+    conn: mavutil.mavfile,
+    clock: VehicleClock,
+    done: Callable[[mav.MAVLink_message], bool],
+    within_vehicle_s: float,
+    wall_cap_s: float,
+) -> mav.MAVLink_message | None:
+    """First message with ``done(msg)`` within ``within_vehicle_s`` of vehicle time (None if not).
+
+    ``wall_cap_s`` only guards against a vehicle that stopped sending altogether.
+    """
+    start_s = clock.t_s
+    wall_deadline = time.monotonic() + wall_cap_s
+    while time.monotonic() < wall_deadline:
+        msg = conn.recv_match(blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        clock.update(msg)
+        if done(msg):
+            return msg
+        if clock.t_s - start_s > within_vehicle_s:
+            return None
+    return None

@@ -26,6 +26,7 @@ class ParamSpec:
 
 
 SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("ARMING_CHECK", 0.0, 1.0, "", "1: pre-arm checks (GPS/EKF ready, scenario running); 0: none"),
     ParamSpec("GUID_TIMEOUT", 0.1, 30.0, "s", "velocity/acceleration setpoint older than this: hold position"),
     ParamSpec("SIM_SPD_XY_MS", 0.5, 60.0, "m/s", "horizontal speed limit"),
     ParamSpec("SIM_SPD_UP_MS", 0.1, 20.0, "m/s", "climb rate limit"),
@@ -46,6 +47,7 @@ def initial_values(config: VehicleConfig) -> dict[str, float]:
     """Parameter values implied by a vehicle configuration."""
     sc = config.scenario
     return {
+        "ARMING_CHECK": 1.0,
         "GUID_TIMEOUT": config.setpoint_timeout_s,
         "SIM_SPD_XY_MS": sc.v_max_m_s if config.speed_xy_max_m_s is None else config.speed_xy_max_m_s,
         "SIM_SPD_UP_MS": config.speed_up_max_m_s,
@@ -84,4 +86,4 @@ class ParamStore:
             return None
         spec = SPECS[i]
         value = min(max(value, spec.min_value), spec.max_value)
-        return float(round(value)) if name == "SIM_SEED" else value
+        return float(round(value)) if name in ("SIM_SEED", "ARMING_CHECK") else value

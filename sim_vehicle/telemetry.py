@@ -60,7 +60,9 @@ def heartbeat(custom_mode: int, armed: bool, guided_like: bool, system_status: i
 
 
 def sys_status(ready: bool, battery_remaining_pct: int) -> mav.MAVLink_message:
-    health = SENSORS | (mav.MAV_SYS_STATUS_PREARM_CHECK if ready else 0)
+    # No fence is present; its health bit is set because ground stations (MAVProxy) read a
+    # cleared bit as a fence breach.
+    health = SENSORS | mav.MAV_SYS_STATUS_GEOFENCE | (mav.MAV_SYS_STATUS_PREARM_CHECK if ready else 0)
     present = SENSORS | mav.MAV_SYS_STATUS_PREARM_CHECK
     return mav.MAVLink_sys_status_message(
         present, present, health, 150, 12_600, 500, battery_remaining_pct, 0, 0, 0, 0, 0, 0

@@ -34,6 +34,9 @@ STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 CLIP_REPORT_INTERVAL_S = 5.0
 
+# MAVFTP opcodes and error codes used to refuse file access.
+FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
+
 
 class Vehicle:
     """One simulated multicopter on one scenario world."""
@@ -77,6 +80,7 @@ class Vehicle:
             "MISSION_REQUEST_INT": self._on_mission_request_item,
             "MISSION_REQUEST": self._on_mission_request_item,
             "TIMESYNC": self._on_timesync,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
 
     # ------------------------------------------------------------------------------------
@@ -341,11 +345,12 @@ class Vehicle:
         if self.armed:
             return mav.MAV_RESULT_ACCEPTED
         reason = None
-        if not self.ready:
+        checks = self.params["ARMING_CHECK"] != 0
+        if checks and not self.ready:
             reason = f"PreArm: waiting for GPS/EKF ({self.t_s:.1f}/{self.config.ready_after_s:.1f} s)"
         elif self.mode in NOT_ARMABLE:
             reason = f"Arm: mode {MODE_NAMES[self.mode]} not armable"
-        elif not self.scenario.running:
+        elif checks and not self.scenario.running:
             reason = f"PreArm: scenario over ({self.scenario.outcome}); set SIM_SEED"
         if reason and not force:
             self.text(SEV_CRITICAL, reason)
@@ -498,6 +503,25 @@ class Vehicle:
 
     def _on_mission_request_item(self, msg: mav.MAVLink_message) -> None:
         self._mission_ack(msg, mav.MAV_MISSION_INVALID_SEQUENCE)
+
+    def _on_ftp(self, msg: mav.MAVLink_message) -> None:
+        """No file system: NAK every MAVFTP request at once, so clients (MAVProxy's parameter
+        download) fall back to the plain protocols instead of waiting for a timeout."""
+        req = bytes(msg.payload)
+        if len(req) < 12:
+            return
+        seq = (req[0] | req[1] << 8) + 1
+        opcode = req[3]
+        reply = bytearray(251)
+        reply[0], reply[1], reply[2] = seq & 0xFF, (seq >> 8) & 0xFF, req[2]
+        reply[5] = opcode
+        if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
+            reply[3], reply[4] = FTP_ACK, 0
+        else:
+            reply[3], reply[4], reply[12] = FTP_NAK, 1, FTP_ERR_FILE_NOT_FOUND
+        self.send(
+            mav.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply))
+        )
 
     def _on_timesync(self, msg: mav.MAVLink_message) -> None:
         if msg.tc1 == 0:

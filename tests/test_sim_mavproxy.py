@@ -1,0 +1,116 @@
+"""MAVProxy, run from a script on stdin, flies the vehicle and its UDP output shows the flight."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_vehicle.harness import VehicleClock, VehicleProcess, stop_process, wait_for
+
+mavutil = pytest.importorskip("pymavlink.mavutil")
+
+SPEEDUP = 5.0
+GUIDED = 4
+TAKEOFF_ALT_M = 30.0
+MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
+
+
+def _say(proc: subprocess.Popen, line: str) -> None:
+    assert proc.stdin is not None
+    proc.stdin.write(line + "\n")
+    proc.stdin.flush()
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py not installed")
+def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path: Path) -> None:
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=254)
+    gcs_port = gcs.port.getsockname()[1]
+    clock = VehicleClock()
+    mavproxy_log = tmp_path / "mavproxy.out"
+    with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--speedup", str(SPEEDUP)) as vehicle:
+        with mavproxy_log.open("w") as log:
+            proxy = subprocess.Popen(
+                [
+                    MAVPROXY,
+                    "--master",
+                    f"tcp:127.0.0.1:{vehicle.port}",
+                    "--out",
+                    f"udp:127.0.0.1:{gcs_port}",
+                    "--no-state",
+                    "--state-basedir",
+                    str(tmp_path),
+                ],
+                stdin=subprocess.PIPE,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                text=True,
+                cwd=tmp_path,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        try:
+            hb = wait_for(gcs, clock, lambda m: m.get_type() == "HEARTBEAT", within_vehicle_s=60, wall_cap_s=30)
+            assert hb is not None, f"no HEARTBEAT forwarded by MAVProxy; its output:\n{mavproxy_log.read_text()}"
+            ready = wait_for(
+                gcs,
+                clock,
+                lambda m: (
+                    m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+                ),
+                within_vehicle_s=10,
+                wall_cap_s=10,
+            )
+            assert ready is not None, "pre-arm checks not reported as passed within 10 s of vehicle time"
+
+            _say(proxy, "mode GUIDED")
+            guided = wait_for(
+                gcs,
+                clock,
+                lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == GUIDED,
+                within_vehicle_s=10,
+                wall_cap_s=10,
+            )
+            assert guided is not None, f"mode not GUIDED within 10 s:\n{mavproxy_log.read_text()}"
+
+            _say(proxy, "arm throttle")
+            armed = wait_for(
+                gcs,
+                clock,
+                lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED,
+                within_vehicle_s=10,
+                wall_cap_s=10,
+            )
+            assert armed is not None, f"not armed within 10 s:\n{mavproxy_log.read_text()}"
+
+            _say(proxy, f"takeoff {TAKEOFF_ALT_M:g}")
+            climbed = wait_for(
+                gcs,
+                clock,
+                lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt >= (TAKEOFF_ALT_M - 1) * 1000,
+                within_vehicle_s=30,
+                wall_cap_s=30,
+            )
+            last = gcs.messages.get("GLOBAL_POSITION_INT")
+            alt_m = last.relative_alt / 1000 if last is not None else float("nan")
+            assert climbed is not None, f"altitude {alt_m:.1f} m after 30 s (expected >= {TAKEOFF_ALT_M - 1:g} m)"
+            in_air = wait_for(
+                gcs,
+                clock,
+                lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mav.MAV_LANDED_STATE_IN_AIR,
+                within_vehicle_s=5,
+                wall_cap_s=5,
+            )
+            assert in_air is not None, "EXTENDED_SYS_STATE does not report IN_AIR after the climb"
+            stop_process(proxy)
+            out = mavproxy_log.read_text()
+            for expected in ("DO_SET_MODE: ACCEPTED", "COMPONENT_ARM_DISARM: ACCEPTED", "NAV_TAKEOFF: ACCEPTED"):
+                assert expected in out, f"MAVProxy did not print {expected!r}:\n{out}"
+            assert "fence breach" not in out, "MAVProxy reports a fence breach (SYS_STATUS geofence bit)"
+        finally:
+            stop_process(proxy)
+            gcs.close()
