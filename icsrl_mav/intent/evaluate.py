@@ -51,10 +51,15 @@ def summarise(
     dataset: IntentDataset,
     horizon_s: float,
     radius_m: float,
-    horizons_s: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0),
+    horizons_s: tuple[float, ...] | None = None,
 ) -> dict[str, object]:
-    """The result document: LSTM scores at top level, baselines under their names, plus tables."""
+    """The result document: LSTM scores at top level, baselines under their names, plus tables.
+
+    ``by_horizon_s`` scores every lead in ``horizons_s`` (default: every predicted lead) at ``radius_m``.
+    """
     layout = dataset.layout
+    if horizons_s is None:
+        horizons_s = tuple(float(x) for x in layout.lead_s)
     h = layout.horizon_index(horizon_s)
     result: dict[str, object] = score(errors["lstm"], h, radius_m).to_dict()
     for name in PREDICTORS[1:]:
