@@ -230,6 +230,8 @@ class World:
         self.outcome = np.zeros(n, dtype=np.int8)
         self._all = np.ones(n, dtype=bool)
         self._slot_base = np.arange(n)
+        self._hidden_key = np.full((k, n), 1e12, np.float32)
+        self._index_before = (np.arange(k)[None, :] < np.arange(k)[:, None])[..., None]  # [k, j]: j < k
         self.reset()
 
     # ------------------------------------------------------------------------------------
@@ -571,39 +573,41 @@ class World:
         to_t = self.target[sel] - pos
         d_t = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
         brg = np.arctan2(to_t[:, 1], to_t[:, 0]) - heading
-        obs[:, 0:2] = pos / c.area_m
-        obs[:, 2] = speed / c.v_max_m_s
-        obs[:, 3] = np.cos(heading)
-        obs[:, 4] = np.sin(heading)
-        obs[:, 5:7] = to_t / c.area_m
-        obs[:, 7] = d_t / c.area_m
-        obs[:, 8] = np.cos(brg)
-        obs[:, 9] = np.sin(brg)
-        obs[:, 10] = self.attack_time_s[sel] / max(c.t_safe_s, 1e-9)
-        obs[:, 11] = self.t_s[sel] / c.time_limit_s
+        # Built feature-major (contiguous rows), then written into obs with one transpose.
+        own = np.empty((self.layout.n_own, n), dtype=f32)
+        own[0:2] = pos.T * (1.0 / c.area_m)
+        own[2] = speed * (1.0 / c.v_max_m_s)
+        own[3] = np.cos(heading)
+        own[4] = np.sin(heading)
+        own[5:7] = to_t.T * (1.0 / c.area_m)
+        own[7] = d_t * (1.0 / c.area_m)
+        own[8] = np.cos(brg)
+        own[9] = np.sin(brg)
+        own[10] = self.attack_time_s[sel] * (1.0 / max(c.t_safe_s, 1e-9))
+        own[11] = self.t_s[sel] * (1.0 / c.time_limit_s)
+        obs[:, : self.layout.n_own] = own.T
 
-        # Hostile slots, nearest visible first: rank each hostile by measured range (ties by
-        # index), then scatter its features into slot ``rank``. All (K, n) arrays.
+        # Hostile slots, nearest visible first. A hostile's rank is the number of hostiles
+        # before it (smaller key, ties broken by index; hidden hostiles get huge keys); the
+        # inverse permutation is scattered as integers and the features gathered by one np.take.
         vis = self._visible[:, sel]
         meas = self._meas[:, :, sel]
         rel_n = (meas[0] - pos[:, 0].astype(f32)) * vis
         rel_e = (meas[1] - pos[:, 1].astype(f32)) * vis
-        rng_m = np.sqrt(rel_n * rel_n + rel_e * rel_e)
-        key = np.where(vis, rng_m, np.inf)
-        hk = np.arange(k)
-        before = (key[None, :, :] < key[:, None, :]) | (
-            (key[None, :, :] == key[:, None, :]) & (hk[None, :, None] < hk[:, None, None])
-        )
-        rank = before.sum(axis=1)  # (K, n): how many hostiles come before hostile k
+        d2 = rel_n * rel_n + rel_e * rel_e
+        key = np.where(vis, d2, self._hidden_key[:, :n])
+        kj, kk = key[None, :, :], key[:, None, :]
+        rank = ((kj < kk) | ((kj == kk) & self._index_before)).sum(axis=1)  # (K, n)
+        src = np.empty(k * n, dtype=np.int64)
+        src[self._slot_base[:n] * k + rank] = np.arange(k * n).reshape(k, n)
         feats = np.empty((k, n, len(HOSTILE_FEATURES)), dtype=f32)
         feats[..., 0] = vis
         feats[..., 1] = rel_n * f32(1.0 / c.sensor_range_m)
         feats[..., 2] = rel_e * f32(1.0 / c.sensor_range_m)
         feats[..., 3] = meas[2] * vis * f32(1.0 / c.hostile_speed_m_s)
         feats[..., 4] = meas[3] * vis * f32(1.0 / c.hostile_speed_m_s)
-        feats[..., 5] = rng_m * f32(1.0 / c.sensor_range_m)
-        slots = np.empty((n, k, len(HOSTILE_FEATURES)), dtype=f32)
-        slots[self._slot_base[:n][None, :], rank] = feats
+        feats[..., 5] = np.sqrt(d2) * f32(1.0 / c.sensor_range_m)
+        slots = np.take(feats.reshape(k * n, -1), src, axis=0)  # (n * K, F), world-major
         obs[:, self.layout.n_own :] = slots.reshape(n, -1)
         return obs
 
