@@ -21,8 +21,8 @@ from sim_vehicle.scenario_link import ScenarioLink
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
 
 # ArduCopter custom modes we fly.
-STABILIZE, GUIDED, LOITER, RTL, LAND = 0, 4, 5, 6, 9
-MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND"}
+STABILIZE, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 4, 5, 6, 9, 17
+MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
 NOT_ARMABLE = {RTL, LAND}
 
 ARM_FORCE_MAGIC = 2989
@@ -191,7 +191,7 @@ class Vehicle:
             )
         if self.mode == RTL:
             return self._rtl_setpoint()
-        return self.setpoint  # STABILIZE (no sticks) and LOITER hold where they were entered
+        return self.setpoint  # STABILIZE (no sticks), LOITER and BRAKE hold where they stop
 
     def _stopping_point(self) -> Setpoint:
         """Hold where the vehicle comes to rest braking at half its acceleration limit."""
@@ -237,7 +237,7 @@ class Vehicle:
             return False
         if mode != self.mode:
             self.mode = mode
-            self.setpoint = self._hold_here()
+            self.setpoint = self._stopping_point()
             self.setpoint_time_s = self.t_s
             self.timed_out = False
             self.rtl_phase = "climb"
