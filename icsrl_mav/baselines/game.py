@@ -89,7 +89,11 @@ class GameParams:
     lookahead_steps: int = 16
     """Decision steps each manoeuvre and response is rolled out for."""
     alpha1: float = 1.0
-    """Weight of C1, path length plus distance still to go (per metre)."""
+    """Weight of C1 = ``path_weight`` x planned path length + distance still to go (per metre)."""
+    path_weight: float = 0.8
+    """Weight of the planned path inside C1. 1 is the paper's total path length, which is blind
+    to speed on a straight line (flying faster adds as much path as it removes distance); below 1
+    each metre of progress also pays, so the planner does not dawdle."""
     alpha2: float = 0.5
     """Weight of C2, the threat cost (per metre inside the safety distance, per step)."""
     safety_m: float = 1_600.0
@@ -155,7 +159,7 @@ def payoff_matrices(config: ScenarioConfig, params: GameParams, state: DecodedOb
         path += speed * c.dt_s
         outside += outside_cost(c, pos, gp.area_margin_m)
     to_go = np.linalg.norm(state.target_m[:, None, :] - pos, axis=-1)
-    cost_rows = gp.alpha1 * (path + to_go) + gp.out_penalty * outside  # (N, R)
+    cost_rows = gp.alpha1 * (gp.path_weight * path + to_go) + gp.out_penalty * outside  # (N, R)
     payoff = np.broadcast_to(-cost_rows[..., None], (n, n_rows, n_cols)).copy()
 
     # 2. Hostile responses, only in worlds that see a hostile and only for the occupied slots

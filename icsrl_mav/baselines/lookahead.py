@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from icsrl_mav.scenario import ScenarioConfig
-from icsrl_mav.world import ObservationLayout, wrap_angle
+from icsrl_mav.world import ObservationLayout
 
 
 @dataclass(frozen=True)
@@ -84,12 +84,14 @@ def step_friendly(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One decision step ``dt_s`` of the friendly (semi-implicit Euler, one sub-step), any batch shape.
 
-    ``pos_m`` is ``(..., 2)``; the others are ``(...)``. Returns new (pos, speed, heading).
+    ``pos_m`` is ``(..., 2)``; the others are ``(...)``. Returns new (pos, speed, heading);
+    the heading is not wrapped (look-ahead only takes its cosine and sine; wrapping large
+    arrays every step costs more than the rest of the step).
     """
     c = config
     a, w = clip_command(c, accel_m_s2, turn_rate_rad_s, speed_m_s)
     speed = np.clip(speed_m_s + a * c.dt_s, c.v_min_m_s, c.v_max_m_s)
-    heading = wrap_angle(heading_rad + w * c.dt_s)
+    heading = heading_rad + w * c.dt_s
     step = speed * c.dt_s
     pos = pos_m + np.stack([step * np.cos(heading), step * np.sin(heading)], axis=-1)
     return pos, speed, heading

@@ -135,7 +135,11 @@ class PSOParams:
     block_steps: int = 4
     """Decision steps each planned (a, w) is held; the planner replans every block."""
     alpha1: float = 1.0
-    """Weight of C1, path length plus distance still to go (per metre)."""
+    """Weight of C1 = ``path_weight`` x planned path length + distance still to go (per metre)."""
+    path_weight: float = 0.8
+    """Weight of the planned path inside C1. 1 is the paper's total path length, which is blind
+    to speed on a straight line (flying faster adds as much path as it removes distance); below 1
+    each metre of progress also pays, so the planner does not dawdle."""
     alpha2: float = 0.5
     """Weight of C2, the threat cost (per metre inside the safety distance, per step)."""
     safety_m: float = 1_600.0
@@ -180,12 +184,14 @@ def plan_cost(
     pos = np.broadcast_to(state.pos_m[:, None, :], (n, p, 2))
     speed = np.broadcast_to(state.speed_m_s[:, None], (n, p))
     heading = np.broadcast_to(state.heading_rad[:, None], (n, p))
-    h_pos = state.hostile_pos_m[:, None]  # (N, 1, K, 2)
-    h_vel = state.hostile_vel_m_s[:, None]
-    visible = state.visible[:, None]  # (N, 1, K)
-    any_visible = bool(state.visible.any())
+    # Threat only where a hostile is visible, and only over the occupied slots (visible first).
+    worlds = np.flatnonzero(state.visible.any(axis=1))
+    k = int(state.visible[worlds].sum(axis=1).max()) if worlds.size else 0
+    h_pos = state.hostile_pos_m[worlds, None, :k]  # (W, 1, k, 2)
+    h_vel = state.hostile_vel_m_s[worlds, None, :k]
+    visible = state.visible[worlds, None, :k]  # (W, 1, k)
     path = np.zeros((n, p))
-    threat = np.zeros((n, p))
+    threat = np.zeros((worlds.size, p))
     outside = np.zeros((n, p))
     step_i = 0
     for b in range(params.horizon_blocks):
@@ -193,13 +199,16 @@ def plan_cost(
             step_i += 1
             pos, speed, heading = step_friendly(c, pos, speed, heading, accel[..., b], turn[..., b])
             path += speed * c.dt_s
-            if any_visible:
+            if worlds.size:
                 h_now = h_pos + h_vel * (step_i * c.dt_s)
-                threat += threat_cost(pos, h_now, visible, params.safety_m, c.attack_radius_m, params.attack_penalty_m)
+                threat += threat_cost(
+                    pos[worlds], h_now, visible, params.safety_m, c.attack_radius_m, params.attack_penalty_m
+                )
             outside += outside_cost(c, pos, params.area_margin_m)
     to_go = np.linalg.norm(state.target_m[:, None, :] - pos, axis=-1)
-    c1 = path + to_go
-    return params.alpha1 * c1 + params.alpha2 * threat + params.out_penalty * outside
+    cost = params.alpha1 * (params.path_weight * path + to_go) + params.out_penalty * outside
+    cost[worlds] += params.alpha2 * threat
+    return cost
 
 
 class PSOPolicy:

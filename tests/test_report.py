@@ -1,0 +1,89 @@
+"""``icsrl report``: a tiny run writes every file, with the same layouts for every method."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icsrl_mav import methods
+from icsrl_mav.baselines.simple import StraightLinePolicy
+from icsrl_mav.cli import main
+from icsrl_mav.errors import ConfigError
+from icsrl_mav.report import PAPER_RESULTS, ReportConfig, _average_intent, build_report
+
+
+def test_tiny_report_writes_every_file(tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    code = main(
+        ["report", "--episodes", "3", "--seed", "2", "--out", str(out), "--methods", "straight", "random", "gt",
+         "--no-progress"]
+    )  # fmt: skip
+    assert code == 0
+    md = (tmp_path / "results.md").read_text()
+    data = json.loads((out / "results.json").read_text())
+    for name in ("returns_boxplot.png", "trajectory_gallery.png"):
+        png = (out / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+        assert f"results/{name}" in md
+    assert set(data["scenarios"]) == {"static", "dynamic"}
+    for scenario, runs in data["scenarios"].items():
+        assert list(runs) == ["straight", "random", "gt"]
+        for method, summary in runs.items():
+            assert summary["episodes"] == 3 and len(summary["returns"]) == 3
+            assert summary["scenario"] == scenario and summary["method"] == method
+    assert data["command"] == f"icsrl report --episodes 3 --seed 2 --out {out} --methods straight random gt"
+    assert data["command"] in md
+    assert "| Game theory (`gt`) |" in md and "| Straight line (`straight`) |" in md
+    # The paper's numbers sit beside ours.
+    assert "77.0%" in md and "1.41" in md
+    assert data["paper"]["gt"] == PAPER_RESULTS["gt"]
+
+
+def test_every_method_meets_the_same_layouts(tmp_path: Path) -> None:
+    report = build_report(
+        ReportConfig(episodes=2, seed=5, out_dir=tmp_path / "r", methods=("straight", "random"), scenarios=("static",),
+                     progress=False),
+        log=lambda _: None,
+    )  # fmt: skip
+    runs = report.runs["static"]
+    a, b = runs["straight"].trajectory, runs["random"].trajectory
+    assert a is not None and b is not None
+    np.testing.assert_array_equal(a.friendly[0], b.friendly[0])  # same start
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)  # same patrols
+    assert len(report.files) == 4 and all(p.exists() for p in report.files)
+
+
+def test_intent_metrics_are_averaged_by_weight() -> None:
+    parts = [{"pa": 0.5, "ade_m": 10.0, "predictions": 100}, {"pa": 1.0, "ade_m": 20.0, "predictions": 300}]
+    avg = _average_intent(parts)
+    assert avg == {"pa": pytest.approx(0.875), "ade_m": pytest.approx(17.5), "predictions": 400.0}
+    assert _average_intent([]) is None
+
+
+def test_bad_config_is_rejected() -> None:
+    with pytest.raises(ConfigError):
+        ReportConfig(episodes=0)
+
+
+class FakeIntentPolicy(StraightLinePolicy):
+    """Straight line that claims an intent model with a fixed PA (to test the PA column)."""
+
+    def intent_metrics(self) -> dict[str, float]:
+        return {"pa": 0.625, "ade_m": 12.0, "predictions": 10}
+
+
+def test_pa_column_comes_from_intent_metrics(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(methods.METHODS, "ics", ("test_report:FakeIntentPolicy", "fake"))
+    report = build_report(
+        ReportConfig(episodes=2, seed=0, out_dir=tmp_path / "r", methods=("straight", "ics"), scenarios=("static",),
+                     progress=False),
+        log=lambda _: None,
+    )  # fmt: skip
+    assert report.runs["static"]["ics"].intent == {"pa": 0.625, "ade_m": 12.0, "predictions": 10.0}
+    assert report.runs["static"]["straight"].intent is None
+    md = (tmp_path / "r.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| ICS-RL"))
+    assert "62.5%" in row and "80.2%" in row  # ours and the paper's PA
