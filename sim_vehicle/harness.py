@@ -151,10 +151,16 @@ class LockstepClient:
     def step_until(
         self, done: Callable[[dict[str, mav.MAVLink_message]], bool], limit_s: float, step_s: float = 0.1
     ) -> float | None:
-        """Step ``step_s`` at a time until ``done(latest)``; vehicle seconds it took, None past ``limit_s``."""
+        """Step ``step_s`` at a time until ``done(latest)``; vehicle seconds it took, None past ``limit_s``.
+
+        ``done`` may index ``latest`` freely: a message not received yet counts as not done."""
         elapsed = 0.0
         while elapsed <= limit_s + 1e-9:
-            if done(self.latest):
+            try:
+                finished = done(self.latest)
+            except KeyError:  # a message the predicate reads has not arrived yet
+                finished = False
+            if finished:
                 return elapsed
             self.step(1, step_s)
             elapsed += step_s

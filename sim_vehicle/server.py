@@ -112,7 +112,12 @@ class SimServer:
         stamp = self._unix_us()
         links = [lk for lk in self.links if not lk.closed]
         for msg in outbox:
-            buf = msg.pack(self.encoder)
+            try:
+                buf = msg.pack(self.encoder)
+            except PARSE_ERRORS:  # a value out of its wire range: a vehicle bug, logged, never fatal
+                self.handler_errors += 1
+                log.exception("cannot encode %s", msg.get_type())
+                continue
             self.encoder.seq = (self.encoder.seq + 1) % 256
             self.frames_out += 1
             for link in links:

@@ -33,6 +33,10 @@ STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
 
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 CLIP_REPORT_INTERVAL_S = 5.0
+MAX_INTERVAL_US = 2_000_000_000.0
+"""Longest stream interval (MESSAGE_INTERVAL.interval_us is an int32)."""
+MAX_STEP_REQUEST_S = 600.0
+"""Longest vehicle time one lockstep request may ask for."""
 
 # MAVFTP opcodes and error codes used to refuse file access.
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
@@ -422,7 +426,8 @@ class Vehicle:
         elif interval_us == 0:
             self._set_rate(name, self.config.rates_hz.get(name, DEFAULT_RATES_HZ[name]))
         else:
-            self._set_rate(name, 1e6 / max(interval_us, 1e6 * self.config.physics_dt_s))
+            interval_us = min(max(interval_us, 1e6 * self.config.physics_dt_s), MAX_INTERVAL_US)
+            self._set_rate(name, 1e6 / interval_us)
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
@@ -440,7 +445,8 @@ class Vehicle:
             return mav.MAV_RESULT_DENIED
         steps = int(p[0]) if math.isfinite(p[0]) and p[0] >= 1 else 1
         step_s = p[1] if math.isfinite(p[1]) and p[1] > 0 else self.config.scenario.dt_s
-        if steps > 100_000 or step_s > 3600.0:
+        if steps * step_s > MAX_STEP_REQUEST_S:
+            self.text(SEV_WARNING, f"Step: {steps} x {step_s:g} s exceeds {MAX_STEP_REQUEST_S:g} s")
             return mav.MAV_RESULT_DENIED
         for _ in range(steps):
             self.advance(step_s)
@@ -484,14 +490,14 @@ class Vehicle:
     def _on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
         self.send(
             mav.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0), 0
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
             )
         )
 
     def _mission_ack(self, msg: mav.MAVLink_message, result: int) -> None:
         self.send(
             mav.MAVLink_mission_ack_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0), 0
+                msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0)
             )
         )
 

@@ -1,0 +1,184 @@
+"""10^4 random and corrupted frames do not break the vehicle: afterwards it answers and flies.
+
+The mix: random bytes; valid frames with a flipped CRC; truncated frames; frames of every
+message id the dialect knows with random payloads (correct CRC, so they reach the handlers;
+targeted at the vehicle where the message has a target); and the messages the vehicle acts
+on with NaN, inf and huge values in every field.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import select
+import socket
+import struct
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from pymavlink.generator.mavcrc import x25crc
+
+from sim_vehicle.config import VehicleConfig
+from sim_vehicle.harness import LockstepClient, SimThread, connect
+from sim_vehicle.params import SPECS, initial_values
+from sim_vehicle.vehicle import STREAM_IDS
+
+N_FRAMES = 10_000
+SEED = 1234
+BAD_FLOATS = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0)
+HANDLED = (
+    mav.MAVLINK_MSG_ID_COMMAND_LONG,
+    mav.MAVLINK_MSG_ID_COMMAND_INT,
+    mav.MAVLINK_MSG_ID_SET_MODE,
+    mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+    mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+    mav.MAVLINK_MSG_ID_PARAM_SET,
+    mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    mav.MAVLINK_MSG_ID_MISSION_COUNT,
+    mav.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
+    mav.MAVLINK_MSG_ID_TIMESYNC,
+)
+
+
+def frame(msg_id: int, payload: bytes, seq: int) -> bytes:
+    """A MAVLink 2 frame with a correct CRC (sysid 255, compid 190)."""
+    header = struct.pack("<BBBBBBBI", 0xFD, len(payload), 0, 0, seq & 0xFF, 255, 190, msg_id)[:10]
+    crc = x25crc(header[1:] + payload)
+    crc.accumulate(bytes([mav.mavlink_map[msg_id].crc_extra]))
+    return header + payload + struct.pack("<H", crc.crc)
+
+
+def random_payload_frame(rng: random.Random, encoder: mav.MAVLink, seq: int) -> bytes:
+    msg_id = rng.choice(HANDLED) if rng.random() < 0.5 else rng.choice(list(mav.mavlink_map))
+    cls = mav.mavlink_map[msg_id]
+    size = cls.unpacker.size
+    # MAVLink 2 drops trailing zero bytes, so any length up to the full payload is valid on the wire.
+    raw = frame(msg_id, rng.randbytes(size if rng.random() < 0.5 else rng.randrange(1, size + 1)), seq)
+    if "target_system" in cls.fieldnames and rng.random() < 0.8:
+        try:
+            msg = encoder.decode(bytearray(raw))
+            msg.target_system = 1
+            if "target_component" in cls.fieldnames:
+                msg.target_component = 1
+            return msg.pack(encoder)
+        except (mav.MAVError, struct.error, ValueError, TypeError, UnicodeError):
+            return raw
+    return raw
+
+
+def bad_value_messages(rng: random.Random) -> list[mav.MAVLink_message]:
+    f = lambda: rng.choice(BAD_FLOATS)  # noqa: E731
+    cmds = (400, 22, 176, 21, 20, 512, 511, 510, 520, 410, 31010, 12345)
+    return [
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, rng.choice((1, 7, 8, 9, 12, 3)), rng.randrange(0, 4096), *[f() for _ in range(11)]
+        ),
+        mav.MAVLink_set_position_target_global_int_message(
+            0,
+            1,
+            1,
+            rng.choice((0, 3, 5, 6, 11, 1)),
+            rng.randrange(0, 4096),
+            rng.randrange(-(2**31), 2**31),
+            rng.randrange(-(2**31), 2**31),
+            *[f() for _ in range(9)],
+        ),
+        mav.MAVLink_command_long_message(1, 1, rng.choice(cmds), 0, *[f() for _ in range(7)]),
+        mav.MAVLink_command_int_message(
+            1,
+            1,
+            0,
+            rng.choice(cmds),
+            0,
+            0,
+            *[f() for _ in range(4)],
+            rng.randrange(-(2**31), 2**31),
+            rng.randrange(-(2**31), 2**31),
+            f(),
+        ),
+        mav.MAVLink_param_set_message(1, 1, rng.choice(SPECS).name.encode(), f(), 9),
+    ]
+
+
+def fuzz_frames(n: int) -> list[bytes]:
+    rng = random.Random(SEED)
+    encoder = mav.MAVLink(None, 255, 190)
+    template = mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(encoder)
+    frames: list[bytes] = []
+    while len(frames) < n:
+        kind = rng.randrange(5)
+        if kind == 0:
+            frames.append(rng.randbytes(rng.randrange(1, 300)))
+        elif kind == 1:
+            good = random_payload_frame(rng, encoder, len(frames))
+            frames.append(good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]]))
+        elif kind == 2:
+            good = random_payload_frame(rng, encoder, len(frames))
+            frames.append(good[: rng.randrange(1, len(good))])
+        elif kind == 3:
+            frames.append(random_payload_frame(rng, encoder, len(frames)))
+        else:
+            for msg in bad_value_messages(rng):
+                frames.append(msg.pack(encoder))
+    frames.append(template)
+    return frames[: n + 1]
+
+
+def drain(sock: socket.socket, quiet_s: float = 0.0) -> None:
+    """Discard what the vehicle sent until it has been silent for ``quiet_s`` (wall)."""
+    while select.select([sock], [], [], quiet_s)[0]:
+        if not sock.recv(1 << 20):
+            return
+
+
+def test_vehicle_survives_ten_thousand_bad_frames_then_answers_and_flies() -> None:
+    with SimThread(VehicleConfig(), lockstep=True) as sim:
+        fc = LockstepClient(connect(sim.port), timeout_wall_s=30.0)
+        sock: socket.socket = fc.conn.port
+        try:
+            frames = fuzz_frames(N_FRAMES)
+            for i in range(0, len(frames), 50):
+                sock.sendall(b"".join(frames[i : i + 50]))
+                drain(sock)
+            # Resynchronise: junk may leave half a frame in the vehicle's parser, and the answers
+            # to fuzzed commands must not be mistaken for answers to ours.
+            for _ in range(30):  # 30 x 21 bytes > the longest frame a junk header can announce
+                fc.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+            drain(sock, quiet_s=0.3)
+            fc.conn.mav = mav.MAVLink(fc.conn, 255, 190)
+            fc.step(1, 0.1)
+            assert sim.server.handler_errors == 0, f"{sim.server.handler_errors} handler exceptions during fuzzing"
+            assert sim.server.bad_frames > 0, "no bad frames detected: the fuzzer did not reach the parser"
+
+            ack = fc.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            assert ack.result == mav.MAV_RESULT_ACCEPTED, f"REQUEST_MESSAGE after fuzzing answered {ack.result}"
+
+            fly_one_setpoint(fc)
+            assert sim.server.handler_errors == 0, f"{sim.server.handler_errors} handler exceptions"
+        finally:
+            fc.close()
+
+
+def fly_one_setpoint(fc: LockstepClient) -> None:
+    """Restore parameters and streams, land whatever the fuzzer did, take off and fly a velocity setpoint."""
+    for msg_id in STREAM_IDS.values():
+        ack = fc.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 0)
+        assert ack.result == mav.MAV_RESULT_ACCEPTED, f"SET_MESSAGE_INTERVAL {msg_id} default answered {ack.result}"
+    for name, value in initial_values(VehicleConfig()).items():
+        if name != "SIM_SEED":
+            fc.conn.mav.param_set_send(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+    fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+    on_ground = fc.step_until(
+        lambda m: m["EXTENDED_SYS_STATE"].landed_state == mav.MAV_LANDED_STATE_ON_GROUND, limit_s=120, step_s=1.0
+    )
+    assert on_ground is not None, "vehicle not on the ground 120 s after a forced disarm"
+    assert fc.command(mav.MAV_CMD_DO_SET_MODE, 1, 4).result == mav.MAV_RESULT_ACCEPTED
+    assert fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989).result == mav.MAV_RESULT_ACCEPTED
+    assert fc.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == mav.MAV_RESULT_ACCEPTED
+    assert fc.step_until(lambda m: m["GLOBAL_POSITION_INT"].relative_alt > 9_500, limit_s=20, step_s=0.5) is not None
+    start = fc.latest["LOCAL_POSITION_NED"]
+    for _ in range(30):
+        fc.conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0DC7, 0, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0)
+        fc.step(1, 0.1)
+    end = fc.latest["LOCAL_POSITION_NED"]
+    assert abs(end.vy - 5.0) < 0.3, f"east velocity {end.vy:.2f} m/s after 3 s of a 5 m/s setpoint"
+    assert end.y - start.y > 10.0, f"moved {end.y - start.y:.1f} m east in 3 s at 5 m/s"
