@@ -70,6 +70,8 @@ class ReportConfig:
     """Scenario names (``icsrl_mav.scenario.SCENARIOS``)."""
     progress: bool = True
     """Show progress bars."""
+    jobs: int = 1
+    """Worker processes; each runs whole (scenario, method) pairs, so results do not depend on it."""
     command: str = ""
     """The command line that reproduces the report, printed under each figure."""
 
@@ -78,6 +80,8 @@ class ReportConfig:
             raise ConfigError(f"ReportConfig: episodes must be >= 1, got {self.episodes}")
         if not self.scenarios:
             raise ConfigError("ReportConfig: need at least one scenario")
+        if self.jobs < 1:
+            raise ConfigError(f"ReportConfig: jobs must be >= 1, got {self.jobs}")
 
     @property
     def markdown_path(self) -> Path:
@@ -168,17 +172,35 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     scenarios = {name: get_scenario(name) for name in config.scenarios}
     report = Report(config)
     pairs = [(s, m) for s in scenarios for m in methods]
-    bar = tqdm(pairs, desc="report", unit="run", disable=not config.progress)
-    for scenario, method in bar:
-        bar.set_postfix_str(f"{scenario}/{method}")
-        run = evaluate_method(method, scenarios[scenario], config.episodes, config.seed, config.progress)
+    bar = tqdm(total=len(pairs), desc="report", unit="run", disable=not config.progress)
+
+    def record(scenario: str, method: str, run: MethodRun) -> None:
         report.runs.setdefault(scenario, {})[method] = run
         s = run.summary
+        bar.update(1)
         log(
             f"{scenario:8s} {method:9s} SR {100 * s['success_rate']:5.1f}%  AEC {s['aec']:.2f}  "
             f"{s['decision_time_ms_per_step']:.3f} ms/step"
         )
+
+    if config.jobs == 1:
+        for scenario, method in pairs:
+            bar.set_postfix_str(f"{scenario}/{method}")
+            run = evaluate_method(method, scenarios[scenario], config.episodes, config.seed, config.progress)
+            record(scenario, method, run)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=config.jobs) as pool:
+            futures = {
+                pair: pool.submit(evaluate_method, pair[1], scenarios[pair[0]], config.episodes, config.seed, False)
+                for pair in pairs
+            }
+            for (scenario, method), future in futures.items():
+                record(scenario, method, future.result())
     bar.close()
+    # Table order: scenarios as asked, methods in registry order, whatever finished first.
+    report.runs = {s: {m: report.runs[s][m] for m in methods} for s in scenarios}
     config.out_dir.mkdir(parents=True, exist_ok=True)
     report.files = [
         write_boxplot(report, config.out_dir / "returns_boxplot.png"),

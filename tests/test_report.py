@@ -87,3 +87,23 @@ def test_pa_column_comes_from_intent_metrics(tmp_path: Path, monkeypatch: pytest
     md = (tmp_path / "r.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| ICS-RL"))
     assert "62.5%" in row and "80.2%" in row  # ours and the paper's PA
+
+
+def test_parallel_jobs_give_the_same_numbers(tmp_path: Path) -> None:
+    def summaries(jobs: int) -> dict:
+        report = build_report(
+            ReportConfig(episodes=3, seed=1, out_dir=tmp_path / f"j{jobs}", methods=("straight", "random"),
+                         progress=False, jobs=jobs),
+            log=lambda _: None,
+        )  # fmt: skip
+        return {
+            (s, m): (run.summary["success_rate"], run.summary["aec"], run.returns.tolist())
+            for s, runs in report.runs.items()
+            for m, run in runs.items()
+        }
+
+    serial, parallel = summaries(1), summaries(2)
+    assert list(serial) == list(parallel) == [
+        ("static", "straight"), ("static", "random"), ("dynamic", "straight"), ("dynamic", "random")
+    ]  # fmt: skip
+    assert serial == parallel

@@ -24,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--methods", nargs="+", choices=sorted(METHODS), default=None, help="methods to run (default: all available)"
     )
     p.add_argument("--scenarios", nargs="+", choices=sorted(SCENARIOS), default=["static", "dynamic"], help="scenarios")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes, one (scenario, method) each (default: 1)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=run)
 
@@ -38,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
         methods=tuple(args.methods) if args.methods else None,
         scenarios=tuple(args.scenarios),
         progress=not args.no_progress,
+        jobs=args.jobs,
     )
     report = build_report(config)
     for path in report.files:
