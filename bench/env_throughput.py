@@ -66,7 +66,9 @@ def main() -> None:
     print(f"{'N':>6} | {'native env-steps/s':>19} | {'SyncVectorEnv':>14} | {'ratio':>7}")
     print("-" * 56)
     for r in rows:
-        print(f"{r['n']:>6} | {r['native_steps_per_s']:>19,.0f} | {r['sync_steps_per_s']:>14,.0f} | {r['speedup']:>6.1f}x")
+        print(
+            f"{r['n']:>6} | {r['native_steps_per_s']:>19,.0f} | {r['sync_steps_per_s']:>14,.0f} | {r['speedup']:>6.1f}x"
+        )
     result = {
         "benchmark": "env_throughput",
         "env_id": ENV_ID,
