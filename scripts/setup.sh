@@ -13,7 +13,7 @@ fi
 export PIP_DISABLE_PIP_VERSION_CHECK=1
 # torch first and pinned, so no dependency pulls a multi-GB CUDA build.
 # (This machine's pip config names find-links folders that may not exist; drop those warnings.)
-quiet() { "$@" 2>&1 | grep -v "^WARNING: Location 'file://" || true; return "${PIPESTATUS[0]}"; }
+quiet() { "$@" 2>&1 | { grep -v "^WARNING: Location 'file://" || true; }; }
 quiet .venv/bin/pip install -q "torch==2.13.0"
 quiet .venv/bin/pip install -q -e ".[dev]"
 echo "setup: ready (.venv/bin/icsrl --help)"
