@@ -44,7 +44,7 @@ class VehicleConfig:
     """Geodetic home; local NED (0, 0, 0) and the world's friendly start position."""
     system_id: int = 1
     component_id: int = 1
-    physics_rate_hz: float = 50.0
+    physics_rate_hz: float = 20.0
     """Integration rate of the multicopter model and of the telemetry scheduler."""
     ready_after_s: float = 1.0
     """Pre-arm checks (GPS/EKF) pass after this much vehicle time."""

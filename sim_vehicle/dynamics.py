@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 GRAVITY_M_S2 = 9.80665
 POS_GAIN_1_S = 1.0
@@ -51,7 +52,7 @@ class Setpoint:
     yaw_rate_rad_s: float | None = None
     hold_ned_m: Vec3 = (0.0, 0.0, 0.0)
 
-    @property
+    @cached_property
     def uses_velocity_or_accel(self) -> bool:
         return any(v is not None for v in self.vel_ned_m_s + self.acc_ned_m_s2) or self.yaw_rate_rad_s is not None
 

@@ -68,6 +68,7 @@ class SimServer:
         self.frames_out = 0
         self.bad_frames = 0
         self.handler_errors = 0
+        vehicle.output_hook = self.flush
 
     # ------------------------------------------------------------------------------------
     def open(self) -> SimServer:

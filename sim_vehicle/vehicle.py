@@ -65,6 +65,11 @@ class Vehicle:
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
         self.scenario = ScenarioLink(config.scenario, config.seed)
+        self._limits: Limits | None = None
+        self.output_hook: Callable[[], None] | None = None
+        """Called after each physics tick that queued messages (the server sends them at once,
+        so a client reads telemetry while a long lockstep step is still being flown)."""
+        self._next_stream_due_s = 0.0
         self.intervals_s: dict[str, float] = {}
         self.next_due_s: dict[str, float] = {}
         for name in DEFAULT_RATES_HZ:
@@ -104,6 +109,11 @@ class Vehicle:
 
     @property
     def limits(self) -> Limits:
+        if self._limits is None:
+            self._limits = self._make_limits()
+        return self._limits
+
+    def _make_limits(self) -> Limits:
         p = self.params
         return Limits(
             speed_xy_max_m_s=p["SIM_SPD_XY_MS"],
@@ -160,6 +170,8 @@ class Vehicle:
             for ev in self.scenario.advance(s.north_m, s.east_m, s.vn_m_s, s.ve_m_s, s.yaw_rad, dt):
                 self.text(ev.severity, ev.text)
         self._stream_telemetry()
+        if self.outbox and self.output_hook is not None:
+            self.output_hook()
 
     def _fall(self, dt: float) -> None:
         s = self.state
@@ -413,6 +425,7 @@ class Vehicle:
         interval = 1.0 / rate_hz if rate_hz > 0 else 0.0
         self.intervals_s[name] = interval
         self.next_due_s[name] = self.t_s
+        self._next_stream_due_s = self.t_s
 
     def _cmd_set_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
@@ -484,6 +497,7 @@ class Vehicle:
             self.scenario = ScenarioLink(self.config.scenario, int(value))
             self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
         self.params.values[name] = value
+        self._limits = None
         self.send(self._param_value(name))
 
     # --- mission protocol (always empty) ----------------------------------------------------
@@ -538,12 +552,16 @@ class Vehicle:
     # ------------------------------------------------------------------------------------
     def _stream_telemetry(self) -> None:
         t = self.t_s + 1e-9
+        if t < self._next_stream_due_s:
+            return
         for name, interval in self.intervals_s.items():
             if interval <= 0.0 or t < self.next_due_s[name]:
                 continue
             due = self.next_due_s[name] + interval
             self.next_due_s[name] = due if due > t else self.t_s + interval
             self._emit(name)
+        active = [self.next_due_s[n] for n, i in self.intervals_s.items() if i > 0.0]
+        self._next_stream_due_s = min(active) - 1e-6 if active else math.inf
 
     def heartbeat(self) -> mav.MAVLink_message:
         return tm.heartbeat(self.mode, self.armed, self.mode in (GUIDED, RTL, LAND), self.system_status())
