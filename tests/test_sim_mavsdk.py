@@ -1,4 +1,5 @@
-"""MAVSDK (the native ``mavsdk`` 4.x binding) flies the vehicle launched by ``icsrl sim``.
+"""MAVSDK flies the vehicle: the native ``mavsdk`` 4.x binding (vehicle from ``icsrl sim``) and
+``mavsdk-grpc`` with its bundled ``mavsdk_server``.
 
 MAVSDK gives no vehicle clock, so each wait states its limit in vehicle seconds and is
 converted to wall time with the known speed-up (plus a margin for a loaded CI machine).
@@ -7,8 +8,10 @@ converted to wall time with the known speed-up (plus a margin for a loaded CI ma
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 import math
 import shutil
+import socket
 import sys
 from collections.abc import AsyncGenerator, Callable
 from pathlib import Path
@@ -32,6 +35,7 @@ TAKEOFF_ALT_M = 10.0
 VN_M_S, VE_M_S = 4.0, 3.0
 ICSRL = shutil.which("icsrl", path=str(Path(sys.executable).parent))
 T = TypeVar("T")
+HAS_MAVSDK_GRPC = importlib.util.find_spec("mavsdk_grpc") is not None  # ships its own mavsdk_server
 
 
 def wall_s(vehicle_s: float) -> float:
@@ -129,3 +133,40 @@ def test_mavsdk_connects_reads_telemetry_arms_takes_off_flies_offboard_velocity_
     home = ",".join(str(x) for x in HOME)
     with VehicleProcess([str(ICSRL), "sim"], "--speedup", str(SPEEDUP), "--home", home) as vehicle:
         asyncio.run(asyncio.wait_for(fly(vehicle.port), 120.0))
+
+
+async def fly_grpc(port: int, grpc_port: int) -> None:
+    from mavsdk_grpc import System
+
+    drone = System(port=grpc_port)  # starts the bundled mavsdk_server on grpc_port
+    try:
+        await drone.connect(system_address=f"tcpout://127.0.0.1:{port}")
+        await first(drone.core.connection_state(), lambda s: s.is_connected, vehicle_s=30, what="connected")
+        await first(
+            drone.telemetry.health(),
+            lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+            vehicle_s=10,
+            what="health ready",
+        )
+        mode = await first(drone.telemetry.flight_mode(), lambda m: True, vehicle_s=5, what="flight mode")
+        assert mode.name == "STABILIZED", f"ArduCopter STABILIZE shown by MAVSDK as {mode}"
+        await drone.action.arm()
+        await drone.action.set_takeoff_altitude(5.0)
+        await drone.action.takeoff()
+        await first(drone.telemetry.position(), lambda p: p.relative_altitude_m > 4.5, vehicle_s=20, what="climb")
+        await drone.action.land()
+        await first(drone.telemetry.armed(), lambda a: not a, vehicle_s=20, what="landed and disarmed")
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(not HAS_MAVSDK_GRPC, reason="mavsdk-grpc not installed")
+def test_mavsdk_grpc_server_connects_arms_takes_off_and_lands() -> None:
+    with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--speedup", str(SPEEDUP)) as vehicle:
+        asyncio.run(asyncio.wait_for(fly_grpc(vehicle.port, free_tcp_port()), 120.0))
