@@ -332,6 +332,7 @@ class Vehicle:
             mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, m: self._send_requested(148),
             mav.MAV_CMD_GET_HOME_POSITION: lambda p, m: self._send_requested(242),
+            mav.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
             LOCKSTEP_STEP_CMD: self._cmd_step,
         }
         handler = handlers.get(command)
@@ -404,6 +405,36 @@ class Vehicle:
         self.setpoint_time_s = self.t_s
         self.timed_out = False
         self.text(SEV_INFO, f"Takeoff to {alt:.1f} m")
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _cmd_reposition(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        """DO_REPOSITION (a ground station's "go here"): fly to lat/lon/alt in GUIDED, as ArduCopter.
+
+        COMMAND_INT carries degE7 in x/y and its frame; COMMAND_LONG degrees, altitude relative.
+        """
+        if msg.get_type() == "COMMAND_INT":
+            lat, lon, frame = p[4] * 1e-7, p[5] * 1e-7, int(msg.frame)
+        else:
+            lat, lon, frame = p[4], p[5], mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+            return mav.MAV_RESULT_DENIED
+        if math.isfinite(p[1]) and int(p[1]) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+            self.set_mode(GUIDED)
+        if self.mode != GUIDED or not self.armed or self.landed:
+            return mav.MAV_RESULT_FAILED
+        s = self.state
+        n, e, _ = self.frame.to_ned(lat, lon, self.config.home.alt_m)
+        alt = p[6]
+        if not math.isfinite(alt):
+            down = s.down_m
+        elif frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+            down = -(alt - self.config.home.alt_m)
+        else:
+            down = -alt
+        yaw = math.radians(p[3]) if math.isfinite(p[3]) else None
+        self.setpoint = Setpoint(pos_ned_m=(n, e, min(down, 0.0)), yaw_rad=yaw, hold_ned_m=s.pos)
+        self.setpoint_time_s = self.t_s
+        self.timed_out = False
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:

@@ -390,3 +390,29 @@ def test_same_seed_and_inputs_give_identical_bytes() -> None:
         return b"".join(m.pack(enc) for m in g.sent)
 
     assert run() == run(), "two runs with the same seed and inputs differ"
+
+
+def test_do_reposition_flies_to_the_point_as_a_ground_station_go_to() -> None:
+    g = Gcs()
+    g.airborne()
+    lat, lon, _ = g.v.frame.to_geodetic(-70.0, 40.0, 0.0)
+    cmd = mav.MAVLink_command_int_message(
+        1,
+        1,
+        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mav.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1,
+        1,
+        0,
+        math.nan,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        30.0,
+    )
+    ack = of_type(g.send(cmd), "COMMAND_ACK")[0]
+    assert ack.result == mav.MAV_RESULT_ACCEPTED, f"DO_REPOSITION answered {ack.result}"
+    g.fly(30.0)
+    err = math.dist(g.v.state.pos, (-70.0, 40.0, -30.0))
+    assert err < 0.3, f"DO_REPOSITION target missed by {err:.2f} m (> limit 0.3 m)"
