@@ -67,7 +67,7 @@ def random_payload_frame(rng: random.Random, encoder: mav.MAVLink, seq: int) -> 
 
 def bad_value_messages(rng: random.Random) -> list[mav.MAVLink_message]:
     f = lambda: rng.choice(BAD_FLOATS)  # noqa: E731
-    cmds = (400, 22, 176, 21, 20, 512, 511, 510, 520, 410, 31010, 12345)
+    cmds = (400, 22, 176, 21, 20, 192, 512, 511, 510, 520, 410, 31010, 12345)
     return [
         mav.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, rng.choice((1, 7, 8, 9, 12, 3)), rng.randrange(0, 4096), *[f() for _ in range(11)]
