@@ -11,6 +11,10 @@ set-ups:
 - ``decision-rate``: buffered, with SET_MESSAGE_INTERVAL cutting telemetry to what one decision
   needs (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ADSB_VEHICLE at 1 Hz; HEARTBEAT 1 Hz; rest off).
 
+Wall-clock speed-up depends on what else runs on the machine (the load average is recorded);
+``speedup_one_core_cpu_bound`` divides vehicle time by the CPU time vehicle and client used
+together, i.e. the speed-up on one otherwise idle core, which does not.
+
 Usage: ``python bench/sim_speed.py [--steps 300] [--json bench/results/sim_speed.json]``.
 """
 
@@ -67,8 +71,18 @@ def mavutil_step(fc: LockstepClient, step_s: float) -> int:
     raise SystemExit("step not acknowledged within 10 s")
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (Linux /proc), 0.0 where unavailable."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def run_case(name: str, steps: int, step_s: float) -> dict[str, object]:
     with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--lockstep", "--epoch", "0") as vehicle:
+        assert vehicle.proc is not None
         fc = LockstepClient(connect(vehicle.port))
         try:
             if name == "decision-rate":
@@ -78,6 +92,7 @@ def run_case(name: str, steps: int, step_s: float) -> dict[str, object]:
             take_off(fc)
             per_step: list[float] = []
             n_msgs = 0
+            cpu_vehicle0, cpu_client0 = process_cpu_s(vehicle.proc.pid), time.process_time()
             t0 = time.perf_counter()
             for k in range(steps):
                 ts = time.perf_counter()
@@ -91,6 +106,8 @@ def run_case(name: str, steps: int, step_s: float) -> dict[str, object]:
                     n_msgs += len(fc.step(1, step_s).messages) + 1
                 per_step.append(time.perf_counter() - ts)
             wall = time.perf_counter() - t0
+            cpu_vehicle = process_cpu_s(vehicle.proc.pid) - cpu_vehicle0
+            cpu_client = time.process_time() - cpu_client0
         finally:
             fc.close()
     vehicle_s = steps * step_s
@@ -101,6 +118,10 @@ def run_case(name: str, steps: int, step_s: float) -> dict[str, object]:
         "vehicle_s": vehicle_s,
         "wall_s": round(wall, 4),
         "speedup": round(vehicle_s / wall, 1),
+        "vehicle_cpu_s": round(cpu_vehicle, 3),
+        "client_cpu_s": round(cpu_client, 3),
+        # Load-independent: the speed-up if vehicle and client had one otherwise idle core to share.
+        "speedup_one_core_cpu_bound": round(vehicle_s / max(cpu_vehicle + cpu_client, 1e-9), 1),
         "messages_per_step": round(n_msgs / steps, 1),
         "step_wall_ms_mean": round(1e3 * statistics.fmean(per_step), 3),
         "step_wall_ms_p95": round(1e3 * sorted(per_step)[int(0.95 * len(per_step))], 3),
@@ -115,12 +136,15 @@ def main() -> int:
     args = parser.parse_args()
 
     results = [run_case(name, args.steps, args.step_s) for name in ("mavutil", "buffered", "decision-rate")]
-    header = f"{'client':<14} {'speed-up':>9} {'msgs/step':>10} {'ms/step':>8} {'p95 ms':>8}"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"{os.cpu_count()} CPUs, load average {load:.2f} before the run")
+    header = f"{'client':<14} {'speed-up':>9} {'CPU-bound':>10} {'msgs/step':>10} {'ms/step':>8} {'p95 ms':>8}"
     print(header)
     print("-" * len(header))
     for r in results:
         print(
-            f"{r['client']:<14} {r['speedup']:>8.1f}x {r['messages_per_step']:>10.1f} "
+            f"{r['client']:<14} {r['speedup']:>8.1f}x {r['speedup_one_core_cpu_bound']:>9.1f}x "
+            f"{r['messages_per_step']:>10.1f} "
             f"{r['step_wall_ms_mean']:>8.2f} {r['step_wall_ms_p95']:>8.2f}"
         )
     best = max(float(r["speedup"]) for r in results)
@@ -133,6 +157,7 @@ def main() -> int:
         "best_speedup": best,
         "default_rates_hz": DEFAULT_RATES_HZ,
         "physics_rate_hz": VehicleConfig().physics_rate_hz,
+        "load_average_before": load,
         "machine": {
             "python": platform.python_version(),
             "platform": platform.platform(),

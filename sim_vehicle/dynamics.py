@@ -53,6 +53,10 @@ class Setpoint:
     hold_ned_m: Vec3 = (0.0, 0.0, 0.0)
 
     @cached_property
+    def plans(self) -> tuple[AxisPlan, AxisPlan, AxisPlan]:
+        return axis_plans(self)
+
+    @cached_property
     def uses_velocity_or_accel(self) -> bool:
         return any(v is not None for v in self.vel_ned_m_s + self.acc_ned_m_s2) or self.yaw_rate_rad_s is not None
 
@@ -108,44 +112,57 @@ def _sqrt_speed(err_m: float, gain: float, accel: float) -> float:
     return math.copysign(speed, err_m)
 
 
+AxisPlan = tuple[float | None, float, float, bool]
+"""Per axis: (position target or None, velocity target/feed-forward, acceleration feed-forward,
+whether the velocity loop runs). Precomputed once per setpoint, used every tick."""
+
+
+def _plan_axis(p: float | None, v: float | None, a: float | None, hold: float) -> AxisPlan:
+    if p is None and v is None and a is None:
+        return (hold, 0.0, 0.0, True)  # nothing commanded on this axis: hold it
+    if p is None and v is None:
+        return (None, 0.0, a or 0.0, False)  # pure acceleration
+    return (p, v or 0.0, a or 0.0, True)
+
+
+def axis_plans(sp: Setpoint) -> tuple[AxisPlan, AxisPlan, AxisPlan]:
+    p, v, a, h = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2, sp.hold_ned_m
+    return (_plan_axis(p[0], v[0], a[0], h[0]), _plan_axis(p[1], v[1], a[1], h[1]), _plan_axis(p[2], v[2], a[2], h[2]))
+
+
 def desired_velocity(state: KinematicState, sp: Setpoint, lim: Limits) -> Vec3:
     """The velocity the position loop asks for (NED), clipped to the speed limits."""
-    pos = state.pos
-    out = [0.0, 0.0, 0.0]
-    acc_lim = (lim.accel_xy_max_m_s2, lim.accel_xy_max_m_s2, lim.accel_z_max_m_s2)
-    for i in range(3):
-        p_target, v_target = sp.pos_ned_m[i], sp.vel_ned_m_s[i]
-        if p_target is None and v_target is None and sp.acc_ned_m_s2[i] is None:
-            p_target = sp.hold_ned_m[i]
-        if p_target is not None:
-            out[i] = _sqrt_speed(p_target - pos[i], POS_GAIN_1_S, 0.5 * acc_lim[i]) + (v_target or 0.0)
-        elif v_target is not None:
-            out[i] = v_target
-    vn, ve = _clip_norm(out[0], out[1], lim.speed_xy_max_m_s)
-    vd = min(max(out[2], -lim.speed_up_max_m_s), lim.speed_down_max_m_s)
-    return vn, ve, vd
+    (pn, vn, _, _), (pe, ve, _, _), (pd, vd, _, _) = sp.plans
+    half_xy, half_z = 0.5 * lim.accel_xy_max_m_s2, 0.5 * lim.accel_z_max_m_s2
+    if pn is not None:
+        vn = _sqrt_speed(pn - state.north_m, POS_GAIN_1_S, half_xy) + vn
+    if pe is not None:
+        ve = _sqrt_speed(pe - state.east_m, POS_GAIN_1_S, half_xy) + ve
+    if pd is not None:
+        vd = _sqrt_speed(pd - state.down_m, POS_GAIN_1_S, half_z) + vd
+    vn, ve = _clip_norm(vn, ve, lim.speed_xy_max_m_s)
+    return vn, ve, min(max(vd, -lim.speed_up_max_m_s), lim.speed_down_max_m_s)
 
 
-def step(state: KinematicState, sp: Setpoint, lim: Limits, dt_s: float, on_ground_allowed: bool = True) -> None:
+def step(state: KinematicState, sp: Setpoint, lim: Limits, dt_s: float) -> None:
     """Advance ``state`` by ``dt_s`` flying ``sp`` (semi-implicit Euler). Ground is down = 0."""
-    v_des = desired_velocity(state, sp, lim)
-    vel = (state.vn_m_s, state.ve_m_s, state.vd_m_s)
-    acc = [0.0, 0.0, 0.0]
-    for i in range(3):
-        ff = sp.acc_ned_m_s2[i]
-        tracks = sp.pos_ned_m[i] is not None or sp.vel_ned_m_s[i] is not None or ff is None
-        acc[i] = (VEL_GAIN_1_S * (v_des[i] - vel[i]) if tracks else 0.0) + (ff or 0.0)
-    an, ae = _clip_norm(acc[0], acc[1], lim.accel_xy_max_m_s2)
-    ad = min(max(acc[2], -lim.accel_z_max_m_s2), lim.accel_z_max_m_s2)
+    vdn, vde, vdd = desired_velocity(state, sp, lim)
+    (_, _, afn, tn), (_, _, afe, te), (_, _, afd, td) = sp.plans
+    vn0, ve0, vd0 = state.vn_m_s, state.ve_m_s, state.vd_m_s
+    an = (VEL_GAIN_1_S * (vdn - vn0) if tn else 0.0) + afn
+    ae = (VEL_GAIN_1_S * (vde - ve0) if te else 0.0) + afe
+    ad = (VEL_GAIN_1_S * (vdd - vd0) if td else 0.0) + afd
+    an, ae = _clip_norm(an, ae, lim.accel_xy_max_m_s2)
+    ad = min(max(ad, -lim.accel_z_max_m_s2), lim.accel_z_max_m_s2)
 
-    vn, ve = _clip_norm(vel[0] + an * dt_s, vel[1] + ae * dt_s, lim.speed_xy_max_m_s)
-    vd = min(max(vel[2] + ad * dt_s, -lim.speed_up_max_m_s), lim.speed_down_max_m_s)
-    state.an_m_s2, state.ae_m_s2, state.ad_m_s2 = (vn - vel[0]) / dt_s, (ve - vel[1]) / dt_s, (vd - vel[2]) / dt_s
+    vn, ve = _clip_norm(vn0 + an * dt_s, ve0 + ae * dt_s, lim.speed_xy_max_m_s)
+    vd = min(max(vd0 + ad * dt_s, -lim.speed_up_max_m_s), lim.speed_down_max_m_s)
+    state.an_m_s2, state.ae_m_s2, state.ad_m_s2 = (vn - vn0) / dt_s, (ve - ve0) / dt_s, (vd - vd0) / dt_s
     state.vn_m_s, state.ve_m_s, state.vd_m_s = vn, ve, vd
     state.north_m += vn * dt_s
     state.east_m += ve * dt_s
     state.down_m += vd * dt_s
-    if state.down_m > 0.0 and on_ground_allowed:
+    if state.down_m > 0.0:
         state.down_m = 0.0
         state.vd_m_s = min(state.vd_m_s, 0.0)
         state.ad_m_s2 = min(state.ad_m_s2, 0.0)

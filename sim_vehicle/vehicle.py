@@ -35,6 +35,7 @@ SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 CLIP_REPORT_INTERVAL_S = 5.0
 MAX_INTERVAL_US = 2_000_000_000.0
 """Longest stream interval (MESSAGE_INTERVAL.interval_us is an int32)."""
+OUTPUT_BATCH = 16
 MAX_STEP_REQUEST_S = 600.0
 """Longest vehicle time one lockstep request may ask for."""
 
@@ -67,8 +68,8 @@ class Vehicle:
         self.scenario = ScenarioLink(config.scenario, config.seed)
         self._limits: Limits | None = None
         self.output_hook: Callable[[], None] | None = None
-        """Called after each physics tick that queued messages (the server sends them at once,
-        so a client reads telemetry while a long lockstep step is still being flown)."""
+        """Called after a physics tick that left ``OUTPUT_BATCH`` or more messages queued (the server
+        sends them at once, so a client reads telemetry while a long lockstep step is still flown)."""
         self._next_stream_due_s = 0.0
         self.intervals_s: dict[str, float] = {}
         self.next_due_s: dict[str, float] = {}
@@ -170,7 +171,7 @@ class Vehicle:
             for ev in self.scenario.advance(s.north_m, s.east_m, s.vn_m_s, s.ve_m_s, s.yaw_rad, dt):
                 self.text(ev.severity, ev.text)
         self._stream_telemetry()
-        if self.outbox and self.output_hook is not None:
+        if len(self.outbox) >= OUTPUT_BATCH and self.output_hook is not None:
             self.output_hook()
 
     def _fall(self, dt: float) -> None:
