@@ -121,3 +121,14 @@ def test_parameters_are_checked() -> None:
         GameTheoryPolicy(CONFIG, look_ahead=3)
     policy = GameTheoryPolicy(CONFIG, heading_offsets_deg=[0, 45], speeds_m_s=[35])
     assert policy.params.heading_offsets_deg == (0.0, 45.0)
+
+
+@pytest.mark.slow
+def test_game_beats_the_straight_line_clearly() -> None:
+    from icsrl_mav.baselines.simple import StraightLinePolicy
+    from icsrl_mav.evaluate import run_episodes
+
+    gt = run_episodes(lambda cfg, s: GameTheoryPolicy(cfg, seed=s), CONFIG, 100, 0).summary()
+    straight = run_episodes(lambda cfg, s: StraightLinePolicy(cfg, seed=s), CONFIG, 100, 0).summary()
+    assert gt["success_rate"] >= straight["success_rate"] + 0.4, (gt["success_rate"], straight["success_rate"])
+    assert gt["aec"] < straight["aec"]

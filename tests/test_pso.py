@@ -156,3 +156,14 @@ def test_unknown_parameter_is_an_error() -> None:
         PSOPolicy(CONFIG, particle_count=3)
     with pytest.raises(ConfigError):
         PSOPolicy(CONFIG, horizon_blocks=0)
+
+
+@pytest.mark.slow
+def test_pso_beats_the_straight_line_clearly() -> None:
+    from icsrl_mav.baselines.simple import StraightLinePolicy
+    from icsrl_mav.evaluate import run_episodes
+
+    pso = run_episodes(lambda cfg, s: PSOPolicy(cfg, seed=s), CONFIG, 100, 0).summary()
+    straight = run_episodes(lambda cfg, s: StraightLinePolicy(cfg, seed=s), CONFIG, 100, 0).summary()
+    assert pso["success_rate"] >= straight["success_rate"] + 0.4, (pso["success_rate"], straight["success_rate"])
+    assert pso["aec"] < straight["aec"]
