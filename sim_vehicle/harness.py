@@ -188,11 +188,20 @@ class VehicleProcess:
     or ``["icsrl", "sim"]``; ``--tcp 127.0.0.1:0`` is added and the port read from its first line.
     """
 
-    def __init__(self, argv_prefix: list[str], *options: str, log_path: Path | None = None) -> None:
+    def __init__(self, argv_prefix: list[str], *options: str) -> None:
         self.argv = [*argv_prefix, "--tcp", "127.0.0.1:0", *options]
-        self.log_path = log_path
         self.proc: subprocess.Popen[str] | None = None
         self.port = 0
+        self.output: list[str] = []
+        """Everything the vehicle printed (diagnostics for failing tests)."""
+
+    def _drain(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        try:
+            for line in self.proc.stdout:
+                self.output.append(line)
+        except ValueError:  # stdout closed by __exit__
+            return
 
     def __enter__(self) -> VehicleProcess:
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
@@ -202,8 +211,11 @@ class VehicleProcess:
             line = self.proc.stdout.readline()
             if not line:
                 break
+            self.output.append(line)
             if "listening on tcp:" in line:
                 self.port = int(line.rsplit(":", 1)[1])
+                # Keep reading its output, so a chatty vehicle never blocks on a full pipe.
+                threading.Thread(target=self._drain, daemon=True).start()
                 return self
         self.__exit__()
         raise LinkError(f"{' '.join(self.argv)} did not report its TCP port")

@@ -289,8 +289,10 @@ class Vehicle:
         handler = self._dispatch.get(msg.get_type())
         if handler is None:
             return
-        target = getattr(msg, "target_system", 0)
-        if target not in (0, self.config.system_id):
+        # As ArduPilot routes: act on what is addressed to us or broadcast (0), ignore the rest.
+        if getattr(msg, "target_system", 0) not in (0, self.config.system_id):
+            return
+        if getattr(msg, "target_component", 0) not in (0, self.config.component_id):
             return
         handler(msg)
 

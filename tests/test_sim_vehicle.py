@@ -416,3 +416,12 @@ def test_do_reposition_flies_to_the_point_as_a_ground_station_go_to() -> None:
     g.fly(30.0)
     err = math.dist(g.v.state.pos, (-70.0, 40.0, -30.0))
     assert err < 0.3, f"DO_REPOSITION target missed by {err:.2f} m (> limit 0.3 m)"
+
+
+def test_messages_for_other_systems_or_components_are_ignored() -> None:
+    g = Gcs()
+    for target in ((2, 1), (1, mav.MAV_COMP_ID_GIMBAL)):
+        out = g.send(mav.MAVLink_command_long_message(*target, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0))
+        assert not of_type(out, "COMMAND_ACK") and g.v.mode == STABILIZE, f"acted on a command for {target}"
+    out = g.send(mav.MAVLink_command_long_message(0, 0, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0))
+    assert of_type(out, "COMMAND_ACK") and g.v.mode == GUIDED, "broadcast command not handled"
