@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 import pytest
@@ -66,3 +68,14 @@ def test_connection_strings_follow_pymavlink(text: str, kind: str, port: int) ->
 def test_bad_connection_strings_are_refused(text: str) -> None:
     with pytest.raises(ConfigError):
         parse_endpoint(text, "tcpin")
+
+
+def test_command_line_refuses_a_bad_link_with_a_message() -> None:
+    run = subprocess.run(
+        [sys.executable, "-m", "sim_vehicle", "--tcp", "127.0.0.1:notaport", "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2, f"exit code {run.returncode}, expected 2; stderr: {run.stderr}"
+    assert "port 'notaport' is not a number" in run.stderr, run.stderr
