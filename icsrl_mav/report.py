@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, IcsrlError
 from icsrl_mav.evaluate import Trajectory, run_episodes
 from icsrl_mav.methods import Policy, available_methods, make_policy
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
@@ -114,6 +114,9 @@ class Report:
     runs: dict[str, dict[str, MethodRun]] = field(default_factory=dict)
     """``runs[scenario][method]``."""
     files: list[Path] = field(default_factory=list)
+    skipped: dict[str, str] = field(default_factory=dict)
+    """Methods that are registered and importable but could not be built here, with the reason
+    (e.g. a learned method without its checkpoint)."""
 
 
 def _average_intent(parts: list[dict[str, Any]]) -> dict[str, float] | None:
@@ -162,15 +165,32 @@ def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: in
     )
 
 
+def _unbuildable(method: str, scenarios: dict[str, ScenarioConfig]) -> str | None:
+    """Why ``method`` cannot be built for these scenarios (None if it can)."""
+    for config in scenarios.values():
+        try:
+            make_policy(method, config, seed=0)
+        except IcsrlError as exc:
+            return f"{type(exc).__name__}: {exc}"
+    return None
+
+
 def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Report:
     """Run every (scenario, method) and write the table, figures and JSON."""
     from tqdm import tqdm
 
     methods = list(config.methods) if config.methods is not None else available_methods()
-    if not methods:
-        raise ConfigError("report: no method is available")
     scenarios = {name: get_scenario(name) for name in config.scenarios}
     report = Report(config)
+    if config.methods is None:  # every available one: leave out those that cannot be built here
+        for method in list(methods):
+            reason = _unbuildable(method, scenarios)
+            if reason is not None:
+                report.skipped[method] = reason
+                methods.remove(method)
+                log(f"skipping {method}: {reason}")
+    if not methods:
+        raise ConfigError("report: no method is available")
     pairs = [(s, m) for s in scenarios for m in methods]
     bar = tqdm(total=len(pairs), desc="report", unit="run", disable=not config.progress)
 
@@ -241,6 +261,7 @@ def write_json(report: Report, path: Path) -> Path:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "paper": PAPER_RESULTS,
+        "skipped": report.skipped,
         "scenarios": {
             scenario: {
                 method: {**run.summary, "returns": [round(float(r), 4) for r in run.returns]}
@@ -305,6 +326,9 @@ def write_markdown(report: Report, path: Path) -> Path:
         "not digits, since its scenario parameters are only partly published.",
         "",
     ]
+    if report.skipped:
+        lines += ["Registered methods that could not be built here, so are not in the tables:", ""]
+        lines += [f"- `{m}`: {reason}" for m, reason in report.skipped.items()] + [""]
     for scenario, runs in report.runs.items():
         lines += [f"## Scenario `{scenario}`", "", markdown_table(runs), "", "Failure reasons (episodes):", ""]
         lines += [failure_table(runs), ""]

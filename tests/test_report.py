@@ -107,3 +107,24 @@ def test_parallel_jobs_give_the_same_numbers(tmp_path: Path) -> None:
         ("static", "straight"), ("static", "random"), ("dynamic", "straight"), ("dynamic", "random")
     ]  # fmt: skip
     assert serial == parallel
+
+
+class BrokenPolicy(StraightLinePolicy):
+    """A registered method whose construction fails, like a learned one without its checkpoint."""
+
+    def __init__(self, config: object, seed: int | None = None) -> None:
+        from icsrl_mav.errors import CheckpointError
+
+        raise CheckpointError("no checkpoint at policies/ddqn")
+
+
+def test_methods_that_cannot_be_built_are_skipped_and_listed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(methods, "METHODS", {k: methods.METHODS[k] for k in ("straight",)})
+    monkeypatch.setitem(methods.METHODS, "ddqn", ("test_report:BrokenPolicy", "broken"))
+    report = build_report(
+        ReportConfig(episodes=1, seed=0, out_dir=tmp_path / "r", scenarios=("static",), progress=False),
+        log=lambda _: None,
+    )
+    assert list(report.runs["static"]) == ["straight"]
+    assert "no checkpoint at policies/ddqn" in report.skipped["ddqn"]
+    assert "`ddqn`: CheckpointError: no checkpoint" in (tmp_path / "r.md").read_text()
