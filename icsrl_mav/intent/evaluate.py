@@ -4,7 +4,8 @@ Three predictors see the same samples: ``lstm`` (the trained model), ``kf_cv`` (
 extrapolation of the tracker's posterior, i.e. the Kalman filter's prediction step) and
 ``last_position`` (the tracker's latest position held still). Scores follow
 :mod:`icsrl_mav.intent.metrics`. Samples are also split by whether the true hostile path turns
-within the horizon (``manoeuvre``: heading changes by more than 5 degrees) or not (``straight``).
+within the horizon (``manoeuvre``: heading changes by more than 5 degrees) or not (``straight``),
+and by the hostile's behaviour mode at the prediction time (``by_mode``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from icsrl_mav.intent.predictor import IntentPredictor
 
 PREDICTORS = ("lstm", "kf_cv", "last_position")
 MANOEUVRE_DEG = 5.0
+MODE_NAMES = ("patrol", "intercept", "search")  # world.PATROL, INTERCEPT, SEARCH
 
 
 def prediction_errors(
@@ -80,4 +82,13 @@ def summarise(
                 name: score(errors[name][sel], h, radius_m).to_dict() for name in PREDICTORS
             }
     result["by_segment"] = segments
+    modes_now = dataset.mode[dataset.index[:, 0], dataset.index[:, 1]]
+    by_mode = {}
+    for code, label in enumerate(MODE_NAMES):
+        sel = modes_now == code
+        if sel.any():
+            by_mode[label] = {"samples": int(sel.sum())} | {
+                name: score(errors[name][sel], h, radius_m).to_dict() for name in PREDICTORS
+            }
+    result["by_mode"] = by_mode
     return result
