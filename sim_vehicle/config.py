@@ -28,8 +28,10 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "EXTENDED_SYS_STATE": 1.0,
     "POSITION_TARGET_LOCAL_NED": 4.0,
     "ADSB_VEHICLE": 1.0,
+    "NAMED_VALUE_FLOAT": 1.0,
 }
-"""Telemetry rates in vehicle time (Hz); ``ADSB_VEHICLE`` is per hostile. SET_MESSAGE_INTERVAL changes them."""
+"""Telemetry rates in vehicle time (Hz); ``ADSB_VEHICLE`` is per hostile, ``NAMED_VALUE_FLOAT`` is
+the scenario state (one message per value). SET_MESSAGE_INTERVAL changes them."""
 
 
 @dataclass(frozen=True)

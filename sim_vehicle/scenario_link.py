@@ -70,6 +70,12 @@ class ScenarioLink:
     def running(self) -> bool:
         return int(self.world.outcome[0]) == RUNNING
 
+    def state_values(self) -> tuple[float, float, float, float, float]:
+        """(target north m, target east m from home, episode time s, attack time s, outcome code)."""
+        tn, te = self.target_local_ne_m()
+        w = self.world
+        return tn, te, float(w.t_s[0]), float(w.attack_time_s[0]), float(w.outcome[0])
+
     def target_local_ne_m(self) -> tuple[float, float]:
         t = self.world.target[0] - self.origin_ne_m
         return float(t[0]), float(t[1])

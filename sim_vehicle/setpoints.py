@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 from icsrl_mav.geo import NedFrame
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint
 
@@ -148,15 +150,17 @@ def _finish(
     return Decoded(sp, tuple(notes))
 
 
-def decode_local(msg: object, state: KinematicState, lim: Limits) -> Decoded | Rejected:
+def decode_local(
+    msg: mav.MAVLink_set_position_target_local_ned_message, state: KinematicState, lim: Limits
+) -> Decoded | Rejected:
     """SET_POSITION_TARGET_LOCAL_NED fields -> setpoint in local NED."""
-    frame = int(msg.coordinate_frame)  # type: ignore[attr-defined]
+    frame = int(msg.coordinate_frame)
     if frame not in LOCAL_FRAMES:
         return Rejected(f"frame {frame} unsupported")
-    mask = int(msg.type_mask)  # type: ignore[attr-defined]
-    pos = _used(mask, IGNORE_POS, (msg.x, msg.y, msg.z))  # type: ignore[attr-defined]
-    vel = _used(mask, IGNORE_VEL, (msg.vx, msg.vy, msg.vz))  # type: ignore[attr-defined]
-    acc = _used(mask, IGNORE_ACC, (msg.afx, msg.afy, msg.afz))  # type: ignore[attr-defined]
+    mask = int(msg.type_mask)
+    pos = _used(mask, IGNORE_POS, (msg.x, msg.y, msg.z))
+    vel = _used(mask, IGNORE_VEL, (msg.vx, msg.vy, msg.vz))
+    acc = _used(mask, IGNORE_ACC, (msg.afx, msg.afy, msg.afz))
     bad = _check_finite({"": pos, "v": vel, "a": acc}, None, None)
     if bad:
         return Rejected(bad)
@@ -164,18 +168,20 @@ def decode_local(msg: object, state: KinematicState, lim: Limits) -> Decoded | R
         pos, vel, acc = (_rotate(v, state.yaw_rad) for v in (pos, vel, acc))
     if frame != FRAME_LOCAL_NED:
         pos = [None if p is None else p + c for p, c in zip(pos, state.pos, strict=True)]
-    return _finish(pos, vel, acc, mask, msg.yaw, msg.yaw_rate, state, lim)  # type: ignore[attr-defined]
+    return _finish(pos, vel, acc, mask, msg.yaw, msg.yaw_rate, state, lim)
 
 
-def decode_global(msg: object, state: KinematicState, lim: Limits, frame_ned: NedFrame) -> Decoded | Rejected:
+def decode_global(
+    msg: mav.MAVLink_set_position_target_global_int_message, state: KinematicState, lim: Limits, frame_ned: NedFrame
+) -> Decoded | Rejected:
     """SET_POSITION_TARGET_GLOBAL_INT fields -> setpoint in local NED."""
-    frame = int(msg.coordinate_frame)  # type: ignore[attr-defined]
+    frame = int(msg.coordinate_frame)
     if frame not in GLOBAL_AMSL_FRAMES | GLOBAL_REL_FRAMES:
         return Rejected(f"frame {frame} unsupported")
-    mask = int(msg.type_mask)  # type: ignore[attr-defined]
-    lat, lon, alt = _used(mask, IGNORE_POS, (msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt))  # type: ignore[attr-defined]
-    vel = _used(mask, IGNORE_VEL, (msg.vx, msg.vy, msg.vz))  # type: ignore[attr-defined]
-    acc = _used(mask, IGNORE_ACC, (msg.afx, msg.afy, msg.afz))  # type: ignore[attr-defined]
+    mask = int(msg.type_mask)
+    lat, lon, alt = _used(mask, IGNORE_POS, (msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt))
+    vel = _used(mask, IGNORE_VEL, (msg.vx, msg.vy, msg.vz))
+    acc = _used(mask, IGNORE_ACC, (msg.afx, msg.afy, msg.afz))
     bad = _check_finite({"": [lat, lon, alt], "v": vel, "a": acc}, None, None)
     if bad:
         return Rejected(bad)
@@ -188,4 +194,4 @@ def decode_global(msg: object, state: KinematicState, lim: Limits, frame_ned: Ne
         pos[0], pos[1] = n, e
     if alt is not None:
         pos[2] = -(alt - home.alt_m) if frame in GLOBAL_AMSL_FRAMES else -alt
-    return _finish(pos, vel, acc, mask, msg.yaw, msg.yaw_rate, state, lim)  # type: ignore[attr-defined]
+    return _finish(pos, vel, acc, mask, msg.yaw, msg.yaw_rate, state, lim)

@@ -201,3 +201,15 @@ def autopilot_version(uid: int) -> mav.MAVLink_message:
 
 def statustext(severity: int, text: str) -> mav.MAVLink_message:
     return mav.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)
+
+
+SCENARIO_VALUES = ("tgt_n_m", "tgt_e_m", "ep_t_s", "att_t_s", "outcome")
+"""NAMED_VALUE_FLOAT names of the scenario state: target north/east from home (m), episode
+time (s), accumulated time under attack (s), outcome code (index into ``world.OUTCOMES``)."""
+
+
+def scenario_values(values: tuple[float, ...], t_ms: int) -> list[mav.MAVLink_message]:
+    return [
+        mav.MAVLink_named_value_float_message(t_ms, name.encode(), value)
+        for name, value in zip(SCENARIO_VALUES, values, strict=True)
+    ]

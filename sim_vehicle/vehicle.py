@@ -626,6 +626,8 @@ class Vehicle:
         elif name == "POSITION_TARGET_LOCAL_NED":
             if self.mode == GUIDED and self.armed:
                 self.send(tm.position_target_local_ned(self._active_setpoint(), t_ms))
+        elif name == "NAMED_VALUE_FLOAT":
+            self.outbox.extend(tm.scenario_values(self.scenario.state_values(), t_ms))
         elif name == "ADSB_VEHICLE":
             alt = self.params["SIM_ADSB_ALT_M"]
             for h in self.scenario.visible_hostiles():

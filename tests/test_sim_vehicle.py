@@ -425,3 +425,13 @@ def test_messages_for_other_systems_or_components_are_ignored() -> None:
         assert not of_type(out, "COMMAND_ACK") and g.v.mode == STABILIZE, f"acted on a command for {target}"
     out = g.send(mav.MAVLink_command_long_message(0, 0, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0))
     assert of_type(out, "COMMAND_ACK") and g.v.mode == GUIDED, "broadcast command not handled"
+
+
+def test_scenario_state_is_streamed_as_named_values() -> None:
+    g = Gcs(VehicleConfig(seed=5))
+    g.airborne()
+    values = {m.name: m.value for m in of_type(g.fly(1.0), "NAMED_VALUE_FLOAT")}
+    tn, te = g.v.scenario.target_local_ne_m()
+    assert values["tgt_n_m"] == pytest.approx(tn, abs=0.01) and values["tgt_e_m"] == pytest.approx(te, abs=0.01)
+    assert values["outcome"] == 0.0 and values["ep_t_s"] > 0.0, values
+    assert math.hypot(tn, te) > 3_000.0, "the target should be kilometres from the start (home)"
