@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, IcsrlError
 from icsrl_mav.geo import GeoPoint
 from icsrl_mav.scenario import SCENARIOS, get_scenario
 from sim_vehicle.config import DEFAULT_HOME, VehicleConfig
@@ -113,8 +113,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"sim_vehicle: {clock}, scenario {args.scenario}, seed {args.seed}, sysid {args.sysid}", flush=True)
     try:
         server.serve(args.duration)
-    except KeyboardInterrupt:
-        pass  # Ctrl-C is the normal way to stop a foreground simulator
     finally:
         server.close()
     return 0
@@ -126,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return run(args)
-    except ConfigError as exc:
+    except IcsrlError as exc:
         print(f"sim_vehicle: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("sim_vehicle: interrupted", file=sys.stderr)
+        return 130

@@ -18,6 +18,10 @@ mavutil = pytest.importorskip("pymavlink.mavutil")
 SPEEDUP = 5.0
 GUIDED = 4
 TAKEOFF_ALT_M = 30.0
+CLIMB_S = 15.0  # 30 m at the 5 m/s climb limit is 6 s
+REACT_S = 40.0
+"""Vehicle seconds MAVProxy may take to act on a stdin line (8 s of wall time at x5: its main
+loop is slow to start on a loaded machine)."""
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
 
 
@@ -72,32 +76,34 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                 gcs,
                 clock,
                 lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == GUIDED,
-                within_vehicle_s=10,
-                wall_cap_s=10,
+                within_vehicle_s=REACT_S,
+                wall_cap_s=30,
             )
-            assert guided is not None, f"mode not GUIDED within 10 s:\n{mavproxy_log.read_text()}"
+            assert guided is not None, f"mode not GUIDED within {REACT_S} s:\n{mavproxy_log.read_text()}"
 
             _say(proxy, "arm throttle")
             armed = wait_for(
                 gcs,
                 clock,
                 lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED,
-                within_vehicle_s=10,
-                wall_cap_s=10,
+                within_vehicle_s=REACT_S,
+                wall_cap_s=30,
             )
-            assert armed is not None, f"not armed within 10 s:\n{mavproxy_log.read_text()}"
+            assert armed is not None, f"not armed within {REACT_S} s:\n{mavproxy_log.read_text()}"
 
             _say(proxy, f"takeoff {TAKEOFF_ALT_M:g}")
             climbed = wait_for(
                 gcs,
                 clock,
                 lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt >= (TAKEOFF_ALT_M - 1) * 1000,
-                within_vehicle_s=30,
-                wall_cap_s=30,
+                within_vehicle_s=REACT_S + CLIMB_S,
+                wall_cap_s=40,
             )
             last = gcs.messages.get("GLOBAL_POSITION_INT")
             alt_m = last.relative_alt / 1000 if last is not None else float("nan")
-            assert climbed is not None, f"altitude {alt_m:.1f} m after 30 s (expected >= {TAKEOFF_ALT_M - 1:g} m)"
+            assert climbed is not None, (
+                f"altitude {alt_m:.1f} m after {REACT_S + CLIMB_S} s (expected >= {TAKEOFF_ALT_M - 1:g} m)"
+            )
             in_air = wait_for(
                 gcs,
                 clock,
