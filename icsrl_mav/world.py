@@ -230,8 +230,6 @@ class World:
         self.outcome = np.zeros(n, dtype=np.int8)
         self._all = np.ones(n, dtype=bool)
         self._slot_base = np.arange(n)
-        self._hidden_key = np.full((k, n), 1e12, np.float32)
-        self._index_before = (np.arange(k)[None, :] < np.arange(k)[:, None])[..., None]  # [k, j]: j < k
         self.reset()
 
     # ------------------------------------------------------------------------------------
@@ -418,48 +416,58 @@ class World:
         return self._score(dt_s)
 
     def _advance_hostiles(self, h: float) -> None:
-        """Mode switching, aim point, turn-rate-limited steering and motion, for ``h`` seconds."""
+        """Mode switching, aim point, turn-rate-limited steering and motion, for ``h`` seconds.
+
+        Steering and motion are dense over all (K, N) hostiles; mode logic and aim points are
+        computed only for the few hostiles that are not simply patrolling (sparse indices).
+        """
         c, f32 = self.config, np.float32
         fn, fe = self.pos[:, 0].astype(f32), self.pos[:, 1].astype(f32)  # (N,), broadcast over (K, N)
-        f_vn = (self.speed * np.cos(self.heading)).astype(f32)
-        f_ve = (self.speed * np.sin(self.heading)).astype(f32)
         rn, re = fn - self._hn, fe - self._he  # friendly relative to each hostile
         d2 = rn * rn + re * re
-        sees = d2 < c.detect_radius_m**2
+        sees = d2 < f32(c.detect_radius_m**2)
+        aim_n, aim_e = self._wp_n.copy(), self._wp_e.copy()  # patrolling hostiles aim at their waypoint
 
-        # Modes: seeing -> intercept; lost contact -> search; searched give_up_s -> patrol.
-        search = (self._mode != PATROL) & ~sees
-        self._lost_s = (self._lost_s + f32(h)) * search
-        search &= self._lost_s <= c.give_up_s
-        self._mode = (INTERCEPT * sees + SEARCH * search).astype(np.int8)
-        if sees.any():
-            np.copyto(self._seen, np.stack([fn, fe, f_vn, f_ve])[:, None, :], where=sees)
-
-        # Aim points: lead pursuit, dead-reckoned last sighting, or the patrol waypoint.
-        lead_s = np.minimum(np.sqrt(d2) * f32(1.0 / c.hostile_speed_m_s), f32(c.intercept_lead_max_s))
-        dr_s = np.minimum(self._lost_s, f32(c.intercept_lead_max_s))
-        patrol = ~(sees | search)
-        aim_n = sees * (fn + f_vn * lead_s) + search * (self._seen[0] + self._seen[2] * dr_s) + patrol * self._wp_n
-        aim_e = sees * (fe + f_ve * lead_s) + search * (self._seen[1] + self._seen[3] * dr_s) + patrol * self._wp_e
+        active = sees | (self._mode != PATROL)
+        if active.any():
+            ki, wi = np.nonzero(active)
+            seen = sees[ki, wi]
+            # Modes: seeing -> intercept; lost contact -> search; searched give_up_s -> patrol.
+            lost_s = np.where(seen, f32(0.0), self._lost_s[ki, wi] + f32(h))
+            search = ~seen & (lost_s <= c.give_up_s)
+            self._lost_s[ki, wi] = lost_s * search
+            self._mode[ki, wi] = INTERCEPT * seen + SEARCH * search
+            # Lead pursuit of the friendly, or fly to the dead-reckoned last sighting.
+            f_vn = (self.speed[wi] * np.cos(self.heading[wi])).astype(f32)
+            f_ve = (self.speed[wi] * np.sin(self.heading[wi])).astype(f32)
+            ks, ws = ki[seen], wi[seen]
+            self._seen[:, ks, ws] = np.stack([fn[ws], fe[ws], f_vn[seen], f_ve[seen]])
+            lead_s = np.minimum(np.sqrt(d2[ki, wi]) * f32(1.0 / c.hostile_speed_m_s), f32(c.intercept_lead_max_s))
+            dr_s = np.minimum(lost_s, f32(c.intercept_lead_max_s))
+            last = self._seen[:, ki, wi]
+            an = np.where(seen, fn[wi] + f_vn * lead_s, last[0] + last[2] * dr_s)
+            ae = np.where(seen, fe[wi] + f_ve * lead_s, last[1] + last[3] * dr_s)
+            chase = seen | search
+            aim_n[ki, wi] = np.where(chase, an, aim_n[ki, wi])
+            aim_e[ki, wi] = np.where(chase, ae, aim_e[ki, wi])
 
         # Steering: turn the unit heading vector towards the aim, by at most w_max * h.
         tn, te = aim_n - self._hn, aim_e - self._he
-        inv = 1.0 / np.maximum(np.sqrt(tn * tn + te * te), f32(1e-6))
+        inv = f32(1.0) / np.maximum(np.sqrt(tn * tn + te * te), f32(1e-6))
         un, ue = tn * inv, te * inv
         dn, de = self._dn, self._de
         max_turn = c.hostile_w_max_rad_s * h
         cos_m, sin_m = f32(np.cos(max_turn)), f32(np.sin(max_turn))
         within = dn * un + de * ue >= cos_m
-        s = sin_m * (2 * (dn * ue - de * un >= 0) - 1).astype(f32)  # > 0: turn clockwise (towards east)
-        rot_n, rot_e = dn * cos_m - de * s, de * cos_m + dn * s
-        self._dn = np.where(within, un, rot_n)
-        self._de = np.where(within, ue, rot_e)
+        s = np.where(dn * ue - de * un >= 0, sin_m, -sin_m)  # > 0: turn clockwise (towards east)
+        self._dn = np.where(within, un, dn * cos_m - de * s)
+        self._de = np.where(within, ue, de * cos_m + dn * s)
         step_m = f32(c.hostile_speed_m_s * h)
         self._hn += step_m * self._dn
         self._he += step_m * self._de
 
         wn, we = self._wp_n - self._hn, self._wp_e - self._he
-        reached = patrol & (wn * wn + we * we < c.waypoint_radius_m**2)
+        reached = (wn * wn + we * we < f32(c.waypoint_radius_m**2)) & (self._mode == PATROL)
         if reached.any():
             ki, wi = np.nonzero(reached)
             self._wp_idx[ki, wi] = (self._wp_idx[ki, wi] + 1) % 4
@@ -587,28 +595,30 @@ class World:
         own[11] = self.t_s[sel] * (1.0 / c.time_limit_s)
         obs[:, : self.layout.n_own] = own.T
 
-        # Hostile slots, nearest visible first. A hostile's rank is the number of hostiles
-        # before it (smaller key, ties broken by index; hidden hostiles get huge keys); the
-        # inverse permutation is scattered as integers and the features gathered by one np.take.
+        # Hostile slots, nearest visible first. Only visible hostiles (a few percent) are
+        # touched: sort the (world, range, hostile) triples, number them within each world.
         vis = self._visible[:, sel]
-        meas = self._meas[:, :, sel]
-        rel_n = (meas[0] - pos[:, 0].astype(f32)) * vis
-        rel_e = (meas[1] - pos[:, 1].astype(f32)) * vis
-        d2 = rel_n * rel_n + rel_e * rel_e
-        key = np.where(vis, d2, self._hidden_key[:, :n])
-        kj, kk = key[None, :, :], key[:, None, :]
-        rank = ((kj < kk) | ((kj == kk) & self._index_before)).sum(axis=1)  # (K, n)
-        src = np.empty(k * n, dtype=np.int64)
-        src[self._slot_base[:n] * k + rank] = np.arange(k * n).reshape(k, n)
-        feats = np.empty((k, n, len(HOSTILE_FEATURES)), dtype=f32)
-        feats[..., 0] = vis
-        feats[..., 1] = rel_n * f32(1.0 / c.sensor_range_m)
-        feats[..., 2] = rel_e * f32(1.0 / c.sensor_range_m)
-        feats[..., 3] = meas[2] * vis * f32(1.0 / c.hostile_speed_m_s)
-        feats[..., 4] = meas[3] * vis * f32(1.0 / c.hostile_speed_m_s)
-        feats[..., 5] = np.sqrt(d2) * f32(1.0 / c.sensor_range_m)
-        slots = np.take(feats.reshape(k * n, -1), src, axis=0)  # (n * K, F), world-major
-        obs[:, self.layout.n_own :] = slots.reshape(n, -1)
+        ki, wi = np.nonzero(vis)
+        rel_n = self._meas[0][:, sel][ki, wi] - pos[wi, 0]
+        rel_e = self._meas[1][:, sel][ki, wi] - pos[wi, 1]
+        rng_m = np.sqrt(rel_n * rel_n + rel_e * rel_e)
+        order = np.lexsort((ki, rng_m, wi))
+        wi, ki, rel_n, rel_e, rng_m = wi[order], ki[order], rel_n[order], rel_e[order], rng_m[order]
+        slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
+        inv_r, inv_v = 1.0 / c.sensor_range_m, 1.0 / c.hostile_speed_m_s
+        hostile = np.zeros((n, k, len(HOSTILE_FEATURES)), dtype=f32)
+        hostile[wi, slot] = np.stack(
+            [
+                np.ones_like(rng_m),
+                rel_n * inv_r,
+                rel_e * inv_r,
+                self._meas[2][:, sel][ki, wi] * inv_v,
+                self._meas[3][:, sel][ki, wi] * inv_v,
+                rng_m * inv_r,
+            ],
+            axis=-1,
+        )
+        obs[:, self.layout.n_own :] = hostile.reshape(n, -1)
         return obs
 
     def episode_stats(self, mask: np.ndarray | None = None) -> EpisodeStats:
