@@ -186,3 +186,30 @@ def test_cli_train_then_evaluate_writes_the_documented_keys(tmp_path: Path) -> N
         assert isinstance(result["kf_cv"][key], float) and isinstance(result["last_position"][key], float)
     assert result["horizon_s"] == 3.0 and result["radius_m"] == 20.0 and result["samples"] > 0
     assert cli_main(["evaluate-intent", "--checkpoint", str(out), "--horizon", "7", "--episodes", "1"]) == 2
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "policies" / "intent"
+
+
+def _shipped_summary(episodes: int, seed: int, max_steps: int | None) -> dict:
+    predictor = IntentPredictor.load(SHIPPED)
+    rollout = RolloutConfig(max_steps=max_steps)
+    data = collect(get_scenario("static"), episodes, seed, predictor.layout, rollout=rollout)
+    return summarise(prediction_errors(predictor, data), data, 5.0, 25.0)
+
+
+def test_shipped_model_is_small_loads_and_beats_the_filter_deterministically() -> None:
+    size = sum(p.stat().st_size for p in SHIPPED.iterdir())
+    assert size < 1_000_000, f"policies/intent is {size} bytes"
+    first = _shipped_summary(3, seed=2001, max_steps=300)
+    again = _shipped_summary(3, seed=2001, max_steps=300)
+    assert first == again
+    assert first["ade_m"] < 0.85 * first["kf_cv"]["ade_m"], (first["ade_m"], first["kf_cv"]["ade_m"])
+    assert first["pa"] >= 0.9
+
+
+@pytest.mark.slow
+def test_shipped_model_meets_the_targets_on_held_out_seeds() -> None:
+    result = _shipped_summary(40, seed=3000, max_steps=None)
+    assert result["pa"] >= 0.90
+    assert result["ade_m"] <= 0.75 * result["kf_cv"]["ade_m"], (result["ade_m"], result["kf_cv"]["ade_m"])
