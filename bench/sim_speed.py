@@ -15,7 +15,9 @@ Wall-clock speed-up depends on what else runs on the machine (the load average i
 ``speedup_one_core_cpu_bound`` divides vehicle time by the CPU time vehicle and client used
 together, i.e. the speed-up on one otherwise idle core, which does not.
 
-Usage: ``python bench/sim_speed.py [--steps 300] [--json bench/results/sim_speed.json]``.
+Each case runs ``--repeat`` times; the fastest run is reported (with the median beside it).
+
+Usage: ``python bench/sim_speed.py [--steps 300] [--repeat 3] [--json bench/results/sim_speed.json]``.
 """
 
 from __future__ import annotations
@@ -132,18 +134,28 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=300, help="decision steps per case (default 300)")
     parser.add_argument("--step-s", type=float, default=1.0, help="vehicle seconds per step (default 1.0)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per case; the best is reported (default 3)")
     parser.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "sim_speed.json")
     args = parser.parse_args()
 
-    results = [run_case(name, args.steps, args.step_s) for name in ("mavutil", "buffered", "decision-rate")]
+    results = []
+    for name in ("mavutil", "buffered", "decision-rate"):
+        runs = [run_case(name, args.steps, args.step_s) for _ in range(args.repeat)]
+        best_run = max(runs, key=lambda r: float(r["speedup"]))  # the run least disturbed by other load
+        best_run["speedup_median_of_repeats"] = statistics.median(float(r["speedup"]) for r in runs)
+        best_run["speedup_all_repeats"] = [r["speedup"] for r in runs]
+        results.append(best_run)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"{os.cpu_count()} CPUs, load average {load:.2f} before the run")
-    header = f"{'client':<14} {'speed-up':>9} {'CPU-bound':>10} {'msgs/step':>10} {'ms/step':>8} {'p95 ms':>8}"
+    header = (
+        f"{'client':<14} {'speed-up':>9} {'median':>8} {'CPU-bound':>10} {'msgs/step':>10} {'ms/step':>8} {'p95 ms':>8}"
+    )
     print(header)
     print("-" * len(header))
     for r in results:
         print(
-            f"{r['client']:<14} {r['speedup']:>8.1f}x {r['speedup_one_core_cpu_bound']:>9.1f}x "
+            f"{r['client']:<14} {r['speedup']:>8.1f}x {r['speedup_median_of_repeats']:>7.1f}x "
+            f"{r['speedup_one_core_cpu_bound']:>9.1f}x "
             f"{r['messages_per_step']:>10.1f} "
             f"{r['step_wall_ms_mean']:>8.2f} {r['step_wall_ms_p95']:>8.2f}"
         )
