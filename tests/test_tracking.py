@@ -110,6 +110,10 @@ def test_rejected_scans_and_detections_change_nothing() -> None:
     assert [t.track_id for t in result.tracks] == ["A"] and result.tracks[0].updates == 2
     with pytest.raises(TrackingError, match="non-finite"):
         manager.step(3.0, [Detection(math.nan, 0.0)], strict=True)
+    odd = manager.step(np.float32(3.0), [(1.0, 2.0), Detection("x", 0.0)])  # type: ignore[list-item,arg-type]
+    assert odd.accepted and [r.index for r in odd.rejections] == [0, 1]
+    assert "not a Detection" in odd.rejections[0].reason and "not numeric" in odd.rejections[1].reason
+    assert not manager.step("4", []).accepted  # type: ignore[arg-type]
 
 
 def test_snapshots_are_immutable_copies() -> None:

@@ -20,6 +20,7 @@ Callers receive :class:`TrackSnapshot` values: frozen copies that later scans ne
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -218,14 +219,15 @@ class TrackManager:
             if reason is not None:
                 if strict:
                     raise TrackingError(f"detection {i} at t={t_s} s: {reason}")
-                rejections.append(Rejection(t_s=float(t_s), reason=reason, index=i, track_id=det.track_id))
+                track_id = getattr(det, "track_id", None)
+                rejections.append(Rejection(t_s=float(t_s), reason=reason, index=i, track_id=track_id))
                 continue
             if det.track_id is not None:
                 seen_ids.add(det.track_id)
             valid.append((i, det))
 
         t_s = float(t_s)
-        if self._t_s is not None:
+        if self._t_s is not None:  # dt from the timestamps, never assumed
             self._predict_all(t_s - self._t_s)
         self._t_s = t_s
 
@@ -286,7 +288,7 @@ class TrackManager:
 
     # ------------------------------------------------------------------------------------
     def _check_time(self, t_s: float) -> str | None:
-        if not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        if isinstance(t_s, bool) or not isinstance(t_s, numbers.Real) or not math.isfinite(t_s):
             return f"scan time {t_s!r} is not a finite number"
         if self._t_s is not None and t_s == self._t_s:
             return f"duplicate scan time t={t_s} s (last scan at {self._t_s} s)"
