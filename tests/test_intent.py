@@ -213,3 +213,12 @@ def test_shipped_model_meets_the_targets_on_held_out_seeds() -> None:
     result = _shipped_summary(40, seed=3000, max_steps=None)
     assert result["pa"] >= 0.90
     assert result["ade_m"] <= 0.75 * result["kf_cv"]["ade_m"], (result["ade_m"], result["kf_cv"]["ade_m"])
+
+
+def test_training_is_deterministic_for_a_seed(small_dataset) -> None:
+    def run() -> dict[str, torch.Tensor]:
+        cfg = TrainConfig(steps=15, batch_size=64, val_every=5, val_samples=200, seed=4)
+        return train(small_dataset, IntentModelConfig(hidden_size=8, horizon_steps=5), cfg).model.state_dict()
+
+    a, b = run(), run()
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -21,15 +21,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "write OUT/checkpoint.json + OUT/model.safetensors. Optionally evaluates on held-out seeds and stores the "
         "metrics in the checkpoint.",
     )
-    p.add_argument("--episodes", type=int, default=300, help="training episodes (default: 300)")
+    p.add_argument("--episodes", type=int, default=500, help="training episodes (default: 500)")
     p.add_argument("--seed", type=int, default=0, help="seed of the rollouts and of training (default: 0)")
     p.add_argument("--out", type=Path, default=Path("policies/intent"), help="checkpoint directory")
     p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
-    p.add_argument("--window", type=int, default=16, help="history window L in decision steps (default: 16)")
+    p.add_argument("--window", type=int, default=24, help="history window L in decision steps (default: 24)")
     p.add_argument("--horizon-steps", type=int, default=10, help="predicted leads K (default: 10)")
     p.add_argument("--hidden-size", type=int, default=64, help="LSTM hidden units (default: 64)")
     p.add_argument("--layers", type=int, default=1, help="LSTM layers (default: 1)")
-    p.add_argument("--steps", type=int, default=3000, help="gradient steps (default: 3000)")
+    p.add_argument("--steps", type=int, default=6000, help="gradient steps (default: 6000)")
     p.add_argument("--batch-size", type=int, default=512, help="batch size (default: 512)")
     p.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default: 2e-3)")
     p.add_argument("--stride", type=int, default=1, help="keep every stride-th prediction time (default: 1)")

@@ -45,7 +45,7 @@ OUT_SCALE_M = 10.0
 class IntentLayout:
     """Window, horizon and feature order the model was built for (stored in checkpoints)."""
 
-    window_steps: int = 16
+    window_steps: int = 24
     """History length L (decision steps, oldest first; the last is the prediction time t)."""
     horizon_steps: int = 10
     """Number of predicted leads K: positions at t + dt, t + 2 dt, ..., t + K dt."""

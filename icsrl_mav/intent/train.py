@@ -23,7 +23,7 @@ from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
 class TrainConfig:
     """Optimiser settings of one training run."""
 
-    steps: int = 3000
+    steps: int = 6000
     """Gradient steps."""
     batch_size: int = 512
     """Samples per step."""
