@@ -61,6 +61,40 @@ def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
     return (angle_rad + np.pi) % TWO_PI - np.pi
 
 
+def clip_command(
+    config: ScenarioConfig, accel_m_s2: np.ndarray, turn_rate_rad_s: np.ndarray, speed_m_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The limits of Eq. 6: ``|a| <= a_max``, ``|w| <= min(w_max, lat_acc_max / v)``; any batch shape."""
+    c = config
+    a = np.clip(accel_m_s2, -c.a_max_m_s2, c.a_max_m_s2)
+    w_lim = np.minimum(c.w_max_rad_s, c.lat_acc_max_m_s2 / np.maximum(speed_m_s, 1e-6))
+    return a, np.clip(turn_rate_rad_s, -w_lim, w_lim)
+
+
+def step_friendly(
+    config: ScenarioConfig,
+    pos_m: np.ndarray,
+    speed_m_s: np.ndarray,
+    heading_rad: np.ndarray,
+    accel_m_s2: np.ndarray,
+    turn_rate_rad_s: np.ndarray,
+    dt_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Friendly kinematics (paper Eq. 5-6, semi-implicit Euler) over ``dt_s`` (default: one decision step).
+
+    ``pos_m`` is ``(..., 2)`` [north_m, east_m]; the other arrays are ``(...)``. The command is
+    clipped by :func:`clip_command` first. Returns new ``(pos_m, speed_m_s, heading_rad)``.
+    """
+    c = config
+    dt_s = c.dt_s if dt_s is None else dt_s
+    a, w = clip_command(c, accel_m_s2, turn_rate_rad_s, speed_m_s)
+    speed = np.clip(speed_m_s + a * dt_s, c.v_min_m_s, c.v_max_m_s)
+    heading = wrap_angle(heading_rad + w * dt_s)
+    step = speed * dt_s
+    pos = pos_m + np.stack([step * np.cos(heading), step * np.sin(heading)], axis=-1)
+    return pos, speed, heading
+
+
 @dataclass(frozen=True)
 class ObservationLayout:
     """Where each feature sits in the flat observation vector.
@@ -358,14 +392,6 @@ class World:
     # ------------------------------------------------------------------------------------
     # stepping
     # ------------------------------------------------------------------------------------
-    def clip_command(self, accel_m_s2: np.ndarray, turn_rate_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Apply the acceleration and turn-rate limits (Eq. 6) for the current speeds."""
-        c = self.config
-        a = np.clip(accel_m_s2, -c.a_max_m_s2, c.a_max_m_s2)
-        w_lim = np.minimum(c.w_max_rad_s, c.lat_acc_max_m_s2 / np.maximum(self.speed, 1e-6))
-        w = np.clip(turn_rate_rad_s, -w_lim, w_lim)
-        return a, w
-
     def step(self, commands: np.ndarray) -> RewardTerms:
         """Advance every world one decision step under ``commands`` ``(N, 2)`` = (a, w).
 
@@ -379,14 +405,12 @@ class World:
         finite = np.isfinite(commands).all(axis=1)
         if not finite.all():
             raise ConfigError(f"World.step: non-finite command in world(s) {np.flatnonzero(~finite)[:10].tolist()}")
-        a, w = self.clip_command(commands[:, 0], commands[:, 1])
         c = self.config
         h = c.dt_s / c.substeps
         for _ in range(c.substeps):
-            self.speed = np.clip(self.speed + a * h, c.v_min_m_s, c.v_max_m_s)
-            self.heading = wrap_angle(self.heading + w * h)
-            self.pos[:, 0] += self.speed * h * np.cos(self.heading)
-            self.pos[:, 1] += self.speed * h * np.sin(self.heading)
+            self.pos, self.speed, self.heading = step_friendly(
+                c, self.pos, self.speed, self.heading, commands[:, 0], commands[:, 1], h
+            )
             self._advance_hostiles(h)
         self.path_length_m += self.speed * c.dt_s
         return self._score(c.dt_s)

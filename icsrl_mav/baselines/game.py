@@ -27,10 +27,10 @@ import numpy as np
 from scipy.optimize import linprog
 
 from icsrl_mav.baselines.lookahead import DecodedObservation, decode_observation, outside_cost, threat_cost
-from icsrl_mav.baselines.lookahead import clip_command as clip_friendly
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import TWO_PI, wrap_angle
+from icsrl_mav.world import clip_command as clip_friendly
 
 RESPONSES = ("hold", "pursue", "cut_off")
 """The hostiles' pure strategies (columns of the game), in column order."""

@@ -64,39 +64,6 @@ def decode_observation(obs: np.ndarray, config: ScenarioConfig) -> DecodedObserv
     )
 
 
-def clip_command(
-    config: ScenarioConfig, accel_m_s2: np.ndarray, turn_rate_rad_s: np.ndarray, speed_m_s: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The limits of Eq. 6 (as ``World.clip_command``): |a| <= a_max, |w| <= min(w_max, lat_acc_max / v)."""
-    c = config
-    a = np.clip(accel_m_s2, -c.a_max_m_s2, c.a_max_m_s2)
-    w_lim = np.minimum(c.w_max_rad_s, c.lat_acc_max_m_s2 / np.maximum(speed_m_s, 1e-6))
-    return a, np.clip(turn_rate_rad_s, -w_lim, w_lim)
-
-
-def step_friendly(
-    config: ScenarioConfig,
-    pos_m: np.ndarray,
-    speed_m_s: np.ndarray,
-    heading_rad: np.ndarray,
-    accel_m_s2: np.ndarray,
-    turn_rate_rad_s: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One decision step ``dt_s`` of the friendly (semi-implicit Euler, one sub-step), any batch shape.
-
-    ``pos_m`` is ``(..., 2)``; the others are ``(...)``. Returns new (pos, speed, heading);
-    the heading is not wrapped (look-ahead only takes its cosine and sine; wrapping large
-    arrays every step costs more than the rest of the step).
-    """
-    c = config
-    a, w = clip_command(c, accel_m_s2, turn_rate_rad_s, speed_m_s)
-    speed = np.clip(speed_m_s + a * c.dt_s, c.v_min_m_s, c.v_max_m_s)
-    heading = heading_rad + w * c.dt_s
-    step = speed * c.dt_s
-    pos = pos_m + np.stack([step * np.cos(heading), step * np.sin(heading)], axis=-1)
-    return pos, speed, heading
-
-
 def threat_cost(
     friendly_m: np.ndarray,
     hostile_m: np.ndarray,

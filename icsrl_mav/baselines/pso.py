@@ -28,12 +28,11 @@ from icsrl_mav.baselines.lookahead import (
     DecodedObservation,
     decode_observation,
     outside_cost,
-    step_friendly,
     threat_cost,
 )
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.scenario import ScenarioConfig
-from icsrl_mav.world import wrap_angle
+from icsrl_mav.world import step_friendly, wrap_angle
 
 
 @dataclass(frozen=True)
