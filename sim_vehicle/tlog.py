@@ -14,6 +14,7 @@ from typing import BinaryIO
 from icsrl_mav.errors import LinkError
 
 _STAMP = struct.Struct(">Q")
+FLUSH_EVERY_FRAMES = 500
 
 
 class TlogWriter:
@@ -29,6 +30,8 @@ class TlogWriter:
     def write(self, unix_us: int, frame: bytes) -> None:
         self._file.write(_STAMP.pack(max(0, unix_us)) + frame)
         self.frames += 1
+        if self.frames % FLUSH_EVERY_FRAMES == 0:
+            self._file.flush()  # a vehicle killed hard still leaves a readable log
 
     def close(self) -> None:
         self._file.close()
