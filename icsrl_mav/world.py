@@ -91,7 +91,9 @@ def step_friendly(
     speed = np.clip(speed_m_s + a * dt_s, c.v_min_m_s, c.v_max_m_s)
     heading = wrap_angle(heading_rad + w * dt_s)
     step = speed * dt_s
-    pos = pos_m + np.stack([step * np.cos(heading), step * np.sin(heading)], axis=-1)
+    pos = np.empty(np.broadcast_shapes(np.shape(pos_m), (*np.shape(step), 2)))
+    pos[..., 0] = pos_m[..., 0] + step * np.cos(heading)
+    pos[..., 1] = pos_m[..., 1] + step * np.sin(heading)
     return pos, speed, heading
 
 
@@ -370,7 +372,9 @@ class World:
         self.exposure_events[idx] = 0
         self.path_length_m[idx] = 0.0
         self.outcome[idx] = RUNNING
-        self._update_d2()
+        rn = self._hn[:, idx] - start[:, 0].astype(np.float32)
+        re = self._he[:, idx] - start[:, 1].astype(np.float32)
+        self._d2[:, idx] = rn * rn + re * re
         self._measure(idx)
 
     def set_hostiles(self, pos: np.ndarray, heading_rad: np.ndarray) -> None:
@@ -452,9 +456,9 @@ class World:
         sees = d2 < f32(c.detect_radius_m**2)
         aim_n, aim_e = self._wp_n.copy(), self._wp_e.copy()  # patrolling hostiles aim at their waypoint
 
-        active = sees | (self._mode != PATROL)
-        if active.any():
-            ki, wi = np.nonzero(active)
+        active = np.flatnonzero(sees | (self._mode != PATROL))  # flat (K, N) indices: cheaper than nonzero
+        if active.size:
+            ki, wi = np.divmod(active, self.n)
             seen = sees[ki, wi]
             # Modes: seeing -> intercept; lost contact -> search; searched give_up_s -> patrol.
             lost_s = np.where(seen, f32(0.0), self._lost_s[ki, wi] + f32(h))
@@ -464,8 +468,8 @@ class World:
             # Lead pursuit of the friendly, or fly to the dead-reckoned last sighting.
             f_vn = (self.speed[wi] * np.cos(self.heading[wi])).astype(f32)
             f_ve = (self.speed[wi] * np.sin(self.heading[wi])).astype(f32)
-            ks, ws = ki[seen], wi[seen]
-            self._seen[:, ks, ws] = np.stack([fn[ws], fe[ws], f_vn[seen], f_ve[seen]])
+            ws = wi[seen]
+            self._seen.reshape(4, -1)[:, active[seen]] = np.stack([fn[ws], fe[ws], f_vn[seen], f_ve[seen]])
             lead_s = np.minimum(np.sqrt(d2[ki, wi]) * f32(1.0 / c.hostile_speed_m_s), f32(c.intercept_lead_max_s))
             dr_s = np.minimum(lost_s, f32(c.intercept_lead_max_s))
             last = self._seen[:, ki, wi]
@@ -483,17 +487,18 @@ class World:
         max_turn = c.hostile_w_max_rad_s * h
         cos_m, sin_m = f32(np.cos(max_turn)), f32(np.sin(max_turn))
         within = dn * un + de * ue >= cos_m
-        s = np.where(dn * ue - de * un >= 0, sin_m, -sin_m)  # > 0: turn clockwise (towards east)
-        self._dn = np.where(within, un, dn * cos_m - de * s)
-        self._de = np.where(within, ue, de * cos_m + dn * s)
+        s = np.copysign(sin_m, dn * ue - de * un)  # > 0: turn clockwise (towards east); branch-free
+        rot_n, rot_e = dn * cos_m - de * s, de * cos_m + dn * s
+        self._dn = rot_n + within * (un - rot_n)  # arithmetic blend: no branch on the mask
+        self._de = rot_e + within * (ue - rot_e)
         step_m = f32(c.hostile_speed_m_s * h)
         self._hn += step_m * self._dn
         self._he += step_m * self._de
 
         wn, we = self._wp_n - self._hn, self._wp_e - self._he
-        reached = (wn * wn + we * we < f32(c.waypoint_radius_m**2)) & (self._mode == PATROL)
-        if reached.any():
-            ki, wi = np.nonzero(reached)
+        reached = np.flatnonzero((wn * wn + we * we < f32(c.waypoint_radius_m**2)) & (self._mode == PATROL))
+        if reached.size:
+            ki, wi = np.divmod(reached, self.n)
             self._wp_idx[ki, wi] = (self._wp_idx[ki, wi] + 1) % 4
             nxt = self._wp[ki, wi, self._wp_idx[ki, wi]]
             self._wp_n[ki, wi] = nxt[:, 0]
@@ -544,8 +549,7 @@ class World:
         outcome = np.select(
             [out, fail, success, self.steps >= c.max_steps], [OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT], RUNNING
         )
-        running = self.outcome == RUNNING
-        self.outcome[running] = outcome[running]
+        self.outcome = np.where(self.outcome == RUNNING, outcome, self.outcome).astype(np.int8)
         self._measure(None)
         return RewardTerms(
             progress_m=progress,
@@ -559,33 +563,33 @@ class World:
     # sensing and observations
     # ------------------------------------------------------------------------------------
     def _measure(self, idx: np.ndarray | None) -> None:
-        """Draw noisy measurements from ``_d2`` for the worlds ``idx`` (all if None)."""
-        c = self.config
+        """Draw noisy measurements from ``_d2`` for the worlds ``idx`` (all if None).
+
+        Works on flat ``(K * N)`` indices of the measured hostiles, which are few.
+        """
+        c, n = self.config, self.n
+        r2 = np.float32(c.sensor_range_m**2)
         if idx is None:
-            visible = self._d2 < c.sensor_range_m**2
-            self._visible = visible
+            self._visible = self._d2 < r2
+            self._measured = np.ones_like(self._visible) if self.measure_all else self._visible.copy()
+            flat = np.flatnonzero(self._measured)
         else:
-            visible = np.zeros_like(self._visible)
-            visible[:, idx] = self._d2[:, idx] < c.sensor_range_m**2
-            self._visible[:, idx] = visible[:, idx]
-        which = visible.copy()
-        if self.measure_all:
-            which[:] = False
-            which[:, slice(None) if idx is None else idx] = True
-        if idx is None:
-            self._measured = which
-        else:
-            self._measured[:, idx] = which[:, idx]
-        m = int(which.sum())
-        if not m:
+            sub = self._d2[:, idx] < r2
+            self._visible[:, idx] = sub
+            taken = np.ones_like(sub) if self.measure_all else sub
+            self._measured[:, idx] = taken
+            kk, jj = np.nonzero(taken)
+            flat = kk * n + idx[jj]
+        if not flat.size:
             return
-        noise = self.rng.standard_normal((4, m), dtype=np.float32)
+        noise = self.rng.standard_normal((4, flat.size), dtype=np.float32)
         v = np.float32(c.hostile_speed_m_s)
         sp, sv = np.float32(c.pos_noise_m), np.float32(c.vel_noise_m_s)
-        self._meas[0][which] = self._hn[which] + sp * noise[0]
-        self._meas[1][which] = self._he[which] + sp * noise[1]
-        self._meas[2][which] = v * self._dn[which] + sv * noise[2]
-        self._meas[3][which] = v * self._de[which] + sv * noise[3]
+        meas = self._meas.reshape(4, -1)
+        meas[0, flat] = self._hn.ravel()[flat] + sp * noise[0]
+        meas[1, flat] = self._he.ravel()[flat] + sp * noise[1]
+        meas[2, flat] = v * self._dn.ravel()[flat] + sv * noise[2]
+        meas[3, flat] = v * self._de.ravel()[flat] + sv * noise[3]
 
     @staticmethod
     def obs_size(config: ScenarioConfig) -> int:
@@ -604,17 +608,18 @@ class World:
         obs = np.empty((n, self.layout.size), dtype=f32)
         to_t = self.target[sel] - pos
         d_t = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
-        brg = np.arctan2(to_t[:, 1], to_t[:, 0]) - heading
+        cos_h, sin_h = np.cos(heading), np.sin(heading)
+        inv_d = 1.0 / np.maximum(d_t, 1e-9)
         # Built feature-major (contiguous rows), then written into obs with one transpose.
         own = np.empty((self.layout.n_own, n), dtype=f32)
         own[0:2] = pos.T * (1.0 / c.area_m)
         own[2] = speed * (1.0 / c.v_max_m_s)
-        own[3] = np.cos(heading)
-        own[4] = np.sin(heading)
+        own[3] = cos_h
+        own[4] = sin_h
         own[5:7] = to_t.T * (1.0 / c.area_m)
         own[7] = d_t * (1.0 / c.area_m)
-        own[8] = np.cos(brg)
-        own[9] = np.sin(brg)
+        own[8] = (to_t[:, 0] * cos_h + to_t[:, 1] * sin_h) * inv_d  # cos(bearing to target - heading)
+        own[9] = (to_t[:, 1] * cos_h - to_t[:, 0] * sin_h) * inv_d  # sin(bearing to target - heading)
         own[10] = self.attack_time_s[sel] * (1.0 / max(c.t_safe_s, 1e-9))
         own[11] = self.t_s[sel] * (1.0 / c.time_limit_s)
         obs[:, : self.layout.n_own] = own.T
@@ -622,15 +627,16 @@ class World:
         # Hostile slots, nearest visible first. Only visible hostiles (a few percent) are
         # touched: sort the (world, range, hostile) triples, number them within each world.
         vis = self._visible[:, sel]
-        ki, wi = np.nonzero(vis)
+        ki, wi = np.divmod(np.flatnonzero(vis), n)
         rel_n = self._meas[0][:, sel][ki, wi] - pos[wi, 0]
         rel_e = self._meas[1][:, sel][ki, wi] - pos[wi, 1]
         rng_m = np.sqrt(rel_n * rel_n + rel_e * rel_e)
-        order = np.lexsort((ki, rng_m, wi))
+        order = np.argsort(wi * 4.0 * c.sensor_range_m + rng_m, kind="stable")  # by world, range; ties: hostile
         wi, ki, rel_n, rel_e, rng_m = wi[order], ki[order], rel_n[order], rel_e[order], rng_m[order]
         slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r, inv_v = 1.0 / c.sensor_range_m, 1.0 / c.hostile_speed_m_s
-        hostile = np.zeros((n, k, len(HOSTILE_FEATURES)), dtype=f32)
+        hostile = obs[:, self.layout.n_own :].reshape(n, k, len(HOSTILE_FEATURES))  # a view into obs
+        hostile[:] = 0.0
         hostile[wi, slot] = np.stack(
             [
                 np.ones_like(rng_m),
@@ -642,7 +648,6 @@ class World:
             ],
             axis=-1,
         )
-        obs[:, self.layout.n_own :] = hostile.reshape(n, -1)
         return obs
 
     def episode_stats(self, mask: np.ndarray | None = None) -> EpisodeStats:
