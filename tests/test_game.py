@@ -15,7 +15,7 @@ from icsrl_mav.baselines.game import (
     payoff_matrices,
     solve_zero_sum,
 )
-from icsrl_mav.baselines.lookahead import decode_observation
+from icsrl_mav.baselines.lookahead import CostWeights, decode_observation
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.world import World
 
@@ -83,7 +83,7 @@ def test_payoffs_without_hostiles_are_column_independent_and_favour_the_target()
     best = int(payoff[0, :, 0].argmax())
     assert offsets[best] == 0.0
     assert speeds[best] == max(speeds)  # path_weight < 1: progress pays, so the faster row wins
-    flat = payoff_matrices(CONFIG, GameParams(path_weight=1.0), state)[0, :, 0]
+    flat = payoff_matrices(CONFIG, GameParams(cost=CostWeights(path_weight=1.0)), state)[0, :, 0]
     # With the paper's plain path length, speed on the straight line is (almost) free.
     assert abs(flat[0] - flat[1]) < 0.05 * abs(payoff[0, 0, 0] - payoff[0, 1, 0])
 

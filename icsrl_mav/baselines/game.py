@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from icsrl_mav.baselines.lookahead import DecodedObservation, decode_observation, outside_cost, threat_cost
+from icsrl_mav.baselines.lookahead import CostWeights, DecodedObservation, decode_observation, outside_cost
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import TWO_PI, wrap_angle
@@ -88,22 +88,8 @@ class GameParams:
     """Friendly manoeuvres: hold each of these speeds (clipped to [v_min, v_max]); rows = offsets x speeds."""
     lookahead_steps: int = 16
     """Decision steps each manoeuvre and response is rolled out for."""
-    alpha1: float = 1.0
-    """Weight of C1 = ``path_weight`` x planned path length + distance still to go (per metre)."""
-    path_weight: float = 0.8
-    """Weight of the planned path inside C1. 1 is the paper's total path length, which is blind
-    to speed on a straight line (flying faster adds as much path as it removes distance); below 1
-    each metre of progress also pays, so the planner does not dawdle."""
-    alpha2: float = 0.5
-    """Weight of C2, the threat cost (per metre inside the safety distance, per step)."""
-    safety_m: float = 1_600.0
-    """The paper's SF: a visible hostile closer than this costs ``SF - d`` per step."""
-    attack_penalty_m: float = 3_000.0
-    """The paper's L: extra cost per step and hostile inside its attack radius."""
-    area_margin_m: float = 300.0
-    """Manoeuvres are penalised for coming closer than this to the area's edge."""
-    out_penalty: float = 20.0
-    """Cost per metre (per step) beyond that margin."""
+    cost: CostWeights = dataclasses.field(default_factory=CostWeights)
+    """The trajectory cost F; the friendly's payoff is -F."""
     sample: bool = True
     """Sample the manoeuvre from the equilibrium strategy (seeded); False takes its most probable row."""
     saddle_tol: float = 1e-9
@@ -157,9 +143,9 @@ def payoff_matrices(config: ScenarioConfig, params: GameParams, state: DecodedOb
         pos = pos + f_vel[t] * c.dt_s
         f_pos[t] = pos
         path += speed * c.dt_s
-        outside += outside_cost(c, pos, gp.area_margin_m)
+        outside += outside_cost(c, pos, gp.cost.area_margin_m)
     to_go = np.linalg.norm(state.target_m[:, None, :] - pos, axis=-1)
-    cost_rows = gp.alpha1 * (gp.path_weight * path + to_go) + gp.out_penalty * outside  # (N, R)
+    cost_rows = gp.cost.route(path, to_go, outside)  # (N, R)
     payoff = np.broadcast_to(-cost_rows[..., None], (n, n_rows, n_cols)).copy()
 
     # 2. Hostile responses, only in worlds that see a hostile and only for the occupied slots
@@ -190,10 +176,8 @@ def payoff_matrices(config: ScenarioConfig, params: GameParams, state: DecodedOb
         h_heading = np.where(is_hold, h_heading, h_heading + turn)
         steer_step = h_step * np.stack([np.cos(h_heading), np.sin(h_heading)], axis=-1)
         h_pos = h_pos + np.where(is_hold[..., None], hold_step, steer_step)
-        threat += threat_cost(
-            f_pos[t, worlds][:, :, None, :], h_pos, visible, gp.safety_m, c.attack_radius_m, gp.attack_penalty_m
-        )
-    payoff[worlds] -= gp.alpha2 * threat
+        threat += gp.cost.threat(f_pos[t, worlds][:, :, None, :], h_pos, visible, c.attack_radius_m)
+    payoff[worlds] -= gp.cost.alpha2 * threat
     return payoff
 
 

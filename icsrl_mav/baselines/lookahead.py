@@ -90,3 +90,36 @@ def outside_cost(config: ScenarioConfig, friendly_m: np.ndarray, margin_m: float
     lo = np.maximum(margin_m - friendly_m, 0.0)
     hi = np.maximum(friendly_m - (config.area_m - margin_m), 0.0)
     return (lo + hi).sum(axis=-1)
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """The paper's trajectory cost ``F = alpha1 C1 + alpha2 C2`` plus an area-edge penalty,
+    shared by the PSO and game-theory planners (``docs/baselines.md``)."""
+
+    alpha1: float = 1.0
+    """Weight of C1 = ``path_weight`` x planned path length + distance still to go (per metre)."""
+    path_weight: float = 0.8
+    """Weight of the planned path inside C1. 1 is the paper's total path length, which is blind
+    to speed on a straight line (flying faster adds as much path as it removes distance); below 1
+    each metre of progress also pays, so the planner does not dawdle."""
+    alpha2: float = 0.5
+    """Weight of C2, the threat cost (per metre inside the safety distance, per step)."""
+    safety_m: float = 1_600.0
+    """The paper's SF: a visible hostile closer than this costs ``SF - d`` per step."""
+    attack_penalty_m: float = 3_000.0
+    """The paper's L: extra cost per step and hostile inside its attack radius."""
+    area_margin_m: float = 300.0
+    """Trajectories are penalised for coming closer than this to the area's edge."""
+    out_penalty: float = 20.0
+    """Cost per metre (per step) beyond that margin."""
+
+    def route(self, path_m: np.ndarray, to_go_m: np.ndarray, outside_m: np.ndarray) -> np.ndarray:
+        """``alpha1 C1`` plus the edge penalty, from path length, distance to go and summed edge excess."""
+        return self.alpha1 * (self.path_weight * path_m + to_go_m) + self.out_penalty * outside_m
+
+    def threat(
+        self, friendly_m: np.ndarray, hostile_m: np.ndarray, visible: np.ndarray, attack_radius_m: float
+    ) -> np.ndarray:
+        """One step of C2 (unweighted), see :func:`threat_cost`."""
+        return threat_cost(friendly_m, hostile_m, visible, self.safety_m, attack_radius_m, self.attack_penalty_m)

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from icsrl_mav.baselines.lookahead import (
+    CostWeights,
     DecodedObservation,
     decode_observation,
     outside_cost,
-    threat_cost,
 )
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.scenario import ScenarioConfig
@@ -119,50 +119,18 @@ def minimize_swarm(
 class PSOParams:
     """Parameters of the receding-horizon PSO planner (see ``docs/baselines.md``)."""
 
-    particles: int = 24
-    """Particles per world (``SwarmParams.particles``)."""
-    iterations: int = 8
-    """Swarm iterations per replanning (``SwarmParams.iterations``)."""
-    inertia: float = 0.7298
-    """Inertia weight omega."""
-    cognitive: float = 1.49618
-    """Cognitive coefficient c1 (pull to the particle's own best)."""
-    social: float = 1.49618
-    """Social coefficient c2 (pull to the swarm's best)."""
+    swarm: SwarmParams = SwarmParams()
+    """Swarm size, iterations and the inertia/cognitive/social coefficients."""
     horizon_blocks: int = 6
     """Planned command blocks; the horizon is ``horizon_blocks * block_steps * dt_s`` seconds."""
     block_steps: int = 4
     """Decision steps each planned (a, w) is held; the planner replans every block."""
-    alpha1: float = 1.0
-    """Weight of C1 = ``path_weight`` x planned path length + distance still to go (per metre)."""
-    path_weight: float = 0.8
-    """Weight of the planned path inside C1. 1 is the paper's total path length, which is blind
-    to speed on a straight line (flying faster adds as much path as it removes distance); below 1
-    each metre of progress also pays, so the planner does not dawdle."""
-    alpha2: float = 0.5
-    """Weight of C2, the threat cost (per metre inside the safety distance, per step)."""
-    safety_m: float = 1_600.0
-    """The paper's SF: a visible hostile closer than this costs ``SF - d`` per step."""
-    attack_penalty_m: float = 3_000.0
-    """The paper's L: extra cost per step and hostile inside its attack radius."""
-    area_margin_m: float = 300.0
-    """Plans are penalised for coming closer than this to the area's edge."""
-    out_penalty: float = 20.0
-    """Cost per metre (per step) beyond that margin."""
-
-    def swarm(self) -> SwarmParams:
-        return SwarmParams(
-            particles=self.particles,
-            iterations=self.iterations,
-            inertia=self.inertia,
-            cognitive=self.cognitive,
-            social=self.social,
-        )
+    cost: CostWeights = dataclasses.field(default_factory=CostWeights)
+    """The trajectory cost F the swarm minimises."""
 
     def __post_init__(self) -> None:
         if self.horizon_blocks < 1 or self.block_steps < 1:
             raise ConfigError(f"PSOParams: horizon_blocks and block_steps must be >= 1, got {self}")
-        self.swarm()  # validates the swarm coefficients
 
 
 def plan_cost(
@@ -177,7 +145,7 @@ def plan_cost(
     out with the scenario's kinematic limits; each visible hostile moves at its measured
     constant velocity.
     """
-    c, n, p = config, plans.shape[0], plans.shape[1]
+    c, n, p, weights = config, plans.shape[0], plans.shape[1], params.cost
     accel = plans[..., 0::2] * c.a_max_m_s2
     turn = plans[..., 1::2] * c.w_max_rad_s
     pos = np.broadcast_to(state.pos_m[:, None, :], (n, p, 2))
@@ -200,13 +168,11 @@ def plan_cost(
             path += speed * c.dt_s
             if worlds.size:
                 h_now = h_pos + h_vel * (step_i * c.dt_s)
-                threat += threat_cost(
-                    pos[worlds], h_now, visible, params.safety_m, c.attack_radius_m, params.attack_penalty_m
-                )
-            outside += outside_cost(c, pos, params.area_margin_m)
+                threat += weights.threat(pos[worlds], h_now, visible, c.attack_radius_m)
+            outside += outside_cost(c, pos, weights.area_margin_m)
     to_go = np.linalg.norm(state.target_m[:, None, :] - pos, axis=-1)
-    cost = params.alpha1 * (params.path_weight * path + to_go) + params.out_penalty * outside
-    cost[worlds] += params.alpha2 * threat
+    cost = weights.route(path, to_go, outside)
+    cost[worlds] += weights.alpha2 * threat
     return cost
 
 
@@ -283,7 +249,7 @@ class PSOPolicy:
                 np.ones(self._dims),
                 idx.size,
                 self.rng,
-                bp.swarm(),
+                bp.swarm,
                 seeds=np.concatenate(seeds, axis=1),
             )
             self._plans[idx] = best
