@@ -61,7 +61,22 @@ def _terminal_flags(outcome: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return terminated, truncated
 
 
-class InfiltrationEnv(gym.Env[np.ndarray, np.int64]):
+class _WorldEnv:
+    """What both envs share: the world behind them and its clipped observation."""
+
+    _world: World | None
+
+    @property
+    def world(self) -> World:
+        if self._world is None:
+            raise gym.error.ResetNeeded("call reset() before using the world")
+        return self._world
+
+    def _observe(self, rows: np.ndarray | None = None) -> np.ndarray:
+        return np.clip(self.world.observe(rows), -OBS_BOUND, OBS_BOUND)
+
+
+class InfiltrationEnv(_WorldEnv, gym.Env[np.ndarray, np.int64]):
     """One UAV infiltration episode (the paper's Sec. 5.1 scenario).
 
     ## Action space
@@ -94,14 +109,8 @@ class InfiltrationEnv(gym.Env[np.ndarray, np.int64]):
         size = World.obs_size(self.config)
         self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(size,), dtype=np.float32)
 
-    @property
-    def world(self) -> World:
-        if self._world is None:
-            raise gym.error.ResetNeeded("call reset() before using the world")
-        return self._world
-
     def _obs(self) -> np.ndarray:
-        return np.clip(self.world.observe()[0], -OBS_BOUND, OBS_BOUND)
+        return self._observe()[0]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -125,7 +134,7 @@ class InfiltrationEnv(gym.Env[np.ndarray, np.int64]):
         return self._obs(), float(self.weights.total(terms)[0]), bool(terminated[0]), bool(truncated[0]), info
 
 
-class InfiltrationVectorEnv(VectorEnv):
+class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
     """``num_envs`` infiltration episodes in one vectorised :class:`World` (SAME_STEP autoreset)."""
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
@@ -147,15 +156,6 @@ class InfiltrationVectorEnv(VectorEnv):
         self._world: World | None = None
         self._returns = np.zeros(num_envs)
 
-    @property
-    def world(self) -> World:
-        if self._world is None:
-            raise gym.error.ResetNeeded("call reset() before using the world")
-        return self._world
-
-    def _obs(self) -> np.ndarray:
-        return np.clip(self.world.observe(), -OBS_BOUND, OBS_BOUND)
-
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict]:
@@ -165,7 +165,7 @@ class InfiltrationVectorEnv(VectorEnv):
         world_seed = int(self.np_random.integers(2**63 - 1))
         self._world = World(self.config, self.num_envs, seed=world_seed)
         self._returns[:] = 0.0
-        return self._obs(), {}
+        return self._observe(), {}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         actions = np.asarray(actions)
@@ -179,7 +179,7 @@ class InfiltrationVectorEnv(VectorEnv):
         self._returns += rewards
         terminated, truncated = _terminal_flags(world.outcome)
         done = terminated | truncated
-        obs = self._obs()
+        obs = self._observe()
         infos: dict[str, Any] = {}
         if done.any():
             rows = np.flatnonzero(done)
@@ -197,7 +197,7 @@ class InfiltrationVectorEnv(VectorEnv):
             infos["_episode"] = done.copy()
             world.reset(done)
             self._returns[done] = 0.0
-            obs[rows] = np.clip(world.observe(rows), -OBS_BOUND, OBS_BOUND)
+            obs[rows] = self._observe(rows)
         return obs, rewards, terminated, truncated, infos
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from icsrl_mav.methods import METHODS
@@ -51,6 +50,7 @@ def format_table(summary: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from icsrl_mav.commands._common import write_json
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.evaluate import run_episodes
     from icsrl_mav.methods import make_policy
@@ -70,7 +70,5 @@ def run(args: argparse.Namespace) -> int:
     summary["scenario_digest"] = config.digest()
     print(format_table(summary))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        write_json(args.json, summary)
     return 0

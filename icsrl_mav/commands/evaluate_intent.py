@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from icsrl_mav.scenario import SCENARIOS
@@ -48,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from icsrl_mav.checkpoint import read_meta
+    from icsrl_mav.commands._common import write_json
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.intent.dataset import RolloutConfig, collect
     from icsrl_mav.intent.evaluate import prediction_errors, summarise
@@ -90,7 +90,5 @@ def run(args: argparse.Namespace) -> int:
         )
     print(format_table(result))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        write_json(args.json, result)
     return 0
