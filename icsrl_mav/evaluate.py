@@ -2,13 +2,15 @@
 
 Episodes are run in batches of ``EVAL_BATCH`` worlds; batch ``b`` of seed ``s`` is spawned
 from ``SeedSequence([s, b])`` before any policy acts, so every method meets exactly the same
-start, target and patrol layouts for the same ``(seed, episodes)``.
+start, target and patrol layouts for the same ``(seed, episodes)``. Episode ``i`` of such a run
+is world ``i % EVAL_BATCH`` of batch ``i // EVAL_BATCH``; ``batches=`` re-runs chosen batches
+alone with identical results (how ``icsrl plot-episode`` redraws one episode of an evaluation).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,20 +63,27 @@ def run_episodes(
     record: int = 0,
     progress: bool = False,
     batch: int = EVAL_BATCH,
+    batches: Collection[int] | None = None,
 ) -> EvaluationResult:
-    """Run ``episodes`` episodes; record the trajectories of the first ``record`` of them."""
+    """Run ``episodes`` episodes; record the trajectories of the first ``record`` of them.
+
+    With ``batches``, only those batch indices run (statistics cover their episodes only, and
+    ``record`` then counts episodes from the start of each of them).
+    """
     from tqdm import tqdm
 
     weights = weights or RewardWeights()
     parts, returns, trajectories = [], [], []
     policy_s, decisions = 0.0, 0
-    bar = tqdm(total=episodes, desc="episodes", unit="ep", disable=not progress, leave=False)
-    for b, start in enumerate(range(0, episodes, batch)):
+    starts = [(b, start) for b, start in enumerate(range(0, episodes, batch)) if batches is None or b in batches]
+    total = sum(min(batch, episodes - start) for _, start in starts)
+    bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress, leave=False)
+    for b, start in starts:
         n = min(batch, episodes - start)
         world = World(config, n, seed=world_seed(seed, b))
         policy = make_policy(config, seed + b)
         policy.reset(None)
-        n_rec = max(0, min(record - start, n))
+        n_rec = max(0, min(record - (0 if batches is not None else start), n))
         rec_f, rec_h, rec_t = [world.pos[:n_rec].copy()], [world.h_pos[:n_rec].copy()], [world.target[:n_rec].copy()]
         waypoints = world.h_waypoints[:n_rec].copy()
         finished = np.zeros(n, dtype=bool)

@@ -63,3 +63,17 @@ def test_plot_episode_writes_a_png(tmp_path: Path) -> None:
     out = tmp_path / "ep.png"
     assert main(["plot-episode", "--seed", "0", "--episode", "2", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_chosen_batch_reruns_exactly_as_in_the_full_evaluation() -> None:
+    from icsrl_mav.baselines.simple import StraightLinePolicy
+    from icsrl_mav.evaluate import run_episodes
+    from icsrl_mav.scenario import get_scenario
+
+    config = get_scenario("dynamic")
+    full = run_episodes(StraightLinePolicy, config, 250, seed=3)
+    part = run_episodes(StraightLinePolicy, config, 250, seed=3, batches={2}, record=5)
+    np.testing.assert_array_equal(part.stats.outcome, full.stats.outcome[200:250])
+    np.testing.assert_array_equal(part.stats.path_length_m, full.stats.path_length_m[200:250])
+    assert len(part.trajectories) == 5
+    assert part.trajectories[3].outcome == full.stats.outcome[203]

@@ -13,14 +13,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "plot-episode",
         help="draw one seeded episode (area, target zone, patrols, detection/attack circles, track)",
-        description="Run one episode of a method (the same episode `icsrl evaluate --seed S` runs as its "
-        "episode number --episode) and save a PNG: the area, the target zone, hostile patrol loops and tracks, "
-        "their detection and attack circles at their final positions, and the friendly track.",
+        description="Run one episode of a method (episode number --episode of `icsrl evaluate --seed S "
+        "--episodes N`, exactly as that evaluation runs it) and save a PNG: the area, the target zone, "
+        "hostile patrol loops and tracks, their detection and attack circles at their final positions, "
+        "and the friendly track.",
     )
     p.add_argument("--method", default="straight", choices=sorted(METHODS), help="decision method (default: straight)")
     p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (default: 0)")
-    p.add_argument("--episode", type=int, default=0, help="episode index within the seed (default: 0)")
+    p.add_argument("--episode", type=int, default=0, help="episode index within the evaluation (default: 0)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=1000,
+        help="episode count of the evaluation the episode belongs to (default: 1000, as `icsrl evaluate`)",
+    )
     p.add_argument("--out", type=Path, default=Path("episode.png"), help="output PNG (default: episode.png)")
     p.set_defaults(func=run)
 
@@ -32,23 +39,25 @@ def run(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
 
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.evaluate import run_episodes
+    from icsrl_mav.evaluate import EVAL_BATCH, run_episodes
     from icsrl_mav.methods import make_policy
     from icsrl_mav.plotting import draw_trajectory
     from icsrl_mav.scenario import get_scenario
     from icsrl_mav.world import OUTCOMES
 
-    if args.episode < 0:
-        raise ConfigError(f"--episode must be >= 0, got {args.episode}")
+    if not 0 <= args.episode < args.episodes:
+        raise ConfigError(f"--episode must lie in [0, --episodes={args.episodes}), got {args.episode}")
     config = get_scenario(args.scenario)
+    within = args.episode % EVAL_BATCH
     result = run_episodes(
         lambda cfg, seed: make_policy(args.method, cfg, seed=seed),
         config,
-        args.episode + 1,
+        args.episodes,
         args.seed,
-        record=args.episode + 1,
+        record=within + 1,
+        batches={args.episode // EVAL_BATCH},
     )
-    traj = result.trajectories[args.episode]
+    traj = result.trajectories[within]
     fig, ax = plt.subplots(figsize=(6, 6))
     draw_trajectory(
         ax, traj, config, title=f"{args.method}, {args.scenario}, seed {args.seed} ep {args.episode}", legend=True
@@ -57,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         0.01,
         0.01,
         f"icsrl plot-episode --method {args.method} --scenario {args.scenario} --seed {args.seed} "
-        f"--episode {args.episode}",
+        f"--episode {args.episode} --episodes {args.episodes}",
         fontsize=7,
         color="0.4",
     )
