@@ -2,8 +2,11 @@
 
 For N in {1, 64, 1024, 4096} worlds, time ``vec.step(actions)`` with random actions (autoreset
 included) on the native ``InfiltrationVectorEnv`` and on ``SyncVectorEnv`` of the single env,
-in one run. Each measurement is the median of ``--repeats`` timed blocks. Prints a table and
-writes ``bench/results/env_throughput.json``.
+in one run. Each measurement is the median of ``--repeats`` timed blocks. The native env is
+first run ``--warmup`` steps so that its episodes are out of phase (steady state: about one
+world in 250 ends and is reset each step, and hostiles are intercepting somewhere); timing the
+first steps after a reset would flatter it, since no episode ends before ~170 s. Prints a
+table and writes ``bench/results/env_throughput.json``.
 
     python bench/env_throughput.py            # full run (a few minutes on 2 cores)
     python bench/env_throughput.py --quick    # smaller blocks, for a smoke test
@@ -27,12 +30,14 @@ import icsrl_mav  # noqa: F401  (registers the env ids)
 ENV_ID = "icsrl/Infiltration-static-v0"
 
 
-def steps_per_second(vec: gym.vector.VectorEnv, n: int, steps: int, repeats: int, seed: int = 0) -> list[float]:
+def steps_per_second(
+    vec: gym.vector.VectorEnv, n: int, steps: int, repeats: int, warmup: int, seed: int = 0
+) -> list[float]:
     vec.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.integers(0, 15, size=(steps, n))
-    for i in range(min(steps, 20)):  # warm-up
-        vec.step(actions[i])
+    for i in range(warmup):
+        vec.step(actions[i % steps])
     rates = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -46,6 +51,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096], help="numbers of worlds N")
     parser.add_argument("--repeats", type=int, default=5, help="timed blocks per measurement (median reported)")
+    parser.add_argument("--warmup", type=int, default=600, help="native env steps before timing (default: 600)")
     parser.add_argument("--quick", action="store_true", help="short blocks (smoke test, numbers are rough)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "env_throughput.json")
     args = parser.parse_args()
@@ -57,8 +63,9 @@ def main() -> None:
         sync_steps = max(5, native_steps // (20 if n > 64 else 4))
         native = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
         sync = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="sync")
-        r_native = statistics.median(steps_per_second(native, n, native_steps, args.repeats))
-        r_sync = statistics.median(steps_per_second(sync, n, sync_steps, max(3, args.repeats // 2)))
+        warmup = 20 if args.quick else args.warmup
+        r_native = statistics.median(steps_per_second(native, n, native_steps, args.repeats, warmup))
+        r_sync = statistics.median(steps_per_second(sync, n, sync_steps, max(3, args.repeats // 2), 5))
         rows.append({"n": n, "native_steps_per_s": r_native, "sync_steps_per_s": r_sync, "speedup": r_native / r_sync})
         print(f"N={n:5d}  native {r_native:12,.0f}/s  sync {r_sync:10,.0f}/s  x{r_native / r_sync:7.1f}", flush=True)
 
@@ -72,7 +79,7 @@ def main() -> None:
     result = {
         "benchmark": "env_throughput",
         "env_id": ENV_ID,
-        "statistic": f"median of {args.repeats} timed blocks",
+        "statistic": f"median of {args.repeats} timed blocks after {args.warmup} warm-up steps (native)",
         "quick": args.quick,
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
         "numpy": np.__version__,

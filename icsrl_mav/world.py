@@ -255,6 +255,9 @@ class World:
         self._measured = np.zeros((k, n), bool)
         self._visible = np.zeros((k, n), bool)
         self._d2 = np.zeros((k, n), f32)  # squared friendly-hostile distance at the last score
+        self._scratch = [np.empty((k, n), f32) for _ in range(12)]  # see _advance_hostiles
+        self._mask_a = np.empty((k, n), bool)
+        self._mask_b = np.empty((k, n), bool)
         self.t_s = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
         self.prev_dist = np.zeros(n)
@@ -446,57 +449,90 @@ class World:
     def _advance_hostiles(self, h: float) -> None:
         """Mode switching, aim point, turn-rate-limited steering and motion, for ``h`` seconds.
 
-        Steering and motion are dense over all (K, N) hostiles; mode logic and aim points are
-        computed only for the few hostiles that are not simply patrolling (sparse indices).
+        Steering and motion are dense over all (K, N) hostiles, written into preallocated
+        scratch arrays (``out=``) because temporaries cost as much as the arithmetic here;
+        mode logic and aim points are computed only for the few hostiles that are not simply
+        patrolling (sparse flat indices).
         """
         c, f32 = self.config, np.float32
+        rn, re, d2, an, ae, t1, t2, inv, un, ue, new_n, new_e = self._scratch
         fn, fe = self.pos[:, 0].astype(f32), self.pos[:, 1].astype(f32)  # (N,), broadcast over (K, N)
-        rn, re = fn - self._hn, fe - self._he  # friendly relative to each hostile
-        d2 = rn * rn + re * re
-        sees = d2 < f32(c.detect_radius_m**2)
-        aim_n, aim_e = self._wp_n.copy(), self._wp_e.copy()  # patrolling hostiles aim at their waypoint
+        np.subtract(fn, self._hn, out=rn)  # friendly relative to each hostile
+        np.subtract(fe, self._he, out=re)
+        np.multiply(rn, rn, out=d2)
+        d2 += np.multiply(re, re, out=t1)
+        sees = np.less(d2, f32(c.detect_radius_m**2), out=self._mask_a)
+        np.copyto(an, self._wp_n)  # aim points: patrolling hostiles aim at their waypoint
+        np.copyto(ae, self._wp_e)
 
         active = np.flatnonzero(sees | (self._mode != PATROL))  # flat (K, N) indices: cheaper than nonzero
         if active.size:
             ki, wi = np.divmod(active, self.n)
-            seen = sees[ki, wi]
+            seen = sees.ravel()[active]
             # Modes: seeing -> intercept; lost contact -> search; searched give_up_s -> patrol.
-            lost_s = np.where(seen, f32(0.0), self._lost_s[ki, wi] + f32(h))
+            lost_s = np.where(seen, f32(0.0), self._lost_s.ravel()[active] + f32(h))
             search = ~seen & (lost_s <= c.give_up_s)
-            self._lost_s[ki, wi] = lost_s * search
-            self._mode[ki, wi] = INTERCEPT * seen + SEARCH * search
+            self._lost_s.ravel()[active] = lost_s * search
+            self._mode.ravel()[active] = INTERCEPT * seen + SEARCH * search
             # Lead pursuit of the friendly, or fly to the dead-reckoned last sighting.
             f_vn = (self.speed[wi] * np.cos(self.heading[wi])).astype(f32)
             f_ve = (self.speed[wi] * np.sin(self.heading[wi])).astype(f32)
             ws = wi[seen]
             self._seen.reshape(4, -1)[:, active[seen]] = np.stack([fn[ws], fe[ws], f_vn[seen], f_ve[seen]])
-            lead_s = np.minimum(np.sqrt(d2[ki, wi]) * f32(1.0 / c.hostile_speed_m_s), f32(c.intercept_lead_max_s))
+            lead_s = np.minimum(
+                np.sqrt(d2.ravel()[active]) * f32(1.0 / c.hostile_speed_m_s), f32(c.intercept_lead_max_s)
+            )
             dr_s = np.minimum(lost_s, f32(c.intercept_lead_max_s))
-            last = self._seen[:, ki, wi]
-            an = np.where(seen, fn[wi] + f_vn * lead_s, last[0] + last[2] * dr_s)
-            ae = np.where(seen, fe[wi] + f_ve * lead_s, last[1] + last[3] * dr_s)
+            last = self._seen.reshape(4, -1)[:, active]
             chase = seen | search
-            aim_n[ki, wi] = np.where(chase, an, aim_n[ki, wi])
-            aim_e[ki, wi] = np.where(chase, ae, aim_e[ki, wi])
+            flat_n, flat_e = an.ravel(), ae.ravel()
+            flat_n[active] = np.where(
+                chase, np.where(seen, fn[wi] + f_vn * lead_s, last[0] + last[2] * dr_s), flat_n[active]
+            )
+            flat_e[active] = np.where(
+                chase, np.where(seen, fe[wi] + f_ve * lead_s, last[1] + last[3] * dr_s), flat_e[active]
+            )
 
         # Steering: turn the unit heading vector towards the aim, by at most w_max * h.
-        tn, te = aim_n - self._hn, aim_e - self._he
-        inv = f32(1.0) / np.maximum(np.sqrt(tn * tn + te * te), f32(1e-6))
-        un, ue = tn * inv, te * inv
+        tn, te = np.subtract(an, self._hn, out=an), np.subtract(ae, self._he, out=ae)
+        np.multiply(tn, tn, out=inv)
+        inv += np.multiply(te, te, out=t1)
+        np.sqrt(inv, out=inv)
+        np.maximum(inv, f32(1e-6), out=inv)
+        np.divide(f32(1.0), inv, out=inv)
+        np.multiply(tn, inv, out=un)
+        np.multiply(te, inv, out=ue)
         dn, de = self._dn, self._de
         max_turn = c.hostile_w_max_rad_s * h
         cos_m, sin_m = f32(np.cos(max_turn)), f32(np.sin(max_turn))
-        within = dn * un + de * ue >= cos_m
-        s = np.copysign(sin_m, dn * ue - de * un)  # > 0: turn clockwise (towards east); branch-free
-        rot_n, rot_e = dn * cos_m - de * s, de * cos_m + dn * s
-        self._dn = rot_n + within * (un - rot_n)  # arithmetic blend: no branch on the mask
-        self._de = rot_e + within * (ue - rot_e)
+        np.multiply(dn, un, out=t1)
+        t1 += np.multiply(de, ue, out=t2)
+        within = np.greater_equal(t1, cos_m, out=self._mask_b)
+        np.multiply(dn, ue, out=t1)
+        t1 -= np.multiply(de, un, out=t2)
+        s = np.copysign(sin_m, t1, out=t1)  # > 0: turn clockwise (towards east); branch-free
+        # rotated = d rotated by s; new = rotated + within * (u - rotated): no branch on the mask
+        np.multiply(dn, cos_m, out=new_n)
+        new_n -= np.multiply(de, s, out=t2)
+        np.multiply(de, cos_m, out=new_e)
+        new_e += np.multiply(dn, s, out=t2)
+        np.subtract(un, new_n, out=un)
+        new_n += np.multiply(un, within, out=un)
+        np.subtract(ue, new_e, out=ue)
+        new_e += np.multiply(ue, within, out=ue)
+        # The new heading vectors become the state; the old arrays become scratch.
+        self._dn, self._scratch[10] = new_n, dn
+        self._de, self._scratch[11] = new_e, de
         step_m = f32(c.hostile_speed_m_s * h)
-        self._hn += step_m * self._dn
-        self._he += step_m * self._de
+        self._hn += np.multiply(new_n, step_m, out=t1)
+        self._he += np.multiply(new_e, step_m, out=t2)
 
-        wn, we = self._wp_n - self._hn, self._wp_e - self._he
-        reached = np.flatnonzero((wn * wn + we * we < f32(c.waypoint_radius_m**2)) & (self._mode == PATROL))
+        np.subtract(self._wp_n, self._hn, out=t1)
+        np.subtract(self._wp_e, self._he, out=t2)
+        np.multiply(t1, t1, out=t1)
+        t1 += np.multiply(t2, t2, out=t2)
+        near = np.less(t1, f32(c.waypoint_radius_m**2), out=self._mask_a)
+        reached = np.flatnonzero(near & (self._mode == PATROL))
         if reached.size:
             ki, wi = np.divmod(reached, self.n)
             self._wp_idx[ki, wi] = (self._wp_idx[ki, wi] + 1) % 4
