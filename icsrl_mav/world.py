@@ -268,7 +268,6 @@ class World:
         self.path_length_m = np.zeros(n)
         self.outcome = np.zeros(n, dtype=np.int8)
         self._all = np.ones(n, dtype=bool)
-        self._slot_base = np.arange(n)
         self.reset()
 
     # ------------------------------------------------------------------------------------
@@ -307,14 +306,15 @@ class World:
     @property
     def meas_pos(self) -> np.ndarray:
         """Measured hostile positions ``(N, K, 2)`` [north_m, east_m]; NaN where not measured."""
-        out = np.stack([self._meas[0].T, self._meas[1].T], axis=-1).astype(float)
-        out[~self._measured.T] = np.nan
-        return out
+        return self._measured_pair(0)
 
     @property
     def meas_vel(self) -> np.ndarray:
         """Measured hostile velocities ``(N, K, 2)`` [vn_m_s, ve_m_s]; NaN where not measured."""
-        out = np.stack([self._meas[2].T, self._meas[3].T], axis=-1).astype(float)
+        return self._measured_pair(2)
+
+    def _measured_pair(self, first: int) -> np.ndarray:
+        out = np.stack([self._meas[first].T, self._meas[first + 1].T], axis=-1).astype(float)
         out[~self._measured.T] = np.nan
         return out
 
@@ -375,9 +375,7 @@ class World:
         self.exposure_events[idx] = 0
         self.path_length_m[idx] = 0.0
         self.outcome[idx] = RUNNING
-        rn = self._hn[:, idx] - start[:, 0].astype(np.float32)
-        re = self._he[:, idx] - start[:, 1].astype(np.float32)
-        self._d2[:, idx] = rn * rn + re * re
+        self._update_d2(idx)
         self._measure(idx)
 
     def set_hostiles(self, pos: np.ndarray, heading_rad: np.ndarray) -> None:
@@ -553,10 +551,16 @@ class World:
         self.target[move] = self.centre[move] + np.stack([r * np.cos(ang), r * np.sin(ang)], 1)
         self.prev_dist[move] = np.linalg.norm(self.target[move] - self.pos[move], axis=1)
 
-    def _update_d2(self) -> None:
-        rn = self._hn - self.pos[:, 0].astype(np.float32)
-        re = self._he - self.pos[:, 1].astype(np.float32)
-        self._d2 = rn * rn + re * re
+    def _update_d2(self, idx: np.ndarray | None = None) -> None:
+        """Squared friendly-hostile distances, for all worlds or the worlds ``idx``."""
+        if idx is None:
+            rn = self._hn - self.pos[:, 0].astype(np.float32)
+            re = self._he - self.pos[:, 1].astype(np.float32)
+            self._d2 = rn * rn + re * re
+        else:
+            rn = self._hn[:, idx] - self.pos[idx, 0].astype(np.float32)
+            re = self._he[:, idx] - self.pos[idx, 1].astype(np.float32)
+            self._d2[:, idx] = rn * rn + re * re
 
     def _score(self, dt_s: float) -> RewardTerms:
         c = self.config
