@@ -21,3 +21,12 @@ class LinkError(IcsrlError):
 
 class TrackingError(IcsrlError, ValueError):
     """A measurement was rejected by the tracker (the message says why)."""
+
+
+class InputError(IcsrlError, ValueError):
+    """Runtime input was rejected (malformed telemetry, NaN, a wrong shape): the caller keeps
+    running; the message says what was wrong and where."""
+
+
+class SolverError(IcsrlError):
+    """A numerical solver (a planner's LP, an optimiser) failed on a well-formed problem."""

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.observation import DecisionInput, ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig
 
 TWO_PI = 2.0 * np.pi
@@ -37,23 +38,6 @@ OUTCOMES = ("running", "success", "shot_down", "out_of_area", "timeout")
 
 # Hostile behaviour modes.
 PATROL, INTERCEPT, SEARCH = range(3)
-
-# Per-hostile observation slot: [visible, rel_north, rel_east, vel_north, vel_east, range].
-HOSTILE_FEATURES = ("visible", "rel_north", "rel_east", "vel_north", "vel_east", "range")
-OWN_FEATURES = (
-    "own_north",  # north_m / area_m
-    "own_east",  # east_m / area_m
-    "speed",  # speed / v_max
-    "cos_heading",
-    "sin_heading",
-    "target_rel_north",  # (target - own) north / area_m
-    "target_rel_east",  # (target - own) east / area_m
-    "target_range",  # distance to target / area_m
-    "cos_target_bearing",  # cos(bearing to target - heading)
-    "sin_target_bearing",  # sin(bearing to target - heading)
-    "attack_time",  # accumulated time under attack / t_safe
-    "elapsed",  # elapsed time / time_limit
-)
 
 
 def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
@@ -95,43 +79,6 @@ def step_friendly(
     pos[..., 0] = pos_m[..., 0] + step * np.cos(heading)
     pos[..., 1] = pos_m[..., 1] + step * np.sin(heading)
     return pos, speed, heading
-
-
-@dataclass(frozen=True)
-class ObservationLayout:
-    """Where each feature sits in the flat observation vector.
-
-    Own features come first (``OWN_FEATURES``), then ``n_hostiles`` slots of
-    ``HOSTILE_FEATURES``. Slots hold the hostiles inside sensor range, nearest first;
-    unused slots are all zero (``visible = 0``). Hostile positions are relative to the
-    friendly and divided by the sensor range, velocities divided by the hostile speed,
-    range divided by the sensor range. All features are measured (with sensor noise).
-    """
-
-    n_hostiles: int
-
-    @property
-    def n_own(self) -> int:
-        return len(OWN_FEATURES)
-
-    @property
-    def size(self) -> int:
-        return self.n_own + self.n_hostiles * len(HOSTILE_FEATURES)
-
-    def names(self) -> list[str]:
-        """One name per index, e.g. ``hostile2.rel_east``."""
-        slots = [f"hostile{j}.{f}" for j in range(self.n_hostiles) for f in HOSTILE_FEATURES]
-        return list(OWN_FEATURES) + slots
-
-    def index(self, name: str) -> int:
-        return self.names().index(name)
-
-    def hostile_block(self, obs: np.ndarray) -> np.ndarray:
-        """View ``obs[..., own:]`` as ``(..., n_hostiles, len(HOSTILE_FEATURES))``."""
-        return obs[..., self.n_own :].reshape(*obs.shape[:-1], self.n_hostiles, len(HOSTILE_FEATURES))
-
-    def to_dict(self) -> dict[str, object]:
-        return {"n_hostiles": self.n_hostiles, "names": self.names()}
 
 
 @dataclass(frozen=True)
@@ -231,7 +178,7 @@ class World:
         self.config = config
         self.n = n
         self.k = config.n_hostiles
-        self.layout = ObservationLayout(config.n_hostiles)
+        self.layout = ObservationLayout.for_scenario(config)
         self.rng = np.random.default_rng(seed)
         self.measure_all = measure_all
         n, k, f32 = self.n, self.k, np.float32
@@ -634,61 +581,43 @@ class World:
     @staticmethod
     def obs_size(config: ScenarioConfig) -> int:
         """Length of the flat observation for ``config``."""
-        return ObservationLayout(config.n_hostiles).size
+        return ObservationLayout.for_scenario(config).size
+
+    def decision_input(self, rows: np.ndarray | None = None) -> DecisionInput:
+        """What a method sees in every world (or the worlds ``rows``): own state, target, and the
+        measured hostiles inside sensor range, each in its own slot (slot k = hostile k)."""
+        sel = slice(None) if rows is None else rows
+        k = self.k
+        visible = self._visible[:, sel].T
+        n = visible.shape[0]
+        h_pos = np.zeros((n, k, 2))
+        h_vel = np.zeros((n, k, 2))
+        wi, ki = np.nonzero(visible)
+        if wi.size:
+            cols = self._meas[:, :, sel][:, ki, wi]  # (4, M): north, east, vn, ve
+            h_pos[wi, ki] = cols[:2].T
+            h_vel[wi, ki] = cols[2:].T
+        speed, heading = self.speed[sel], self.heading[sel]
+        return DecisionInput(
+            t_s=self.t_s[sel].copy(),
+            pos_m=self.pos[sel].copy(),
+            vel_m_s=speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1),
+            speed_m_s=speed.copy(),
+            heading_rad=heading.copy(),
+            target_m=self.target[sel].copy(),
+            attack_time_s=self.attack_time_s[sel].copy(),
+            hostile_id=np.broadcast_to(np.arange(k, dtype=np.int64), (n, k)).copy(),
+            hostile_valid=visible.copy(),
+            hostile_pos_m=h_pos,
+            hostile_vel_m_s=h_vel,
+        )
 
     def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
-        """The flat, normalised observation (see :class:`ObservationLayout`).
+        """The flat, normalised observation (:meth:`ObservationLayout.encode` of :meth:`decision_input`).
 
         ``(N, size)`` for all worlds, or ``(len(rows), size)`` for the given row indices.
         """
-        c, k, f32 = self.config, self.k, np.float32
-        sel = slice(None) if rows is None else rows
-        pos, heading, speed = self.pos[sel], self.heading[sel], self.speed[sel]
-        n = pos.shape[0]
-        obs = np.empty((n, self.layout.size), dtype=f32)
-        to_t = self.target[sel] - pos
-        d_t = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
-        cos_h, sin_h = np.cos(heading), np.sin(heading)
-        inv_d = 1.0 / np.maximum(d_t, 1e-9)
-        # Built feature-major (contiguous rows), then written into obs with one transpose.
-        own = np.empty((self.layout.n_own, n), dtype=f32)
-        own[0:2] = pos.T * (1.0 / c.area_m)
-        own[2] = speed * (1.0 / c.v_max_m_s)
-        own[3] = cos_h
-        own[4] = sin_h
-        own[5:7] = to_t.T * (1.0 / c.area_m)
-        own[7] = d_t * (1.0 / c.area_m)
-        own[8] = (to_t[:, 0] * cos_h + to_t[:, 1] * sin_h) * inv_d  # cos(bearing to target - heading)
-        own[9] = (to_t[:, 1] * cos_h - to_t[:, 0] * sin_h) * inv_d  # sin(bearing to target - heading)
-        own[10] = self.attack_time_s[sel] * (1.0 / max(c.t_safe_s, 1e-9))
-        own[11] = self.t_s[sel] * (1.0 / c.time_limit_s)
-        obs[:, : self.layout.n_own] = own.T
-
-        # Hostile slots, nearest visible first. Only visible hostiles (a few percent) are
-        # touched: sort the (world, range, hostile) triples, number them within each world.
-        vis = self._visible[:, sel]
-        ki, wi = np.divmod(np.flatnonzero(vis), n)
-        rel_n = self._meas[0][:, sel][ki, wi] - pos[wi, 0]
-        rel_e = self._meas[1][:, sel][ki, wi] - pos[wi, 1]
-        rng_m = np.sqrt(rel_n * rel_n + rel_e * rel_e)
-        order = np.argsort(wi * 4.0 * c.sensor_range_m + rng_m, kind="stable")  # by world, range; ties: hostile
-        wi, ki, rel_n, rel_e, rng_m = wi[order], ki[order], rel_n[order], rel_e[order], rng_m[order]
-        slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
-        inv_r, inv_v = 1.0 / c.sensor_range_m, 1.0 / c.hostile_speed_m_s
-        hostile = obs[:, self.layout.n_own :].reshape(n, k, len(HOSTILE_FEATURES))  # a view into obs
-        hostile[:] = 0.0
-        hostile[wi, slot] = np.stack(
-            [
-                np.ones_like(rng_m),
-                rel_n * inv_r,
-                rel_e * inv_r,
-                self._meas[2][:, sel][ki, wi] * inv_v,
-                self._meas[3][:, sel][ki, wi] * inv_v,
-                rng_m * inv_r,
-            ],
-            axis=-1,
-        )
-        return obs
+        return self.layout.encode(self.decision_input(rows))
 
     def episode_stats(self, mask: np.ndarray | None = None) -> EpisodeStats:
         """Statistics of the current episodes (copies), for the worlds where ``mask`` is true."""

@@ -8,8 +8,9 @@ import pytest
 from icsrl_mav.baselines.lookahead import decode_observation
 from icsrl_mav.baselines.pso import PSOParams, PSOPolicy, SwarmParams, minimize_swarm, plan_cost
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.observation import ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
-from icsrl_mav.world import ObservationLayout, World
+from icsrl_mav.world import World
 
 CONFIG = get_scenario("static")
 
@@ -77,7 +78,7 @@ def _observation(
     config: ScenarioConfig, hostile_rel_m: tuple[float, float] | None, hostile_vel=(0.0, 0.0)
 ) -> np.ndarray:
     """Friendly at (5 km, 2 km) heading north at cruise speed; target 3 km due north."""
-    layout = ObservationLayout(config.n_hostiles)
+    layout = ObservationLayout.for_scenario(config)
     obs = np.zeros((1, layout.size), dtype=np.float32)
     obs[0, layout.index("own_north")] = 5_000.0 / config.area_m
     obs[0, layout.index("own_east")] = 2_000.0 / config.area_m

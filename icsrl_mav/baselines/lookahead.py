@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from icsrl_mav.observation import ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig
-from icsrl_mav.world import ObservationLayout
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class DecodedObservation:
 def decode_observation(obs: np.ndarray, config: ScenarioConfig) -> DecodedObservation:
     """Undo the normalisation of ``World.observe`` (see ``ObservationLayout``)."""
     c = config
-    layout = ObservationLayout(c.n_hostiles)
+    layout = ObservationLayout.for_scenario(c)
     obs = np.asarray(obs, dtype=float)
     pos = obs[:, 0:2] * c.area_m
     block = layout.hostile_block(obs)

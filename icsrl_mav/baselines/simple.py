@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from icsrl_mav.observation import ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig
-from icsrl_mav.world import ObservationLayout
 
 
 class StraightLinePolicy:
@@ -13,7 +13,7 @@ class StraightLinePolicy:
 
     def __init__(self, config: ScenarioConfig, seed: int | None = None) -> None:
         self.config = config
-        self.layout = ObservationLayout(config.n_hostiles)
+        self.layout = ObservationLayout.for_scenario(config)
         self._cos = self.layout.index("cos_target_bearing")
         self._sin = self.layout.index("sin_target_bearing")
         self._speed = self.layout.index("speed")

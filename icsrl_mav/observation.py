@@ -1,0 +1,281 @@
+"""What a decision method sees and what it answers: :class:`DecisionInput` and :class:`Decision`.
+
+A :class:`DecisionInput` is one batch of ``N`` decision situations in physical units, in the
+scenario's local frame (``[north_m, east_m]``, origin at the area's south-west corner; headings
+from north, clockwise, in radians). It is produced by ``World.decision_input()`` in-process and
+by the live pipeline from tracks, so every method meets the same typed values on both paths.
+
+Hostiles sit in ``K`` slots with *stable ids*: in a simulated world slot ``k`` is hostile ``k``
+for the whole episode; in live flight the pipeline keeps a track in its slot while it lives.
+``hostile_valid`` marks the slots that hold a current estimate (inside sensor range, or a live
+track); positions and velocities are zero elsewhere, never NaN.
+
+:class:`ObservationLayout` is the one encoder from a ``DecisionInput`` to the flat, normalised
+``float32`` vector that networks and gymnasium see. The flat vector lists visible hostiles
+nearest first (a permutation-invariant view for a network); the ids stay in the DecisionInput
+for methods that need to know which hostile is which (trackers, the intent model).
+
+:class:`Decision` is a method's answer: the command ``(a, w)`` = (longitudinal acceleration
+m/s^2, turn rate rad/s) per row, the discrete action where the method has one, the winning
+expert where it has several, and an ``info`` mapping of per-row diagnostics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from icsrl_mav.errors import InputError
+from icsrl_mav.scenario import ScenarioConfig
+
+OWN_FEATURES = (
+    "own_north",  # north_m / area_m
+    "own_east",  # east_m / area_m
+    "speed",  # speed / v_max
+    "cos_heading",
+    "sin_heading",
+    "target_rel_north",  # (target - own) north / area_m
+    "target_rel_east",  # (target - own) east / area_m
+    "target_range",  # distance to target / area_m
+    "cos_target_bearing",  # cos(bearing to target - heading)
+    "sin_target_bearing",  # sin(bearing to target - heading)
+    "attack_time",  # accumulated time under attack / t_safe
+    "elapsed",  # elapsed time / time_limit
+)
+HOSTILE_FEATURES = ("visible", "rel_north", "rel_east", "vel_north", "vel_east", "range")
+"""Per-hostile slot of the flat vector: relative position and range / sensor range, velocity /
+hostile speed. Followed, in an intent-augmented layout, by the predicted relative position at
+each of ``intent_leads`` (``pred{lead}_north``, ``pred{lead}_east``, / sensor range)."""
+
+ACCEL_LEVELS = (-1.0, 0.0, 1.0)
+"""Action grid accelerations, as fractions of a_max."""
+TURN_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+"""Action grid turn rates, as fractions of w_max."""
+
+
+def action_grid(config: ScenarioConfig) -> np.ndarray:
+    """The discrete action set, ``(15, 2)`` rows of (a [m/s^2], w [rad/s]).
+
+    Index ``i = 5 * ia + iw`` for accel level ``ia`` in ACCEL_LEVELS and turn level ``iw`` in
+    TURN_LEVELS; index 7 is (0, 0): hold speed and heading.
+    """
+    a = np.array(ACCEL_LEVELS) * config.a_max_m_s2
+    w = np.array(TURN_LEVELS) * config.w_max_rad_s
+    return np.stack(np.meshgrid(a, w, indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+@dataclass(frozen=True, eq=False)
+class DecisionInput:
+    """``N`` decision situations; ``K`` hostile slots each. All arrays are float64 unless noted."""
+
+    t_s: np.ndarray
+    """``(N,)`` episode time (vehicle or simulation time since the episode began)."""
+    pos_m: np.ndarray
+    """``(N, 2)`` own position [north_m, east_m]."""
+    vel_m_s: np.ndarray
+    """``(N, 2)`` own velocity [vn_m_s, ve_m_s]."""
+    speed_m_s: np.ndarray
+    """``(N,)`` own ground speed."""
+    heading_rad: np.ndarray
+    """``(N,)`` own course, from north, clockwise."""
+    target_m: np.ndarray
+    """``(N, 2)`` current target centre [north_m, east_m]."""
+    attack_time_s: np.ndarray
+    """``(N,)`` accumulated time under attack this episode."""
+    hostile_id: np.ndarray
+    """``(N, K)`` int64 stable id of the hostile in each slot; -1 where the slot is empty."""
+    hostile_valid: np.ndarray
+    """``(N, K)`` bool: the slot holds a current estimate (measured or tracked)."""
+    hostile_pos_m: np.ndarray
+    """``(N, K, 2)`` hostile positions [north_m, east_m]; zero where not valid."""
+    hostile_vel_m_s: np.ndarray
+    """``(N, K, 2)`` hostile velocities [vn_m_s, ve_m_s]; zero where not valid."""
+    predicted_m: np.ndarray | None = None
+    """``(N, K, H, 2)`` intent-model positions at ``lead_s`` ahead, or None (no intent model)."""
+    lead_s: np.ndarray | None = None
+    """``(H,)`` leads of ``predicted_m`` in seconds."""
+
+    @property
+    def n(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @property
+    def k(self) -> int:
+        return int(self.hostile_valid.shape[1])
+
+    def take(self, rows: np.ndarray) -> DecisionInput:
+        """The rows ``rows`` (indices or a boolean mask) as a new DecisionInput."""
+        changes = {
+            f.name: getattr(self, f.name)[rows]
+            for f in dataclasses.fields(self)
+            if f.name != "lead_s" and getattr(self, f.name) is not None
+        }
+        return dataclasses.replace(self, **changes)
+
+    def validate(self, where: str = "DecisionInput") -> DecisionInput:
+        """Check shapes and finiteness; raise :class:`InputError` naming the field. Returns self."""
+        n, k = self.n, self.hostile_valid.shape[1] if self.hostile_valid.ndim == 2 else -1
+        shapes: dict[str, tuple[int, ...]] = {
+            "t_s": (n,),
+            "pos_m": (n, 2),
+            "vel_m_s": (n, 2),
+            "speed_m_s": (n,),
+            "heading_rad": (n,),
+            "target_m": (n, 2),
+            "attack_time_s": (n,),
+            "hostile_id": (n, k),
+            "hostile_valid": (n, k),
+            "hostile_pos_m": (n, k, 2),
+            "hostile_vel_m_s": (n, k, 2),
+        }
+        if self.predicted_m is not None:
+            if self.lead_s is None:
+                raise InputError(f"{where}: predicted_m is given without lead_s")
+            shapes["predicted_m"] = (n, k, len(self.lead_s), 2)
+        for name, shape in shapes.items():
+            value = getattr(self, name)
+            if np.shape(value) != shape:
+                raise InputError(f"{where}.{name}: expected shape {shape}, got {np.shape(value)}")
+            if name not in ("hostile_id", "hostile_valid") and not np.isfinite(value).all():
+                bad = np.flatnonzero(~np.isfinite(value).reshape(n, -1).all(axis=1))
+                raise InputError(f"{where}.{name}: non-finite value in row(s) {bad[:10].tolist()}")
+        if self.hostile_valid.dtype != bool:
+            raise InputError(f"{where}.hostile_valid: expected bool, got {self.hostile_valid.dtype}")
+        return self
+
+
+@dataclass(frozen=True, eq=False)
+class Decision:
+    """A method's answer for ``N`` rows."""
+
+    command: np.ndarray
+    """``(N, 2)`` [accel_m_s2, turn_rate_rad_s]; the world or the link applies the limits."""
+    action: np.ndarray | None = None
+    """``(N,)`` int64 index into :func:`action_grid`, for methods that act on the grid."""
+    expert: np.ndarray | None = None
+    """``(N,)`` int64 index of the winning expert, for ensembles."""
+    info: Mapping[str, Any] = field(default_factory=dict)
+    """Per-row diagnostics (e.g. ``advantages`` ``(N, E, A)``), arrays with N rows."""
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Where each feature sits in the flat observation vector, and the scales that normalise it.
+
+    Own features come first (``OWN_FEATURES``), then ``n_hostiles`` slots of
+    ``HOSTILE_FEATURES`` (plus two predicted coordinates per lead in ``intent_leads``). Slots hold
+    the valid hostiles nearest first (ties: lower slot first); unused slots are all zero
+    (``visible = 0``). Hostile positions are relative to the friendly and divided by the sensor
+    range, velocities divided by the hostile speed, range divided by the sensor range.
+    Build one with :meth:`for_scenario`.
+    """
+
+    n_hostiles: int
+    area_m: float = 10_000.0
+    v_max_m_s: float = 35.0
+    sensor_range_m: float = 2_000.0
+    hostile_speed_m_s: float = 15.0
+    t_safe_s: float = 20.0
+    time_limit_s: float = 600.0
+    dt_s: float = 1.0
+    intent_leads: tuple[int, ...] = ()
+    """Decision-step leads of the intent model's predictions appended to each slot (S_aug)."""
+
+    @classmethod
+    def for_scenario(cls, config: ScenarioConfig, intent_leads: tuple[int, ...] = ()) -> ObservationLayout:
+        return cls(
+            n_hostiles=config.n_hostiles,
+            area_m=config.area_m,
+            v_max_m_s=config.v_max_m_s,
+            sensor_range_m=config.sensor_range_m,
+            hostile_speed_m_s=config.hostile_speed_m_s,
+            t_safe_s=config.t_safe_s,
+            time_limit_s=config.time_limit_s,
+            dt_s=config.dt_s,
+            intent_leads=tuple(int(lead) for lead in intent_leads),
+        )
+
+    @property
+    def n_own(self) -> int:
+        return len(OWN_FEATURES)
+
+    @property
+    def slot_features(self) -> tuple[str, ...]:
+        pred = tuple(f"pred{lead}_{axis}" for lead in self.intent_leads for axis in ("north", "east"))
+        return HOSTILE_FEATURES + pred
+
+    @property
+    def size(self) -> int:
+        return self.n_own + self.n_hostiles * len(self.slot_features)
+
+    def names(self) -> list[str]:
+        """One name per index, e.g. ``hostile2.rel_east``."""
+        slots = [f"hostile{j}.{f}" for j in range(self.n_hostiles) for f in self.slot_features]
+        return list(OWN_FEATURES) + slots
+
+    def index(self, name: str) -> int:
+        return self.names().index(name)
+
+    def hostile_block(self, obs: np.ndarray) -> np.ndarray:
+        """View ``obs[..., own:]`` as ``(..., n_hostiles, len(slot_features))``."""
+        return obs[..., self.n_own :].reshape(*obs.shape[:-1], self.n_hostiles, len(self.slot_features))
+
+    def to_dict(self) -> dict[str, object]:
+        return {**dataclasses.asdict(self), "intent_leads": list(self.intent_leads), "names": self.names()}
+
+    def encode(self, x: DecisionInput) -> np.ndarray:
+        """The flat observation ``(N, size)`` float32 of ``x``."""
+        f32 = np.float32
+        n, k = x.n, x.k
+        if k != self.n_hostiles:
+            raise InputError(f"ObservationLayout.encode: {k} hostile slots, layout has {self.n_hostiles}")
+        obs = np.empty((n, self.size), dtype=f32)
+        pos, heading = x.pos_m, x.heading_rad
+        to_t = x.target_m - pos
+        d_t = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
+        cos_h, sin_h = np.cos(heading), np.sin(heading)
+        inv_d = 1.0 / np.maximum(d_t, 1e-9)
+        # Built feature-major (contiguous rows), then written into obs with one transpose.
+        own = np.empty((self.n_own, n), dtype=f32)
+        own[0:2] = pos.T * (1.0 / self.area_m)
+        own[2] = x.speed_m_s * (1.0 / self.v_max_m_s)
+        own[3] = cos_h
+        own[4] = sin_h
+        own[5:7] = to_t.T * (1.0 / self.area_m)
+        own[7] = d_t * (1.0 / self.area_m)
+        own[8] = (to_t[:, 0] * cos_h + to_t[:, 1] * sin_h) * inv_d  # cos(bearing to target - heading)
+        own[9] = (to_t[:, 1] * cos_h - to_t[:, 0] * sin_h) * inv_d  # sin(bearing to target - heading)
+        own[10] = x.attack_time_s * (1.0 / max(self.t_safe_s, 1e-9))
+        own[11] = x.t_s * (1.0 / self.time_limit_s)
+        obs[:, : self.n_own] = own.T
+
+        hostile = self.hostile_block(obs)  # a view into obs
+        hostile[:] = 0.0
+        wi, ki = np.nonzero(x.hostile_valid)  # only valid slots (a few percent) are touched
+        if wi.size == 0:
+            return obs
+        rel = x.hostile_pos_m[wi, ki] - pos[wi]
+        rng_m = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
+        # Nearest first within each world: sort by (world, range); np.nonzero gives ties in slot order.
+        order = np.lexsort((rng_m, wi))
+        wi, ki, rel, rng_m = wi[order], ki[order], rel[order], rng_m[order]
+        slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
+        inv_r = 1.0 / self.sensor_range_m
+        # Velocities are scaled in float32, as the world stores them (bit-identical to its sensor).
+        vel = x.hostile_vel_m_s[wi, ki].astype(f32) * f32(1.0 / self.hostile_speed_m_s)
+        cols = [np.ones_like(rng_m), rel[:, 0] * inv_r, rel[:, 1] * inv_r, vel[:, 0], vel[:, 1], rng_m * inv_r]
+        if self.intent_leads:
+            if x.predicted_m is None or x.lead_s is None:
+                raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
+            for lead in self.intent_leads:
+                h = np.flatnonzero(np.isclose(x.lead_s, lead * self.dt_s))
+                if h.size != 1:
+                    raise InputError(f"ObservationLayout.encode: no prediction at lead {lead} (have {x.lead_s})")
+                pred_rel = x.predicted_m[wi, ki, int(h[0])] - pos[wi]
+                cols += [pred_rel[:, 0] * inv_r, pred_rel[:, 1] * inv_r]
+        hostile[wi, slot] = np.stack(cols, axis=-1)
+        return obs
