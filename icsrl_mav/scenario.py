@@ -18,7 +18,8 @@ from typing import Literal
 
 from icsrl_mav.errors import ConfigError
 
-ScenarioName = Literal["static", "dynamic"]
+ScenarioName = Literal["static", "dynamic", "contested"]
+SCENARIO_NAMES = ("static", "dynamic", "contested")
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,9 @@ class ScenarioConfig:
     """All parameters of the infiltration scenario. Defaults are the ``static`` scenario."""
 
     name: ScenarioName = "static"
-    """``static``: the target stays put. ``dynamic``: it relocates at random (paper, Sec. 5.1)."""
+    """``static``: the target stays put. ``dynamic``: it relocates at random (paper, Sec. 5.1).
+    ``contested`` (ours): static, with the friendly's sensor range cut to the hostiles' detection
+    radius, so it sees a hostile only when it is seen; where prediction and memory matter."""
 
     # --- area and timing -------------------------------------------------------------------
     area_m: float = 10_000.0
@@ -110,7 +113,7 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         checks = [
-            (self.name in ("static", "dynamic"), f"name must be 'static' or 'dynamic', got {self.name!r}"),
+            (self.name in SCENARIO_NAMES, f"name must be one of {SCENARIO_NAMES}, got {self.name!r}"),
             (self.area_m > 0, "area_m must be positive"),
             (self.dt_s > 0, "dt_s must be positive"),
             (self.substeps >= 1, "substeps must be >= 1"),
@@ -152,11 +155,12 @@ class ScenarioConfig:
 SCENARIOS: dict[str, ScenarioConfig] = {
     "static": ScenarioConfig(name="static"),
     "dynamic": ScenarioConfig(name="dynamic", relocate_mean_interval_s=120.0),
+    "contested": ScenarioConfig(name="contested", sensor_range_m=ScenarioConfig.detect_radius_m),
 }
 
 
 def get_scenario(name: str) -> ScenarioConfig:
-    """The named default scenario (``static`` or ``dynamic``)."""
+    """The named default scenario (``static``, ``dynamic`` or ``contested``)."""
     try:
         return SCENARIOS[name]
     except KeyError:
