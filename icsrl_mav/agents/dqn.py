@@ -1,0 +1,306 @@
+"""Dueling Double DQN on the native vector env, in the order CleanRL's ``dqn.py`` reads.
+
+1. seeds and torch threads, the vector env, the online and target networks, the replay buffer;
+2. each vector step: epsilon-greedy actions per row, one env step, store the transitions (the
+   episode's ``final_obs`` where a row autoreset; truncation is not terminal);
+3. every ``train_frequency`` vector steps: ``gradient_steps`` Huber-loss updates towards the
+   double-DQN target ``r + gamma (1 - done) Q_target(s', argmax_a Q_online(s', a))``, with
+   gradient-norm clipping; the target net follows every ``target_update_interval`` updates;
+4. every ``eval_interval`` env steps: a greedy evaluation on the same seeded episodes and one
+   line of the training log.
+
+Deterministic for a seed on one torch thread: same seed, same weights and loss curve.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from icsrl_mav.agents.config import DQNConfig
+from icsrl_mav.agents.network import DuelingQNetwork
+from icsrl_mav.agents.policy import greedy_actions
+from icsrl_mav.agents.replay import ReplayBatch, ReplayBuffer
+from icsrl_mav.agents.store import save_q_network
+from icsrl_mav.env import InfiltrationVectorEnv
+from icsrl_mav.scenario import ScenarioConfig, get_scenario
+from icsrl_mav.world import OUTCOMES, SUCCESS, RewardWeights
+
+RECENT_EPISODES = 100
+"""Training-episode window of the logged mean return and success rate."""
+
+
+def double_dqn_targets(
+    online: DuelingQNetwork,
+    target: DuelingQNetwork,
+    rewards: torch.Tensor,
+    next_obs: torch.Tensor,
+    dones: torch.Tensor,
+    gamma: float,
+    double: bool = True,
+) -> torch.Tensor:
+    """TD targets ``(B,)``: ``r + gamma (1 - done) Q_target(s', a')`` with ``a'`` the online net's
+    argmax (double DQN; van Hasselt et al. 2016), or the target net's own max if not ``double``."""
+    with torch.no_grad():
+        next_q_target = target(next_obs).q
+        if double:
+            next_actions = online(next_obs).q.argmax(dim=1, keepdim=True)
+            next_value = next_q_target.gather(1, next_actions).squeeze(1)
+        else:
+            next_value = next_q_target.max(dim=1).values
+        return rewards + gamma * (1.0 - dones) * next_value
+
+
+def td_loss(
+    online: DuelingQNetwork, target: DuelingQNetwork, batch: ReplayBatch, config: DQNConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(Huber loss, Q of the taken actions ``(B,)``) of one batch."""
+    td_target = double_dqn_targets(
+        online, target, batch.rewards, batch.next_obs, batch.dones, config.gamma, config.double
+    )
+    q_taken = online(batch.obs).q.gather(1, batch.actions.unsqueeze(1)).squeeze(1)
+    return F.huber_loss(q_taken, td_target, delta=config.huber_delta), q_taken
+
+
+def update_target(online: torch.nn.Module, target: torch.nn.Module, tau: float) -> None:
+    """``target <- tau * online + (1 - tau) * target`` (a hard copy for tau = 1)."""
+    with torch.no_grad():
+        for t, o in zip(target.parameters(), online.parameters(), strict=True):
+            t.copy_(o) if tau >= 1.0 else t.lerp_(o, tau)
+
+
+def evaluate_greedy(
+    network: DuelingQNetwork,
+    scenario: ScenarioConfig,
+    weights: RewardWeights,
+    episodes: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Greedy play on ``episodes`` seeded episodes (one per row of a vector env reset with ``seed``).
+
+    Returns SR (outcome ``success``), mean return (under ``weights``), mean exposure events and
+    episode length, and the count of each outcome.
+    """
+    env = InfiltrationVectorEnv(episodes, scenario, weights)
+    obs, _ = env.reset(seed=seed)
+    finished = np.zeros(episodes, dtype=bool)
+    outcome = np.zeros(episodes, dtype=np.int64)
+    ret, exposure, length = np.zeros(episodes), np.zeros(episodes), np.zeros(episodes)
+    while not finished.all():
+        obs, _, _, _, infos = env.step(greedy_actions(network, obs))
+        if "_episode" in infos:
+            new = infos["_episode"] & ~finished
+            ep = infos["episode"]
+            outcome[new], ret[new] = ep["outcome"][new], ep["return"][new]
+            exposure[new], length[new] = ep["exposure_events"][new], ep["length"][new]
+            finished |= new
+    return {
+        "episodes": episodes,
+        "seed": seed,
+        "sr": float(np.mean(outcome == SUCCESS)),
+        "return_mean": float(ret.mean()),
+        "exposure_events_mean": float(exposure.mean()),
+        "length_mean": float(length.mean()),
+        "outcomes": {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES) if code},
+    }
+
+
+@dataclass
+class TrainRecord:
+    """How a run went: one log entry per ``eval_interval`` plus totals."""
+
+    history: list[dict[str, Any]] = field(default_factory=list)
+    env_steps: int = 0
+    episodes: int = 0
+    updates: int = 0
+    wall_s: float = 0.0
+    final_eval: dict[str, Any] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, Any]:
+        """The summary stored in a checkpoint's ``metrics``."""
+        return {
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "wall_s": round(self.wall_s, 1),
+            "env_steps_per_s": round(self.env_steps / max(self.wall_s, 1e-9), 1),
+            "final_eval": self.final_eval,
+        }
+
+
+@dataclass
+class TrainResult:
+    network: DuelingQNetwork
+    """The online network after the last update (eval mode)."""
+    record: TrainRecord
+    checkpoint: Path | None = None
+
+
+def train_dqn(
+    config: DQNConfig,
+    scenario: ScenarioConfig | str = "static",
+    weights: RewardWeights | None = None,
+    *,
+    log_path: str | Path | None = None,
+    checkpoint_dir: str | Path | None = None,
+    command: str = "",
+    extra: dict[str, Any] | None = None,
+    progress: bool = False,
+    on_log: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train one Dueling Double DQN on ``scenario`` with reward ``weights`` (default: the paper's).
+
+    ``log_path``: a JSON-lines training log (one object per evaluation). ``checkpoint_dir``:
+    where to save the network and its record. ``torch.set_num_threads`` is set process-wide.
+    """
+    scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    weights = weights or RewardWeights()
+    start = time.perf_counter()
+
+    # 1. Seeds, threads, env, networks, replay.
+    torch.set_num_threads(config.torch_threads)
+    torch.manual_seed(config.seed)
+    explore_seed, replay_seed = np.random.SeedSequence(config.seed).spawn(2)
+    rng = np.random.default_rng(explore_seed)
+    device = torch.device(config.device)
+
+    env = InfiltrationVectorEnv(config.num_envs, scenario, weights)
+    obs, _ = env.reset(seed=config.seed)
+    layout = env.world.layout
+    obs_size = int(env.single_observation_space.shape[0])
+    n_actions = int(env.single_action_space.n)
+
+    q_network = DuelingQNetwork(obs_size, n_actions, config.hidden_sizes).to(device)
+    target_network = DuelingQNetwork(obs_size, n_actions, config.hidden_sizes).to(device)
+    target_network.load_state_dict(q_network.state_dict())
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=config.lr)
+    rb = ReplayBuffer(config.buffer_size, obs_size, seed=replay_seed, device=config.device)
+
+    record = TrainRecord()
+    recent_return: deque[float] = deque(maxlen=RECENT_EPISODES)
+    recent_success: deque[bool] = deque(maxlen=RECENT_EPISODES)
+    losses: list[float] = []
+    q_means: list[float] = []
+    log_file = open(log_path, "w") if log_path is not None else None  # noqa: SIM115 - closed in finally
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.total_env_steps, desc="train-dqn", unit="step", unit_scale=True)
+
+    def log_entry() -> dict[str, Any]:
+        entry = {
+            "env_steps": record.env_steps,
+            "episodes": record.episodes,
+            "updates": record.updates,
+            "epsilon": round(config.epsilon(record.env_steps), 4),
+            "train_return_mean": float(np.mean(recent_return)) if recent_return else None,
+            "train_sr": float(np.mean(recent_success)) if recent_success else None,
+            "loss": float(np.mean(losses)) if losses else None,
+            "q_mean": float(np.mean(q_means)) if q_means else None,
+        }
+        if config.eval_episodes:
+            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
+            entry |= {"eval_sr": ev["sr"], "eval_return_mean": ev["return_mean"], "eval": ev}
+        entry["wall_s"] = round(time.perf_counter() - start, 2)
+        losses.clear()
+        q_means.clear()
+        return entry
+
+    try:
+        next_log = config.eval_interval
+        iteration = 0
+        while record.env_steps < config.total_env_steps and not (
+            config.total_episodes and record.episodes >= config.total_episodes
+        ):
+            # 2. Epsilon-greedy per row, one env step, store the true transitions.
+            epsilon = config.epsilon(record.env_steps)
+            explore = rng.random(config.num_envs) < epsilon
+            random_actions = rng.integers(0, n_actions, size=config.num_envs)
+            actions = np.where(explore, random_actions, greedy_actions(q_network, obs))
+            # Truncation (the time limit) is not terminal: only `terminated` becomes `done`.
+            next_obs, rewards, terminated, _truncated, infos = env.step(actions)
+            rb.add_vector_step(obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
+            obs = next_obs
+            iteration += 1
+            record.env_steps += config.num_envs
+            if "_episode" in infos:
+                ended = np.flatnonzero(infos["_episode"])
+                recent_return.extend(infos["episode"]["return"][ended].tolist())
+                recent_success.extend((infos["episode"]["outcome"][ended] == SUCCESS).tolist())
+                record.episodes += ended.size
+
+            # 3. Double-DQN updates, gradient clipping, target updates.
+            if record.env_steps >= config.learning_starts and iteration % config.train_frequency == 0:
+                for _ in range(config.gradient_steps):
+                    batch = rb.sample(config.batch_size)
+                    loss, q_taken = td_loss(q_network, target_network, batch, config)
+                    optimizer.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), config.max_grad_norm)
+                    optimizer.step()
+                    record.updates += 1
+                    losses.append(loss.item())
+                    q_means.append(q_taken.mean().item())
+                    if record.updates % config.target_update_interval == 0:
+                        update_target(q_network, target_network, config.tau)
+
+            # 4. Periodic greedy evaluation and log line.
+            if record.env_steps >= next_log:
+                next_log += config.eval_interval
+                entry = log_entry()
+                record.history.append(entry)
+                if log_file is not None:
+                    log_file.write(json.dumps(entry) + "\n")
+                    log_file.flush()
+                if on_log is not None:
+                    on_log(entry)
+            if bar is not None:
+                bar.update(config.num_envs)
+                if iteration % 200 == 0:
+                    last = record.history[-1] if record.history else {}
+                    bar.set_postfix(
+                        sr=f"{np.mean(recent_success):.2f}" if recent_success else "-",
+                        ret=f"{np.mean(recent_return):.1f}" if recent_return else "-",
+                        eval_sr=f"{last['eval_sr']:.2f}" if "eval_sr" in last else "-",
+                        eps=f"{epsilon:.2f}",
+                        refresh=False,
+                    )
+    finally:
+        if bar is not None:
+            bar.close()
+        if log_file is not None:
+            log_file.close()
+
+    q_network.eval()
+    if config.eval_episodes:
+        last = record.history[-1] if record.history else None
+        if last is not None and last["env_steps"] == record.env_steps:
+            record.final_eval = last["eval"]
+        else:
+            record.final_eval = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
+    record.wall_s = time.perf_counter() - start
+    checkpoint = None
+    if checkpoint_dir is not None:
+        save_q_network(
+            checkpoint_dir,
+            q_network,
+            scenario=scenario,
+            layout=layout,
+            config=config,
+            weights=weights,
+            command=command,
+            metrics=record.metrics(),
+            extra={"history": [{k: v for k, v in h.items() if k != "eval"} for h in record.history], **(extra or {})},
+        )
+        checkpoint = Path(checkpoint_dir)
+    return TrainResult(network=q_network, record=record, checkpoint=checkpoint)

@@ -1,0 +1,79 @@
+"""Q-network checkpoints through :mod:`icsrl_mav.checkpoint` (safetensors + JSON, no pickle).
+
+One directory per trained network: tensor group ``model`` holds the online network; the
+metadata holds its architecture, the observation layout it reads, the scenario digest, the
+command and seed, the measured metrics, and in ``extra`` the :class:`DQNConfig` and the reward
+weights it was trained on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from icsrl_mav.agents.config import DQNConfig
+from icsrl_mav.agents.network import DuelingQNetwork
+from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, save_checkpoint
+from icsrl_mav.errors import CheckpointError
+from icsrl_mav.observation import ObservationLayout
+from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.world import RewardWeights
+
+MODEL_CLASS = f"{DuelingQNetwork.__module__}.{DuelingQNetwork.__qualname__}"
+
+
+def save_q_network(
+    directory: str | Path,
+    network: DuelingQNetwork,
+    *,
+    scenario: ScenarioConfig,
+    layout: ObservationLayout,
+    config: DQNConfig,
+    weights: RewardWeights,
+    command: str,
+    metrics: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``network`` and its training record into ``directory``; returns the metadata path."""
+    meta = CheckpointMeta(
+        model_class=MODEL_CLASS,
+        model_config=network.config_dict(),
+        observation_layout=layout.to_dict(),
+        scenario_digest=scenario.digest(),
+        command=command,
+        seed=config.seed,
+        metrics=dict(metrics or {}),
+        extra={
+            "scenario": scenario.name,
+            "dqn_config": config.to_dict(),
+            "reward_weights": dataclasses.asdict(weights),
+            **dict(extra or {}),
+        },
+    )
+    return save_checkpoint(directory, {"model": network}, meta)
+
+
+def load_q_network(
+    directory: str | Path,
+    *,
+    layout: ObservationLayout | None = None,
+    scenario: ScenarioConfig | None = None,
+) -> tuple[DuelingQNetwork, CheckpointMeta]:
+    """Load a network (eval mode). ``layout`` / ``scenario`` given: a stored value that differs
+    raises :class:`CheckpointError` naming each differing field."""
+    stored = read_meta(directory)
+    try:
+        network = DuelingQNetwork.from_config(dict(stored.model_config))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{directory}: unusable Q-network metadata ({exc})") from None
+    ckpt = load_checkpoint(
+        directory,
+        model_class=MODEL_CLASS,
+        model_config=network.config_dict(),
+        observation_layout=layout.to_dict() if layout is not None else None,
+        scenario_digest=scenario.digest() if scenario is not None else None,
+    )
+    ckpt.load_into(network, "model")
+    return network.eval(), ckpt.meta
