@@ -25,7 +25,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import icsrl_mav  # noqa: F401  (registers the env ids)
+import icsrl_mav.env  # noqa: F401  (registers the env ids)
 
 ENV_ID = "icsrl/Infiltration-static-v0"
 

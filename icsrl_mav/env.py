@@ -1,9 +1,16 @@
 """Gymnasium environments over :mod:`icsrl_mav.world`.
 
-Registered ids (importing ``icsrl_mav`` registers them):
+Registered ids, one per scenario in ``icsrl_mav.scenario.SCENARIOS`` (importing this module
+registers them; ``gymnasium.make("icsrl_mav.env:icsrl/Infiltration-static-v0")`` imports it for
+you, so ``import icsrl_mav`` itself stays free of gymnasium):
 
 - ``icsrl/Infiltration-static-v0``: target fixed.
 - ``icsrl/Infiltration-dynamic-v0``: target relocates at random during the episode.
+- ``icsrl/Infiltration-contested-v0``: static, friendly sensor range cut to 1.5 km.
+
+The observation is ``ObservationLayout.encode(World.decision_input())`` clipped to
+``+-OBS_BOUND``: the same encoding a learned method applies to its ``DecisionInput`` in
+evaluation and live flight.
 
 ``gymnasium.make(id)`` gives :class:`InfiltrationEnv` (one world);
 ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` gives the
@@ -27,28 +34,20 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from icsrl_mav.errors import ConfigError
-from icsrl_mav.scenario import ScenarioConfig, get_scenario
+from icsrl_mav.errors import ConfigError, InputError
+from icsrl_mav.observation import ACCEL_LEVELS, TURN_LEVELS, action_grid
+from icsrl_mav.scenario import SCENARIOS, ScenarioConfig, get_scenario
 from icsrl_mav.world import OUT_OF_AREA, OUTCOMES, RUNNING, SHOT_DOWN, SUCCESS, TIMEOUT, RewardWeights, World
+
+__all__ = ["ACCEL_LEVELS", "OBS_BOUND", "TURN_LEVELS", "InfiltrationEnv", "InfiltrationVectorEnv", "action_grid"]
 
 OBS_BOUND = 5.0
 """Observations are clipped to [-OBS_BOUND, OBS_BOUND]; normalised features stay well inside."""
 
-ACCEL_LEVELS = (-1.0, 0.0, 1.0)
-"""Action grid accelerations, as fractions of a_max."""
-TURN_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
-"""Action grid turn rates, as fractions of w_max."""
 
-
-def action_grid(config: ScenarioConfig) -> np.ndarray:
-    """The discrete action set, ``(15, 2)`` rows of (a [m/s^2], w [rad/s]).
-
-    Index ``i = 5 * ia + iw`` for accel level ``ia`` in ACCEL_LEVELS and turn level ``iw`` in
-    TURN_LEVELS; index 7 is (0, 0): hold speed and heading.
-    """
-    a = np.array(ACCEL_LEVELS) * config.a_max_m_s2
-    w = np.array(TURN_LEVELS) * config.w_max_rad_s
-    return np.stack(np.meshgrid(a, w, indexing="ij"), axis=-1).reshape(-1, 2)
+def clip_observation(obs: np.ndarray) -> np.ndarray:
+    """The env's observation from an encoded one (what a learned method must feed its network)."""
+    return np.clip(obs, -OBS_BOUND, OBS_BOUND)
 
 
 def _config(scenario: str | ScenarioConfig) -> ScenarioConfig:
@@ -73,7 +72,7 @@ class _WorldEnv:
         return self._world
 
     def _observe(self, rows: np.ndarray | None = None) -> np.ndarray:
-        return np.clip(self.world.observe(rows), -OBS_BOUND, OBS_BOUND)
+        return clip_observation(self.world.observe(rows))
 
 
 class InfiltrationEnv(_WorldEnv, gym.Env[np.ndarray, np.int64]):
@@ -120,7 +119,7 @@ class InfiltrationEnv(_WorldEnv, gym.Env[np.ndarray, np.int64]):
 
     def step(self, action: np.int64 | int) -> tuple[np.ndarray, float, bool, bool, dict]:
         if not self.action_space.contains(np.int64(action)):
-            raise ConfigError(f"InfiltrationEnv.step: action {action!r} is not in {self.action_space}")
+            raise InputError(f"InfiltrationEnv.step: action {action!r} is not in {self.action_space}")
         if self.world.done[0]:
             raise gym.error.ResetNeeded("episode has ended; call reset()")
         terms = self.world.step(self.grid[int(action)][None, :])
@@ -170,9 +169,9 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ConfigError(f"InfiltrationVectorEnv.step: need {self.num_envs} integer actions, got {actions!r}")
+            raise InputError(f"InfiltrationVectorEnv.step: need {self.num_envs} integer actions, got {actions!r}")
         if ((actions < 0) | (actions >= len(self.grid))).any():
-            raise ConfigError(f"InfiltrationVectorEnv.step: actions must lie in [0, {len(self.grid)})")
+            raise InputError(f"InfiltrationVectorEnv.step: actions must lie in [0, {len(self.grid)})")
         world = self.world
         terms = world.step(self.grid[actions])
         rewards = self.weights.total(terms)
@@ -202,8 +201,8 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
 
 
 def register_envs() -> None:
-    """Register the two scenario ids with gymnasium (idempotent)."""
-    for name in ("static", "dynamic"):
+    """Register one id per scenario with gymnasium (idempotent; runs when this module is imported)."""
+    for name in SCENARIOS:
         env_id = f"icsrl/Infiltration-{name}-v0"
         if env_id in gym.registry:
             continue
@@ -213,3 +212,6 @@ def register_envs() -> None:
             vector_entry_point="icsrl_mav.env:InfiltrationVectorEnv",
             kwargs={"scenario": name},
         )
+
+
+register_envs()

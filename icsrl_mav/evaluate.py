@@ -16,12 +16,34 @@ from typing import Any
 
 import numpy as np
 
-from icsrl_mav.methods import Policy
+from icsrl_mav.errors import ConfigError
+from icsrl_mav.methods import Method
 from icsrl_mav.metrics import concat_stats, summarize
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import EpisodeStats, RewardWeights, World
 
 EVAL_BATCH = 100
+"""Worlds per evaluation batch; batch ``b`` is seeded by ``SeedSequence([seed, b])``."""
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """One Monte Carlo evaluation (``icsrl evaluate`` maps its flags onto these fields)."""
+
+    method: str = "straight"
+    """Registered method name (``icsrl_mav.methods.METHODS``)."""
+    scenario: str = "static"
+    """Scenario name (``icsrl_mav.scenario.SCENARIOS``)."""
+    episodes: int = 1000
+    """Number of episodes; every method meets the same layouts for the same (seed, episodes)."""
+    seed: int = 0
+    """Seed of the episode layouts and of the method (``seed + batch`` per batch)."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"EvaluationConfig: episodes must be >= 1, got {self.episodes}")
+        if not 0 <= self.seed < 2**63:
+            raise ConfigError(f"EvaluationConfig: seed must lie in [0, 2**63), got {self.seed}")
 
 
 @dataclass
@@ -41,11 +63,15 @@ class EvaluationResult:
     returns: np.ndarray
     decision_s_per_step: float
     trajectories: list[Trajectory] = field(default_factory=list)
+    expert_steps: np.ndarray | None = None
+    """For ensembles: decisions won by each expert (running worlds only), ``(E,)``."""
 
     def summary(self) -> dict[str, Any]:
         out = summarize(self.stats)
         out["return_mean"] = float(self.returns.mean()) if self.returns.size else None
         out["decision_time_ms_per_step"] = 1e3 * self.decision_s_per_step
+        if self.expert_steps is not None:
+            out["expert_share"] = (self.expert_steps / max(self.expert_steps.sum(), 1)).round(4).tolist()
         return out
 
 
@@ -54,7 +80,7 @@ def world_seed(seed: int, batch: int) -> np.random.SeedSequence:
 
 
 def run_episodes(
-    make_policy: Callable[[ScenarioConfig, int], Policy],
+    make_method: Callable[[ScenarioConfig, int], Method],
     config: ScenarioConfig,
     episodes: int,
     seed: int,
@@ -67,6 +93,9 @@ def run_episodes(
 ) -> EvaluationResult:
     """Run ``episodes`` episodes; record the trajectories of the first ``record`` of them.
 
+    ``make_method(config, seed)`` builds the method for each batch (seed ``seed + batch``); it
+    sees ``World.decision_input()`` every step and its ``Decision.command`` is flown.
+
     With ``batches``, only those batch indices run (statistics cover their episodes only, and
     ``record`` then counts episodes from the start of each of them).
     """
@@ -75,14 +104,15 @@ def run_episodes(
     weights = weights or RewardWeights()
     parts, returns, trajectories = [], [], []
     policy_s, decisions = 0.0, 0
+    expert_steps: np.ndarray | None = None
     starts = [(b, start) for b, start in enumerate(range(0, episodes, batch)) if batches is None or b in batches]
     total = sum(min(batch, episodes - start) for _, start in starts)
     bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress, leave=False)
     for b, start in starts:
         n = min(batch, episodes - start)
         world = World(config, n, seed=world_seed(seed, b))
-        policy = make_policy(config, seed + b)
-        policy.reset(None)
+        method = make_method(config, seed + b)
+        method.reset(None)
         n_rec = max(0, min(record - (0 if batches is not None else start), n))
         rec_f, rec_h, rec_t = [world.pos[:n_rec].copy()], [world.h_pos[:n_rec].copy()], [world.target[:n_rec].copy()]
         waypoints = world.h_waypoints[:n_rec].copy()
@@ -91,12 +121,15 @@ def run_episodes(
         captured: dict[str, np.ndarray] = {f: np.zeros(n) for f in EpisodeStats.__dataclass_fields__}
         end_step = np.full(n, -1)
         while not finished.all():
-            obs = world.observe()
+            x = world.decision_input()
             t0 = time.perf_counter()
-            cmd = policy(obs)
+            decision = method.decide(x)
             policy_s += time.perf_counter() - t0
             decisions += int((~finished).sum())
-            terms = world.step(cmd)
+            if decision.expert is not None:
+                won = np.bincount(decision.expert[~finished], minlength=1)
+                expert_steps = won if expert_steps is None else _add_counts(expert_steps, won)
+            terms = world.step(decision.command)
             ret += np.where(finished, 0.0, weights.total(terms))
             if n_rec:
                 rec_f.append(world.pos[:n_rec].copy())
@@ -138,4 +171,13 @@ def run_episodes(
         returns=np.concatenate(returns),
         decision_s_per_step=policy_s / max(decisions, 1),
         trajectories=trajectories,
+        expert_steps=expert_steps,
     )
+
+
+def _add_counts(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Sum two bincounts of possibly different lengths."""
+    out = np.zeros(max(a.size, b.size), dtype=np.int64)
+    out[: a.size] += a
+    out[: b.size] += b
+    return out

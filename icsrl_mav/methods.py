@@ -1,60 +1,154 @@
-"""Every decision method the project can evaluate, by name.
+"""The one ``Method`` protocol, and the registry every command uses to find methods by name.
 
-A method is built by ``factory(config, seed) -> Policy``. A policy maps a batch of
-observations ``(N, obs_size)`` (layout: ``world.ObservationLayout``) to commands ``(N, 2)``
-= (a [m/s^2], w [rad/s]), and has ``reset(mask)`` for the rows whose episode restarts.
-Factories are imported lazily so that ``icsrl --help`` stays fast.
+A method is one object behind three uses: batched in-process evaluation (``run_episodes``,
+N worlds), gymnasium training (the flat encoding of the same input) and live flight (N = 1,
+the pipeline builds the input from tracks). It implements
+
+- ``reset(mask)``: forget per-row state (plans, histories) of the rows whose episode restarts
+  (all rows when ``mask`` is None);
+- ``decide(x: DecisionInput) -> Decision``: one decision per row.
+
+A method is registered by a :class:`MethodSpec`: its name, table label, one-line description,
+factory (``"module:callable"``, called as ``factory(config, seed=seed)``; imported only when
+the method is built, so ``icsrl --help`` stays fast), the paper's row where the paper has one,
+and the files it needs (checkpoints), so that a caller can ask whether it can be built without
+building it.
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Any, Protocol
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.observation import Decision, DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
+"""Where ``policies/`` lives (a source checkout; ``MethodSpec.requires`` paths are relative to it)."""
 
-class Policy(Protocol):
-    def __call__(self, obs: np.ndarray) -> np.ndarray: ...
+
+@runtime_checkable
+class Method(Protocol):
+    """Batched decision method: ``reset(mask)`` and ``decide(x) -> Decision``."""
 
     def reset(self, mask: np.ndarray | None = None) -> None: ...
 
-
-# name -> ("module:attribute", one-line description)
-METHODS: dict[str, tuple[str, str]] = {
-    "straight": ("icsrl_mav.baselines.simple:StraightLinePolicy", "fly straight at the target, ignore hostiles"),
-    "random": ("icsrl_mav.baselines.simple:RandomPolicy", "uniformly random (a, w) inside the limits"),
-    "pso": ("icsrl_mav.baselines.pso:PSOPolicy", "receding-horizon particle-swarm planner"),
-    "gt": ("icsrl_mav.baselines.game:GameTheoryPolicy", "zero-sum matrix game, mixed Nash equilibrium"),
-}
+    def decide(self, x: DecisionInput) -> Decision: ...
 
 
-def _resolve(name: str) -> Any:
-    if name not in METHODS:
-        raise ConfigError(f"unknown method {name!r}; choose one of {sorted(METHODS)}")
-    module_name, attr = METHODS[name][0].split(":")
+@dataclass(frozen=True)
+class PaperRow:
+    """The paper's reported numbers for a method (50 Monte Carlo runs, one scenario)."""
+
+    success_rate: float
+    aec: float
+    pa: float | None = None
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One registry entry."""
+
+    name: str
+    """Short name used on the command line (``--method``)."""
+    label: str
+    """Name in tables and figures."""
+    description: str
+    """One line for ``--help``."""
+    factory: str
+    """``"module:callable"``; ``callable(config, seed=seed)`` returns a :class:`Method`."""
+    paper: PaperRow | None = None
+    """The paper's row, or None where the paper has no such method."""
+    requires: tuple[str, ...] = ()
+    """Files or folders (relative to the repository root) the method needs, e.g. a checkpoint."""
+
+    def unavailable(self) -> str | None:
+        """Why this method cannot be built here (None if it can), without building or importing it."""
+        module_name = self.factory.split(":")[0]
+        try:
+            found = importlib.util.find_spec(module_name) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found:
+            return f"module {module_name} is not available in this build"
+        missing = [p for p in self.requires if not (REPO_ROOT / p).exists()]
+        if missing:
+            return f"needs {', '.join(missing)} (not found under {REPO_ROOT})"
+        return None
+
+    def build(self, config: ScenarioConfig, seed: int | None = None) -> Method:
+        """Import the factory and build the method for ``config``."""
+        reason = self.unavailable()
+        if reason is not None:
+            raise ConfigError(f"method {self.name!r} cannot be built: {reason}")
+        module_name, attr = self.factory.split(":")
+        factory = getattr(importlib.import_module(module_name), attr)
+        return factory(config, seed=seed)
+
+
+METHODS: dict[str, MethodSpec] = {}
+"""Every registered method by name, in table order."""
+
+
+def register(spec: MethodSpec) -> MethodSpec:
+    """Add ``spec`` to the registry (a name may be registered once)."""
+    if spec.name in METHODS:
+        raise ConfigError(f"method {spec.name!r} is already registered")
+    METHODS[spec.name] = spec
+    return spec
+
+
+def get_method(name: str) -> MethodSpec:
     try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        raise ConfigError(f"method {name!r} is not available in this build ({exc})") from exc
-    return getattr(module, attr)
+        return METHODS[name]
+    except KeyError:
+        raise ConfigError(f"unknown method {name!r}; choose one of {list(METHODS)}") from None
 
 
-def make_policy(name: str, config: ScenarioConfig, seed: int | None = None, **kwargs: Any) -> Policy:
+def make_method(name: str, config: ScenarioConfig, seed: int | None = None) -> Method:
     """Build the named method for ``config``."""
-    return _resolve(name)(config, seed=seed, **kwargs)
+    return get_method(name).build(config, seed)
 
 
 def available_methods() -> list[str]:
-    """Names whose implementation can be imported here, in table order."""
-    names = []
-    for name in METHODS:
-        try:
-            _resolve(name)
-        except (ConfigError, AttributeError):
-            continue
-        names.append(name)
-    return names
+    """Names that can be built here, in table order."""
+    return [name for name, spec in METHODS.items() if spec.unavailable() is None]
+
+
+register(
+    MethodSpec(
+        "straight",
+        "Straight line",
+        "fly straight at the target, ignore hostiles",
+        "icsrl_mav.baselines.simple:StraightLinePolicy",
+    )
+)
+register(
+    MethodSpec(
+        "random", "Random", "uniformly random (a, w) inside the limits", "icsrl_mav.baselines.simple:RandomPolicy"
+    )
+)
+register(
+    MethodSpec(
+        "pso",
+        "PSO",
+        "receding-horizon particle-swarm planner",
+        "icsrl_mav.baselines.pso:PSOPolicy",
+        paper=PaperRow(0.69, 1.87),
+    )
+)
+register(
+    MethodSpec(
+        "gt",
+        "Game theory",
+        "zero-sum matrix game, mixed Nash equilibrium",
+        "icsrl_mav.baselines.game:GameTheoryPolicy",
+        paper=PaperRow(0.77, 1.41),
+    )
+)

@@ -2,18 +2,38 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-import icsrl_mav  # noqa: F401  (registers the ids)
-from icsrl_mav.env import InfiltrationVectorEnv, action_grid
-from icsrl_mav.errors import ConfigError
-from icsrl_mav.scenario import get_scenario
+from icsrl_mav.env import InfiltrationVectorEnv, action_grid  # importing icsrl_mav.env registers the ids
+from icsrl_mav.errors import InputError
+from icsrl_mav.scenario import SCENARIOS, get_scenario
 
-IDS = ["icsrl/Infiltration-static-v0", "icsrl/Infiltration-dynamic-v0"]
+IDS = [f"icsrl/Infiltration-{name}-v0" for name in SCENARIOS]
+
+
+def test_core_modules_import_neither_gymnasium_nor_torch() -> None:
+    code = (
+        "import sys, icsrl_mav.world, icsrl_mav.observation, icsrl_mav.methods, icsrl_mav.evaluate;"
+        "print(sorted(m for m in ('gymnasium', 'torch') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_module_prefixed_id_registers_lazily_in_a_fresh_interpreter() -> None:
+    code = (
+        "import gymnasium as gym; env = gym.make('icsrl_mav.env:icsrl/Infiltration-contested-v0');"
+        "print(env.unwrapped.config.sensor_range_m)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "1500.0"
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -96,9 +116,9 @@ def test_vector_env_same_step_autoreset_reports_final_obs_and_starts_fresh() -> 
 def test_vector_env_rejects_bad_actions() -> None:
     vec = gym.make_vec(IDS[0], num_envs=2, vectorization_mode="vector_entry_point")
     vec.reset(seed=0)
-    with pytest.raises(ConfigError, match="actions"):
+    with pytest.raises(InputError, match="actions"):
         vec.step(np.array([0, 15]))
-    with pytest.raises(ConfigError, match="integer"):
+    with pytest.raises(InputError, match="integer"):
         vec.step(np.array([0.5, 1.0]))
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import nashpy
 import numpy as np
 import pytest
-from test_pso import CONFIG, _observation
+from test_pso import CONFIG, _situation
 
 from icsrl_mav.baselines.game import (
     RESPONSES,
@@ -15,8 +15,8 @@ from icsrl_mav.baselines.game import (
     payoff_matrices,
     solve_zero_sum,
 )
-from icsrl_mav.baselines.lookahead import CostWeights, decode_observation
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.baselines.lookahead import CostWeights, planner_view
+from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.world import World
 
 
@@ -54,9 +54,9 @@ def test_known_games() -> None:
 
 
 def test_bad_matrices_are_rejected() -> None:
-    with pytest.raises(ConfigError):
+    with pytest.raises(InputError):
         solve_zero_sum(np.array([[1.0, np.nan]]))
-    with pytest.raises(ConfigError):
+    with pytest.raises(InputError):
         solve_zero_sum(np.zeros((0, 3)))
 
 
@@ -75,7 +75,7 @@ def test_saddle_shortcut_agrees_with_the_lp() -> None:
 
 def test_payoffs_without_hostiles_are_column_independent_and_favour_the_target() -> None:
     params = GameParams()
-    state = decode_observation(_observation(CONFIG, None), CONFIG)
+    state = planner_view(_situation(CONFIG, None))
     payoff = payoff_matrices(CONFIG, params, state)
     offsets, speeds = manoeuvres(CONFIG, params)
     assert payoff.shape == (1, offsets.size, len(RESPONSES))
@@ -89,8 +89,8 @@ def test_payoffs_without_hostiles_are_column_independent_and_favour_the_target()
 
 
 def test_hostile_ahead_makes_the_friendly_turn_away() -> None:
-    obs = _observation(CONFIG, (1_300.0, 0.0), hostile_vel=(-CONFIG.hostile_speed_m_s, 0.0))
-    payoff = payoff_matrices(CONFIG, GameParams(), decode_observation(obs, CONFIG))
+    x = _situation(CONFIG, (1_300.0, 0.0), hostile_vel=(-CONFIG.hostile_speed_m_s, 0.0))
+    payoff = payoff_matrices(CONFIG, GameParams(), planner_view(x))
     offsets, _ = manoeuvres(CONFIG, GameParams())
     worst_case = payoff[0].min(axis=1)
     assert abs(offsets[int(worst_case.argmax())]) >= np.deg2rad(60)
@@ -99,7 +99,7 @@ def test_hostile_ahead_makes_the_friendly_turn_away() -> None:
     hold, pursue, cut = (RESPONSES.index(r) for r in ("hold", "pursue", "cut_off"))
     assert payoff[0, straight_row, pursue] <= payoff[0, straight_row, hold]
     assert payoff[0, straight_row, cut] <= payoff[0, straight_row, hold]
-    cmd = GameTheoryPolicy(CONFIG, seed=0, sample=False)(obs)
+    cmd = GameTheoryPolicy(CONFIG, seed=0, params=GameParams(sample=False)).decide(x).command
     assert abs(cmd[0, 1]) == pytest.approx(CONFIG.w_max_rad_s)
 
 
@@ -108,7 +108,7 @@ def test_policy_is_deterministic_for_a_seed() -> None:
         world, policy = World(CONFIG, 8, seed=4), GameTheoryPolicy(CONFIG, seed=seed)
         commands = []
         for _ in range(60):
-            cmd = policy(world.observe())
+            cmd = policy.decide(world.decision_input()).command
             commands.append(cmd)
             world.step(cmd)
         return np.array(commands)
@@ -118,8 +118,11 @@ def test_policy_is_deterministic_for_a_seed() -> None:
 
 def test_parameters_are_checked() -> None:
     with pytest.raises(ConfigError, match="lookahead"):
-        GameTheoryPolicy(CONFIG, look_ahead=3)
-    policy = GameTheoryPolicy(CONFIG, heading_offsets_deg=[0, 45], speeds_m_s=[35])
+        GameParams(lookahead_steps=0)
+    with pytest.raises(ConfigError, match="GameParams"):
+        GameTheoryPolicy(CONFIG, params={"lookahead_steps": 3})  # type: ignore[arg-type]
+    offsets, speeds = [0, 45], [35]
+    policy = GameTheoryPolicy(CONFIG, params=GameParams(heading_offsets_deg=offsets, speeds_m_s=speeds))  # type: ignore[arg-type]
     assert policy.params.heading_offsets_deg == (0.0, 45.0)
 
 

@@ -56,7 +56,20 @@ def test_evaluate_cli_writes_the_documented_json(tmp_path: Path, capsys: pytest.
 
 def test_evaluate_cli_rejects_a_bad_episode_count(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["evaluate", "--episodes", "0"]) == 2
-    assert "--episodes must be >= 1" in capsys.readouterr().err
+    assert "episodes must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_evaluate_cli_rejects_a_negative_seed_and_an_unwritable_json_before_running(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["evaluate", "--seed", "-1"]) == 2
+    assert "seed must lie in [0, 2**63), got -1" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["evaluate", "--episodes", "1", "--json", str(blocker / "out.json")]) == 2
+    err = capsys.readouterr()
+    assert "--json" in err.err and "cannot write" in err.err
+    assert "success rate" not in err.out  # rejected before the evaluation ran
 
 
 def test_plot_episode_writes_a_png(tmp_path: Path) -> None:

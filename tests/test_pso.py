@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from icsrl_mav.baselines.lookahead import decode_observation
+from icsrl_mav.baselines.lookahead import planner_view
 from icsrl_mav.baselines.pso import PSOParams, PSOPolicy, SwarmParams, minimize_swarm, plan_cost
 from icsrl_mav.errors import ConfigError
-from icsrl_mav.observation import ObservationLayout
+from icsrl_mav.observation import DecisionInput
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
 from icsrl_mav.world import World
 
@@ -74,59 +74,67 @@ def test_swarm_rejects_too_many_seeds() -> None:
         )  # fmt: skip
 
 
-def _observation(
+def _situation(
     config: ScenarioConfig, hostile_rel_m: tuple[float, float] | None, hostile_vel=(0.0, 0.0)
-) -> np.ndarray:
-    """Friendly at (5 km, 2 km) heading north at cruise speed; target 3 km due north."""
-    layout = ObservationLayout.for_scenario(config)
-    obs = np.zeros((1, layout.size), dtype=np.float32)
-    obs[0, layout.index("own_north")] = 5_000.0 / config.area_m
-    obs[0, layout.index("own_east")] = 2_000.0 / config.area_m
-    obs[0, layout.index("speed")] = config.cruise_speed_m_s / config.v_max_m_s
-    obs[0, layout.index("cos_heading")] = 1.0
-    obs[0, layout.index("target_rel_north")] = 3_000.0 / config.area_m
-    obs[0, layout.index("target_range")] = 3_000.0 / config.area_m
-    obs[0, layout.index("cos_target_bearing")] = 1.0
+) -> DecisionInput:
+    """Friendly at (5 km, 2 km) heading north at cruise speed; target 3 km due north; at most one
+    hostile, in slot 2 (slots are stable ids, so a planner must not assume the first is used)."""
+    k = config.n_hostiles
+    valid = np.zeros((1, k), dtype=bool)
+    h_pos, h_vel = np.zeros((1, k, 2)), np.zeros((1, k, 2))
     if hostile_rel_m is not None:
-        obs[0, layout.index("hostile0.visible")] = 1.0
-        obs[0, layout.index("hostile0.rel_north")] = hostile_rel_m[0] / config.sensor_range_m
-        obs[0, layout.index("hostile0.rel_east")] = hostile_rel_m[1] / config.sensor_range_m
-        obs[0, layout.index("hostile0.vel_north")] = hostile_vel[0] / config.hostile_speed_m_s
-        obs[0, layout.index("hostile0.vel_east")] = hostile_vel[1] / config.hostile_speed_m_s
-        obs[0, layout.index("hostile0.range")] = np.hypot(*hostile_rel_m) / config.sensor_range_m
-    return obs
+        valid[0, 2] = True
+        h_pos[0, 2] = np.array([5_000.0, 2_000.0]) + hostile_rel_m
+        h_vel[0, 2] = hostile_vel
+    v = config.cruise_speed_m_s
+    return DecisionInput(
+        t_s=np.zeros(1),
+        pos_m=np.array([[5_000.0, 2_000.0]]),
+        vel_m_s=np.array([[v, 0.0]]),
+        speed_m_s=np.array([v]),
+        heading_rad=np.zeros(1),
+        target_m=np.array([[8_000.0, 2_000.0]]),
+        attack_time_s=np.zeros(1),
+        hostile_id=np.arange(k)[None, :],
+        hostile_valid=valid,
+        hostile_pos_m=h_pos,
+        hostile_vel_m_s=h_vel,
+    ).validate()
 
 
-def test_decode_observation_recovers_physical_units() -> None:
-    world = World(CONFIG, 4, seed=5)
-    for _ in range(40):
-        world.step(np.zeros((4, 2)))
-    state = decode_observation(world.observe(), CONFIG)
-    np.testing.assert_allclose(state.pos_m, world.pos, atol=0.01)
-    np.testing.assert_allclose(state.speed_m_s, world.speed, atol=1e-4)
-    np.testing.assert_allclose(np.cos(state.heading_rad - world.heading), 1.0, atol=1e-6)
-    np.testing.assert_allclose(state.target_m, world.target, atol=0.02)
+def test_planner_view_packs_valid_hostiles_nearest_first() -> None:
+    world = World(CONFIG, 64, seed=5)
+    for _ in range(150):
+        world.step(np.zeros((64, 2)))
+    x = world.decision_input()
+    view = planner_view(x)
+    assert view.visible.sum() == x.hostile_valid.sum() > 0
+    for i in range(64):
+        m = int(x.hostile_valid[i].sum())
+        assert view.visible[i, :m].all() and not view.visible[i, m:].any()
+        d = np.linalg.norm(view.hostile_pos_m[i, :m] - x.pos_m[i], axis=1)
+        assert (np.diff(d) >= 0).all()
+        want = np.linalg.norm(x.hostile_pos_m[i][x.hostile_valid[i]] - x.pos_m[i], axis=1)
+        np.testing.assert_array_equal(d, np.sort(want))
 
 
 def test_free_space_plan_heads_for_the_target_at_full_speed() -> None:
     policy = PSOPolicy(CONFIG, seed=0)
-    cmd = policy(_observation(CONFIG, None))
+    cmd = policy.decide(_situation(CONFIG, None)).command
     assert cmd[0, 0] > 0.5 * CONFIG.a_max_m_s2  # speeds up
     assert abs(cmd[0, 1]) < 0.02  # target dead ahead: (almost) no turn
 
 
 def test_plan_avoids_a_hostile_on_the_direct_line() -> None:
     params = PSOParams()
-    obs = _observation(CONFIG, (1_300.0, 0.0), hostile_vel=(-CONFIG.hostile_speed_m_s, 0.0))
-    policy = PSOPolicy(CONFIG, seed=0)
-    policy(obs)
-    assert policy._plans is not None
-    state = decode_observation(obs, CONFIG)
+    x = _situation(CONFIG, (1_300.0, 0.0), hostile_vel=(-CONFIG.hostile_speed_m_s, 0.0))
+    plan = PSOPolicy(CONFIG, seed=0).decide(x).info["plan"]
+    state = planner_view(x)
     straight = np.tile([1.0, 0.0], params.horizon_blocks)[None, None, :]
-    planned_cost = plan_cost(CONFIG, params, state, policy._plans[:, None, :])[0, 0]
+    planned_cost = plan_cost(CONFIG, params, state, plan[:, None, :])[0, 0]
     straight_cost = plan_cost(CONFIG, params, state, straight)[0, 0]
     assert planned_cost < 0.5 * straight_cost
-    assert abs(policy._plans[0, 1]) > 0.5  # the first block turns hard, one way or the other
+    assert abs(plan[0, 1]) > 0.5  # the first block turns hard, one way or the other
 
 
 def test_policy_is_deterministic_for_a_seed_and_replans_per_block() -> None:
@@ -135,7 +143,8 @@ def test_policy_is_deterministic_for_a_seed_and_replans_per_block() -> None:
     pol_a.reset(None)
     pol_b.reset(None)
     for _ in range(30):
-        cmd_a, cmd_b = pol_a(world_a.observe()), pol_b(world_b.observe())
+        cmd_a = pol_a.decide(world_a.decision_input()).command
+        cmd_b = pol_b.decide(world_b.decision_input()).command
         np.testing.assert_array_equal(cmd_a, cmd_b)
         world_a.step(cmd_a)
         world_b.step(cmd_b)
@@ -145,18 +154,20 @@ def test_policy_is_deterministic_for_a_seed_and_replans_per_block() -> None:
 def test_reset_mask_forces_a_replan_of_those_rows_only() -> None:
     world = World(CONFIG, 3, seed=2)
     policy = PSOPolicy(CONFIG, seed=0)
-    policy(world.observe())
-    assert policy._phase is not None
-    assert (policy._phase == 1).all()
+    assert policy.decide(world.decision_input()).info["replanned"].all()
+    world.step(np.zeros((3, 2)))
+    assert not policy.decide(world.decision_input()).info["replanned"].any()  # mid-block: no replan
     policy.reset(np.array([False, True, False]))
-    assert policy._phase.tolist() == [1, 0, 1]
+    world.step(np.zeros((3, 2)))
+    assert policy.decide(world.decision_input()).info["replanned"].tolist() == [False, True, False]
 
 
-def test_unknown_parameter_is_an_error() -> None:
-    with pytest.raises(ConfigError, match="particle_count"):
-        PSOPolicy(CONFIG, particle_count=3)
+def test_parameters_are_typed_and_checked() -> None:
+    with pytest.raises(ConfigError, match="PSOParams"):
+        PSOPolicy(CONFIG, params={"particles": 3})  # type: ignore[arg-type]
     with pytest.raises(ConfigError):
-        PSOPolicy(CONFIG, horizon_blocks=0)
+        PSOParams(horizon_blocks=0)
+    assert PSOPolicy(CONFIG, params=PSOParams(block_steps=2)).params.block_steps == 2
 
 
 @pytest.mark.slow

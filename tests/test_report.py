@@ -12,14 +12,15 @@ from icsrl_mav import methods
 from icsrl_mav.baselines.simple import StraightLinePolicy
 from icsrl_mav.cli import main
 from icsrl_mav.errors import ConfigError
-from icsrl_mav.report import PAPER_RESULTS, ReportConfig, _average_intent, build_report
+from icsrl_mav.methods import MethodSpec, PaperRow
+from icsrl_mav.report import ReportConfig, average_intent, build_report
 
 
 def test_tiny_report_writes_every_file(tmp_path: Path) -> None:
     out = tmp_path / "results"
     code = main(
         ["report", "--episodes", "3", "--seed", "2", "--out", str(out), "--methods", "straight", "random", "gt",
-         "--no-progress"]
+         "--scenarios", "static", "dynamic", "--no-progress"]
     )  # fmt: skip
     assert code == 0
     md = (tmp_path / "results.md").read_text()
@@ -34,12 +35,14 @@ def test_tiny_report_writes_every_file(tmp_path: Path) -> None:
         for method, summary in runs.items():
             assert summary["episodes"] == 3 and len(summary["returns"]) == 3
             assert summary["scenario"] == scenario and summary["method"] == method
-    assert data["command"] == f"icsrl report --episodes 3 --seed 2 --out {out} --methods straight random gt"
+    assert data["command"] == (
+        f"icsrl report --episodes 3 --seed 2 --out {out} --methods straight random gt --scenarios static dynamic"
+    )
     assert data["command"] in md
     assert "| Game theory (`gt`) |" in md and "| Straight line (`straight`) |" in md
     # The paper's numbers sit beside ours.
     assert "77.0%" in md and "1.41" in md
-    assert data["paper"]["gt"] == PAPER_RESULTS["gt"]
+    assert data["paper"]["gt"] == {"success_rate": 0.77, "aec": 1.41, "pa": None}
 
 
 def test_every_method_meets_the_same_layouts(tmp_path: Path) -> None:
@@ -58,9 +61,9 @@ def test_every_method_meets_the_same_layouts(tmp_path: Path) -> None:
 
 def test_intent_metrics_are_averaged_by_weight() -> None:
     parts = [{"pa": 0.5, "ade_m": 10.0, "predictions": 100}, {"pa": 1.0, "ade_m": 20.0, "predictions": 300}]
-    avg = _average_intent(parts)
+    avg = average_intent(parts)
     assert avg == {"pa": pytest.approx(0.875), "ade_m": pytest.approx(17.5), "predictions": 400.0}
-    assert _average_intent([]) is None
+    assert average_intent([]) is None
 
 
 def test_bad_config_is_rejected() -> None:
@@ -76,7 +79,8 @@ class FakeIntentPolicy(StraightLinePolicy):
 
 
 def test_pa_column_comes_from_intent_metrics(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(methods.METHODS, "ics", ("test_report:FakeIntentPolicy", "fake"))
+    fake = MethodSpec("ics", "ICS-RL", "fake", "test_report:FakeIntentPolicy", paper=PaperRow(0.88, 0.24, 0.802))
+    monkeypatch.setitem(methods.METHODS, "ics", fake)
     report = build_report(
         ReportConfig(episodes=2, seed=0, out_dir=tmp_path / "r", methods=("straight", "ics"), scenarios=("static",),
                      progress=False),
@@ -104,27 +108,27 @@ def test_parallel_jobs_give_the_same_numbers(tmp_path: Path) -> None:
 
     serial, parallel = summaries(1), summaries(2)
     assert list(serial) == list(parallel) == [
-        ("static", "straight"), ("static", "random"), ("dynamic", "straight"), ("dynamic", "random")
+        (s, m) for s in ("static", "dynamic", "contested") for m in ("straight", "random")
     ]  # fmt: skip
     assert serial == parallel
 
 
-class BrokenPolicy(StraightLinePolicy):
-    """A registered method whose construction fails, like a learned one without its checkpoint."""
-
-    def __init__(self, config: object, seed: int | None = None) -> None:
-        from icsrl_mav.errors import CheckpointError
-
-        raise CheckpointError("no checkpoint at policies/ddqn")
-
-
-def test_methods_that_cannot_be_built_are_skipped_and_listed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(methods, "METHODS", {k: methods.METHODS[k] for k in ("straight",)})
-    monkeypatch.setitem(methods.METHODS, "ddqn", ("test_report:BrokenPolicy", "broken"))
+def test_methods_that_cannot_be_built_are_skipped_without_building_them(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    missing = MethodSpec(
+        "ddqn", "Standard DDQN", "needs a checkpoint", "test_report:NoSuchClass", requires=("policies/nope",)
+    )
+    absent = MethodSpec("ca", "CA-DDQN", "module missing", "icsrl_mav.no_such_module:Policy")
+    for name in [n for n in methods.METHODS if n != "straight"]:
+        monkeypatch.delitem(methods.METHODS, name)
+    monkeypatch.setitem(methods.METHODS, "ddqn", missing)
+    monkeypatch.setitem(methods.METHODS, "ca", absent)
     report = build_report(
         ReportConfig(episodes=1, seed=0, out_dir=tmp_path / "r", scenarios=("static",), progress=False),
         log=lambda _: None,
     )
     assert list(report.runs["static"]) == ["straight"]
-    assert "no checkpoint at policies/ddqn" in report.skipped["ddqn"]
-    assert "`ddqn`: CheckpointError: no checkpoint" in (tmp_path / "r.md").read_text()
+    assert "needs policies/nope" in report.skipped["ddqn"]
+    assert "icsrl_mav.no_such_module is not available" in report.skipped["ca"]
+    assert "`ddqn`: needs policies/nope" in (tmp_path / "r.md").read_text()

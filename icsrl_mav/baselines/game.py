@@ -26,8 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from icsrl_mav.baselines.lookahead import CostWeights, DecodedObservation, decode_observation, outside_cost
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.baselines.lookahead import CostWeights, PlannerView, outside_cost, planner_view
+from icsrl_mav.errors import ConfigError, InputError, SolverError
+from icsrl_mav.observation import Decision, DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import TWO_PI, wrap_angle
 from icsrl_mav.world import clip_command as clip_friendly
@@ -42,11 +43,11 @@ def solve_zero_sum(payoff: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     Returns ``(x, y, value)``: the row player's maximin strategy, the column player's minimax
     strategy and the game value. Row LP: maximise v subject to ``x^T A[:, j] >= v`` for every
     column j, ``sum x = 1``, ``x >= 0``; the column LP is the mirror image. Raises
-    ``ConfigError`` for an empty or non-finite matrix.
+    ``InputError`` for an empty or non-finite matrix, ``SolverError`` if the LP fails.
     """
     a = np.asarray(payoff, dtype=float)
     if a.ndim != 2 or a.size == 0 or not np.isfinite(a).all():
-        raise ConfigError(f"solve_zero_sum: need a finite, non-empty 2-D payoff matrix, got shape {a.shape}")
+        raise InputError(f"solve_zero_sum: need a finite, non-empty 2-D payoff matrix, got shape {a.shape}")
     x, value = _maximin(a)
     y, neg_value = _maximin(-a.T)
     return x, y, 0.5 * (value - neg_value)
@@ -72,7 +73,7 @@ def _maximin(a: np.ndarray) -> tuple[np.ndarray, float]:
         method="highs",
     )
     if not res.success:  # pragma: no cover - a bounded feasible LP always solves
-        raise ConfigError(f"solve_zero_sum: linprog failed: {res.message}")
+        raise SolverError(f"solve_zero_sum: linprog failed on a {r}x{c} game: {res.message}")
     x = np.clip(res.x[:r], 0.0, None)
     x /= x.sum()
     return x, float(res.x[-1]) * scale + shift
@@ -96,6 +97,9 @@ class GameParams:
     """Relative tolerance for detecting a pure saddle point (which skips the LP)."""
 
     def __post_init__(self) -> None:
+        # Accept any sequence of numbers (e.g. from JSON) and store tuples of floats.
+        object.__setattr__(self, "heading_offsets_deg", tuple(float(v) for v in self.heading_offsets_deg))
+        object.__setattr__(self, "speeds_m_s", tuple(float(v) for v in self.speeds_m_s))
         if not self.heading_offsets_deg or not self.speeds_m_s:
             raise ConfigError("GameParams: need at least one heading offset and one speed")
         if self.lookahead_steps < 1:
@@ -115,7 +119,7 @@ def _wrap(angle_rad: np.ndarray) -> np.ndarray:
     return angle_rad - TWO_PI * np.round(angle_rad / TWO_PI)
 
 
-def payoff_matrices(config: ScenarioConfig, params: GameParams, state: DecodedObservation) -> np.ndarray:
+def payoff_matrices(config: ScenarioConfig, params: GameParams, state: PlannerView) -> np.ndarray:
     """The friendly's payoff ``-F`` for every manoeuvre and response: ``(N, R, C)``.
 
     Rows are ``heading_offsets_deg x speeds_m_s`` (offset-major); columns follow ``RESPONSES``.
@@ -153,7 +157,7 @@ def payoff_matrices(config: ScenarioConfig, params: GameParams, state: DecodedOb
     worlds = np.flatnonzero(state.visible.any(axis=1))
     if worlds.size == 0:
         return payoff
-    k = int(state.visible[worlds].sum(axis=1).max())
+    k = state.occupied
     visible = state.visible[worlds, None, None, :k]
     shape = (worlds.size, n_rows, n_cols, k)
     h_vel = state.hostile_vel_m_s[worlds, :k]
@@ -187,16 +191,11 @@ class GameTheoryPolicy:
     Deterministic for a seed (the seed drives the sampling from the mixed strategies).
     """
 
-    def __init__(self, config: ScenarioConfig, seed: int | None = None, **params: object) -> None:
-        names = {f.name for f in dataclasses.fields(GameParams)}
-        unknown = set(params) - names
-        if unknown:
-            raise ConfigError(f"GameTheoryPolicy: unknown parameter(s) {sorted(unknown)}; known: {sorted(names)}")
-        for key in ("heading_offsets_deg", "speeds_m_s"):
-            if key in params:
-                params[key] = tuple(float(v) for v in params[key])  # type: ignore[union-attr]
+    def __init__(self, config: ScenarioConfig, seed: int | None = None, params: GameParams | None = None) -> None:
+        if params is not None and not isinstance(params, GameParams):
+            raise ConfigError(f"GameTheoryPolicy: params must be a GameParams, got {type(params).__name__}")
         self.config = config
-        self.params = GameParams(**params)  # type: ignore[arg-type]
+        self.params = params or GameParams()
         self.rng = np.random.default_rng(seed)
         self._offsets_rad, self._speeds = manoeuvres(config, self.params)
         self.lp_solves = 0
@@ -220,18 +219,18 @@ class GameTheoryPolicy:
             self.lp_solves += 1
         return x
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def decide(self, x: DecisionInput) -> Decision:
         c = self.config
-        state = decode_observation(obs, c)
-        x = self.strategies(payoff_matrices(c, self.params, state))
+        state = planner_view(x)
+        mixed = self.strategies(payoff_matrices(c, self.params, state))
         if self.params.sample:
-            u = self.rng.random(x.shape[0])
-            cdf = np.cumsum(x, axis=1)
-            row = np.minimum((cdf < u[:, None] * cdf[:, -1:]).sum(axis=1), x.shape[1] - 1)
+            u = self.rng.random(mixed.shape[0])
+            cdf = np.cumsum(mixed, axis=1)
+            row = np.minimum((cdf < u[:, None] * cdf[:, -1:]).sum(axis=1), mixed.shape[1] - 1)
         else:
-            row = x.argmax(axis=1)
+            row = mixed.argmax(axis=1)
         want_heading = state.bearing_to_target_rad + self._offsets_rad[row]
         w = wrap_angle(want_heading - state.heading_rad) / c.dt_s
         a = (self._speeds[row] - state.speed_m_s) / c.dt_s
         a, w = clip_friendly(c, a, w, state.speed_m_s)
-        return np.stack([a, w], axis=1)
+        return Decision(command=np.stack([a, w], axis=1), info={"manoeuvre": row})

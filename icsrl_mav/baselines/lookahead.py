@@ -1,11 +1,11 @@
-"""What the model-based baselines (PSO, game theory) share: decode an observation, roll out.
+"""What the model-based baselines (PSO, game theory) share: a packed view of the input, costs.
 
-Both planners see only the observation batch (``world.ObservationLayout``), so everything
-they know is decoded here into metres, m/s and radians in the scenario's local frame
-(``[north_m, east_m]``, headings from north, clockwise). Their look-ahead models are
-deliberately simple and documented: the friendly follows the paper's Eq. 5-6 with the
-scenario's limits; hostiles are predicted by the caller (constant velocity for PSO,
-pursuit/cut-off/hold responses for the game).
+Both planners read the :class:`~icsrl_mav.observation.DecisionInput` in metres, m/s and radians
+in the scenario's local frame (``[north_m, east_m]``, headings from north, clockwise).
+:func:`planner_view` packs the valid hostiles into the first slots, nearest first, so a planner
+can roll out only the occupied ones. Their look-ahead models are deliberately simple and
+documented: the friendly follows the paper's Eq. 5-6 with the scenario's limits; hostiles are
+predicted by the caller (constant velocity for PSO, pursuit/cut-off/hold responses for the game).
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from icsrl_mav.observation import ObservationLayout
+from icsrl_mav.observation import DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
 
 
 @dataclass(frozen=True)
-class DecodedObservation:
-    """One observation batch in physical units; arrays are ``(N, ...)`` per world."""
+class PlannerView:
+    """One input batch as the planners use it; arrays are ``(N, ...)`` per world."""
 
     pos_m: np.ndarray
     """Own position ``(N, 2)`` [north_m, east_m]."""
@@ -31,34 +31,37 @@ class DecodedObservation:
     target_m: np.ndarray
     """Target centre ``(N, 2)``, absolute."""
     hostile_pos_m: np.ndarray
-    """Measured hostile positions ``(N, K, 2)``, absolute; zero-filled where not visible."""
+    """Hostile positions ``(N, K, 2)``, absolute; valid ones first, nearest first; zero after them."""
     hostile_vel_m_s: np.ndarray
-    """Measured hostile velocities ``(N, K, 2)`` [vn, ve]; zero where not visible."""
+    """Hostile velocities ``(N, K, 2)`` [vn, ve], in the same slot order; zero where not valid."""
     visible: np.ndarray
-    """``(N, K)`` bool: the slot holds a hostile inside sensor range."""
+    """``(N, K)`` bool: the packed slot holds a hostile."""
 
     @property
     def bearing_to_target_rad(self) -> np.ndarray:
         to_t = self.target_m - self.pos_m
         return np.arctan2(to_t[:, 1], to_t[:, 0])
 
+    @property
+    def occupied(self) -> int:
+        """Slots in use by the world that sees the most hostiles (0 if none sees any)."""
+        return int(self.visible.sum(axis=1).max()) if self.visible.size else 0
 
-def decode_observation(obs: np.ndarray, config: ScenarioConfig) -> DecodedObservation:
-    """Undo the normalisation of ``World.observe`` (see ``ObservationLayout``)."""
-    c = config
-    layout = ObservationLayout.for_scenario(c)
-    obs = np.asarray(obs, dtype=float)
-    pos = obs[:, 0:2] * c.area_m
-    block = layout.hostile_block(obs)
-    visible = block[..., 0] > 0.5
-    rel = block[..., 1:3] * c.sensor_range_m
-    vel = block[..., 3:5] * c.hostile_speed_m_s
-    return DecodedObservation(
-        pos_m=pos,
-        speed_m_s=obs[:, 2] * c.v_max_m_s,
-        heading_rad=np.arctan2(obs[:, 4], obs[:, 3]),
-        target_m=pos + obs[:, 5:7] * c.area_m,
-        hostile_pos_m=np.where(visible[..., None], pos[:, None, :] + rel, 0.0),
+
+def planner_view(x: DecisionInput) -> PlannerView:
+    """Pack the valid hostiles of ``x`` into the first slots of each row, nearest first."""
+    rel = x.hostile_pos_m - x.pos_m[:, None, :]
+    key = np.where(x.hostile_valid, np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2), np.inf)
+    order = np.argsort(key, axis=1, kind="stable")
+    visible = np.take_along_axis(x.hostile_valid, order, axis=1)
+    pos = np.take_along_axis(x.hostile_pos_m, order[..., None], axis=1)
+    vel = np.take_along_axis(x.hostile_vel_m_s, order[..., None], axis=1)
+    return PlannerView(
+        pos_m=x.pos_m,
+        speed_m_s=x.speed_m_s,
+        heading_rad=x.heading_rad,
+        target_m=x.target_m,
+        hostile_pos_m=np.where(visible[..., None], pos, 0.0),
         hostile_vel_m_s=np.where(visible[..., None], vel, 0.0),
         visible=visible,
     )

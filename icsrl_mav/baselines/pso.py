@@ -24,13 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from icsrl_mav.baselines.lookahead import (
-    CostWeights,
-    DecodedObservation,
-    decode_observation,
-    outside_cost,
-)
+from icsrl_mav.baselines.lookahead import CostWeights, PlannerView, outside_cost, planner_view
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.observation import Decision, DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import step_friendly, wrap_angle
 
@@ -136,7 +132,7 @@ class PSOParams:
 def plan_cost(
     config: ScenarioConfig,
     params: PSOParams,
-    state: DecodedObservation,
+    state: PlannerView,
     plans: np.ndarray,
 ) -> np.ndarray:
     """``F = alpha1 C1 + alpha2 C2`` (+ area penalty) of plans ``(N, P, 2B)`` in [-1, 1].
@@ -153,7 +149,7 @@ def plan_cost(
     heading = np.broadcast_to(state.heading_rad[:, None], (n, p))
     # Threat only where a hostile is visible, and only over the occupied slots (visible first).
     worlds = np.flatnonzero(state.visible.any(axis=1))
-    k = int(state.visible[worlds].sum(axis=1).max()) if worlds.size else 0
+    k = state.occupied
     h_pos = state.hostile_pos_m[worlds, None, :k]  # (W, 1, k, 2)
     h_vel = state.hostile_vel_m_s[worlds, None, :k]
     visible = state.visible[worlds, None, :k]  # (W, 1, k)
@@ -185,36 +181,32 @@ class PSOPolicy:
     the best plan is then flown for ``block_steps`` decisions. Deterministic for a seed.
     """
 
-    def __init__(self, config: ScenarioConfig, seed: int | None = None, **params: object) -> None:
-        names = {f.name for f in dataclasses.fields(PSOParams)}
-        unknown = set(params) - names
-        if unknown:
-            raise ConfigError(f"PSOPolicy: unknown parameter(s) {sorted(unknown)}; known: {sorted(names)}")
+    def __init__(self, config: ScenarioConfig, seed: int | None = None, params: PSOParams | None = None) -> None:
+        if params is not None and not isinstance(params, PSOParams):
+            raise ConfigError(f"PSOPolicy: params must be a PSOParams, got {type(params).__name__}")
         self.config = config
-        self.params = PSOParams(**params)  # type: ignore[arg-type]
+        self.params = params or PSOParams()
         self.rng = np.random.default_rng(seed)
         self._dims = 2 * self.params.horizon_blocks
-        self._plans: np.ndarray | None = None  # (N, 2B) best plan per world, in [-1, 1]
-        self._phase: np.ndarray | None = None  # (N,) decisions since the last replanning
-        self._valid: np.ndarray | None = None  # (N,) whether the stored plan may warm-start
+        # Per-row plan state, sized on the first decision: best plan in [-1, 1] (N, 2B), decisions
+        # since the last replanning (N,), and whether the stored plan may warm-start (N,).
+        self._plans = np.zeros((0, self._dims))
+        self._phase = np.zeros(0, dtype=np.int64)
+        self._valid = np.zeros(0, dtype=bool)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget the plans of the rows in ``mask`` (all rows if None): they replan at once."""
-        if mask is None or self._plans is None:
-            self._plans = None
-            return
-        mask = np.asarray(mask, dtype=bool)
-        assert self._phase is not None and self._valid is not None
-        self._phase[mask] = 0
-        self._valid[mask] = False
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self._phase[rows] = 0
+        self._valid[rows] = False
 
     def _ensure_state(self, n: int) -> None:
-        if self._plans is None or self._plans.shape[0] != n:
+        if self._plans.shape[0] != n:
             self._plans = np.zeros((n, self._dims))
             self._phase = np.zeros(n, dtype=np.int64)
             self._valid = np.zeros(n, dtype=bool)
 
-    def _steer_seed(self, state: DecodedObservation) -> np.ndarray:
+    def _steer_seed(self, state: PlannerView) -> np.ndarray:
         """A plan that turns towards the target at full speed (a heuristic initial particle)."""
         c, bp = self.config, self.params
         n = state.pos_m.shape[0]
@@ -230,21 +222,19 @@ class PSOPolicy:
                 pos, speed, heading = step_friendly(c, pos, speed, heading, np.full(n, c.a_max_m_s2), w)
         return plan
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def decide(self, x: DecisionInput) -> Decision:
         c, bp = self.config, self.params
-        n = obs.shape[0]
-        self._ensure_state(n)
-        assert self._plans is not None and self._phase is not None and self._valid is not None
+        self._ensure_state(x.n)
         replan = self._phase == 0
         if replan.any():
             idx = np.flatnonzero(replan)
-            state = decode_observation(obs[idx], c)
+            state = planner_view(x.take(idx))
             shifted = np.concatenate([self._plans[idx, 2:], self._plans[idx, -2:]], axis=1)
             seeds = [self._steer_seed(state)[:, None]]
             if self._valid[idx].any():
                 seeds.append(np.where(self._valid[idx, None], shifted, seeds[0][:, 0])[:, None])
             best, _ = minimize_swarm(
-                lambda x: plan_cost(c, bp, state, x),
+                lambda p: plan_cost(c, bp, state, p),
                 -np.ones(self._dims),
                 np.ones(self._dims),
                 idx.size,
@@ -255,4 +245,5 @@ class PSOPolicy:
             self._plans[idx] = best
             self._valid[idx] = True
         self._phase = (self._phase + 1) % bp.block_steps
-        return np.stack([self._plans[:, 0] * c.a_max_m_s2, self._plans[:, 1] * c.w_max_rad_s], axis=1)
+        command = np.stack([self._plans[:, 0] * c.a_max_m_s2, self._plans[:, 1] * c.w_max_rad_s], axis=1)
+        return Decision(command=command, info={"replanned": replan, "plan": self._plans.copy()})

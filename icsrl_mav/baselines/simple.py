@@ -1,11 +1,12 @@
-"""The two reference policies every table starts from: fly straight at the target, and random."""
+"""The two reference methods every table starts from: fly straight at the target, and random."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from icsrl_mav.observation import ObservationLayout
+from icsrl_mav.observation import Decision, DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.world import wrap_angle
 
 
 class StraightLinePolicy:
@@ -13,21 +14,17 @@ class StraightLinePolicy:
 
     def __init__(self, config: ScenarioConfig, seed: int | None = None) -> None:
         self.config = config
-        self.layout = ObservationLayout.for_scenario(config)
-        self._cos = self.layout.index("cos_target_bearing")
-        self._sin = self.layout.index("sin_target_bearing")
-        self._speed = self.layout.index("speed")
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Stateless: nothing to reset."""
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def decide(self, x: DecisionInput) -> Decision:
         c = self.config
-        bearing_err = np.arctan2(obs[:, self._sin], obs[:, self._cos])
+        to_t = x.target_m - x.pos_m
+        bearing_err = wrap_angle(np.arctan2(to_t[:, 1], to_t[:, 0]) - x.heading_rad)
         w = np.clip(bearing_err / c.dt_s, -c.w_max_rad_s, c.w_max_rad_s)
-        speed = obs[:, self._speed] * c.v_max_m_s
-        a = np.clip((c.cruise_speed_m_s - speed) / c.dt_s, -c.a_max_m_s2, c.a_max_m_s2)
-        return np.stack([a, w], axis=1)
+        a = np.clip((c.cruise_speed_m_s - x.speed_m_s) / c.dt_s, -c.a_max_m_s2, c.a_max_m_s2)
+        return Decision(command=np.stack([a, w], axis=1))
 
 
 class RandomPolicy:
@@ -40,8 +37,8 @@ class RandomPolicy:
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Stateless: nothing to reset."""
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        c, n = self.config, obs.shape[0]
+    def decide(self, x: DecisionInput) -> Decision:
+        c, n = self.config, x.n
         a = self.rng.uniform(-c.a_max_m_s2, c.a_max_m_s2, n)
         w = self.rng.uniform(-c.w_max_rad_s, c.w_max_rad_s, n)
-        return np.stack([a, w], axis=1)
+        return Decision(command=np.stack([a, w], axis=1))

@@ -5,22 +5,32 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from icsrl_mav.commands._common import default
+from icsrl_mav.evaluate import EvaluationConfig
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scenario import SCENARIOS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    methods = "; ".join(f"{k}: {v[1]}" for k, v in METHODS.items())
+    methods = "; ".join(f"{name}: {spec.description}" for name, spec in METHODS.items())
+    d = {name: default(EvaluationConfig, name) for name in ("method", "scenario", "episodes", "seed")}
     p = sub.add_parser(
         "evaluate",
         help="Monte Carlo evaluation of a method (table + JSON)",
         description="Run N seeded episodes of a method on a scenario; print the metric table and optionally "
         "write JSON. Methods: " + methods + ".",
     )
-    p.add_argument("--method", default="straight", choices=sorted(METHODS), help="decision method (default: straight)")
-    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
-    p.add_argument("--episodes", type=int, default=1000, help="number of episodes (default: 1000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episode layouts and of the method (default: 0)")
+    p.add_argument(
+        "--method", default=d["method"], choices=list(METHODS), help="decision method (default: %(default)s)"
+    )
+    p.add_argument("--scenario", default=d["scenario"], choices=list(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=d["episodes"], help="number of episodes (default: %(default)s)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=d["seed"],
+        help="seed of the episode layouts and of the method (default: %(default)s)",
+    )
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the metrics as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -50,23 +60,21 @@ def format_table(summary: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from icsrl_mav.commands._common import write_json
+    from icsrl_mav.commands._common import check_writable, write_json
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.evaluate import run_episodes
-    from icsrl_mav.methods import make_policy
+    from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    config = get_scenario(args.scenario)
-    result = run_episodes(
-        lambda cfg, seed: make_policy(args.method, cfg, seed=seed),
-        config,
-        args.episodes,
-        args.seed,
-        progress=not args.no_progress,
-    )
-    summary = {"method": args.method, "scenario": args.scenario, "seed": args.seed, **result.summary()}
+    ev = EvaluationConfig(method=args.method, scenario=args.scenario, episodes=args.episodes, seed=args.seed)
+    check_writable(args.json, "--json")
+    spec = get_method(ev.method)
+    reason = spec.unavailable()
+    if reason is not None:
+        raise ConfigError(f"method {ev.method!r} cannot be built: {reason}")
+    config = get_scenario(ev.scenario)
+    result = run_episodes(spec.build, config, ev.episodes, ev.seed, progress=not args.no_progress)
+    summary = {"method": ev.method, "scenario": ev.scenario, "seed": ev.seed, **result.summary()}
     summary["scenario_digest"] = config.digest()
     print(format_table(summary))
     if args.json:

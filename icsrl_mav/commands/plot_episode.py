@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from icsrl_mav.commands._common import default
+from icsrl_mav.evaluate import EvaluationConfig
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scenario import SCENARIOS
 
@@ -18,15 +20,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "hostile patrol loops and tracks, their detection and attack circles at their final positions, "
         "and the friendly track.",
     )
-    p.add_argument("--method", default="straight", choices=sorted(METHODS), help="decision method (default: straight)")
-    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default: 0)")
+    d = {name: default(EvaluationConfig, name) for name in ("method", "scenario", "episodes", "seed")}
+    p.add_argument(
+        "--method", default=d["method"], choices=list(METHODS), help="decision method (default: %(default)s)"
+    )
+    p.add_argument("--scenario", default=d["scenario"], choices=list(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=d["seed"], help="evaluation seed (default: %(default)s)")
     p.add_argument("--episode", type=int, default=0, help="episode index within the evaluation (default: 0)")
     p.add_argument(
         "--episodes",
         type=int,
-        default=1000,
-        help="episode count of the evaluation the episode belongs to (default: 1000, as `icsrl evaluate`)",
+        default=d["episodes"],
+        help="episode count of the evaluation the episode belongs to (default: %(default)s, as `icsrl evaluate`)",
     )
     p.add_argument("--out", type=Path, default=Path("episode.png"), help="output PNG (default: episode.png)")
     p.set_defaults(func=run)
@@ -40,17 +45,18 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.evaluate import EVAL_BATCH, run_episodes
-    from icsrl_mav.methods import make_policy
+    from icsrl_mav.methods import get_method
     from icsrl_mav.plotting import draw_trajectory
     from icsrl_mav.scenario import get_scenario
     from icsrl_mav.world import OUTCOMES
 
-    if not 0 <= args.episode < args.episodes:
-        raise ConfigError(f"--episode must lie in [0, --episodes={args.episodes}), got {args.episode}")
-    config = get_scenario(args.scenario)
+    ev = EvaluationConfig(method=args.method, scenario=args.scenario, episodes=args.episodes, seed=args.seed)
+    if not 0 <= args.episode < ev.episodes:
+        raise ConfigError(f"--episode must lie in [0, --episodes={ev.episodes}), got {args.episode}")
+    config = get_scenario(ev.scenario)
     within = args.episode % EVAL_BATCH
     result = run_episodes(
-        lambda cfg, seed: make_policy(args.method, cfg, seed=seed),
+        get_method(ev.method).build,
         config,
         args.episodes,
         args.seed,

@@ -5,32 +5,41 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from icsrl_mav.commands._common import default
 from icsrl_mav.methods import METHODS
+from icsrl_mav.report.data import ReportConfig
 from icsrl_mav.scenario import SCENARIOS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "report",
-        help="compare every available method on both scenarios (table, box plot, trajectory gallery, JSON)",
+        help="compare every available method on every scenario (table, box plot, trajectory gallery, JSON)",
         description="Run N seeded episodes of every available method on each scenario with the same seeds; "
         "write <out>.md (table beside the paper's numbers), <out>/returns_boxplot.png, "
         "<out>/trajectory_gallery.png and <out>/results.json.",
     )
-    p.add_argument("--episodes", type=int, default=1000, help="episodes per method and scenario (default: 1000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episode layouts and the methods (default: 0)")
-    p.add_argument("--out", type=Path, default=Path("docs/results"), help="output folder (default: docs/results)")
+    d = {f: default(ReportConfig, f) for f in ("episodes", "seed", "out_dir", "scenarios", "jobs")}
     p.add_argument(
-        "--methods", nargs="+", choices=sorted(METHODS), default=None, help="methods to run (default: all available)"
+        "--episodes", type=int, default=d["episodes"], help="episodes per method and scenario (default: %(default)s)"
     )
-    p.add_argument("--scenarios", nargs="+", choices=sorted(SCENARIOS), default=["static", "dynamic"], help="scenarios")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes, one (scenario, method) each (default: 1)")
+    p.add_argument(
+        "--seed", type=int, default=d["seed"], help="seed of the episode layouts and the methods (default: %(default)s)"
+    )
+    p.add_argument("--out", type=Path, default=d["out_dir"], help="output folder (default: %(default)s)")
+    p.add_argument("--methods", nargs="+", choices=list(METHODS), default=None, help="methods (default: all available)")
+    p.add_argument(
+        "--scenarios", nargs="+", choices=list(SCENARIOS), default=list(d["scenarios"]), help="scenarios (default: all)"
+    )
+    p.add_argument(
+        "--jobs", type=int, default=d["jobs"], help="worker processes, one (scenario, method) cell each (default: 1)"
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from icsrl_mav.report import ReportConfig, build_report
+    from icsrl_mav.report import build_report
 
     config = ReportConfig(
         episodes=args.episodes,

@@ -161,7 +161,7 @@ def collect(
             bar.update(1)
         if not alive.any() or step == steps:
             break
-        command = policy(world.observe())
+        command = policy.decide(world.decision_input()).command
         turn = decay * turn + np.sqrt(1 - decay**2) * rollout.turn_noise_rad_s * noise_rng.standard_normal(n)
         command[:, 1] += turn
         world.step(command)

@@ -1,241 +1,31 @@
-"""The comparison report: every available method on both scenarios, the same seeds for all.
-
-``build_report`` runs ``icsrl_mav.evaluate.run_episodes`` for each (scenario, method), so
-every method meets exactly the same episode layouts, and writes:
-
-- ``<out>.md`` (e.g. ``docs/results.md``): the table (SR with Wilson 95% interval, AEC,
-  exposure time, time to target, PA where the method reports one, decision time per step)
-  beside the paper's numbers, failure reasons, and the figures;
-- ``<out>/returns_boxplot.png``: episode returns per method (the paper's test-reward figure);
-- ``<out>/trajectory_gallery.png``: the first episode of the seed under every method (the
-  paper's Fig. 16);
-- ``<out>/results.json``: every number above plus the per-episode returns.
-
-Methods are whatever ``icsrl_mav.methods.available_methods()`` lists, so methods added to
-the registry later appear without changes here. A policy that also predicts hostile intent
-reports PA by providing ``intent_metrics() -> dict`` (keys such as ``pa``, ``ade_m``,
-``fde_m``, and optionally ``episodes``/``predictions`` for weighting); the report averages it
-over the evaluation batches.
-"""
+"""Rendering a :class:`~icsrl_mav.report.data.Report`: the markdown table, the JSON, the figures."""
 
 from __future__ import annotations
 
 import json
 import platform
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from icsrl_mav.errors import ConfigError, IcsrlError
-from icsrl_mav.evaluate import Trajectory, run_episodes
-from icsrl_mav.methods import Policy, available_methods, make_policy
-from icsrl_mav.scenario import ScenarioConfig, get_scenario
-
-PAPER_RESULTS: dict[str, dict[str, float | None]] = {
-    "pso": {"success_rate": 0.69, "aec": 1.87, "pa": None},
-    "gt": {"success_rate": 0.77, "aec": 1.41, "pa": None},
-    "ddqn": {"success_rate": 0.64, "aec": 1.56, "pa": None},
-    "ca": {"success_rate": 0.80, "aec": 1.15, "pa": None},
-    "ics": {"success_rate": 0.88, "aec": 0.24, "pa": 0.802},
-}
-"""The paper's table (50 Monte Carlo runs, one scenario; see ``shared/DESIGN.md``)."""
-
-METHOD_LABELS = {
-    "straight": "Straight line",
-    "random": "Random",
-    "pso": "PSO",
-    "gt": "Game theory",
-    "ddqn": "Standard DDQN",
-    "ca": "CA-DDQN (no intent)",
-    "ics": "ICS-RL",
-}
+from icsrl_mav.methods import METHODS
+from icsrl_mav.report.data import MethodRun, Report
+from icsrl_mav.scenario import ScenarioConfig
 
 
-@dataclass(frozen=True)
-class ReportConfig:
-    """What the report runs and where it writes."""
-
-    episodes: int = 1000
-    """Episodes per (scenario, method); every method gets the same episode layouts."""
-    seed: int = 0
-    """Seed of the episode layouts and of the methods (as ``icsrl evaluate --seed``)."""
-    out_dir: Path = Path("docs/results")
-    """Folder for the figures and ``results.json``; the table goes to ``<out_dir>.md``."""
-    methods: tuple[str, ...] | None = None
-    """Methods to run, in table order; None runs every available one."""
-    scenarios: tuple[str, ...] = ("static", "dynamic")
-    """Scenario names (``icsrl_mav.scenario.SCENARIOS``)."""
-    progress: bool = True
-    """Show progress bars."""
-    jobs: int = 1
-    """Worker processes; each runs whole (scenario, method) pairs, so results do not depend on it."""
-    command: str = ""
-    """The command line that reproduces the report, printed under each figure."""
-
-    def __post_init__(self) -> None:
-        if self.episodes < 1:
-            raise ConfigError(f"ReportConfig: episodes must be >= 1, got {self.episodes}")
-        if not self.scenarios:
-            raise ConfigError("ReportConfig: need at least one scenario")
-        if self.jobs < 1:
-            raise ConfigError(f"ReportConfig: jobs must be >= 1, got {self.jobs}")
-
-    @property
-    def markdown_path(self) -> Path:
-        return self.out_dir.parent / f"{self.out_dir.name}.md"
-
-    def reproduce(self) -> str:
-        if self.command:
-            return self.command
-        text = f"icsrl report --episodes {self.episodes} --seed {self.seed} --out {self.out_dir}"
-        if self.methods is not None:
-            text += " --methods " + " ".join(self.methods)
-        if tuple(self.scenarios) != ("static", "dynamic"):
-            text += " --scenarios " + " ".join(self.scenarios)
-        return text
+def paper_rows() -> dict[str, dict[str, float | None]]:
+    """The paper's table (50 Monte Carlo runs, one scenario) for every registered method that has a row."""
+    return {
+        name: {"success_rate": spec.paper.success_rate, "aec": spec.paper.aec, "pa": spec.paper.pa}
+        for name, spec in METHODS.items()
+        if spec.paper is not None
+    }
 
 
-@dataclass
-class MethodRun:
-    """One (scenario, method) evaluation."""
-
-    summary: dict[str, Any]
-    returns: np.ndarray
-    trajectory: Trajectory | None
-    intent: dict[str, float] | None = None
-
-
-@dataclass
-class Report:
-    config: ReportConfig
-    runs: dict[str, dict[str, MethodRun]] = field(default_factory=dict)
-    """``runs[scenario][method]``."""
-    files: list[Path] = field(default_factory=list)
-    skipped: dict[str, str] = field(default_factory=dict)
-    """Methods that are registered and importable but could not be built here, with the reason
-    (e.g. a learned method without its checkpoint)."""
-
-
-def _average_intent(parts: list[dict[str, Any]]) -> dict[str, float] | None:
-    """Weighted mean of the numeric entries of several ``intent_metrics()`` dictionaries."""
-    if not parts:
-        return None
-    weight_key = next((k for k in ("predictions", "episodes") if all(k in p for p in parts)), None)
-    weights = np.array([float(p[weight_key]) for p in parts]) if weight_key else np.ones(len(parts))
-    out: dict[str, float] = {}
-    for key in parts[0]:
-        if key == weight_key:
-            out[key] = float(weights.sum())
-            continue
-        vals = [p.get(key) for p in parts]
-        if all(isinstance(v, int | float) and v is not None for v in vals):
-            w = weights if weights.sum() > 0 else np.ones(len(parts))
-            out[key] = float(np.average(np.asarray(vals, dtype=float), weights=w))
-    return out
-
-
-def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: int, progress: bool) -> MethodRun:
-    """``run_episodes`` of one method, recording episode 0 and collecting intent metrics if offered."""
-    policies: list[Policy] = []
-
-    def factory(cfg: ScenarioConfig, policy_seed: int) -> Policy:
-        if policies and hasattr(policies[-1], "intent_metrics"):
-            intent_parts.append(dict(policies[-1].intent_metrics()))  # type: ignore[attr-defined]
-        policy = make_policy(method, cfg, seed=policy_seed)
-        policies.append(policy)
-        return policy
-
-    intent_parts: list[dict[str, Any]] = []
-    result = run_episodes(factory, config, episodes, seed, record=1, progress=progress)
-    if policies and hasattr(policies[-1], "intent_metrics"):
-        intent_parts.append(dict(policies[-1].intent_metrics()))  # type: ignore[attr-defined]
-    summary = {"method": method, "scenario": config.name, "seed": seed, **result.summary()}
-    summary["scenario_digest"] = config.digest()
-    intent = _average_intent(intent_parts)
-    if intent is not None:
-        summary["intent"] = intent
-    return MethodRun(
-        summary=summary,
-        returns=result.returns,
-        trajectory=result.trajectories[0] if result.trajectories else None,
-        intent=intent,
-    )
-
-
-def _unbuildable(method: str, scenarios: dict[str, ScenarioConfig]) -> str | None:
-    """Why ``method`` cannot be built for these scenarios (None if it can)."""
-    for config in scenarios.values():
-        try:
-            make_policy(method, config, seed=0)
-        except IcsrlError as exc:
-            return f"{type(exc).__name__}: {exc}"
-    return None
-
-
-def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Report:
-    """Run every (scenario, method) and write the table, figures and JSON."""
-    from tqdm import tqdm
-
-    methods = list(config.methods) if config.methods is not None else available_methods()
-    scenarios = {name: get_scenario(name) for name in config.scenarios}
-    report = Report(config)
-    if config.methods is None:  # every available one: leave out those that cannot be built here
-        for method in list(methods):
-            reason = _unbuildable(method, scenarios)
-            if reason is not None:
-                report.skipped[method] = reason
-                methods.remove(method)
-                log(f"skipping {method}: {reason}")
-    if not methods:
-        raise ConfigError("report: no method is available")
-    pairs = [(s, m) for s in scenarios for m in methods]
-    bar = tqdm(total=len(pairs), desc="report", unit="run", disable=not config.progress)
-
-    def record(scenario: str, method: str, run: MethodRun) -> None:
-        report.runs.setdefault(scenario, {})[method] = run
-        s = run.summary
-        bar.update(1)
-        log(
-            f"{scenario:8s} {method:9s} SR {100 * s['success_rate']:5.1f}%  AEC {s['aec']:.2f}  "
-            f"{s['decision_time_ms_per_step']:.3f} ms/step"
-        )
-
-    if config.jobs == 1:
-        for scenario, method in pairs:
-            bar.set_postfix_str(f"{scenario}/{method}")
-            run = evaluate_method(method, scenarios[scenario], config.episodes, config.seed, config.progress)
-            record(scenario, method, run)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=config.jobs) as pool:
-            futures = {
-                pair: pool.submit(evaluate_method, pair[1], scenarios[pair[0]], config.episodes, config.seed, False)
-                for pair in pairs
-            }
-            for (scenario, method), future in futures.items():
-                record(scenario, method, future.result())
-    bar.close()
-    # Table order: scenarios as asked, methods in registry order, whatever finished first.
-    report.runs = {s: {m: report.runs[s][m] for m in methods} for s in scenarios}
-    config.out_dir.mkdir(parents=True, exist_ok=True)
-    report.files = [
-        write_boxplot(report, config.out_dir / "returns_boxplot.png"),
-        write_gallery(report, scenarios, config.out_dir / "trajectory_gallery.png"),
-        write_json(report, config.out_dir / "results.json"),
-    ]
-    report.files.insert(0, write_markdown(report, config.markdown_path))
-    return report
-
-
-# ----------------------------------------------------------------------------------------
-# outputs
-# ----------------------------------------------------------------------------------------
 def _label(method: str) -> str:
-    return METHOD_LABELS.get(method, method)
+    spec = METHODS.get(method)
+    return spec.label if spec is not None else method
 
 
 def _pct(v: float | None) -> str:
@@ -260,7 +50,7 @@ def write_json(report: Report, path: Path) -> Path:
         "seed": cfg.seed,
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "paper": PAPER_RESULTS,
+        "paper": paper_rows(),
         "skipped": report.skipped,
         "scenarios": {
             scenario: {
@@ -282,10 +72,11 @@ def markdown_table(runs: dict[str, MethodRun]) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     )
     rows = [head]
+    paper_table = paper_rows()
     for method, run in runs.items():
         s = run.summary
         lo, hi = s["success_rate_ci95"]
-        paper = PAPER_RESULTS.get(method, {})
+        paper = paper_table.get(method, {})
         rows.append(
             f"| {_label(method)} (`{method}`) | {_pct(s['success_rate'])} ({100 * lo:.1f}-{100 * hi:.1f}) "
             f"| {_num(s['aec'], '.2f')} | {_num(s['exposure_time_s_mean'], '.1f')} "
@@ -311,7 +102,7 @@ def write_markdown(report: Report, path: Path) -> Path:
     cfg = report.config
     rel = Path(cfg.out_dir.name)
     lines = [
-        "# Results: every method on both scenarios",
+        "# Results: every method on every scenario",
         "",
         f"Generated by `{cfg.reproduce()}`: {cfg.episodes} episodes per method and scenario, seed {cfg.seed}; "
         "every method meets exactly the same start, target and patrol layouts (see `icsrl_mav/evaluate.py`).",

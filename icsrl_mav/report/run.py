@@ -1,0 +1,117 @@
+"""Running the report's cells: every (scenario, method) with the same seeds, serially or in a pool.
+
+A method that also predicts hostile intent reports PA by providing ``intent_metrics() -> dict``
+(keys such as ``pa``, ``ade_m``, ``fde_m``, and optionally ``episodes``/``predictions`` for
+weighting); the report averages it over the evaluation batches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from icsrl_mav.errors import ConfigError
+from icsrl_mav.evaluate import run_episodes
+from icsrl_mav.methods import METHODS, Method, available_methods, make_method
+from icsrl_mav.report.data import MethodRun, Report, ReportConfig, average_intent
+from icsrl_mav.report.render import write_boxplot, write_gallery, write_json, write_markdown
+from icsrl_mav.scenario import ScenarioConfig, get_scenario
+
+
+def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: int, progress: bool) -> MethodRun:
+    """``run_episodes`` of one method, recording episode 0 and collecting intent metrics if offered."""
+    built: list[Method] = []
+    intent_parts: list[dict[str, Any]] = []
+
+    def collect_intent() -> None:
+        if built and hasattr(built[-1], "intent_metrics"):
+            intent_parts.append(dict(built[-1].intent_metrics()))  # type: ignore[attr-defined]
+
+    def factory(cfg: ScenarioConfig, method_seed: int) -> Method:
+        collect_intent()
+        built.append(make_method(method, cfg, seed=method_seed))
+        return built[-1]
+
+    result = run_episodes(factory, config, episodes, seed, record=1, progress=progress)
+    collect_intent()
+    summary = {"method": method, "scenario": config.name, "seed": seed, **result.summary()}
+    summary["scenario_digest"] = config.digest()
+    intent = average_intent(intent_parts)
+    if intent is not None:
+        summary["intent"] = intent
+    return MethodRun(
+        summary=summary,
+        returns=result.returns,
+        trajectory=result.trajectories[0] if result.trajectories else None,
+        intent=intent,
+    )
+
+
+def run_cells(
+    config: ReportConfig,
+    methods: list[str],
+    scenarios: dict[str, ScenarioConfig],
+    on_done: Callable[[str, str, MethodRun], None],
+) -> dict[str, dict[str, MethodRun]]:
+    """Evaluate every (scenario, method) cell; ``runs[scenario][method]`` in the order asked for."""
+    cells = [(s, m) for s in scenarios for m in methods]
+    runs: dict[str, dict[str, MethodRun]] = {}
+    if config.jobs == 1:
+        for scenario, method in cells:
+            run = evaluate_method(method, scenarios[scenario], config.episodes, config.seed, config.progress)
+            runs.setdefault(scenario, {})[method] = run
+            on_done(scenario, method, run)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=config.jobs) as pool:
+            futures = {
+                cell: pool.submit(evaluate_method, cell[1], scenarios[cell[0]], config.episodes, config.seed, False)
+                for cell in cells
+            }
+            for (scenario, method), future in futures.items():
+                runs.setdefault(scenario, {})[method] = future.result()
+                on_done(scenario, method, runs[scenario][method])
+    return {s: {m: runs[s][m] for m in methods} for s in scenarios}
+
+
+def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Report:
+    """Run every (scenario, method) cell and write the table, figures and JSON."""
+    from tqdm import tqdm
+
+    report = Report(config)
+    if config.methods is not None:
+        methods = list(config.methods)
+        for name in methods:
+            if name not in METHODS:
+                raise ConfigError(f"report: unknown method {name!r}; choose from {list(METHODS)}")
+    else:  # every registered one that can be built here; say why the others cannot
+        methods = available_methods()
+        for name, spec in METHODS.items():
+            reason = spec.unavailable()
+            if reason is not None:
+                report.skipped[name] = reason
+                log(f"skipping {name}: {reason}")
+    if not methods:
+        raise ConfigError("report: no method is available")
+    scenarios = {name: get_scenario(name) for name in config.scenarios}
+    bar = tqdm(total=len(scenarios) * len(methods), desc="report", unit="cell", disable=not config.progress)
+
+    def on_done(scenario: str, method: str, run: MethodRun) -> None:
+        s = run.summary
+        bar.update(1)
+        log(
+            f"{scenario:9s} {method:9s} SR {100 * s['success_rate']:5.1f}%  AEC {s['aec']:.2f}  "
+            f"{s['decision_time_ms_per_step']:.3f} ms/step"
+        )
+
+    report.runs = run_cells(config, methods, scenarios, on_done)
+    bar.close()
+    config.out_dir.mkdir(parents=True, exist_ok=True)
+    report.files = [
+        write_markdown(report, config.markdown_path),
+        write_boxplot(report, config.out_dir / "returns_boxplot.png"),
+        write_gallery(report, scenarios, config.out_dir / "trajectory_gallery.png"),
+        write_json(report, config.out_dir / "results.json"),
+    ]
+    return report
