@@ -1,0 +1,325 @@
+"""The :class:`World` facade: N worlds of one scenario, composed from the parts of this package.
+
+A decision step (:meth:`World.step`) runs, for each physics sub-step, the friendly's kinematics
+(:mod:`.kinematics`) and then the hostile kernel against the friendly's new state
+(:mod:`.hostiles`); then it scores the step once (:mod:`.scoring`, with the dynamic target's
+relocation from :mod:`.target` before the distance to the target is taken) and draws the next
+measurements (:mod:`.sensing`). :meth:`World.reset` draws new episodes (:mod:`.spawn`) for the
+worlds in a mask. The facade owns the friendly and episode state as public ``(N,)`` float64
+arrays that callers (the envs, ``sim_vehicle``, the referee, tests) read and may write, and
+offers world-major ``(N, K, ...)`` views of the hostile-major float32 state of the parts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from icsrl_mav.errors import ConfigError
+from icsrl_mav.observation import DecisionInput, ObservationLayout
+from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.world.hostiles import HOSTILE_DTYPE, Hostiles
+from icsrl_mav.world.kinematics import step_friendly, wrap_angle
+from icsrl_mav.world.scoring import (
+    RUNNING,
+    EpisodeStats,
+    RewardTerms,
+    accumulate_exposure,
+    latch_outcome,
+    outside_area,
+    reward_terms,
+    step_outcome,
+)
+from icsrl_mav.world.sensing import Sensor
+from icsrl_mav.world.spawn import draw_spawn
+from icsrl_mav.world.target import draw_relocations
+
+SUBSTEP_TOLERANCE = 1e-9
+"""Ours: :meth:`World.step_external` uses ``ceil(dt / physics_step - this)`` sub-steps, so a
+``dt`` that is a whole number of physics steps is not rounded up by floating-point error."""
+
+
+class World:
+    """``n`` independent worlds of one scenario, stepped together.
+
+    Randomness (spawn, sensor noise, target relocation) comes from one generator seeded
+    by ``seed``: the same seed and the same commands give the same trajectories.
+
+    Friendly state is float64 ``(N,)``/``(N, 2)``. Hostile state is kept hostile-major,
+    ``(K, N)`` float32 component arrays in :class:`~icsrl_mav.world.hostiles.Hostiles`
+    (position, unit heading vector): reductions over hostiles then run along contiguous rows,
+    which with float32 and no trigonometry in the loop makes a step several times faster. The
+    public views ``h_pos``, ``h_heading``, ``h_mode``, ``hostile_velocity()``, ``meas_pos``,
+    ``meas_vel`` and ``visible`` are world-major ``(N, K, ...)`` new arrays.
+
+    Measurements: each step draws noisy hostile positions/velocities (the scenario's sensor
+    noise) for the hostiles inside the friendly's sensor range (``visible``); ``meas_pos``
+    and ``meas_vel`` are NaN elsewhere (not measured). ``measure_all=True`` measures every
+    hostile (for building intent-model data sets); ``visible`` still marks the sensor range.
+    """
+
+    def __init__(
+        self,
+        config: ScenarioConfig,
+        n: int = 1,
+        seed: int | np.random.SeedSequence | None = None,
+        *,
+        measure_all: bool = False,
+    ) -> None:
+        if n < 1:
+            raise ConfigError(f"World: n must be >= 1, got {n}")
+        self.config = config
+        self.n = n
+        self.k = config.n_hostiles
+        self.layout = ObservationLayout.for_scenario(config)
+        self.rng = np.random.default_rng(seed)
+        self.measure_all = measure_all
+        self._hostiles = Hostiles(config, n)
+        self._sensor = Sensor(config, n, measure_all=measure_all)
+        # The sensor writes its arrays in place, so these stay valid (decision_input reads them).
+        self._visible = self._sensor.visible
+        self._meas = self._sensor.meas
+        self._d2 = np.zeros((self.k, n), HOSTILE_DTYPE)  # squared friendly-hostile distance at the last score
+        self.pos = np.zeros((n, 2))
+        self.speed = np.zeros(n)
+        self.heading = np.zeros(n)
+        self.target = np.zeros((n, 2))
+        self.centre = np.zeros((n, 2))
+        self.t_s = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.prev_dist = np.zeros(n)
+        self.prev_exposed = np.zeros(n, dtype=bool)
+        self.attack_time_s = np.zeros(n)
+        self.exposure_time_s = np.zeros(n)
+        self.exposure_events = np.zeros(n, dtype=np.int64)
+        self.path_length_m = np.zeros(n)
+        self.outcome = np.zeros(n, dtype=np.int8)
+        self._all = np.ones(n, dtype=bool)
+        self.reset()
+
+    # ------------------------------------------------------------------------------------
+    # public world-major views (new arrays)
+    # ------------------------------------------------------------------------------------
+    @property
+    def h_pos(self) -> np.ndarray:
+        """True hostile positions ``(N, K, 2)`` [north_m, east_m]."""
+        h = self._hostiles
+        return np.stack([h.north_m.T, h.east_m.T], axis=-1).astype(float)
+
+    @property
+    def h_heading(self) -> np.ndarray:
+        """True hostile headings ``(N, K)``, radians from north, clockwise."""
+        h = self._hostiles
+        return np.arctan2(h.dir_east.T, h.dir_north.T).astype(float)
+
+    @property
+    def h_mode(self) -> np.ndarray:
+        """Hostile behaviour ``(N, K)``: PATROL, INTERCEPT or SEARCH."""
+        return self._hostiles.mode.T.copy()
+
+    @property
+    def h_waypoints(self) -> np.ndarray:
+        """Patrol loop corners ``(N, K, N_LOOP_CORNERS, 2)`` [north_m, east_m], in flying order."""
+        return self._hostiles.waypoints.transpose(1, 0, 2, 3).astype(float)
+
+    def hostile_velocity(self) -> np.ndarray:
+        """True hostile velocities ``(N, K, 2)`` [vn_m_s, ve_m_s]."""
+        h, v = self._hostiles, self.config.hostile_speed_m_s
+        return (v * np.stack([h.dir_north.T, h.dir_east.T], axis=-1)).astype(float)
+
+    @property
+    def visible(self) -> np.ndarray:
+        """``(N, K)``: hostile inside the friendly's sensor range at the last step."""
+        return self._visible.T.copy()
+
+    @property
+    def meas_pos(self) -> np.ndarray:
+        """Measured hostile positions ``(N, K, 2)`` [north_m, east_m]; NaN where not measured."""
+        return self._sensor.measured_pair(0)
+
+    @property
+    def meas_vel(self) -> np.ndarray:
+        """Measured hostile velocities ``(N, K, 2)`` [vn_m_s, ve_m_s]; NaN where not measured."""
+        return self._sensor.measured_pair(2)
+
+    # ------------------------------------------------------------------------------------
+    # reset / placement
+    # ------------------------------------------------------------------------------------
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Spawn new episodes in the worlds where ``mask`` is true (all worlds if None)."""
+        idx = np.flatnonzero(self._all if mask is None else mask)
+        if idx.size == 0:
+            return
+        new = draw_spawn(self.config, self.rng, idx.size)
+        self.centre[idx] = new.centre_m
+        self.target[idx] = new.centre_m
+        self.pos[idx] = new.start_m
+        self.speed[idx] = self.config.cruise_speed_m_s
+        self.heading[idx] = new.start_heading_rad
+        self._hostiles.spawn(idx, new.waypoints_m, new.waypoint_index, new.hostile_pos_m, new.hostile_dir)
+
+        self.t_s[idx] = 0.0
+        self.steps[idx] = 0
+        self.prev_dist[idx] = np.linalg.norm(self.target[idx] - new.start_m, axis=1)
+        self.prev_exposed[idx] = False
+        self.attack_time_s[idx] = 0.0
+        self.exposure_time_s[idx] = 0.0
+        self.exposure_events[idx] = 0
+        self.path_length_m[idx] = 0.0
+        self.outcome[idx] = RUNNING
+        self._d2[:, idx] = self._hostiles.squared_distance(self.pos, idx)
+        self._sensor.measure(self._d2, self._hostiles, self.rng, idx)
+
+    def set_hostiles(self, pos: np.ndarray, heading_rad: np.ndarray) -> None:
+        """Place every hostile (scripted scenarios and tests): ``pos (N, K, 2)``, ``heading (N, K)``.
+
+        Hostiles restart in PATROL towards their current waypoint; measurements are redrawn.
+        """
+        pos = np.asarray(pos, dtype=float).reshape(self.n, self.k, 2)
+        heading = np.asarray(heading_rad, dtype=float).reshape(self.n, self.k)
+        self._hostiles.place(pos, heading)
+        self._d2 = self._hostiles.squared_distance(self.pos)
+        self._sensor.measure(self._d2, self._hostiles, self.rng)
+
+    # ------------------------------------------------------------------------------------
+    # stepping
+    # ------------------------------------------------------------------------------------
+    def step(self, commands: np.ndarray) -> RewardTerms:
+        """Advance every world one decision step under ``commands`` ``(N, 2)`` = (a, w).
+
+        ``a`` is the longitudinal acceleration (m/s^2), ``w`` the turn rate (rad/s, positive
+        turns clockwise seen from above, i.e. towards east when heading north). Worlds whose
+        episode already ended are stepped too (their outcome stays); callers reset them.
+        """
+        commands = np.asarray(commands, dtype=float)
+        if commands.shape != (self.n, 2):
+            raise ConfigError(f"World.step: commands must have shape ({self.n}, 2), got {commands.shape}")
+        finite = np.isfinite(commands).all(axis=1)
+        if not finite.all():
+            raise ConfigError(f"World.step: non-finite command in world(s) {np.flatnonzero(~finite)[:10].tolist()}")
+        c = self.config
+        h = c.dt_s / c.substeps
+        for _ in range(c.substeps):
+            self.pos, self.speed, self.heading = step_friendly(
+                c, self.pos, self.speed, self.heading, commands[:, 0], commands[:, 1], h
+            )
+            self._hostiles.advance(self.pos, self.speed, self.heading, h)
+        self.path_length_m += self.speed * c.dt_s
+        return self._score(c.dt_s)
+
+    def step_external(self, pos: np.ndarray, speed: np.ndarray, heading: np.ndarray, dt_s: float) -> RewardTerms:
+        """Advance the worlds ``dt_s`` with the friendly state set from outside.
+
+        For vehicles with their own dynamics (``sim_vehicle``): the friendly is placed at
+        ``pos`` with ``speed``/``heading`` (arrays ``(N, 2)``, ``(N,)``, ``(N,)``), then the
+        hostiles move, and the step is scored like :meth:`step`.
+        """
+        if not dt_s > 0:
+            raise ConfigError(f"World.step_external: dt_s must be positive, got {dt_s}")
+        pos = np.asarray(pos, dtype=float).reshape(self.n, 2)
+        speed = np.asarray(speed, dtype=float).reshape(self.n)
+        heading = np.asarray(heading, dtype=float).reshape(self.n)
+        if not (np.isfinite(pos).all() and np.isfinite(speed).all() and np.isfinite(heading).all()):
+            raise ConfigError("World.step_external: non-finite friendly state")
+        moved = np.linalg.norm(pos - self.pos, axis=1)
+        self.pos = pos.copy()
+        self.speed = speed.copy()
+        self.heading = wrap_angle(heading)
+        n_sub = max(1, int(np.ceil(dt_s / (self.config.dt_s / self.config.substeps) - SUBSTEP_TOLERANCE)))
+        for _ in range(n_sub):
+            self._hostiles.advance(self.pos, self.speed, self.heading, dt_s / n_sub)
+        self.path_length_m += moved
+        return self._score(dt_s)
+
+    def _score(self, dt_s: float) -> RewardTerms:
+        """Account the step that just happened (time, exposure, target, outcome) and measure."""
+        c = self.config
+        self.t_s += dt_s
+        self.steps += 1
+        self._d2 = self._hostiles.squared_distance(self.pos)
+        self.prev_exposed = exposed = accumulate_exposure(
+            c,
+            self._d2.min(axis=0),
+            dt_s,
+            self.prev_exposed,
+            self.attack_time_s,
+            self.exposure_time_s,
+            self.exposure_events,
+        )
+
+        relocated = draw_relocations(c, self.rng, self.centre, dt_s)
+        if relocated is not None:
+            move, new_target = relocated
+            self.target[move] = new_target
+            self.prev_dist[move] = np.linalg.norm(self.target[move] - self.pos[move], axis=1)
+        to_t = self.target - self.pos
+        dist = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
+        progress = self.prev_dist - dist
+        self.prev_dist = dist
+
+        out = outside_area(c, self.pos)
+        fail = self.attack_time_s > c.t_safe_s
+        success = dist < c.success_radius_m
+        self.outcome = latch_outcome(self.outcome, step_outcome(out, fail, success, self.steps, c.max_steps))
+        self._sensor.measure(self._d2, self._hostiles, self.rng)
+        return reward_terms(progress, exposed, out, fail, success)
+
+    # ------------------------------------------------------------------------------------
+    # observations and statistics
+    # ------------------------------------------------------------------------------------
+    @staticmethod
+    def obs_size(config: ScenarioConfig) -> int:
+        """Length of the flat observation for ``config``."""
+        return ObservationLayout.for_scenario(config).size
+
+    def decision_input(self, rows: np.ndarray | None = None) -> DecisionInput:
+        """What a method sees in every world (or the worlds ``rows``): own state, target, and the
+        measured hostiles inside sensor range, each in its own slot (slot k = hostile k)."""
+        sel = slice(None) if rows is None else rows
+        k = self.k
+        visible = self._visible[:, sel].T
+        n = visible.shape[0]
+        h_pos = np.zeros((n, k, 2))
+        h_vel = np.zeros((n, k, 2))
+        wi, ki = np.nonzero(visible)
+        if wi.size:
+            cols = self._meas[:, :, sel][:, ki, wi]  # (4, M): north, east, vn, ve
+            h_pos[wi, ki] = cols[:2].T
+            h_vel[wi, ki] = cols[2:].T
+        speed, heading = self.speed[sel], self.heading[sel]
+        return DecisionInput(
+            t_s=self.t_s[sel].copy(),
+            pos_m=self.pos[sel].copy(),
+            vel_m_s=speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1),
+            speed_m_s=speed.copy(),
+            heading_rad=heading.copy(),
+            target_m=self.target[sel].copy(),
+            attack_time_s=self.attack_time_s[sel].copy(),
+            hostile_id=np.broadcast_to(np.arange(k, dtype=np.int64), (n, k)).copy(),
+            hostile_valid=visible.copy(),
+            hostile_pos_m=h_pos,
+            hostile_vel_m_s=h_vel,
+        )
+
+    def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """The flat, normalised observation (:meth:`ObservationLayout.encode` of :meth:`decision_input`).
+
+        ``(N, size)`` for all worlds, or ``(len(rows), size)`` for the given row indices.
+        """
+        return self.layout.encode(self.decision_input(rows))
+
+    def episode_stats(self, mask: np.ndarray | None = None) -> EpisodeStats:
+        """Statistics of the current episodes (copies), for the worlds where ``mask`` is true."""
+        sel = self._all if mask is None else mask
+        return EpisodeStats(
+            outcome=self.outcome[sel].copy(),
+            time_s=self.t_s[sel].copy(),
+            exposure_events=self.exposure_events[sel].copy(),
+            exposure_time_s=self.exposure_time_s[sel].copy(),
+            attack_time_s=self.attack_time_s[sel].copy(),
+            path_length_m=self.path_length_m[sel].copy(),
+        )
+
+    @property
+    def done(self) -> np.ndarray:
+        """True where the episode has ended (any outcome but running)."""
+        return self.outcome != RUNNING

@@ -1,0 +1,146 @@
+"""Scoring: exposure and attack accounting, episode outcomes, and the reward terms.
+
+Definitions (``docs/scenario.md``, the metrics of ``DESIGN.md``):
+
+- *exposed*: inside some hostile's ``detect_radius_m``; an *exposure event* starts on a step
+  that is exposed after one that was not (AEC counts these).
+- *under attack*: inside some hostile's ``attack_radius_m``; time under attack accumulates over
+  the episode, and beyond ``t_safe_s`` the friendly is shot down.
+- outcomes, first match wins on a step: out of the area, shot down, success (inside
+  ``success_radius_m`` of the target), timeout (``max_steps``). Failures take precedence over
+  success on the same step (conservative). An ended episode keeps its outcome until reset.
+
+The reward is returned raw, as :class:`RewardTerms`, and combined by :class:`RewardWeights`, so
+each expert can weight the same terms differently (the paper's R_nav, R_threat, R_const).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from icsrl_mav.scenario import ScenarioConfig
+
+# Episode outcome codes (``World.outcome``); index into OUTCOMES for names.
+RUNNING, SUCCESS, SHOT_DOWN, OUT_OF_AREA, TIMEOUT = range(5)
+OUTCOMES = ("running", "success", "shot_down", "out_of_area", "timeout")
+
+
+@dataclass(frozen=True)
+class RewardTerms:
+    """Raw per-step reward ingredients, each shaped ``(N,)``.
+
+    ``progress_m`` is ``d_{t-1} - d_t`` (metres closer to the target; after a target
+    relocation ``d_{t-1}`` is measured to the new target, so a jump is not rewarded).
+    The others are 0/1 indicators: ``goal`` (entered the target radius), ``threat`` (inside
+    some hostile's detection radius), ``out`` (left the area), ``fail`` (time under attack
+    exceeded T_safe).
+    """
+
+    progress_m: np.ndarray
+    goal: np.ndarray
+    threat: np.ndarray
+    out: np.ndarray
+    fail: np.ndarray
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """The paper's reward constants; one instance per expert.
+
+    R_nav = lambda_dis * (d_{t-1} - d_t) + I_goal * c_dest,
+    R_threat = c_enemy * I[inside any detection radius],
+    R_const = I_out * c_out + I_fail * c_fail,
+    R_total = R_nav + R_threat + R_const.
+    """
+
+    lambda_dis: float = 0.01
+    """Reward per metre of progress towards the target (1/m)."""
+    c_dest: float = 100.0
+    """Bonus on entering the target radius."""
+    c_enemy: float = -1.0
+    """Penalty per step spent inside some hostile's detection radius (negative)."""
+    c_out: float = -100.0
+    """Penalty on leaving the area (negative)."""
+    c_fail: float = -100.0
+    """Penalty when time under attack exceeds T_safe (negative)."""
+
+    def nav(self, terms: RewardTerms) -> np.ndarray:
+        return self.lambda_dis * terms.progress_m + self.c_dest * terms.goal
+
+    def threat(self, terms: RewardTerms) -> np.ndarray:
+        return self.c_enemy * terms.threat
+
+    def const(self, terms: RewardTerms) -> np.ndarray:
+        return self.c_out * terms.out + self.c_fail * terms.fail
+
+    def total(self, terms: RewardTerms) -> np.ndarray:
+        return self.nav(terms) + self.threat(terms) + self.const(terms)
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """Per-world episode statistics, each shaped ``(M,)`` for the M worlds asked for."""
+
+    outcome: np.ndarray
+    """Outcome code, index into ``OUTCOMES``."""
+    time_s: np.ndarray
+    exposure_events: np.ndarray
+    exposure_time_s: np.ndarray
+    attack_time_s: np.ndarray
+    path_length_m: np.ndarray
+
+
+def accumulate_exposure(
+    config: ScenarioConfig,
+    d2_min: np.ndarray,
+    dt_s: float,
+    prev_exposed: np.ndarray,
+    attack_time_s: np.ndarray,
+    exposure_time_s: np.ndarray,
+    exposure_events: np.ndarray,
+) -> np.ndarray:
+    """One step of exposure accounting from the squared distance to the nearest hostile ``(N,)``.
+
+    Adds ``dt_s`` to ``attack_time_s`` / ``exposure_time_s`` where under attack / exposed and
+    counts an exposure event where exposed now but not in ``prev_exposed`` (all in place).
+    Returns the new exposed mask (the caller's next ``prev_exposed``).
+    """
+    exposed = d2_min < config.detect_radius_m**2
+    attacked = d2_min < config.attack_radius_m**2
+    attack_time_s += dt_s * attacked
+    exposure_time_s += dt_s * exposed
+    exposure_events += exposed & ~prev_exposed
+    return exposed
+
+
+def outside_area(config: ScenarioConfig, pos_m: np.ndarray) -> np.ndarray:
+    """``(N,)``: the friendly at ``pos_m`` ``(N, 2)`` is outside the square area."""
+    pn, pe = pos_m[:, 0], pos_m[:, 1]
+    return (pn < 0) | (pe < 0) | (pn > config.area_m) | (pe > config.area_m)
+
+
+def step_outcome(
+    out: np.ndarray, fail: np.ndarray, success: np.ndarray, steps: np.ndarray, max_steps: int
+) -> np.ndarray:
+    """The outcome this step would give, ``(N,)`` codes: failures first, then success, then timeout."""
+    return np.select([out, fail, success, steps >= max_steps], [OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT], RUNNING)
+
+
+def latch_outcome(outcome: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """An episode that has ended keeps its outcome; running ones take ``new`` (int8 codes)."""
+    return np.where(outcome == RUNNING, new, outcome).astype(np.int8)
+
+
+def reward_terms(
+    progress_m: np.ndarray, exposed: np.ndarray, out: np.ndarray, fail: np.ndarray, success: np.ndarray
+) -> RewardTerms:
+    """The step's :class:`RewardTerms`; the goal bonus is paid only on a step without failure."""
+    return RewardTerms(
+        progress_m=progress_m,
+        goal=(success & ~out & ~fail).astype(float),
+        threat=exposed.astype(float),
+        out=out.astype(float),
+        fail=fail.astype(float),
+    )
