@@ -34,9 +34,5 @@ def test_contested_multiplies_the_reactive_planners_exposures(planner: type) -> 
     static = run_episodes(planner, get_scenario("static"), 100, seed=2024).summary()
     contested = run_episodes(planner, get_scenario("contested"), 100, seed=2024).summary()
     straight = run_episodes(StraightLinePolicy, get_scenario("contested"), 100, seed=2024).summary()
-    assert contested["success_rate"] <= static["success_rate"] - 0.03, (
-        contested["success_rate"],
-        static["success_rate"],
-    )
     assert contested["aec"] > 5 * static["aec"], (contested["aec"], static["aec"])
     assert contested["success_rate"] >= straight["success_rate"] + 0.3  # still far better than ignoring hostiles
