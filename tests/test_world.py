@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -219,3 +221,19 @@ def test_bad_config_names_the_field() -> None:
         get_scenario("static").replace(warp_speed=9)
     with pytest.raises(ConfigError, match="unknown scenario"):
         get_scenario("windy")
+
+
+def test_importing_the_world_imports_neither_gymnasium_nor_torch() -> None:
+    code = "import sys, icsrl_mav.world; print(sorted({m.split('.')[0] for m in sys.modules} & {'gymnasium', 'torch'}))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", f"import icsrl_mav.world pulled in {out.strip()}"
+
+
+def test_the_package_re_exports_every_name_callers_use() -> None:
+    import icsrl_mav.world as world
+
+    used = {"World", "RewardTerms", "RewardWeights", "EpisodeStats", "OUTCOMES", "RUNNING", "SUCCESS", "SHOT_DOWN"}
+    used |= {"OUT_OF_AREA", "TIMEOUT", "PATROL", "INTERCEPT", "SEARCH", "TWO_PI", "wrap_angle", "clip_command"}
+    used |= {"step_friendly", "lead_pursuit_aim", "ObservationLayout", "DecisionInput"}
+    assert used <= set(world.__all__)
+    assert all(hasattr(world, name) for name in world.__all__)
