@@ -159,3 +159,18 @@ def test_gated_nearest_neighbour_keeps_untagged_tracks_apart() -> None:
 def test_cv_extrapolate() -> None:
     out = cv_extrapolate(np.array([[1.0, 2.0, 3.0, -1.0]]), np.array([1.0, 2.0]))
     np.testing.assert_allclose(out, [[[4.0, 1.0], [7.0, 0.0]]])
+
+
+def test_tracker_config_for_scenario_takes_the_sensor_noise_from_the_scenario() -> None:
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.scenario import get_scenario
+
+    noisy = get_scenario("static").replace(pos_noise_m=3.0, vel_noise_m_s=0.2)
+    config = TrackerConfig.for_scenario(noisy, q_m2_s3=1.0)
+    assert (config.pos_noise_m, config.vel_noise_m_s, config.q_m2_s3) == (3.0, 0.2, 1.0)
+    np.testing.assert_allclose(np.diag(config.r_position_velocity), [9.0, 9.0, 0.04, 0.04])
+    assert TrackerConfig() == TrackerConfig.for_scenario(get_scenario("static"))
+    with pytest.raises(ConfigError, match="no field"):
+        TrackerConfig.for_scenario(noisy, q=1.0)
+    with pytest.raises(ConfigError, match="max_scan_gap_s"):
+        TrackerConfig(max_scan_gap_s=1.0)

@@ -1,12 +1,24 @@
-"""Hostile tracking: a filterpy Kalman track manager (NCV model) fed by timestamped scans."""
+"""Hostile tracking: NCV Kalman filters fed by timestamped scans.
+
+- :mod:`~icsrl_mav.tracking.model`: the motion model (F, Q, H);
+- :mod:`~icsrl_mav.tracking.batched`: the filter equations over arrays of tracks;
+- :class:`TrackManager`: tracks with ids from scans of :class:`Detection` values (association,
+  gating, birth, coasting, deletion, rejections), one world;
+- :class:`BatchTracker`: one track per hostile slot in ``N`` worlds at once (in-process use).
+"""
 
 from __future__ import annotations
 
-from icsrl_mav.tracking.manager import Detection, Rejection, ScanResult, TrackerConfig, TrackManager, TrackSnapshot
-from icsrl_mav.tracking.model import STATE_NAMES, cv_extrapolate, process_noise, transition
+from icsrl_mav.tracking.batch_tracker import BatchTracker, BatchUpdate
+from icsrl_mav.tracking.config import TrackerConfig
+from icsrl_mav.tracking.manager import Detection, Rejection, ScanResult, TrackManager, TrackSnapshot
+from icsrl_mav.tracking.model import MAX_DT_S, STATE_NAMES, cv_extrapolate, process_noise, transition
 
 __all__ = [
+    "MAX_DT_S",
     "STATE_NAMES",
+    "BatchTracker",
+    "BatchUpdate",
     "Detection",
     "Rejection",
     "ScanResult",

@@ -1,19 +1,27 @@
-"""Track manager: one filterpy ``KalmanFilter`` per hostile, driven by timestamped scans.
+"""Track manager: Kalman tracks with ids, driven by timestamped scans; the maths runs batched.
 
 Roles, in the order :meth:`TrackManager.step` applies them to one scan at ``t_s``:
 
-1. *validate*: the scan time must be finite and later than the previous scan (dt is always
-   ``t_s - previous t_s``, never assumed); each detection must be finite. Bad input becomes a
-   :class:`Rejection` record (or a :class:`~icsrl_mav.errors.TrackingError` with ``strict=True``);
-   nothing crashes and no state changes for a rejected scan.
-2. *predict* every live track to ``t_s`` with the NCV model.
-3. *associate*: a detection with an id (an ADS-B ICAO address) goes to the track of that id;
+1. *validate* (before anything changes): the scan time must be finite, later than the previous
+   scan (dt is always ``t_s - previous t_s``, never assumed) and at most ``max_scan_gap_s`` after
+   it; each detection must be a :class:`Detection` with a string id or none, finite, inside the
+   envelope (``max_abs_position_m``, ``max_speed_m_s``), and the scan at most
+   ``max_detections_per_scan`` long. A refused scan becomes one :class:`Rejection` with
+   ``index=None`` and changes nothing; a refused detection becomes a :class:`Rejection` with its
+   index and the rest of the scan is applied (with ``strict=True`` the first rejection raises
+   :class:`~icsrl_mav.errors.TrackingError` instead, before any state changes).
+2. *delete* tracks unseen for longer than ``coast_timeout_s``: no track is ever predicted further.
+3. *predict* every live track to ``t_s`` with the NCV model.
+4. *associate*: a detection with an id (an ADS-B ICAO address) goes to the track of that id;
    one without an id goes to the nearest unassigned track inside a chi-square gate on the
-   Mahalanobis distance of its innovation (greedy, smallest distance first).
-4. *update* matched tracks (position, or position and velocity when the detection has both);
-   *initiate* a track from every unmatched detection.
-5. *coast* tracks that got no detection; *delete* those unseen for longer than the timeout.
+   Mahalanobis distance of its innovation (greedy, smallest distance first; all pairs at once,
+   with a k-d tree pre-gate on position for large scans).
+5. *update* matched tracks (position, or position and velocity when the detection has both);
+   *initiate* a track from every unmatched detection, while fewer than ``max_tracks`` live.
+6. *coast* tracks that got no detection.
 
+The filter state of all tracks lives in ``(K, 4)`` / ``(K, 4, 4)`` arrays (one world, ``K``
+slots that grow as tracks are born) and every equation runs in :mod:`icsrl_mav.tracking.batched`.
 Callers receive :class:`TrackSnapshot` values: frozen copies that later scans never change.
 """
 
@@ -25,45 +33,21 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from icsrl_mav.errors import ConfigError, TrackingError
-from icsrl_mav.tracking.model import H_POSITION, H_POSITION_VELOCITY, process_noise, transition
+from icsrl_mav.errors import TrackingError
+from icsrl_mav.tracking import batched
+from icsrl_mav.tracking.config import TrackerConfig
+from icsrl_mav.tracking.model import MAX_DT_S
 
+__all__ = ["Detection", "Rejection", "ScanResult", "TrackManager", "TrackSnapshot", "TrackerConfig"]
 
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Tracker parameters. Defaults match the scenario's sensor (10 m, 0.5 m/s noise)."""
-
-    q_m2_s3: float = 5.0
-    """Spectral density of the white-noise acceleration (m^2/s^3, per axis). Chosen by a sweep
-    that minimises the constant-velocity 5 s prediction error on training rollouts (docs/intent.md)."""
-    pos_noise_m: float = 10.0
-    """Standard deviation of each measured position coordinate (m)."""
-    vel_noise_m_s: float = 0.5
-    """Standard deviation of each measured velocity coordinate (m/s), when velocity is reported."""
-    use_velocity: bool = True
-    """Fuse reported velocities (ADS-B gives them); False: position-only updates."""
-    birth_vel_std_m_s: float = 20.0
-    """Velocity standard deviation of a track started from a position-only detection (m/s)."""
-    gate_probability: float = 0.997
-    """Chi-square gate for association without an id (probability mass inside the gate)."""
-    coast_timeout_s: float = 10.0
-    """A track unseen for longer than this is deleted (s)."""
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.q_m2_s3 >= 0, f"q_m2_s3 must be >= 0, got {self.q_m2_s3}"),
-            (self.pos_noise_m > 0, f"pos_noise_m must be > 0, got {self.pos_noise_m}"),
-            (self.vel_noise_m_s > 0, f"vel_noise_m_s must be > 0, got {self.vel_noise_m_s}"),
-            (self.birth_vel_std_m_s > 0, f"birth_vel_std_m_s must be > 0, got {self.birth_vel_std_m_s}"),
-            (0 < self.gate_probability < 1, f"gate_probability must be in (0, 1), got {self.gate_probability}"),
-            (self.coast_timeout_s > 0, f"coast_timeout_s must be > 0, got {self.coast_timeout_s}"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise ConfigError(f"TrackerConfig: {message}")
+DENSE_GATE_PAIRS = 4096
+"""Scans with at most this many detection-track pairs gate every pair; larger ones first keep
+the pairs a k-d tree finds within each track's gate radius."""
+PAIR_CHUNK = 65_536
+"""Gated pairs are scored in chunks of this many (bounds memory)."""
 
 
 @dataclass(frozen=True)
@@ -125,7 +109,11 @@ class Rejection:
 
 @dataclass(frozen=True)
 class ScanResult:
-    """What one scan did: the live tracks after it (sorted by id) and the bookkeeping."""
+    """What one scan did: the live tracks after it (sorted by id) and the bookkeeping.
+
+    A track deleted for a timeout and started again by a detection of the same id in this scan
+    is listed in both ``deleted`` and ``born``.
+    """
 
     t_s: float
     tracks: tuple[TrackSnapshot, ...]
@@ -142,35 +130,15 @@ class ScanResult:
         return {t.track_id: t for t in self.tracks}
 
 
-class _Track:
-    """Mutable per-track state owned by the manager (never handed out)."""
+@dataclass
+class _Accepted:
+    """The detections of a scan that passed validation, as arrays (scan order)."""
 
-    __slots__ = ("born_s", "kf", "last_update_s", "misses", "track_id", "updates")
-
-    def __init__(self, track_id: str, kf: KalmanFilter, t_s: float) -> None:
-        self.track_id = track_id
-        self.kf = kf
-        self.born_s = t_s
-        self.last_update_s = t_s
-        self.updates = 1
-        self.misses = 0
-
-    def snapshot(self, t_s: float) -> TrackSnapshot:
-        state = self.kf.x[:, 0].copy()
-        cov = self.kf.P.copy()
-        state.flags.writeable = False
-        cov.flags.writeable = False
-        return TrackSnapshot(
-            track_id=self.track_id,
-            t_s=t_s,
-            state=state,
-            covariance=cov,
-            born_s=self.born_s,
-            last_update_s=self.last_update_s,
-            updates=self.updates,
-            misses=self.misses,
-            coasting=self.last_update_s < t_s,
-        )
+    index: list[int]
+    ids: list[str | None]
+    pos: np.ndarray  # (M, 2)
+    vel: np.ndarray  # (M, 2), zero without velocity
+    has_vel: np.ndarray  # (M,) bool
 
 
 class TrackManager:
@@ -179,12 +147,22 @@ class TrackManager:
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config or TrackerConfig()
         c = self.config
-        self._tracks: dict[str, _Track] = {}
+        self._r_pos = c.r_position
+        self._r_pos_vel = c.r_position_velocity
+        self._gate = {2: float(chi2.ppf(c.gate_probability, 2)), 4: float(chi2.ppf(c.gate_probability, 4))}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every track and the scan time (e.g. after the vehicle clock restarted)."""
         self._t_s: float | None = None
         self._next_anon = 1
-        self._r_pos = np.eye(2) * c.pos_noise_m**2
-        self._r_pos_vel = np.diag([c.pos_noise_m**2] * 2 + [c.vel_noise_m_s**2] * 2)
-        self._gate = {2: float(chi2.ppf(c.gate_probability, 2)), 4: float(chi2.ppf(c.gate_probability, 4))}
+        self._ids: list[str] = []  # slot -> id
+        self._x = np.zeros((0, 4))
+        self._p = np.zeros((0, 4, 4))
+        self._born_s = np.zeros(0)
+        self._last_s = np.zeros(0)
+        self._updates = np.zeros(0, dtype=np.int64)
+        self._misses = np.zeros(0, dtype=np.int64)
 
     @property
     def t_s(self) -> float | None:
@@ -195,184 +173,289 @@ class TrackManager:
         """Snapshots of the live tracks at the last scan time, sorted by id."""
         if self._t_s is None:
             return ()
-        return tuple(self._tracks[k].snapshot(self._t_s) for k in sorted(self._tracks))
+        return self._snapshots(self._t_s, self._x, self._p)
 
     # ------------------------------------------------------------------------------------
     def step(self, t_s: float, detections: Sequence[Detection], *, strict: bool = False) -> ScanResult:
         """Process one scan of ``detections`` taken at ``t_s`` (seconds, vehicle time).
 
         With ``strict=True`` the first rejection raises :class:`TrackingError` instead of
-        being returned (a refused scan still changes nothing).
+        being returned (a refused scan or detection then changes nothing).
         """
         scan_problem = self._check_time(t_s)
         if scan_problem is not None:
-            rejection = Rejection(t_s=float(t_s), reason=scan_problem)
             if strict:
                 raise TrackingError(scan_problem)
-            return ScanResult(t_s=float(t_s), tracks=self.tracks(), rejections=(rejection,))
-
-        rejections: list[Rejection] = []
-        valid: list[tuple[int, Detection]] = []
-        seen_ids: set[str] = set()
-        for i, det in enumerate(detections):
-            reason = self._check_detection(det, seen_ids)
-            if reason is not None:
-                if strict:
-                    raise TrackingError(f"detection {i} at t={t_s} s: {reason}")
-                track_id = getattr(det, "track_id", None)
-                rejections.append(Rejection(t_s=float(t_s), reason=reason, index=i, track_id=track_id))
-                continue
-            if det.track_id is not None:
-                seen_ids.add(det.track_id)
-            valid.append((i, det))
-
+            return ScanResult(t_s=float(t_s), tracks=self.tracks(), rejections=(Rejection(float(t_s), scan_problem),))
         t_s = float(t_s)
-        if self._t_s is not None:  # dt from the timestamps, never assumed
-            self._predict_all(t_s - self._t_s)
-        self._t_s = t_s
+        accepted, rejections = self._validate(t_s, detections, strict)
+        c = self.config
 
-        updated: set[str] = set()
-        born: list[str] = []
-        untagged: list[Detection] = []
-        for _, det in valid:
-            if det.track_id is None:
-                untagged.append(det)
-            elif det.track_id in self._tracks:
-                self._update(self._tracks[det.track_id], det, t_s)
-                updated.add(det.track_id)
-            else:
-                self._tracks[det.track_id] = self._initiate(det.track_id, det, t_s)
-                updated.add(det.track_id)
-                born.append(det.track_id)
-        for det, track_id in self._associate(untagged, exclude=updated):
+        # Delete tracks past the timeout, then predict the rest (new arrays; committed below).
+        stale = (t_s - self._last_s) > c.coast_timeout_s
+        keep = np.flatnonzero(~stale)
+        deleted = sorted(self._ids[j] for j in np.flatnonzero(stale))
+        ids = [self._ids[j] for j in keep]
+        x, p = self._x[keep], self._p[keep]
+        if self._t_s is not None and keep.size:
+            x, p = batched.predict(x, p, t_s - self._t_s, c.q_m2_s3)
+
+        # Associate: tagged detections by id, untagged by gated nearest neighbour.
+        slot_of = {track_id: j for j, track_id in enumerate(ids)}
+        target = np.full(len(accepted.ids), -1)  # surviving track index per accepted detection
+        tagged_births: list[int] = []
+        untagged: list[int] = []
+        for a, track_id in enumerate(accepted.ids):
             if track_id is None:
-                track_id = self._new_anonymous_id()
-                self._tracks[track_id] = self._initiate(track_id, det, t_s)
-                born.append(track_id)
+                untagged.append(a)
+            elif track_id in slot_of:
+                target[a] = slot_of[track_id]
             else:
-                self._update(self._tracks[track_id], det, t_s)
-            updated.add(track_id)
+                tagged_births.append(a)
+        if untagged:
+            free = np.ones(len(ids), dtype=bool)
+            free[target[target >= 0]] = False
+            rows = np.array(untagged)
+            target[rows] = self._associate(accepted, rows, x, p, ids, np.flatnonzero(free))
+        births = tagged_births + [a for a in untagged if target[a] < 0]
+        room = max(c.max_tracks - len(ids), 0)
+        for a in births[room:]:
+            reason = f"track limit reached: {len(ids)} live tracks, max_tracks={c.max_tracks}"
+            if strict:
+                raise TrackingError(f"detection {accepted.index[a]} at t={t_s} s: {reason}")
+            rejections.append(Rejection(t_s, reason, accepted.index[a], accepted.ids[a]))
+        births = births[:room]
 
-        deleted: list[str] = []
-        for track_id in sorted(self._tracks):
-            track = self._tracks[track_id]
-            if track_id in updated:
-                continue
-            track.misses += 1
-            if t_s - track.last_update_s > self.config.coast_timeout_s:
-                del self._tracks[track_id]
-                deleted.append(track_id)
+        # Commit: updates, births, bookkeeping.
+        matched = np.flatnonzero(target >= 0)
+        use_vel = accepted.has_vel & c.use_velocity
+        for group in (matched[use_vel[matched]], matched[~use_vel[matched]]):
+            if group.size:
+                j = target[group]
+                z = (
+                    np.concatenate([accepted.pos[group], accepted.vel[group]], 1)
+                    if use_vel[group[0]]
+                    else accepted.pos[group]
+                )
+                x[j], p[j] = batched.update(x[j], p[j], z, self._r_pos_vel if z.shape[1] == 4 else self._r_pos)
+        updated = np.zeros(len(ids), dtype=bool)
+        updated[target[matched]] = True
+        self._updates = self._updates[keep] + updated
+        self._misses = np.where(updated, 0, self._misses[keep] + 1)
+        self._last_s = np.where(updated, t_s, self._last_s[keep])
+        self._born_s = self._born_s[keep]
+        born_ids: list[str] = []
+        if births:
+            b = np.array(births)
+            bx, bp = batched.initiate(accepted.pos[b], accepted.vel[b], accepted.has_vel[b], c)
+            x, p = np.concatenate([x, bx]), np.concatenate([p, bp])
+            for a in births:
+                track_id = accepted.ids[a]
+                born_ids.append(track_id if track_id is not None else self._new_anonymous_id())
+            ids += born_ids
+            m = len(births)
+            self._updates = np.concatenate([self._updates, np.ones(m, dtype=np.int64)])
+            self._misses = np.concatenate([self._misses, np.zeros(m, dtype=np.int64)])
+            self._last_s = np.concatenate([self._last_s, np.full(m, t_s)])
+            self._born_s = np.concatenate([self._born_s, np.full(m, t_s)])
+        self._ids, self._x, self._p, self._t_s = ids, x, p, t_s
+        rejections.sort(key=lambda r: -1 if r.index is None else r.index)
         return ScanResult(
-            t_s=t_s, tracks=self.tracks(), rejections=tuple(rejections), born=tuple(born), deleted=tuple(deleted)
+            t_s=t_s, tracks=self.tracks(), rejections=tuple(rejections), born=tuple(born_ids), deleted=tuple(deleted)
         )
 
     def predict(self, t_s: float) -> tuple[TrackSnapshot, ...]:
         """Snapshots of every live track predicted to ``t_s`` (>= last scan) without changing the tracker."""
         if self._t_s is None:
             return ()
-        if not (math.isfinite(t_s) and t_s >= self._t_s):
+        if not (isinstance(t_s, numbers.Real) and math.isfinite(t_s) and t_s >= self._t_s):
             raise TrackingError(f"predict: t_s={t_s} is before the last scan at {self._t_s} s or not finite")
-        out = []
-        for track_id in sorted(self._tracks):
-            track = self._tracks[track_id]
-            snap = track.snapshot(self._t_s)
-            if t_s > self._t_s:
-                f = transition(t_s - self._t_s)
-                state = f @ snap.state
-                cov = f @ snap.covariance @ f.T + process_noise(t_s - self._t_s, self.config.q_m2_s3)
-                state.flags.writeable = False
-                cov.flags.writeable = False
-                snap = TrackSnapshot(**{**snap.__dict__, "t_s": float(t_s), "state": state, "covariance": cov})
-            out.append(snap)
-        return tuple(out)
+        dt = float(t_s) - self._t_s
+        if dt > MAX_DT_S:
+            raise TrackingError(f"predict: implausible time step dt={dt:g} s (> {MAX_DT_S:g} s)")
+        x, p = batched.predict(self._x, self._p, dt, self.config.q_m2_s3) if dt > 0 else (self._x, self._p)
+        return self._snapshots(float(t_s), x, p)
 
     # ------------------------------------------------------------------------------------
+    def _snapshots(self, t_s: float, x: np.ndarray, p: np.ndarray) -> tuple[TrackSnapshot, ...]:
+        x, p = x.copy(), p.copy()
+        x.flags.writeable = False
+        p.flags.writeable = False
+        last, born = self._last_s.tolist(), self._born_s.tolist()
+        updates, misses = self._updates.tolist(), self._misses.tolist()
+        order = sorted(range(len(self._ids)), key=self._ids.__getitem__)
+        return tuple(
+            TrackSnapshot(
+                track_id=self._ids[j],
+                t_s=t_s,
+                state=x[j],
+                covariance=p[j],
+                born_s=born[j],
+                last_update_s=last[j],
+                updates=updates[j],
+                misses=misses[j],
+                coasting=last[j] < t_s,
+            )
+            for j in order
+        )
+
     def _check_time(self, t_s: float) -> str | None:
         if isinstance(t_s, bool) or not isinstance(t_s, numbers.Real) or not math.isfinite(t_s):
             return f"scan time {t_s!r} is not a finite number"
-        if self._t_s is not None and t_s == self._t_s:
+        if self._t_s is None:
+            return None
+        if t_s == self._t_s:
             return f"duplicate scan time t={t_s} s (last scan at {self._t_s} s)"
-        if self._t_s is not None and t_s < self._t_s:
+        if t_s < self._t_s:
             return f"out-of-order scan: t={t_s} s is before the last scan at {self._t_s} s"
+        if t_s - self._t_s > self.config.max_scan_gap_s:
+            return (
+                f"implausible time step: t={t_s:g} s is {t_s - self._t_s:g} s after the last scan at {self._t_s} s "
+                f"(max_scan_gap_s={self.config.max_scan_gap_s:g}); reset() the tracker if the clock restarted"
+            )
         return None
 
-    @staticmethod
-    def _check_detection(det: Detection, seen_ids: set[str]) -> str | None:
+    def _validate(self, t_s: float, detections: Sequence[Detection], strict: bool) -> tuple[_Accepted, list[Rejection]]:
+        """Check every detection before anything is applied; the excess over the cap is refused unread."""
+        cap = self.config.max_detections_per_scan
+        if not isinstance(detections, Sequence):
+            detections = list(detections)
+        n_total = len(detections)
+        rejections: list[Rejection] = []
+        accepted = _Accepted([], [], np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=bool))
+        rows: list[tuple[float, float, float, float, bool]] = []
+        seen_ids: set[str] = set()
+        for i, det in enumerate(detections[:cap]):
+            reason = self._check_detection(det, seen_ids)
+            if reason is not None:
+                if strict:
+                    raise TrackingError(f"detection {i} at t={t_s} s: {reason}")
+                track_id = getattr(det, "track_id", None)
+                rejections.append(Rejection(t_s, reason, i, track_id if isinstance(track_id, str) else None))
+                continue
+            if det.track_id is not None:
+                seen_ids.add(det.track_id)
+            has_vel = det.has_velocity
+            vn, ve = (float(det.vn_m_s), float(det.ve_m_s)) if has_vel else (0.0, 0.0)  # type: ignore[arg-type]
+            rows.append((float(det.north_m), float(det.east_m), vn, ve, has_vel))
+            accepted.index.append(i)
+            accepted.ids.append(det.track_id)
+        if n_total > cap:
+            reason = f"scan has {n_total} detections; max_detections_per_scan={cap}"
+            if strict:
+                raise TrackingError(f"scan at t={t_s} s: {reason}")
+            rejections.extend(Rejection(t_s, reason, i) for i in range(cap, n_total))
+        if rows:
+            table = np.array(rows, dtype=float)
+            accepted.pos, accepted.vel, accepted.has_vel = table[:, :2], table[:, 2:4], table[:, 4] > 0
+        return accepted, rejections
+
+    def _check_detection(self, det: Detection, seen_ids: set[str]) -> str | None:
         if not isinstance(det, Detection):
             return f"not a Detection: {type(det).__name__}"
+        if det.track_id is not None and not isinstance(det.track_id, str):
+            return f"track_id must be a string or None, got {type(det.track_id).__name__} {det.track_id!r}"
         values = [det.north_m, det.east_m]
         if (det.vn_m_s is None) != (det.ve_m_s is None):
             return "velocity must have both components or neither"
         if det.has_velocity:
             values += [det.vn_m_s, det.ve_m_s]
         try:
-            finite = all(math.isfinite(float(v)) for v in values)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
+            floats = [float(v) for v in values]  # type: ignore[arg-type]
+        except (TypeError, ValueError, OverflowError):
             return f"measurement is not numeric: {values!r}"
-        if not finite:
+        if not all(math.isfinite(v) for v in floats):
             return f"non-finite measurement {values!r}"
+        c = self.config
+        if abs(floats[0]) > c.max_abs_position_m or abs(floats[1]) > c.max_abs_position_m:
+            return f"position {floats[:2]} m outside +-max_abs_position_m={c.max_abs_position_m:g}"
+        if det.has_velocity and math.hypot(floats[2], floats[3]) > c.max_speed_m_s:
+            return f"speed {math.hypot(floats[2], floats[3]):g} m/s above max_speed_m_s={c.max_speed_m_s:g}"
         if det.track_id is not None and det.track_id in seen_ids:
             return f"duplicate detection of id {det.track_id!r} in one scan"
         return None
 
-    def _measurement(self, det: Detection) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(z column, H, R) for a detection: position+velocity when reported and used."""
-        if self.config.use_velocity and det.has_velocity:
-            z = np.array([[det.north_m], [det.east_m], [det.vn_m_s], [det.ve_m_s]], dtype=float)
-            return z, H_POSITION_VELOCITY, self._r_pos_vel
-        return np.array([[det.north_m], [det.east_m]], dtype=float), H_POSITION, self._r_pos
+    def _associate(
+        self, accepted: _Accepted, rows: np.ndarray, x: np.ndarray, p: np.ndarray, ids: list[str], free: np.ndarray
+    ) -> np.ndarray:
+        """Greedy gated nearest neighbour: the track index (or -1) of each untagged detection ``rows``.
 
-    def _initiate(self, track_id: str, det: Detection, t_s: float) -> _Track:
-        c = self.config
-        kf = KalmanFilter(dim_x=4, dim_z=2)
-        kf.H = H_POSITION.copy()
-        kf.R = self._r_pos.copy()
-        if c.use_velocity and det.has_velocity:
-            kf.x = np.array([[det.north_m], [det.east_m], [det.vn_m_s], [det.ve_m_s]], dtype=float)
-            kf.P = self._r_pos_vel.copy()
-        else:
-            # Position-only birth: velocity unknown, a broad prior around zero.
-            kf.x = np.array([[det.north_m], [det.east_m], [0.0], [0.0]], dtype=float)
-            kf.P = np.diag([c.pos_noise_m**2] * 2 + [c.birth_vel_std_m_s**2] * 2)
-        return _Track(track_id, kf, t_s)
+        Every detection-track pair inside the gate is scored by the innovation's squared
+        Mahalanobis distance and pairs are taken smallest first (ties: detection order, then id).
+        """
+        out = np.full(rows.size, -1)
+        if free.size == 0:
+            return out
+        use_vel = accepted.has_vel[rows] & self.config.use_velocity
+        det, trk = self._candidate_pairs(accepted.pos[rows], x[free], p[free])
+        if det.size == 0:
+            return out
+        # Innovation covariances per free track, both measurement kinds, inverted once.
+        s_inv = {2: np.linalg.inv(p[free][:, :2, :2] + self._r_pos), 4: np.linalg.inv(p[free] + self._r_pos_vel)}
+        z_all = np.concatenate([accepted.pos[rows], accepted.vel[rows]], 1)
+        d2 = np.empty(det.size)
+        keep = np.zeros(det.size, dtype=bool)
+        for start in range(0, det.size, PAIR_CHUNK):
+            sl = slice(start, start + PAIR_CHUNK)
+            di, ti = det[sl], trk[sl]
+            four = use_vel[di]
+            for m, sel in ((4, four), (2, ~four)):
+                if sel.any():
+                    y = z_all[di[sel], :m] - x[free[ti[sel]], :m]
+                    d = np.einsum("bi,bij,bj->b", y, s_inv[m][ti[sel]], y)
+                    idx = np.flatnonzero(sel) + start
+                    d2[idx] = d
+                    keep[idx] = d <= self._gate[m]
+        det, trk, d2 = det[keep], trk[keep], d2[keep]
+        rank = np.empty(free.size, dtype=np.int64)
+        rank[sorted(range(free.size), key=lambda j: ids[free[j]])] = np.arange(free.size)
+        order = np.lexsort((rank[trk], det, d2))
+        for i, j in _greedy(det[order], trk[order]):
+            out[i] = free[j]
+        return out
 
-    def _predict_all(self, dt_s: float) -> None:
-        f = transition(dt_s)
-        q = process_noise(dt_s, self.config.q_m2_s3)
-        for track in self._tracks.values():
-            track.kf.predict(F=f, Q=q)  # x = F x ; P = F P F' + Q
-
-    def _update(self, track: _Track, det: Detection, t_s: float) -> None:
-        z, h, r = self._measurement(det)
-        track.kf.update(z, R=r, H=h)  # y = z - Hx ; K = P H' (H P H' + R)^-1 ; x += K y ; Joseph-form P
-        track.last_update_s = t_s
-        track.updates += 1
-        track.misses = 0
-
-    def _associate(self, dets: list[Detection], exclude: set[str]) -> list[tuple[Detection, str | None]]:
-        """Greedy gated nearest neighbour on the innovation's Mahalanobis distance."""
-        candidates = [k for k in sorted(self._tracks) if k not in exclude]
-        pairs: list[tuple[float, int, str]] = []
-        for i, det in enumerate(dets):
-            z, h, r = self._measurement(det)
-            for track_id in candidates:
-                kf = self._tracks[track_id].kf
-                y = z - h @ kf.x
-                s = h @ kf.P @ h.T + r
-                d2 = float((y.T @ np.linalg.solve(s, y))[0, 0])
-                if d2 <= self._gate[z.shape[0]]:
-                    pairs.append((d2, i, track_id))
-        pairs.sort()
-        assigned: dict[int, str] = {}
-        used: set[str] = set()
-        for _, i, track_id in pairs:
-            if i in assigned or track_id in used:
-                continue
-            assigned[i] = track_id
-            used.add(track_id)
-        return [(det, assigned.get(i)) for i, det in enumerate(dets)]
+    def _candidate_pairs(self, det_pos: np.ndarray, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(detection, track) index pairs that may lie inside the gate."""
+        n_det, n_trk = det_pos.shape[0], x.shape[0]
+        if n_det * n_trk <= DENSE_GATE_PAIRS:
+            return np.repeat(np.arange(n_det), n_trk), np.tile(np.arange(n_trk), n_det)
+        # d2 = y' S^-1 y >= |y_pos|^2 / lambda_max(S) >= |y_pos|^2 / trace(S): a detection farther
+        # than sqrt(gate * trace(S)) from a track's predicted position cannot be inside its gate.
+        trace = np.trace(p, axis1=1, axis2=2) + np.trace(self._r_pos_vel)
+        radius = np.sqrt(max(self._gate.values()) * trace)
+        found = cKDTree(x[:, :2]).sparse_distance_matrix(cKDTree(det_pos), float(radius.max()), output_type="ndarray")
+        near = found["v"] <= radius[found["i"]]
+        return found["j"][near].astype(np.int64), found["i"][near].astype(np.int64)
 
     def _new_anonymous_id(self) -> str:
         track_id = f"#{self._next_anon:04d}"
         self._next_anon += 1
         return track_id
+
+
+def _greedy(det: np.ndarray, trk: np.ndarray) -> list[tuple[int, int]]:
+    """Greedy one-to-one matching of pairs listed best first: the (det, trk) pairs taken.
+
+    Equal to walking the list and taking each pair whose detection and track are both still
+    free, but in rounds of array operations: a pair that comes first for its detection and
+    first for its track among the pairs left is one the walk takes, and each round takes at
+    least the best pair left.
+    """
+    taken: list[tuple[int, int]] = []
+    if det.size == 0:
+        return taken
+    det_free = np.ones(int(det.max()) + 1, dtype=bool)
+    trk_free = np.ones(int(trk.max()) + 1, dtype=bool)
+    while det.size:
+        pos = np.arange(det.size)
+        first_det = np.full(det_free.size, det.size)
+        first_trk = np.full(trk_free.size, det.size)
+        np.minimum.at(first_det, det, pos)
+        np.minimum.at(first_trk, trk, pos)
+        both = (first_det[det] == pos) & (first_trk[trk] == pos)
+        taken += zip(det[both].tolist(), trk[both].tolist(), strict=True)
+        det_free[det[both]] = False
+        trk_free[trk[both]] = False
+        left = det_free[det] & trk_free[trk]
+        det, trk = det[left], trk[left]
+    return taken

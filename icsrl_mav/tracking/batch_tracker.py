@@ -1,0 +1,160 @@
+"""Tracks for ``N`` worlds at once, one per hostile slot: the tracker of in-process evaluation and training.
+
+A :class:`BatchTracker` holds ``(N, K)`` slots; slot ``k`` of world ``i`` is the hostile with
+stable id ``k`` there (association is by id, so there is no gating). Each :meth:`BatchTracker.update`
+is one scan per world at that world's time ``t_s[i]``, with the same roles as
+:class:`~icsrl_mav.tracking.TrackManager`, all as array operations:
+
+1. *validate*: times must be finite and later than the world's previous scan (else
+   :class:`~icsrl_mav.errors.InputError`); a measurement that is non-finite or outside the
+   configured envelope (``max_abs_position_m``, ``max_speed_m_s``) is dropped and flagged in
+   ``rejected`` (the slot then coasts);
+2. *delete* tracks unseen for longer than ``coast_timeout_s`` (before predicting, so no track is
+   ever predicted further than that);
+3. *predict* every live track to its world's ``t_s``;
+4. *update* measured live tracks, *initiate* tracks in measured empty slots (birth);
+5. live tracks without a measurement *coast* on the prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from icsrl_mav.errors import InputError
+from icsrl_mav.tracking import batched
+from icsrl_mav.tracking.config import TrackerConfig
+
+
+@dataclass(frozen=True, eq=False)
+class BatchUpdate:
+    """What one :meth:`BatchTracker.update` left: copies, shaped ``(N, K, ...)``.
+
+    ``state``/``covariance`` are the posteriors of live slots (zero elsewhere). ``coasting``:
+    live but not measured this scan; ``born``: started this scan; ``deleted``: removed this scan
+    (timed out); ``rejected``: a measurement was given but refused (non-finite or outside the envelope).
+    """
+
+    t_s: np.ndarray
+    state: np.ndarray
+    covariance: np.ndarray
+    live: np.ndarray
+    coasting: np.ndarray
+    born: np.ndarray
+    deleted: np.ndarray
+    rejected: np.ndarray
+
+
+class BatchTracker:
+    """Constant-velocity Kalman tracks in ``n`` worlds x ``k`` id slots."""
+
+    def __init__(self, n: int, k: int, config: TrackerConfig | None = None) -> None:
+        if n < 1 or k < 1:
+            raise InputError(f"BatchTracker: need n >= 1 and k >= 1, got n={n}, k={k}")
+        self.n, self.k = n, k
+        self.config = config or TrackerConfig()
+        self._r_pos = self.config.r_position
+        self._r_pos_vel = self.config.r_position_velocity
+        self.x = np.zeros((n, k, 4))
+        self.p = np.zeros((n, k, 4, 4))
+        self.live = np.zeros((n, k), dtype=bool)
+        self.last_update_s = np.zeros((n, k))
+        self.t_s = np.full(n, np.nan)
+        """Time of each world's last scan; NaN before the first (and after a reset)."""
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget every track in the worlds where ``mask`` is true (all worlds if None)."""
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.x[rows] = 0.0
+        self.p[rows] = 0.0
+        self.live[rows] = False
+        self.last_update_s[rows] = 0.0
+        self.t_s[rows] = np.nan
+
+    def drop(self, mask: np.ndarray) -> None:
+        """End the tracks in the slots where ``mask`` ``(N, K)`` is true (e.g. a slot given to another id)."""
+        self.live &= ~mask
+        self.x[mask] = 0.0
+        self.p[mask] = 0.0
+
+    def update(
+        self,
+        t_s: np.ndarray,
+        pos_m: np.ndarray,
+        vel_m_s: np.ndarray | None,
+        valid: np.ndarray,
+    ) -> BatchUpdate:
+        """One scan per world: times ``(N,)``, positions ``(N, K, 2)``, velocities ``(N, K, 2)``
+        or None (position only), ``valid`` ``(N, K)``: the slot was measured.
+
+        Raises :class:`InputError` on wrong shapes or on times that are not finite or not later
+        than the world's previous scan (nothing is changed then).
+        """
+        n, k, c = self.n, self.k, self.config
+        t_s = np.asarray(t_s, dtype=float)
+        valid = np.asarray(valid, dtype=bool)
+        if t_s.shape != (n,) or np.shape(pos_m) != (n, k, 2) or valid.shape != (n, k):
+            raise InputError(
+                f"BatchTracker.update: need t_s ({n},), pos_m ({n}, {k}, 2), valid ({n}, {k}); "
+                f"got {t_s.shape}, {np.shape(pos_m)}, {valid.shape}"
+            )
+        if vel_m_s is not None and np.shape(vel_m_s) != (n, k, 2):
+            raise InputError(f"BatchTracker.update: vel_m_s must be ({n}, {k}, 2), got {np.shape(vel_m_s)}")
+        dt = t_s - self.t_s
+        bad = ~np.isfinite(t_s) | (dt <= 0)  # NaN dt (first scan) compares False: fine
+        if bad.any():
+            rows = np.flatnonzero(bad)[:10].tolist()
+            raise InputError(
+                f"BatchTracker.update: scan time not finite or not after the previous scan in world(s) {rows} "
+                f"(t_s={t_s[rows].tolist()}, previous {self.t_s[rows].tolist()}); reset those worlds first"
+            )
+        measured, rejected = self._accept(np.asarray(pos_m, dtype=float), vel_m_s, valid)
+        pos_m = np.where(measured[..., None], pos_m, 0.0)
+        use_vel = vel_m_s is not None and c.use_velocity
+        vel = np.where(measured[..., None], vel_m_s, 0.0) if vel_m_s is not None else None
+
+        # Delete first: a track past the timeout is never predicted (bounds the prediction step).
+        deleted = self.live & ((t_s[:, None] - self.last_update_s) > c.coast_timeout_s)
+        if deleted.any():
+            self.drop(deleted)
+        live = self.live
+        if live.any():
+            dt_slot = np.where(live, dt[:, None], 0.0)
+            self.x, self.p = batched.predict(self.x, self.p, dt_slot, c.q_m2_s3)
+
+        fuse = measured & live
+        if fuse.any():
+            i = np.nonzero(fuse)
+            z = np.concatenate([pos_m[i], vel[i]], axis=-1) if use_vel else pos_m[i]
+            r = self._r_pos_vel if use_vel else self._r_pos
+            self.x[i], self.p[i] = batched.update(self.x[i], self.p[i], z, r)
+        born = measured & ~live
+        if born.any():
+            i = np.nonzero(born)
+            self.x[i], self.p[i] = batched.initiate(pos_m[i], None if vel is None else vel[i], use_vel, c)
+        self.live = live | born
+        self.last_update_s = np.where(measured, t_s[:, None], self.last_update_s)
+        self.t_s = t_s.copy()
+        return BatchUpdate(
+            t_s=t_s.copy(),
+            state=self.x.copy(),
+            covariance=self.p.copy(),
+            live=self.live.copy(),
+            coasting=self.live & ~measured,
+            born=born,
+            deleted=deleted,
+            rejected=rejected,
+        )
+
+    def _accept(
+        self, pos_m: np.ndarray, vel_m_s: np.ndarray | None, valid: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(measured, rejected) ``(N, K)``: valid measurements inside the envelope, and the others."""
+        c = self.config
+        with np.errstate(invalid="ignore", over="ignore"):
+            ok = (np.abs(pos_m) <= c.max_abs_position_m).all(axis=-1)  # NaN fails the comparison
+            if vel_m_s is not None:
+                vel = np.asarray(vel_m_s, dtype=float)
+                ok &= np.isfinite(vel).all(axis=-1) & (np.hypot(vel[..., 0], vel[..., 1]) <= c.max_speed_m_s)
+        return valid & ok, valid & ~ok

@@ -1,0 +1,168 @@
+"""The track manager under hostile or careless input (issue 13, item 4): bounded work, no overflow,
+no non-finite state, and a scan that is validated whole before any of it is applied."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from icsrl_mav.errors import TrackingError
+from icsrl_mav.tracking import Detection, TrackerConfig, TrackManager, process_noise, transition
+
+
+def _grid(n: int, spacing_m: float) -> np.ndarray:
+    side = int(np.ceil(np.sqrt(n)))
+    north, east = np.divmod(np.arange(n), side)
+    return np.stack([north, east], 1)[:n] * spacing_m
+
+
+def test_ten_thousand_untagged_detections_against_ten_thousand_tracks_is_fast() -> None:
+    rng = np.random.default_rng(0)
+    config = TrackerConfig(use_velocity=False, max_detections_per_scan=10_000, max_tracks=10_000)
+    manager = TrackManager(config)
+    truth = _grid(10_000, 1_000.0)  # 100 km x 100 km, 1 km apart
+    first = manager.step(0.0, [Detection(*p) for p in truth.tolist()])
+    assert len(first.born) == 10_000 and not first.rejections
+    order = rng.permutation(10_000)
+    noisy = truth[order] + rng.normal(0, 10.0, (10_000, 2))
+    dets = [Detection(*p) for p in noisy.tolist()]
+    started = time.perf_counter()
+    second = manager.step(1.0, dets)
+    elapsed = time.perf_counter() - started
+    assert second.born == () and len(second.tracks) == 10_000 and not second.rejections
+    # Every detection went back to the track born from the same point (ids follow scan order).
+    by_id = second.by_id()
+    for d, j in enumerate(order[:200].tolist()):
+        assert np.linalg.norm(by_id[f"#{j + 1:04d}"].state[:2] - noisy[d]) < 30.0
+    assert elapsed < 10.0, f"10,000 x 10,000 scan took {elapsed:.1f} s (> limit 10 s; was ~1,300 s)"
+
+
+def test_detections_over_the_scan_cap_are_refused_unread_and_quickly() -> None:
+    manager = TrackManager(TrackerConfig(max_detections_per_scan=100))
+    dets = [Detection(float(i), 0.0, track_id=f"T{i}") for i in range(10_000)]
+    started = time.perf_counter()
+    result = manager.step(0.0, dets)
+    elapsed = time.perf_counter() - started
+    assert result.accepted and len(result.tracks) == 100
+    assert [r.index for r in result.rejections] == list(range(100, 10_000))
+    assert all("max_detections_per_scan=100" in r.reason for r in result.rejections)
+    assert elapsed < 1.0, f"refusing 9,900 detections took {elapsed:.3f} s (> limit 1 s)"
+    with pytest.raises(TrackingError, match="max_detections_per_scan"):
+        manager.step(1.0, dets, strict=True)
+    assert manager.t_s == 0.0
+
+
+def test_births_over_the_track_cap_are_refused_by_reason() -> None:
+    manager = TrackManager(TrackerConfig(max_tracks=3))
+    result = manager.step(0.0, [Detection(float(i) * 1e3, 0.0, track_id=f"T{i}") for i in range(5)])
+    assert result.born == ("T0", "T1", "T2") and [r.index for r in result.rejections] == [3, 4]
+    assert "max_tracks=3" in result.rejections[0].reason and result.rejections[1].track_id == "T4"
+    with pytest.raises(TrackingError, match="max_tracks"):
+        manager.step(1.0, [Detection(9e3, 0.0)], strict=True)
+    assert manager.t_s == 0.0 and len(manager.tracks()) == 3
+
+
+def test_an_absurd_time_step_is_refused_and_never_overflows() -> None:
+    with pytest.raises(TrackingError, match="implausible time step"):
+        process_noise(1e300, 5.0)
+    with pytest.raises(TrackingError, match="implausible time step"):
+        transition(float("inf"))
+    manager = TrackManager()
+    manager.step(0.0, [Detection(0.0, 0.0, 15.0, 0.0, track_id="A")])
+    before = manager.tracks()[0]
+    result = manager.step(1e300, [Detection(1.0, 0.0, track_id="A")])
+    assert not result.accepted and "implausible time step" in result.rejections[0].reason
+    assert manager.t_s == 0.0
+    np.testing.assert_array_equal(manager.tracks()[0].covariance, before.covariance)
+    with pytest.raises(TrackingError, match="implausible"):
+        manager.predict(1e300)
+    manager.reset()
+    assert manager.tracks() == () and manager.step(1e300, []).accepted  # a restarted clock may start anywhere
+
+
+def test_a_gap_longer_than_the_timeout_restarts_the_track_instead_of_predicting_it() -> None:
+    manager = TrackManager(TrackerConfig(coast_timeout_s=10.0))
+    manager.step(0.0, [Detection(0.0, 0.0, 15.0, 0.0, track_id="A")])
+    result = manager.step(3_000.0, [Detection(500.0, 0.0, 15.0, 0.0, track_id="A")])
+    assert result.deleted == ("A",) and result.born == ("A",)
+    snap = result.tracks[0]
+    assert snap.born_s == 3_000.0 and snap.covariance[0, 0] == pytest.approx(100.0)
+
+
+@pytest.mark.parametrize(
+    ("det", "reason"),
+    [
+        (Detection(1e308, 0.0), "max_abs_position_m"),
+        (Detection(0.0, -1e308), "max_abs_position_m"),
+        (Detection(0.0, 0.0, 1e308, 0.0), "max_speed_m_s"),
+        (Detection(0.0, 0.0, -1e200, 1e200), "max_speed_m_s"),
+    ],
+)
+def test_coordinates_outside_the_envelope_are_refused_and_the_state_stays_finite(det: Detection, reason: str) -> None:
+    manager = TrackManager()
+    manager.step(0.0, [Detection(0.0, 0.0, 15.0, 0.0, track_id="A")])
+    result = manager.step(1.0, [det, Detection(1e308, 1e308, track_id="A")])
+    assert [r.index for r in result.rejections] == [0, 1] and reason in result.rejections[0].reason
+    assert result.tracks[0].coasting and np.isfinite(result.tracks[0].state).all()
+    assert np.isfinite(result.tracks[0].covariance).all()
+
+
+def test_an_integer_track_id_is_refused_before_any_of_the_scan_is_applied() -> None:
+    manager = TrackManager()
+    manager.step(0.0, [Detection(0.0, 0.0, 15.0, 0.0, track_id="A")])
+    scan = [
+        Detection(15.0, 0.0, 15.0, 0.0, track_id="A"),
+        Detection(500.0, 0.0, track_id=7),  # type: ignore[arg-type]
+        Detection(900.0, 0.0, track_id="B"),
+    ]
+    before = manager.tracks()
+    with pytest.raises(TrackingError, match="track_id must be a string"):
+        manager.step(1.0, scan, strict=True)
+    assert manager.t_s == 0.0 and manager.tracks()[0].updates == before[0].updates
+    result = manager.step(1.0, scan)
+    assert [r.index for r in result.rejections] == [1] and "got int 7" in result.rejections[0].reason
+    assert [t.track_id for t in result.tracks] == ["A", "B"] and result.tracks[0].updates == 2
+
+
+def _walk_greedy(prior: list, dets: np.ndarray, gate: float, r: np.ndarray) -> dict[int, str]:
+    """Reference association: every pair scored one by one, walked smallest first (today's old code)."""
+    pairs = []
+    for i, z in enumerate(dets):
+        for snap in prior:
+            y = z - snap.state[:2]
+            d2 = float(y @ np.linalg.solve(snap.covariance[:2, :2] + r, y))
+            if d2 <= gate:
+                pairs.append((d2, i, snap.track_id))
+    pairs.sort()
+    taken: dict[int, str] = {}
+    used: set[str] = set()
+    for _, i, track_id in pairs:
+        if i not in taken and track_id not in used:
+            taken[i] = track_id
+            used.add(track_id)
+    return taken
+
+
+@pytest.mark.parametrize("n", [20, 120])  # all pairs scored / k-d tree pre-gate
+def test_crowded_untagged_association_equals_the_pair_by_pair_greedy_walk(n: int) -> None:
+    from scipy.stats import chi2
+
+    from icsrl_mav.tracking import batched
+
+    rng = np.random.default_rng(n)
+    config = TrackerConfig(use_velocity=False)
+    manager = TrackManager(config)
+    manager.step(0.0, [Detection(*p) for p in rng.normal(0, 40.0, (n, 2)).tolist()])  # a crowd: gates overlap
+    prior = manager.predict(1.0)
+    dets = np.array([s.state[:2] for s in prior]) + rng.normal(0, 25.0, (n, 2))
+    dets = np.concatenate([dets, rng.normal(0, 40.0, (5, 2))])[rng.permutation(n + 5)]
+    expected = _walk_greedy(list(prior), dets, float(chi2.ppf(config.gate_probability, 2)), config.r_position)
+    result = manager.step(1.0, [Detection(*z) for z in dets.tolist()])
+    assert len(result.born) == n + 5 - len(expected)
+    after = result.by_id()
+    for i, track_id in expected.items():
+        snap = next(s for s in prior if s.track_id == track_id)
+        x, _ = batched.update(snap.state, snap.covariance, dets[i], config.r_position)
+        np.testing.assert_allclose(after[track_id].state, x, rtol=1e-9, atol=1e-9)
