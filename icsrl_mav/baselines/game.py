@@ -30,7 +30,7 @@ from icsrl_mav.baselines.lookahead import CostWeights, PlannerView, outside_cost
 from icsrl_mav.errors import ConfigError, InputError, SolverError
 from icsrl_mav.observation import Decision, DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
-from icsrl_mav.world import TWO_PI, wrap_angle
+from icsrl_mav.world import TWO_PI, lead_pursuit_aim, wrap_angle
 from icsrl_mav.world import clip_command as clip_friendly
 
 RESPONSES = ("hold", "pursue", "cut_off")
@@ -167,14 +167,16 @@ def payoff_matrices(config: ScenarioConfig, params: GameParams, state: PlannerVi
     is_hold = np.array([r == "hold" for r in RESPONSES])[None, None, :, None]
     is_cut = np.array([r == "cut_off" for r in RESPONSES])[None, None, :, None, None]
     h_turn = c.hostile_w_max_rad_s * c.dt_s
+    lead_max_s = c.intercept_lead_max_s
     h_step = c.hostile_speed_m_s * c.dt_s
     threat = np.zeros(shape[:3])
     for t in range(steps):
         fp = f_pos[t, worlds][:, :, None, None, :]
         rel = fp - h_pos
         dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-        lead_s = np.minimum(dist / c.hostile_speed_m_s, c.intercept_lead_max_s)
-        aim = fp + is_cut * f_vel[t, worlds][:, :, None, None, :] * lead_s[..., None]
+        # cut_off: the simulated hostiles' own pursuit with lead; pursue: straight at the friendly.
+        lead = lead_pursuit_aim(fp, f_vel[t, worlds][:, :, None, None, :], dist, c.hostile_speed_m_s, lead_max_s)
+        aim = np.where(is_cut, lead, fp)
         to_aim = aim - h_pos
         turn = np.clip(_wrap(np.arctan2(to_aim[..., 1], to_aim[..., 0]) - h_heading), -h_turn, h_turn)
         h_heading = np.where(is_hold, h_heading, h_heading + turn)
