@@ -21,12 +21,11 @@ from icsrl_mav.intent.features import (
     decode_positions,
     encode_targets,
 )
-from icsrl_mav.intent.metrics import displacement_errors, score
+from icsrl_mav.intent.metrics import PA_HORIZON_S, PA_RADIUS_M, displacement_errors, score
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
-from icsrl_mav.intent.predictor import HistoryBuffer, IntentPredictor
+from icsrl_mav.intent.predictor import IntentPredictor
 from icsrl_mav.intent.train import TrainConfig, train
 from icsrl_mav.scenario import get_scenario
-from icsrl_mav.tracking import Detection, TrackManager
 
 SHORT = RolloutConfig(max_steps=120)
 
@@ -121,10 +120,16 @@ def test_short_training_drops_the_loss_and_beats_last_position() -> None:
         TrainConfig(steps=200, batch_size=256, lr=5e-3, val_every=50, val_samples=2000, seed=0),
     )
     assert result.final_loss < 0.8 * result.first_loss
-    summary = summarise(prediction_errors(IntentPredictor(result.model, layout), held_out), held_out, 5.0, 25.0)
+    summary = summarise(
+        prediction_errors(IntentPredictor(result.model, layout), held_out), held_out, PA_HORIZON_S, PA_RADIUS_M
+    )
     assert summary["ade_m"] < 0.5 * summary["last_position"]["ade_m"]
     assert summary["pa"] > summary["last_position"]["pa"]
-    assert summary["samples"] == len(held_out) and summary["horizon_s"] == 5.0 and summary["radius_m"] == 25.0
+    assert (
+        summary["samples"] == len(held_out)
+        and summary["horizon_s"] == PA_HORIZON_S
+        and summary["radius_m"] == PA_RADIUS_M
+    )
 
 
 def test_predictor_is_deterministic_and_checks_inputs() -> None:
@@ -146,22 +151,6 @@ def test_predictor_is_deterministic_and_checks_inputs() -> None:
     track[0, 0, 0] = np.nan
     with pytest.raises(ConfigError, match="non-finite"):
         predictor.predict(track, own)
-
-
-def test_history_buffer_feeds_the_predictor_from_tracker_snapshots() -> None:
-    manager = TrackManager()
-    buffer = HistoryBuffer(window_steps=4, dt_s=1.0)
-    for step in range(6):
-        t = float(step)
-        dets = [Detection(15.0 * t, 0.0, 15.0, 0.0, track_id="A")]
-        if step >= 3:
-            dets.append(Detection(0.0, 15.0 * t, 0.0, 15.0, track_id="B"))
-        buffer.push(t, manager.step(t, dets).tracks, np.array([1000.0, 1000.0, 0.0, 25.0]))
-    ids, track, own = buffer.windows()
-    assert ids == ["A"] and track.shape == (1, 4, 4) and own.shape == (1, 4, 4)
-    np.testing.assert_allclose(track[0, :, 0], [30.0, 45.0, 60.0, 75.0], atol=1.0)
-    buffer.push(7.5, manager.step(7.5, []).tracks, np.zeros(4))  # a gap restarts the windows
-    assert buffer.ready() == []
 
 
 def test_cli_train_then_evaluate_writes_the_documented_keys(tmp_path: Path) -> None:
@@ -195,7 +184,7 @@ def _shipped_summary(episodes: int, seed: int, max_steps: int | None) -> dict:
     predictor = IntentPredictor.load(SHIPPED)
     rollout = RolloutConfig(max_steps=max_steps)
     data = collect(get_scenario("static"), episodes, seed, predictor.layout, rollout=rollout)
-    return summarise(prediction_errors(predictor, data), data, 5.0, 25.0)
+    return summarise(prediction_errors(predictor, data), data, PA_HORIZON_S, PA_RADIUS_M)
 
 
 def test_shipped_model_is_small_loads_and_beats_the_filter_deterministically() -> None:

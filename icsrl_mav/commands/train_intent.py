@@ -12,31 +12,66 @@ from icsrl_mav.scenario import SCENARIOS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from icsrl_mav.commands._common import default
+    from icsrl_mav.intent.config import IntentModelConfig, TrainConfig
+    from icsrl_mav.intent.features import IntentLayout
+
     p = sub.add_parser(
         "train-intent",
         help="train the LSTM intent model on tracker histories (writes a checkpoint)",
         description="Roll out N seeded episodes (straight-line friendly with a random turn perturbation), run every "
-        "hostile's measurements through the Kalman track manager, cut windows of L tracker states with the true "
+        "hostile's measurements through the batched Kalman tracker, cut windows of L tracker states with the true "
         "positions over the next K steps, train the LSTM to correct the filter's constant-velocity forecast, and "
-        "write OUT/checkpoint.json + OUT/model.safetensors. Optionally evaluates on held-out seeds and stores the "
-        "metrics in the checkpoint.",
+        "write OUT/checkpoint.json + OUT/model.safetensors. Optionally evaluates on held-out seeds (at the PA "
+        "defaults H and r) and stores the metrics in the checkpoint.",
     )
-    p.add_argument("--episodes", type=int, default=500, help="training episodes (default: 500)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the rollouts and of training (default: 0)")
+    p.add_argument("--episodes", type=int, default=500, help="training episodes (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rollouts and of training (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("policies/intent"), help="checkpoint directory")
-    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
-    p.add_argument("--window", type=int, default=24, help="history window L in decision steps (default: 24)")
-    p.add_argument("--horizon-steps", type=int, default=10, help="predicted leads K (default: 10)")
-    p.add_argument("--hidden-size", type=int, default=64, help="LSTM hidden units (default: 64)")
-    p.add_argument("--layers", type=int, default=1, help="LSTM layers (default: 1)")
-    p.add_argument("--steps", type=int, default=6000, help="gradient steps (default: 6000)")
-    p.add_argument("--batch-size", type=int, default=512, help="batch size (default: 512)")
-    p.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default: 2e-3)")
-    p.add_argument("--stride", type=int, default=1, help="keep every stride-th prediction time (default: 1)")
-    p.add_argument("--q", type=float, default=None, help="tracker process noise q in m^2/s^3 (default: tracker's)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument(
-        "--eval-episodes", type=int, default=0, help="also evaluate on this many held-out episodes (default: 0)"
+        "--window",
+        type=int,
+        default=default(IntentLayout, "window_steps"),
+        help="history window L in decision steps (default: %(default)s)",
+    )
+    p.add_argument(
+        "--horizon-steps",
+        type=int,
+        default=default(IntentLayout, "horizon_steps"),
+        help="predicted leads K (default: %(default)s)",
+    )
+    p.add_argument(
+        "--hidden-size",
+        type=int,
+        default=default(IntentModelConfig, "hidden_size"),
+        help="LSTM hidden units (default: %(default)s)",
+    )
+    p.add_argument(
+        "--layers",
+        type=int,
+        default=default(IntentModelConfig, "num_layers"),
+        help="LSTM layers (default: %(default)s)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=default(TrainConfig, "steps"), help="gradient steps (default: %(default)s)"
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=default(TrainConfig, "batch_size"), help="batch size (default: %(default)s)"
+    )
+    p.add_argument(
+        "--lr", type=float, default=default(TrainConfig, "lr"), help="Adam learning rate (default: %(default)s)"
+    )
+    p.add_argument("--stride", type=int, default=1, help="keep every stride-th prediction time (default: %(default)s)")
+    p.add_argument("--q", type=float, default=None, help="tracker process noise q in m^2/s^3 (default: tracker's)")
+    p.add_argument(
+        "--threads", type=int, default=default(TrainConfig, "threads"), help="torch threads (default: %(default)s)"
+    )
+    p.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=0,
+        help="also evaluate on this many held-out episodes (default: %(default)s)",
     )
     p.add_argument("--eval-seed", type=int, default=None, help="seed of the held-out episodes (default: seed + 1000)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -44,6 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
     import time
 
     import torch
@@ -52,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.intent.dataset import RolloutConfig, collect
     from icsrl_mav.intent.evaluate import prediction_errors, summarise
     from icsrl_mav.intent.features import IntentLayout
+    from icsrl_mav.intent.metrics import PA_HORIZON_S, PA_RADIUS_M
     from icsrl_mav.intent.model import IntentModelConfig
     from icsrl_mav.intent.predictor import IntentPredictor
     from icsrl_mav.intent.train import TrainConfig, train
@@ -64,9 +101,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     config = get_scenario(args.scenario)
     layout = IntentLayout(window_steps=args.window, horizon_steps=args.horizon_steps, dt_s=config.dt_s)
-    tracker = TrackerConfig(pos_noise_m=config.pos_noise_m, vel_noise_m_s=config.vel_noise_m_s)
-    if args.q is not None:
-        tracker = TrackerConfig(q_m2_s3=args.q, pos_noise_m=config.pos_noise_m, vel_noise_m_s=config.vel_noise_m_s)
+    tracker = TrackerConfig.for_scenario(config, **({} if args.q is None else {"q_m2_s3": args.q}))
     rollout = RolloutConfig()
     progress = not args.no_progress
     dataset = collect(config, args.episodes, args.seed, layout, tracker, rollout, args.stride, progress=progress)
@@ -86,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if args.eval_episodes > 0:
         eval_seed = args.seed + 1000 if args.eval_seed is None else args.eval_seed
         held_out = collect(config, args.eval_episodes, eval_seed, layout, tracker, rollout, progress=progress)
-        summary = summarise(prediction_errors(predictor, held_out), held_out, 5.0, 25.0)
+        summary = summarise(prediction_errors(predictor, held_out), held_out, PA_HORIZON_S, PA_RADIUS_M)
         metrics["held_out"] = {"episodes": args.eval_episodes, "seed": eval_seed, **summary}
         print(json.dumps({k: summary[k] for k in ("pa", "ade_m", "fde_m", "kf_cv", "last_position")}, indent=1))
     metrics["wall_s"] = round(time.perf_counter() - started, 1)
@@ -99,8 +134,8 @@ def run(args: argparse.Namespace) -> int:
         metrics=metrics,
         extra={
             "scenario": config.to_dict(),
-            "tracker": tracker.__dict__,
-            "rollout": rollout.__dict__,
+            "tracker": tracker.to_dict(),
+            "rollout": dataclasses.asdict(rollout),
             "torch_version": torch.__version__,
         },
     )

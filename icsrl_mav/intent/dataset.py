@@ -3,15 +3,21 @@
 A rollout runs ``episodes`` worlds of one scenario to the end of their episodes. The friendly
 flies the straight-line policy with a random turn-rate perturbation (an Ornstein-Uhlenbeck
 process), so it crosses the hostile ring at varied places and hostiles intercept, search and
-give up as they would against a real mission. Every step, each world's
-:class:`~icsrl_mav.tracking.TrackManager` receives one scan with every hostile's measured
-position and velocity (``World.meas_pos`` / ``meas_vel``, ADS-B style, tagged with the hostile's
-index as id), so the histories are the tracker's posterior estimates, as in flight.
+give up as they would against a real mission. Every step, a
+:class:`~icsrl_mav.tracking.BatchTracker` (one slot per hostile, id = hostile index) receives
+every world's measured hostile positions and velocities (``World.meas_pos`` / ``meas_vel``,
+ADS-B style), so the histories are the tracker's posterior estimates, as in flight. With
+``RolloutConfig.full_coverage`` (the default, and how the shipped model was trained) every
+hostile is measured every step; without it only those inside the friendly's sensor range are,
+and the others coast and, after ``coast_timeout_s``, end, exactly as in the
+:class:`~icsrl_mav.intent.stage.IntentStage`.
 
-Stored per trajectory (one hostile of one episode) over its steps ``0..T-1``: the track state,
-the friendly's state, the hostile's true position and behaviour mode. A sample is a pair
-(trajectory, t) with a full window before t and a full horizon after it; windows are cut
-lazily, so memory grows with steps, not with samples.
+Stored per trajectory (one hostile of one episode) over its steps ``0..T-1``: the track state
+(zero where no track lives), the friendly's state, the hostile's true position and behaviour
+mode. A sample is a pair (trajectory, t) whose slot has a full window at t (the
+:class:`~icsrl_mav.intent.history.HistoryRing`'s ``ready``: a track alive for the last ``L``
+steps) and a full horizon after it; windows are cut lazily, so memory grows with steps, not
+with samples.
 """
 
 from __future__ import annotations
@@ -23,8 +29,9 @@ import numpy as np
 from icsrl_mav.baselines.simple import StraightLinePolicy
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.intent.features import IntentLayout
+from icsrl_mav.intent.history import HistoryRing
 from icsrl_mav.scenario import ScenarioConfig
-from icsrl_mav.tracking import Detection, TrackerConfig, TrackManager
+from icsrl_mav.tracking import BatchTracker, TrackerConfig
 from icsrl_mav.world import World
 
 
@@ -38,6 +45,9 @@ class RolloutConfig:
     """Correlation time of that perturbation (s)."""
     max_steps: int | None = None
     """Cut episodes after this many steps (None: the scenario's time limit)."""
+    full_coverage: bool = True
+    """Measure every hostile every step (ADS-B everywhere); False: only those inside the
+    friendly's sensor range, so tracks coast out of range and end after the coast timeout."""
 
     def __post_init__(self) -> None:
         if self.turn_noise_rad_s < 0 or self.turn_noise_tau_s <= 0:
@@ -90,13 +100,6 @@ class IntentDataset:
         return np.flatnonzero(~is_held), np.flatnonzero(is_held)
 
 
-def _detections(meas_pos: np.ndarray, meas_vel: np.ndarray) -> list[Detection]:
-    return [
-        Detection(north_m=p[0], east_m=p[1], vn_m_s=v[0], ve_m_s=v[1], track_id=str(j))
-        for j, (p, v) in enumerate(zip(meas_pos.tolist(), meas_vel.tolist(), strict=True))
-    ]
-
-
 def collect(
     config: ScenarioConfig,
     episodes: int,
@@ -118,22 +121,21 @@ def collect(
     layout = layout or IntentLayout(dt_s=config.dt_s)
     if abs(layout.dt_s - config.dt_s) > 1e-12:
         raise ConfigError(f"collect: layout dt_s={layout.dt_s} differs from the scenario's dt_s={config.dt_s}")
-    tracker = tracker or TrackerConfig(pos_noise_m=config.pos_noise_m, vel_noise_m_s=config.vel_noise_m_s)
+    tracker = tracker or TrackerConfig.for_scenario(config)
     rollout = rollout or RolloutConfig()
     n, k = episodes, config.n_hostiles
     steps = rollout.max_steps or config.max_steps
-    try:
-        world = World(config, n=n, seed=seed, measure_all=True)
-    except TypeError:  # a World without the flag measures every hostile anyway
-        world = World(config, n=n, seed=seed)
+    world = World(config, n=n, seed=seed, measure_all=rollout.full_coverage)
     policy = StraightLinePolicy(config)
     noise_rng = np.random.default_rng([seed, 0x1D7])
-    managers = [TrackManager(tracker) for _ in range(n)]
+    tracks = BatchTracker(n, k, tracker)
+    history = HistoryRing(n, k, layout.window_steps, layout.dt_s)
 
     track = np.zeros((n, k, steps + 1, 4))
     own = np.zeros((n, k, steps + 1, 4))
     truth = np.zeros((n, k, steps + 1, 2))
     mode = np.zeros((n, k, steps + 1), dtype=np.int8)
+    ready = np.zeros((n, k, steps + 1), dtype=bool)
     length = np.zeros(n, dtype=np.int64)
     alive = np.ones(n, dtype=bool)
     turn = noise_rng.standard_normal(n) * rollout.turn_noise_rad_s
@@ -148,10 +150,11 @@ def collect(
         own_state = np.concatenate(
             [world.pos, world.speed[:, None] * np.stack([np.cos(world.heading), np.sin(world.heading)], 1)], 1
         )
-        for i in np.flatnonzero(alive):
-            result = managers[i].step(float(world.t_s[i]), _detections(world.meas_pos[i], world.meas_vel[i]))
-            tracks = result.by_id()
-            track[i, :, step] = [tracks[str(j)].state for j in range(k)]
+        meas_pos, meas_vel = world.meas_pos, world.meas_vel
+        scan = tracks.update(world.t_s.copy(), meas_pos, meas_vel, np.isfinite(meas_pos).all(axis=-1))
+        history.push(world.t_s.copy(), scan.state, scan.live, scan.born, own_state)
+        track[alive, :, step] = scan.state[alive]  # a world past its episode's end keeps zeros
+        ready[alive, :, step] = history.ready[alive]
         own[:, :, step] = own_state[:, None, :]
         truth[:, :, step] = world.h_pos
         mode[:, :, step] = world.h_mode
@@ -170,11 +173,11 @@ def collect(
 
     big_t = int(length.max())
     lengths = np.repeat(length, k)
-    rows = []
-    for m, t_len in enumerate(lengths.tolist()):
-        ts = np.arange(layout.window_steps - 1, t_len - layout.horizon_steps, stride)
-        rows.append(np.stack([np.full(ts.size, m), ts], 1))
-    index = np.concatenate(rows).astype(np.int64) if rows else np.zeros((0, 2), dtype=np.int64)
+    ready = ready[:, :, :big_t].reshape(n * k, big_t)
+    t = np.arange(big_t)
+    ready &= (t[None, :] + layout.horizon_steps < lengths[:, None]) & ((t - layout.window_steps + 1) % stride == 0)
+    traj, ts = np.nonzero(ready)
+    index = np.stack([traj, ts], 1).astype(np.int64)
     return IntentDataset(
         layout=layout,
         track=track[:, :, :big_t].reshape(n * k, big_t, 4),

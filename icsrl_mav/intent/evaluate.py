@@ -14,7 +14,7 @@ import numpy as np
 
 from icsrl_mav.intent.dataset import IntentDataset
 from icsrl_mav.intent.features import cv_positions
-from icsrl_mav.intent.metrics import displacement_errors, score
+from icsrl_mav.intent.metrics import PA_HORIZON_S, PA_RADIUS_M, displacement_errors, score
 from icsrl_mav.intent.predictor import IntentPredictor
 
 PREDICTORS = ("lstm", "kf_cv", "last_position")
@@ -51,8 +51,8 @@ def manoeuvre_mask(dataset: IntentDataset, horizon_index: int) -> np.ndarray:
 def summarise(
     errors: dict[str, np.ndarray],
     dataset: IntentDataset,
-    horizon_s: float,
-    radius_m: float,
+    horizon_s: float = PA_HORIZON_S,
+    radius_m: float = PA_RADIUS_M,
     horizons_s: tuple[float, ...] | None = None,
 ) -> dict[str, object]:
     """The result document: LSTM scores at top level, baselines under their names, plus tables.

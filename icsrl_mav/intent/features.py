@@ -99,41 +99,54 @@ class IntentLayout:
         }
 
 
+def _anchor_axes(track_last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cosine and sine ``(B,)`` of each anchor frame's x axis (the latest velocity's direction)."""
+    vn, ve = track_last[:, 2], track_last[:, 3]
+    speed = np.hypot(vn, ve)
+    moving = speed > 1e-6
+    inv = 1.0 / np.maximum(speed, 1e-6)
+    return np.where(moving, vn * inv, 1.0), np.where(moving, ve * inv, 0.0)
+
+
 def anchor_rotation(track_last: np.ndarray) -> np.ndarray:
     """Rotation ``(B, 2, 2)`` taking local north-east vectors into each anchor frame.
 
     The anchor x axis is the direction of the latest velocity ``track_last[:, 2:4]``; a
     (near-)zero velocity gives the north-aligned identity.
     """
-    v = track_last[:, 2:4]
-    speed = np.linalg.norm(v, axis=1, keepdims=True)
-    u = np.where(speed > 1e-6, v / np.maximum(speed, 1e-6), np.array([[1.0, 0.0]]))
-    c, s = u[:, 0], u[:, 1]
+    c, s = _anchor_axes(np.asarray(track_last, dtype=float))
     # Rows are the anchor axes expressed in north-east: x = u, y = u rotated +90 deg (to the right).
     return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
 
 
 def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Features ``(B, L, F)`` float32 and the rotation ``(B, 2, 2)`` used, from histories ``(B, L, 4)``."""
+    """Features ``(B, L, F)`` float32 and the rotation ``(B, 2, 2)`` used, from histories ``(B, L, 4)``.
+
+    Written out per component (no einsum): the intent stage calls it every decision step.
+    """
     track = np.asarray(track, dtype=float)
     own = np.asarray(own, dtype=float)
     if track.ndim != 3 or track.shape[-1] != 4 or own.shape != track.shape:
         raise ConfigError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
-    rot = anchor_rotation(track[:, -1])
-    anchor = track[:, -1:, :2]
+    c, s = _anchor_axes(track[:, -1])
+    c, s = c[:, None], s[:, None]
+    feats = np.empty((*track.shape[:2], len(FEATURE_NAMES)), dtype=np.float32)
 
-    def to_anchor(vec: np.ndarray) -> np.ndarray:  # (B, L, 2) north-east -> anchor frame
-        return np.einsum("bij,blj->bli", rot, vec)
+    def put(col: int, vn: np.ndarray, ve: np.ndarray, scale: float) -> None:  # north-east -> anchor frame
+        feats[..., col] = (c * vn + s * ve) * scale
+        feats[..., col + 1] = (c * ve - s * vn) * scale
 
-    rel_track = to_anchor(track[..., :2] - anchor) / POS_SCALE_M
-    vel_track = to_anchor(track[..., 2:4]) / VEL_SCALE_M_S
-    to_own = own[..., :2] - track[..., :2]
-    dist = np.linalg.norm(to_own, axis=-1, keepdims=True)
-    unit_own = to_anchor(to_own / np.maximum(dist, 1e-6))
-    range_own = np.minimum(dist / RANGE_SCALE_M, RANGE_CLIP)
-    vel_own = to_anchor(own[..., 2:4]) / OWN_VEL_SCALE_M_S
-    feats = np.concatenate([rel_track, vel_track, unit_own, range_own, vel_own], axis=-1)
-    return feats.astype(np.float32), rot
+    put(0, track[..., 0] - track[:, -1:, 0], track[..., 1] - track[:, -1:, 1], 1.0 / POS_SCALE_M)
+    put(2, track[..., 2], track[..., 3], 1.0 / VEL_SCALE_M_S)
+    to_n, to_e = own[..., 0] - track[..., 0], own[..., 1] - track[..., 1]
+    dist = np.hypot(to_n, to_e)
+    inv_dist = 1.0 / np.maximum(dist, 1e-6)
+    put(4, to_n * inv_dist, to_e * inv_dist, 1.0)
+    feats[..., 6] = np.minimum(dist / RANGE_SCALE_M, RANGE_CLIP)
+    put(7, own[..., 2], own[..., 3], 1.0 / OWN_VEL_SCALE_M_S)
+    c, s = c[:, 0], s[:, 0]
+    rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
+    return feats, rot
 
 
 def cv_positions(track_last: np.ndarray, lead_s: np.ndarray) -> np.ndarray:

@@ -6,6 +6,9 @@ index ``h`` (lead ``(h + 1) dt``):
 - ADE: mean over samples and over leads 1..h+1 of the Euclidean error (m);
 - FDE: mean over samples of the error at the horizon lead (m);
 - PA: share of samples whose horizon error is at most ``radius_m``.
+
+The defaults of the horizon and the radius (DESIGN.md: H = 5 s, r = 25 m) are
+:data:`PA_HORIZON_S` and :data:`PA_RADIUS_M`; every command and test reads them from here.
 """
 
 from __future__ import annotations
@@ -15,6 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from icsrl_mav.errors import ConfigError
+
+PA_HORIZON_S = 5.0
+"""Default horizon H (s) of PA and FDE."""
+PA_RADIUS_M = 25.0
+"""Default radius r (m) of PA: a prediction within r of the true position at H counts as accurate."""
 
 
 @dataclass(frozen=True)

@@ -7,34 +7,12 @@ first of which is the paper's next-step prediction ``s^_{t+1}``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 from torch import nn
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.intent.config import IntentModelConfig
 
-
-@dataclass(frozen=True)
-class IntentModelConfig:
-    """Architecture of :class:`IntentLSTM` (stored in checkpoints and compared on load)."""
-
-    input_size: int = 9
-    """Features per time step (``len(FEATURE_NAMES)``)."""
-    hidden_size: int = 64
-    """LSTM hidden units."""
-    num_layers: int = 1
-    """Stacked LSTM layers."""
-    horizon_steps: int = 10
-    """Predicted leads K; the output has ``2 K`` values (x, y per lead, anchor frame)."""
-
-    def __post_init__(self) -> None:
-        for name in ("input_size", "hidden_size", "num_layers", "horizon_steps"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"IntentModelConfig: {name} must be >= 1, got {getattr(self, name)}")
-
-    def to_dict(self) -> dict[str, int]:
-        return asdict(self)
+__all__ = ["IntentLSTM", "IntentModelConfig"]
 
 
 class IntentLSTM(nn.Module):
@@ -53,3 +31,21 @@ class IntentLSTM(nn.Module):
         out, _ = self.lstm(features)
         h_t = out[:, -1]  # hidden state after the latest observation
         return self.head(h_t).view(-1, self.config.horizon_steps, 2)
+
+    def infer(self, features: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` for inference, without ``nn.LSTM``'s per-call Python checks.
+
+        Calls the same ATen kernel ``nn.LSTM.forward`` calls (``torch.lstm``) with the same
+        weights, so the result is identical; at a batch of 5 windows that saves about a third of
+        the call. Use under ``torch.inference_mode()`` on an eval-mode model.
+        """
+        lstm, batch = self.lstm, features.shape[0]
+        zeros = features.new_zeros((lstm.num_layers, batch, lstm.hidden_size))
+        weights = [getattr(lstm, f"{kind}_l{layer}") for layer in range(lstm.num_layers) for kind in _LSTM_WEIGHTS]
+        out, _, _ = torch.lstm(features, (zeros, zeros), weights, True, lstm.num_layers, 0.0, False, False, True)
+        h_t = out[:, -1]
+        return torch.addmm(self.head.bias, h_t, self.head.weight.t()).view(-1, self.config.horizon_steps, 2)
+
+
+_LSTM_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+"""Per-layer weight order of ``torch.lstm`` (that of ``nn.LSTM._flat_weights``)."""

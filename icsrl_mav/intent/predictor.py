@@ -3,13 +3,13 @@
 ``IntentPredictor.load(dir)`` reads a checkpoint (safetensors + JSON, no pickle) and checks its
 architecture and observation layout; ``predict(track, own)`` maps histories to predicted
 hostile positions at every lead, deterministically (eval mode, no dropout, no sampling).
-:class:`HistoryBuffer` turns per-decision-step tracker snapshots into those histories.
+The histories come from :class:`~icsrl_mav.intent.history.HistoryRing`; the whole chain from a
+``DecisionInput`` to predicted positions is :class:`~icsrl_mav.intent.stage.IntentStage`.
 """
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,6 @@ from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, sav
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.intent.features import IntentLayout, build_features, decode_positions
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
-from icsrl_mav.tracking import TrackSnapshot
 
 MODEL_CLASS = f"{IntentLSTM.__module__}.{IntentLSTM.__qualname__}"
 
@@ -126,52 +125,12 @@ class IntentPredictor:
             raise ConfigError(f"predict: need track and own shaped {want}, got {track.shape} and {own.shape}")
         if not (np.isfinite(track).all() and np.isfinite(own).all()):
             raise ConfigError("predict: histories contain non-finite values")
+        return IntentForecast(positions_m=self.positions(track, own), lead_s=self.layout.lead_s.copy())
+
+    def positions(self, track: np.ndarray, own: np.ndarray) -> np.ndarray:
+        """Predicted positions ``(B, K, 2)`` from float64 histories ``(B, L, 4)`` the caller has checked
+        (finite, window-long): :meth:`predict` without the checks, for the intent stage."""
         feats, rot = build_features(track, own)
         with torch.inference_mode():
-            out = self.model(torch.from_numpy(feats)).numpy()
-        positions = decode_positions(out, track[:, -1], rot, self.layout.lead_s)
-        return IntentForecast(positions_m=positions, lead_s=self.layout.lead_s.copy())
-
-
-class HistoryBuffer:
-    """Per-track windows of tracker states and the friendly's state, one entry per decision step.
-
-    ``push`` once per decision step with the tracker's snapshots and the friendly's
-    ``[north_m, east_m, vn_m_s, ve_m_s]``; ``ready`` lists tracks with a full window. Tracks
-    that disappear from the snapshots are dropped. Steps must be ``dt_s`` apart.
-    """
-
-    def __init__(self, window_steps: int, dt_s: float) -> None:
-        self.window_steps = window_steps
-        self.dt_s = dt_s
-        self._t_s: float | None = None
-        self._track: dict[str, deque[np.ndarray]] = {}
-        self._own: dict[str, deque[np.ndarray]] = {}
-
-    def push(self, t_s: float, tracks: Sequence[TrackSnapshot], own_state: np.ndarray) -> None:
-        if self._t_s is not None and not np.isclose(t_s - self._t_s, self.dt_s):
-            # A gap or a repeat breaks the fixed-step window: start the histories again.
-            self._track.clear()
-            self._own.clear()
-        self._t_s = t_s
-        own_state = np.asarray(own_state, dtype=float).reshape(4)
-        live = {t.track_id for t in tracks}
-        for gone in set(self._track) - live:
-            del self._track[gone], self._own[gone]
-        for snap in tracks:
-            self._track.setdefault(snap.track_id, deque(maxlen=self.window_steps)).append(np.array(snap.state))
-            self._own.setdefault(snap.track_id, deque(maxlen=self.window_steps)).append(own_state.copy())
-
-    def ready(self) -> list[str]:
-        return sorted(k for k, v in self._track.items() if len(v) == self.window_steps)
-
-    def windows(self, track_ids: Sequence[str] | None = None) -> tuple[list[str], np.ndarray, np.ndarray]:
-        """(ids, track ``(B, L, 4)``, own ``(B, L, 4)``) for ``track_ids`` (default: all ready)."""
-        ids = list(self.ready() if track_ids is None else track_ids)
-        if not ids:
-            return ids, np.zeros((0, self.window_steps, 4)), np.zeros((0, self.window_steps, 4))
-        return (
-            ids,
-            np.stack([np.stack(self._track[k]) for k in ids]),
-            np.stack([np.stack(self._own[k]) for k in ids]),
-        )
+            out = self.model.infer(torch.from_numpy(feats)).numpy()
+        return decode_positions(out, track[:, -1], rot, self.layout.lead_s)

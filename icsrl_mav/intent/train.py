@@ -14,39 +14,10 @@ import numpy as np
 import torch
 
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.intent.config import TrainConfig
 from icsrl_mav.intent.dataset import IntentDataset
 from icsrl_mav.intent.features import build_features, encode_targets
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Optimiser settings of one training run."""
-
-    steps: int = 6000
-    """Gradient steps."""
-    batch_size: int = 512
-    """Samples per step."""
-    lr: float = 2e-3
-    """Adam learning rate at the start; cosine-decayed to 5% of it."""
-    val_fraction: float = 0.1
-    """Share of episodes held out for validation (model selection)."""
-    val_every: int = 250
-    """Validate every this many steps."""
-    val_samples: int = 20_000
-    """Validation samples (a fixed random subset of the held-out episodes)."""
-    seed: int = 0
-    """Seed of initialisation, batch order and the split."""
-    threads: int = 1
-    """``torch.set_num_threads`` (the build machine is shared)."""
-
-    def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch_size < 1 or self.val_every < 1:
-            raise ConfigError("TrainConfig: steps, batch_size and val_every must be >= 1")
-        if not 0 <= self.val_fraction < 1:
-            raise ConfigError(f"TrainConfig: val_fraction must be in [0, 1), got {self.val_fraction}")
-        if self.lr <= 0 or self.threads < 1:
-            raise ConfigError("TrainConfig: lr must be > 0 and threads >= 1")
 
 
 @dataclass(frozen=True)

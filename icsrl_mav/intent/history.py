@@ -1,0 +1,122 @@
+"""Windows of track and own states on whole decision steps, for the intent LSTM: a ring array.
+
+:class:`HistoryRing` keeps, for ``N`` worlds x ``K`` hostile slots, the last ``L`` decision steps
+of each slot's tracker posterior (``(N, K, L, 4)``) and of the friendly's state (``(N, L, 4)``),
+on the grid of whole decision steps of vehicle time: step index ``s = round(t_s / dt_s)``.
+
+- A state pushed at ``t_s`` off the grid is moved along its own velocity to ``s * dt_s`` (a
+  constant-velocity shift of ``s * dt_s - t_s``; zero in simulation, where ``t_s`` is on the grid).
+- A late or missing scan (a world's step advances by more than one) *coasts*: the steps in
+  between are filled with the filter's prediction from the last entry (position += velocity x
+  the steps' time; for the CV model that is the Kalman prediction of the mean) instead of
+  clearing the window.
+- A second push on the same step replaces that step's entry.
+- A slot whose track is born (or born again) restarts its window with that entry; a slot
+  without a live track has an empty window.
+- ``ready`` ``(N, K)`` marks the live slots with a full window of ``L`` steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from icsrl_mav.errors import ConfigError, InputError
+
+
+class HistoryRing:
+    """The last ``window_steps`` decision steps of ``(n, k)`` track states and ``n`` own states."""
+
+    def __init__(self, n: int, k: int, window_steps: int, dt_s: float) -> None:
+        if n < 1 or k < 1 or window_steps < 1 or not dt_s > 0:
+            raise ConfigError(
+                f"HistoryRing: need n, k, window_steps >= 1 and dt_s > 0, got {n}, {k}, {window_steps}, {dt_s}"
+            )
+        self.n, self.k, self.window_steps, self.dt_s = n, k, window_steps, float(dt_s)
+        self.track = np.zeros((n, k, window_steps, 4))
+        """Ring of track states ``[north_m, east_m, vn_m_s, ve_m_s]``; ``head`` holds the latest."""
+        self.own = np.zeros((n, window_steps, 4))
+        """Ring of the friendly's ``[north_m, east_m, vn_m_s, ve_m_s]`` at the same steps."""
+        self.head = np.zeros(n, dtype=np.int64)
+        """Ring index of each world's latest step."""
+        self.step = np.full(n, -1, dtype=np.int64)
+        """Each world's latest step index; -1 before the first push."""
+        self.count = np.zeros((n, k), dtype=np.int64)
+        """Steps in each slot's window (0..L)."""
+        self._live = np.zeros((n, k), dtype=bool)
+
+    @property
+    def ready(self) -> np.ndarray:
+        """``(N, K)``: live slots with a full window."""
+        return self._live & (self.count >= self.window_steps)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Empty the windows of the worlds where ``mask`` is true (all if None)."""
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.track[rows] = 0.0
+        self.own[rows] = 0.0
+        self.head[rows] = 0
+        self.step[rows] = -1
+        self.count[rows] = 0
+        self._live[rows] = False
+
+    def push(self, t_s: np.ndarray, state: np.ndarray, live: np.ndarray, born: np.ndarray, own: np.ndarray) -> None:
+        """Record one decision step per world: times ``(N,)``, track states ``(N, K, 4)``, ``live`` and
+        ``born`` ``(N, K)`` (from the tracker), own states ``(N, 4)``.
+
+        Raises :class:`InputError` when a world's step index goes back (reset it first).
+        """
+        n, k, big_l, dt = self.n, self.k, self.window_steps, self.dt_s
+        t_s = np.asarray(t_s, dtype=float)
+        if t_s.shape != (n,) or state.shape != (n, k, 4) or own.shape != (n, 4):
+            raise InputError(
+                f"HistoryRing.push: need t_s ({n},), state ({n}, {k}, 4), own ({n}, 4); "
+                f"got {t_s.shape}, {state.shape}, {own.shape}"
+            )
+        step = np.rint(t_s / dt).astype(np.int64)
+        first = self.step < 0
+        gap = np.where(first, 1, step - self.step)
+        if (gap < 0).any():
+            rows = np.flatnonzero(gap < 0)[:10].tolist()
+            raise InputError(f"HistoryRing.push: decision step went back in world(s) {rows}; reset those worlds first")
+        offset = step * dt - t_s  # move off-grid states to the step's time
+        state = _shift(state, offset[:, None])
+        own = _shift(own, offset)
+
+        # Missing steps: coast from the latest entry. Step s - m (m = 1 .. min(gap, L) - 1) is the
+        # latest entry predicted (gap - m) steps ahead; the latest entry is read before any write.
+        back = np.where(first, 0, np.minimum(gap, big_l) - 1)
+        if back.any():
+            rows = np.flatnonzero(back)
+            last_track = self.track[rows, :, self.head[rows]]
+            last_own = self.own[rows, self.head[rows]]
+            for m in range(1, int(back.max()) + 1):
+                sel = back[rows] >= m
+                r, ahead = rows[sel], gap[rows[sel]] - m
+                dst = (self.head[r] + ahead) % big_l
+                self.track[r, :, dst] = _shift(last_track[sel], (ahead * dt)[:, None])
+                self.own[r, dst] = _shift(last_own[sel], ahead * dt)
+        head = np.where(first, 0, (self.head + gap) % big_l)
+        rows = np.arange(n)
+        self.track[rows, :, head] = state
+        self.own[rows, head] = own
+        self.head, self.step = head, np.where(first, step, np.maximum(self.step, step))
+        # Continuing slots grow by the steps advanced; born slots restart; others are empty.
+        count = np.where(self._live & ~born, np.minimum(self.count + gap[:, None], big_l), 1)
+        self.count = np.where(live, count, 0)
+        self._live = np.asarray(live, dtype=bool).copy()
+
+    def windows(self, world: np.ndarray, slot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Windows of the slots ``(world[b], slot[b])``, oldest first: track ``(B, L, 4)`` and own ``(B, L, 4)``.
+
+        Entries before a slot's window began (``count < L``) hold whatever the ring had there.
+        """
+        big_l = self.window_steps
+        ring_idx = (self.head[world][:, None] + np.arange(1 - big_l, 1)[None, :]) % big_l  # (B, L)
+        return self.track[world[:, None], slot[:, None], ring_idx], self.own[world[:, None], ring_idx]
+
+
+def _shift(state: np.ndarray, dt_s: np.ndarray) -> np.ndarray:
+    """States ``(..., 4)`` moved ``dt_s`` (broadcast over ``state.shape[:-1]``) along their velocity."""
+    out = state.copy()
+    out[..., :2] += dt_s[..., None] * state[..., 2:]
+    return out

@@ -1,0 +1,115 @@
+"""S_aug: from a :class:`~icsrl_mav.observation.DecisionInput` to tracked and predicted hostiles.
+
+:class:`IntentStage` is the intent half of the ICS-RL observation (the paper's S_aug = [S, predicted
+states]) for ``N`` worlds at once: in-process inside ``run_episodes`` (``N`` worlds) and in live
+flight (``N = 1``). Each call, for every world:
+
+1. *track*: the measured hostiles (``hostile_valid``, by slot) go through a
+   :class:`~icsrl_mav.tracking.BatchTracker`; slot ``k`` is the hostile with id
+   ``hostile_id[:, k]``, and a new id in a slot starts a new track there. A hostile that leaves
+   sensor range *coasts* on its prediction until ``coast_timeout_s`` has passed unseen.
+2. *remember*: the posteriors and the friendly's state go into a
+   :class:`~icsrl_mav.intent.history.HistoryRing` (whole decision steps; missing steps coast).
+3. *predict*: every live slot with a full window goes through the LSTM, all ``N x K`` of them
+   in one batched call; a live slot whose window is not full yet (a track younger than ``L``
+   steps) gets the track's constant-velocity extrapolation instead, which is also the
+   untrained model's answer (the network predicts a correction to it).
+
+The answer is a copy of the input (``dataclasses.replace``) whose hostile slots hold the tracked
+estimates (``hostile_valid`` = live track) and whose ``predicted_m`` ``(N, K, H, 2)`` holds the
+predicted positions at ``lead_s`` (``(H,)``: dt, 2 dt, ..., H dt after ``t_s``; zero where no track
+lives). Deterministic: the same inputs give the same outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from icsrl_mav.errors import ConfigError, InputError
+from icsrl_mav.intent.history import HistoryRing
+from icsrl_mav.intent.predictor import IntentPredictor
+from icsrl_mav.observation import DecisionInput
+from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.tracking import BatchTracker, TrackerConfig, cv_extrapolate
+
+
+class IntentStage:
+    """Tracker + history ring + intent LSTM for ``n`` worlds of ``k`` hostile slots."""
+
+    def __init__(self, predictor: IntentPredictor, n: int, k: int, tracker: TrackerConfig | None = None) -> None:
+        layout = predictor.layout
+        self.predictor = predictor
+        self.n, self.k = n, k
+        self.tracker = BatchTracker(n, k, tracker)
+        self.history = HistoryRing(n, k, layout.window_steps, layout.dt_s)
+        self.lead_s = layout.lead_s.copy()
+        self.slot_id = np.full((n, k), -1, dtype=np.int64)
+        """Id of the hostile each slot tracks (-1: none yet)."""
+
+    @classmethod
+    def for_scenario(cls, config: ScenarioConfig, predictor: IntentPredictor, n: int, **tracker: object) -> IntentStage:
+        """The stage for ``n`` worlds of ``config``: its hostile count and sensor noise, the process
+        noise ``q`` the model was trained with (from its checkpoint, where it says), ``tracker`` overrides."""
+        if abs(predictor.layout.dt_s - config.dt_s) > 1e-12:
+            raise ConfigError(
+                f"IntentStage: the model's decision step {predictor.layout.dt_s} s differs from the "
+                f"scenario's {config.dt_s} s"
+            )
+        trained = predictor.meta.extra.get("tracker", {}) if predictor.meta is not None else {}
+        changes = {"q_m2_s3": float(trained["q_m2_s3"])} if "q_m2_s3" in trained else {}
+        return cls(predictor, n, config.n_hostiles, TrackerConfig.for_scenario(config, **(changes | tracker)))
+
+    @property
+    def ready(self) -> np.ndarray:
+        """``(N, K)``: slots whose prediction came from the LSTM at the last call."""
+        return self.history.ready
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget tracks and histories in the worlds where ``mask`` is true (all if None): new episodes."""
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.tracker.reset(mask)
+        self.history.reset(mask)
+        self.slot_id[rows] = -1
+
+    def __call__(self, x: DecisionInput) -> DecisionInput:
+        """S_aug of ``x``: tracked hostiles and their predicted positions (see the module docstring).
+
+        Raises :class:`~icsrl_mav.errors.InputError` on a batch of the wrong size, a non-finite own
+        state, or a time that does not advance in some world (reset it first).
+        """
+        if x.hostile_valid.shape != (self.n, self.k):
+            raise InputError(f"IntentStage: expected ({self.n}, {self.k}) hostile slots, got {x.hostile_valid.shape}")
+        own = np.concatenate([x.pos_m, x.vel_m_s], axis=1)
+        if own.shape != (self.n, 4) or not np.isfinite(own).all():
+            raise InputError("IntentStage: own position/velocity must be finite, shaped (N, 2) each")
+        valid = x.hostile_valid
+        new_id = valid & (x.hostile_id != self.slot_id)
+        if new_id.any():  # another hostile in this slot: its track starts over
+            self.tracker.drop(new_id & self.tracker.live)
+            self.slot_id = np.where(new_id, x.hostile_id, self.slot_id)
+        scan = self.tracker.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, valid)
+        self.history.push(x.t_s, scan.state, scan.live, scan.born, own)
+
+        live, state = scan.live, scan.state
+        predicted = np.zeros((self.n, self.k, self.lead_s.size, 2))
+        young = live & ~self.history.ready
+        if young.any():
+            predicted[young] = cv_extrapolate(state[young], self.lead_s)
+        wi, ki = np.nonzero(self.history.ready)
+        if wi.size:
+            track, own_window = self.history.windows(wi, ki)
+            positions = self.predictor.positions(track, own_window)
+            # The windows sit on whole steps; move the forecast from that step's time to t_s.
+            off_grid = x.t_s[wi] - self.history.step[wi] * self.history.dt_s
+            predicted[wi, ki] = positions + (off_grid[:, None] * state[wi, ki, 2:])[:, None, :]
+        return dataclasses.replace(
+            x,
+            hostile_id=np.where(live, self.slot_id, x.hostile_id),
+            hostile_valid=live,
+            hostile_pos_m=np.where(live[..., None], state[..., :2], 0.0),
+            hostile_vel_m_s=np.where(live[..., None], state[..., 2:], 0.0),
+            predicted_m=predicted,
+            lead_s=self.lead_s.copy(),
+        )
