@@ -7,7 +7,7 @@ for the step's COMMAND_ACK, reading all telemetry the vehicle sent meanwhile. Th
 set-ups:
 
 - ``mavutil``: pymavlink's ``recv_match`` (reads the TCP stream a frame at a time), default rates;
-- ``buffered``: ``sim_vehicle.harness.LockstepClient`` (reads in 64 KiB chunks), default rates;
+- ``buffered``: ``icsrl_mav.link.lockstep.LockstepClient`` (reads in 64 KiB chunks), default rates;
 - ``decision-rate``: buffered, with SET_MESSAGE_INTERVAL cutting telemetry to what one decision
   needs (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ADSB_VEHICLE at 1 Hz; HEARTBEAT 1 Hz; rest off).
 
@@ -32,15 +32,15 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
-from sim_vehicle.harness import LockstepClient, VehicleProcess, connect
-from sim_vehicle.vehicle import STREAM_IDS
+from icsrl_mav.link.lockstep import LOCKSTEP_STEP_CMD, LockstepClient
+from icsrl_mav.link.mavlink import connect
+from icsrl_mav.link.setpoint import velocity_target
+from sim_vehicle.config import DEFAULT_RATES_HZ, VehicleConfig
+from sim_vehicle.testing import VehicleProcess
+from sim_vehicle.vehicle import GUIDED, STREAM_IDS
 
-VEL_YAWRATE = 0x05C7  # velocity + yaw rate (ignore position, acceleration, yaw)
 DECISION_RATE = {"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ADSB_VEHICLE"}
 TARGET_SPEEDUP = 200.0
 
@@ -48,7 +48,7 @@ TARGET_SPEEDUP = 200.0
 def take_off(fc: LockstepClient) -> None:
     fc.step(2)
     for cmd, params in (
-        (mav.MAV_CMD_DO_SET_MODE, (1, 4)),
+        (mav.MAV_CMD_DO_SET_MODE, (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)),
         (mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
         (mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 50.0)),
     ):
@@ -85,7 +85,7 @@ def process_cpu_s(pid: int) -> float:
 def run_case(name: str, steps: int, step_s: float) -> dict[str, object]:
     with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--lockstep", "--epoch", "0") as vehicle:
         assert vehicle.proc is not None
-        fc = LockstepClient(connect(vehicle.port))
+        fc = LockstepClient(connect(vehicle.address))
         try:
             if name == "decision-rate":
                 for stream, msg_id in STREAM_IDS.items():
@@ -99,9 +99,7 @@ def run_case(name: str, steps: int, step_s: float) -> dict[str, object]:
             for k in range(steps):
                 ts = time.perf_counter()
                 yaw_rate = 0.1 * math.sin(0.05 * k)
-                fc.conn.mav.set_position_target_local_ned_send(
-                    0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VEL_YAWRATE, 0, 0, 0, 20.0, 5.0, 0, 0, 0, 0, 0, yaw_rate
-                )
+                fc.send(velocity_target(20.0, 5.0, yaw_rate_rad_s=yaw_rate))
                 if name == "mavutil":
                     n_msgs += mavutil_step(fc, step_s)
                 else:

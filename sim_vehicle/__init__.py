@@ -9,8 +9,13 @@ Layers, outermost first:
   time, keeps modes/arming/setpoints, emits messages. Deterministic for a seed.
 - ``dynamics``: multicopter point-mass model tracking position/velocity/acceleration setpoints
   under speed, acceleration and yaw-rate limits (pure math).
-- ``scenario_link``: places the vehicle in the world (home = the world's start position),
-  steps the hostiles, reports scenario events and the hostiles the sensor sees.
+- ``setpoints``, ``telemetry``, ``params``, ``config``: the wire in, the wire out, parameters.
+
+The scenario world comes from :class:`icsrl_mav.referee.Referee` (home = the world's start
+position; it steps the hostiles, reports scenario events and the hostiles the sensor sees), the
+tlog format from :mod:`icsrl_mav.link.tlog`. ``testing`` runs the vehicle for tests and
+benchmarks (in a thread or a subprocess); the ground-station side is :mod:`icsrl_mav.link`.
+The vehicle imports no policy (agents, intent, tracking) and no ground-station code.
 """
 
 from __future__ import annotations

@@ -5,12 +5,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.geo import GeoPoint
 from icsrl_mav.scenario import ScenarioConfig
 
-LOCKSTEP_STEP_CMD = 31010
-"""``MAV_CMD_USER_1``: the lockstep step request (see ``docs/sim_vehicle.md``)."""
+LOCKSTEP_STEP_CMD = mav.MAV_CMD_USER_1
+"""The lockstep step request (31010, see ``docs/sim_vehicle.md``)."""
 
 DEFAULT_HOME = GeoPoint(lat_deg=-35.363262, lon_deg=149.165237, alt_m=584.0)
 """ArduPilot SITL's default home (CMAC, Canberra)."""

@@ -5,7 +5,7 @@ Two clocks:
 - real time (``speedup`` K): vehicle time = K x wall time since start, advanced in physics
   ticks between socket polls;
 - ``lockstep``: vehicle time moves only when a client sends the step request
-  (``COMMAND_LONG`` ``MAV_CMD_USER_1`` = 31010, see ``docs/sim_vehicle.md``). While idle the
+  (``COMMAND_LONG`` ``MAV_CMD_USER_1``, see ``docs/sim_vehicle.md``). While idle the
   server sends a HEARTBEAT each wall-clock second so clients can find it; it carries no time.
 
 Everything received (valid frames) and sent is written to the tlog when one is given.
@@ -23,14 +23,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError
-from sim_vehicle.links import (
-    Endpoint,
-    Link,
-    TcpListener,
-    new_parser,
-    open_udp,
-)
-from sim_vehicle.tlog import TlogWriter
+from icsrl_mav.link.tlog import TlogWriter
+from sim_vehicle.links import Endpoint, Link, TcpListener, new_parser, open_udp
 from sim_vehicle.vehicle import Vehicle
 
 log = logging.getLogger("sim_vehicle")

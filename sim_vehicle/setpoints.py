@@ -11,10 +11,9 @@ setpoint it will fly plus what was clipped, or a rejection. Conventions follow A
   ``GLOBAL_TERRAIN_ALT_INT`` (treated as relative to home: no terrain model) for the global message.
 - Yaw is absolute (from north) in every frame.
 
-``type_mask`` bits (POSITION_TARGET_TYPEMASK): 1/2/4 ignore x/y/z, 8/16/32 ignore vx/vy/vz,
-64/128/256 ignore ax/ay/az, 512 force (read as acceleration), 1024 ignore yaw, 2048 ignore yaw rate.
-Each axis is honoured on its own (see ``Setpoint``); ignored fields may hold anything, used
-fields must be finite.
+``type_mask`` bits are pymavlink's ``POSITION_TARGET_TYPEMASK_*`` (a set bit ignores the field;
+``FORCE_SET`` is read as acceleration). Each axis is honoured on its own (see ``Setpoint``);
+ignored fields may hold anything, used fields must be finite.
 """
 
 from __future__ import annotations
@@ -27,25 +26,34 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.geo import NedFrame
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint
 
-FRAME_GLOBAL, FRAME_LOCAL_NED, FRAME_GLOBAL_RELATIVE_ALT = 0, 1, 3
-FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_OFFSET_NED = 5, 6, 7
-FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT = 8, 9, 10, 11
-FRAME_BODY_FRD = 12
-LOCAL_FRAMES = {FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_BODY_FRD}
-BODY_FRAMES = {FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_BODY_FRD}
-GLOBAL_AMSL_FRAMES = {FRAME_GLOBAL, FRAME_GLOBAL_INT}
+BODY_FRAMES = {mav.MAV_FRAME_BODY_NED, mav.MAV_FRAME_BODY_OFFSET_NED, mav.MAV_FRAME_BODY_FRD}
+LOCAL_FRAMES = {mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_OFFSET_NED, *BODY_FRAMES}
+GLOBAL_AMSL_FRAMES = {mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT}
 GLOBAL_REL_FRAMES = {
-    FRAME_GLOBAL_RELATIVE_ALT,
-    FRAME_GLOBAL_RELATIVE_ALT_INT,
-    FRAME_GLOBAL_TERRAIN_ALT,
-    FRAME_GLOBAL_TERRAIN_ALT_INT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
 
-IGNORE_POS = (1, 2, 4)
-IGNORE_VEL = (8, 16, 32)
-IGNORE_ACC = (64, 128, 256)
-IGNORE_YAW = 1024
-IGNORE_YAW_RATE = 2048
+# One ignore bit per axis, in x, y, z order.
+IGNORE_POS = (
+    mav.POSITION_TARGET_TYPEMASK_X_IGNORE,
+    mav.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+    mav.POSITION_TARGET_TYPEMASK_Z_IGNORE,
+)
+IGNORE_VEL = (
+    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE,
+    mav.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+    mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+)
+IGNORE_ACC = (
+    mav.POSITION_TARGET_TYPEMASK_AX_IGNORE,
+    mav.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+    mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+)
+IGNORE_YAW = mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+IGNORE_YAW_RATE = mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 
 
 @dataclass(frozen=True)
@@ -166,7 +174,7 @@ def decode_local(
         return Rejected(bad)
     if frame in BODY_FRAMES:
         pos, vel, acc = (_rotate(v, state.yaw_rad) for v in (pos, vel, acc))
-    if frame != FRAME_LOCAL_NED:
+    if frame != mav.MAV_FRAME_LOCAL_NED:
         pos = [None if p is None else p + c for p, c in zip(pos, state.pos, strict=True)]
     return _finish(pos, vel, acc, mask, msg.yaw, msg.yaw_rate, state, lim)
 

@@ -11,8 +11,9 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.geo import NedFrame
+from icsrl_mav.referee import HostileReport, Referee
 from sim_vehicle.dynamics import KinematicState, Setpoint, attitude_rad
-from sim_vehicle.scenario_link import HostileReport
+from sim_vehicle.setpoints import IGNORE_ACC, IGNORE_POS, IGNORE_VEL, IGNORE_YAW, IGNORE_YAW_RATE
 
 # Sensors we claim present, enabled and healthy (MAVSDK's health flags read these bits).
 SENSORS = (
@@ -154,12 +155,12 @@ def position_target_local_ned(sp: Setpoint, t_ms: int) -> mav.MAVLink_message:
     """Echo of the setpoint flown, in LOCAL_NED with the ignore bits of its unset components."""
     mask = 0
     vals = []
-    for bits, vec in (((1, 2, 4), sp.pos_ned_m), ((8, 16, 32), sp.vel_ned_m_s), ((64, 128, 256), sp.acc_ned_m_s2)):
+    for bits, vec in ((IGNORE_POS, sp.pos_ned_m), (IGNORE_VEL, sp.vel_ned_m_s), (IGNORE_ACC, sp.acc_ned_m_s2)):
         for b, v in zip(bits, vec, strict=True):
             mask |= b if v is None else 0
             vals.append(0.0 if v is None else v)
-    mask |= 1024 if sp.yaw_rad is None else 0
-    mask |= 2048 if sp.yaw_rate_rad_s is None else 0
+    mask |= IGNORE_YAW if sp.yaw_rad is None else 0
+    mask |= IGNORE_YAW_RATE if sp.yaw_rate_rad_s is None else 0
     return mav.MAVLink_position_target_local_ned_message(
         t_ms, mav.MAV_FRAME_LOCAL_NED, mask, *vals, sp.yaw_rad or 0.0, sp.yaw_rate_rad_s or 0.0
     )
@@ -208,7 +209,10 @@ SCENARIO_VALUES = ("tgt_n_m", "tgt_e_m", "ep_t_s", "att_t_s", "outcome")
 time (s), accumulated time under attack (s), outcome code (index into ``world.OUTCOMES``)."""
 
 
-def scenario_values(values: tuple[float, ...], t_ms: int) -> list[mav.MAVLink_message]:
+def scenario_values(referee: Referee, t_ms: int) -> list[mav.MAVLink_message]:
+    """The scenario state, one NAMED_VALUE_FLOAT per name of ``SCENARIO_VALUES``."""
+    tn, te = referee.target_ne_m
+    values = (tn, te, referee.episode_time_s, referee.attack_time_s, float(referee.outcome_code))
     return [
         mav.MAVLink_named_value_float_message(t_ms, name.encode(), value)
         for name, value in zip(SCENARIO_VALUES, values, strict=True)

@@ -13,15 +13,16 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.geo import NedFrame
+from icsrl_mav.referee import FriendlyFix, Referee
 from sim_vehicle import telemetry as tm
 from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
 from sim_vehicle.params import SPECS, ParamStore, initial_values
-from sim_vehicle.scenario_link import ScenarioLink
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
 
 # ArduCopter custom modes we fly.
-STABILIZE, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 4, 5, 6, 9, 17
+STABILIZE, GUIDED, LOITER = mav.COPTER_MODE_STABILIZE, mav.COPTER_MODE_GUIDED, mav.COPTER_MODE_LOITER
+RTL, LAND, BRAKE = mav.COPTER_MODE_RTL, mav.COPTER_MODE_LAND, mav.COPTER_MODE_BRAKE
 MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
 NOT_ARMABLE = {RTL, LAND}
 
@@ -31,7 +32,7 @@ DISARM_FORCE_MAGIC = 21196
 STREAM_IDS: dict[str, int] = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
 
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+SEV_CRITICAL, SEV_WARNING, SEV_INFO = mav.MAV_SEVERITY_CRITICAL, mav.MAV_SEVERITY_WARNING, mav.MAV_SEVERITY_INFO
 CLIP_REPORT_INTERVAL_S = 5.0
 MAX_INTERVAL_US = 2_000_000_000.0
 """Longest stream interval (MESSAGE_INTERVAL.interval_us is an int32)."""
@@ -65,7 +66,8 @@ class Vehicle:
         self.rtl_phase = ""
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
-        self.scenario = ScenarioLink(config.scenario, config.seed)
+        self.referee = Referee(config.scenario, config.seed)
+        """The scenario world the vehicle flies in (scores its trajectory while armed)."""
         self._limits: Limits | None = None
         self.output_hook: Callable[[], None] | None = None
         """Called after a physics tick that left ``OUTPUT_BATCH`` or more messages queued (the server
@@ -166,13 +168,22 @@ class Vehicle:
         self._tick_count += 1
         self.t_s = self._tick_count * dt
         self._update_flight_phase()
-        if self.armed:
-            s = self.state
-            for ev in self.scenario.advance(s.north_m, s.east_m, s.vn_m_s, s.ve_m_s, s.yaw_rad, dt):
-                self.text(ev.severity, ev.text)
+        self._report_to_referee()
         self._stream_telemetry()
         if len(self.outbox) >= OUTPUT_BATCH and self.output_hook is not None:
             self.output_hook()
+
+    def _fix(self) -> FriendlyFix:
+        s = self.state
+        return FriendlyFix.from_velocity(self.t_s, s.north_m, s.east_m, s.vn_m_s, s.ve_m_s, s.yaw_rad)
+
+    def _report_to_referee(self) -> None:
+        """The episode clock runs while armed: report each armed tick, pause it while disarmed."""
+        if not self.armed:
+            self.referee.pause()
+            return
+        for ev in self.referee.report(self._fix()):
+            self.text(int(ev.severity), ev.text)
 
     def _fall(self, dt: float) -> None:
         s = self.state
@@ -333,8 +344,10 @@ class Vehicle:
             mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
             mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
-            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, m: self._send_requested(148),
-            mav.MAV_CMD_GET_HOME_POSITION: lambda p, m: self._send_requested(242),
+            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, m: self._send_requested(
+                mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            ),
+            mav.MAV_CMD_GET_HOME_POSITION: lambda p, m: self._send_requested(mav.MAVLINK_MSG_ID_HOME_POSITION),
             mav.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
             LOCKSTEP_STEP_CMD: self._cmd_step,
         }
@@ -370,12 +383,13 @@ class Vehicle:
             reason = f"PreArm: waiting for GPS/EKF ({self.t_s:.1f}/{self.config.ready_after_s:.1f} s)"
         elif self.mode in NOT_ARMABLE:
             reason = f"Arm: mode {MODE_NAMES[self.mode]} not armable"
-        elif checks and not self.scenario.running:
-            reason = f"PreArm: scenario over ({self.scenario.outcome}); set SIM_SEED"
+        elif checks and not self.referee.running:
+            reason = f"PreArm: scenario over ({self.referee.outcome}); set SIM_SEED"
         if reason and not force:
             self.text(SEV_CRITICAL, reason)
             return mav.MAV_RESULT_FAILED
         self.armed = True
+        self.referee.report(self._fix())  # starts the episode clock now (the first report only does that)
         self.setpoint = self._hold_here()
         self.setpoint_time_s = self.t_s
         self.text(SEV_INFO, "Arming motors")
@@ -528,7 +542,7 @@ class Vehicle:
                 self.text(SEV_WARNING, "SIM_SEED: disarm first")
                 self.send(self._param_value(name))
                 return
-            self.scenario = ScenarioLink(self.config.scenario, int(value))
+            self.referee = Referee(self.config.scenario, int(value))
             self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
         self.params.values[name] = value
         self._limits = None
@@ -605,7 +619,7 @@ class Vehicle:
         if name == "HEARTBEAT":
             self.send(self.heartbeat())
         elif name == "SYS_STATUS":
-            self.send(tm.sys_status(self.ready, max(0, 100 - int(self.scenario.episode_time_s / 12))))
+            self.send(tm.sys_status(self.ready, max(0, 100 - int(self.referee.episode_time_s / 12))))
         elif name == "SYSTEM_TIME":
             self.send(tm.system_time(self.config.epoch_unix_s, self.t_s))
         elif name == "GPS_RAW_INT":
@@ -627,10 +641,10 @@ class Vehicle:
             if self.mode == GUIDED and self.armed:
                 self.send(tm.position_target_local_ned(self._active_setpoint(), t_ms))
         elif name == "NAMED_VALUE_FLOAT":
-            self.outbox.extend(tm.scenario_values(self.scenario.state_values(), t_ms))
+            self.outbox.extend(tm.scenario_values(self.referee, t_ms))
         elif name == "ADSB_VEHICLE":
             alt = self.params["SIM_ADSB_ALT_M"]
-            for h in self.scenario.visible_hostiles():
+            for h in self.referee.visible_hostiles():
                 self.send(tm.adsb_vehicle(self.frame, h, alt))
 
 

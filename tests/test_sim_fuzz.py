@@ -13,18 +13,58 @@ import random
 import select
 import socket
 import struct
+import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.generator.mavcrc import x25crc
 
+from icsrl_mav.link.lockstep import LOCKSTEP_STEP_CMD, LockstepClient
+from icsrl_mav.link.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, connect
+from icsrl_mav.link.setpoint import velocity_target
 from sim_vehicle.config import VehicleConfig
-from sim_vehicle.harness import LockstepClient, SimThread, connect
 from sim_vehicle.params import SPECS, initial_values
-from sim_vehicle.vehicle import STREAM_IDS
+from sim_vehicle.testing import SimThread
+from sim_vehicle.vehicle import ARM_FORCE_MAGIC, DISARM_FORCE_MAGIC, STREAM_IDS
 
 N_FRAMES = 10_000
 SEED = 1234
 BAD_FLOATS = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0)
+REAL32 = mav.MAV_PARAM_TYPE_REAL32
+COMMANDS = (
+    mav.MAV_CMD_COMPONENT_ARM_DISARM,
+    mav.MAV_CMD_NAV_TAKEOFF,
+    mav.MAV_CMD_DO_SET_MODE,
+    mav.MAV_CMD_NAV_LAND,
+    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mav.MAV_CMD_DO_REPOSITION,
+    mav.MAV_CMD_REQUEST_MESSAGE,
+    mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mav.MAV_CMD_GET_MESSAGE_INTERVAL,
+    mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    mav.MAV_CMD_GET_HOME_POSITION,
+    LOCKSTEP_STEP_CMD,
+    12345,  # no such command
+)
+LOCAL_FRAMES = (
+    mav.MAV_FRAME_LOCAL_NED,
+    mav.MAV_FRAME_LOCAL_OFFSET_NED,
+    mav.MAV_FRAME_BODY_NED,
+    mav.MAV_FRAME_BODY_OFFSET_NED,
+    mav.MAV_FRAME_BODY_FRD,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,  # refused by the local message
+)
+GLOBAL_FRAMES = (
+    mav.MAV_FRAME_GLOBAL,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mav.MAV_FRAME_GLOBAL_INT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    mav.MAV_FRAME_LOCAL_NED,  # refused by the global message
+)
+SYNC_TS1 = 0x5EED_5EED_5EED
+"""TIMESYNC ts1 of the marker that ends the fuzzing (the fuzzer's own TIMESYNCs are random)."""
+SYNC_WALL_CAP_S = 30.0
+ALL_MASK_BITS = 1 << 12  # type_mask values 0 .. 4095 cover every POSITION_TARGET_TYPEMASK combination
 HANDLED = (
     mav.MAVLINK_MSG_ID_COMMAND_LONG,
     mav.MAVLINK_MSG_ID_COMMAND_INT,
@@ -41,7 +81,8 @@ HANDLED = (
 
 def frame(msg_id: int, payload: bytes, seq: int) -> bytes:
     """A MAVLink 2 frame with a correct CRC (sysid 255, compid 190)."""
-    header = struct.pack("<BBBBBBBI", 0xFD, len(payload), 0, 0, seq & 0xFF, 255, 190, msg_id)[:10]
+    ids = (GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    header = struct.pack("<BBBBBBBI", 0xFD, len(payload), 0, 0, seq & 0xFF, *ids, msg_id)[:10]
     crc = x25crc(header[1:] + payload)
     crc.accumulate(bytes([mav.mavlink_map[msg_id].crc_extra]))
     return header + payload + struct.pack("<H", crc.crc)
@@ -67,27 +108,26 @@ def random_payload_frame(rng: random.Random, encoder: mav.MAVLink, seq: int) -> 
 
 def bad_value_messages(rng: random.Random) -> list[mav.MAVLink_message]:
     f = lambda: rng.choice(BAD_FLOATS)  # noqa: E731
-    cmds = (400, 22, 176, 21, 20, 192, 512, 511, 510, 520, 410, 31010, 12345)
     return [
         mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, rng.choice((1, 7, 8, 9, 12, 3)), rng.randrange(0, 4096), *[f() for _ in range(11)]
+            0, 1, 1, rng.choice(LOCAL_FRAMES), rng.randrange(0, ALL_MASK_BITS), *[f() for _ in range(11)]
         ),
         mav.MAVLink_set_position_target_global_int_message(
             0,
             1,
             1,
-            rng.choice((0, 3, 5, 6, 11, 1)),
-            rng.randrange(0, 4096),
+            rng.choice(GLOBAL_FRAMES),
+            rng.randrange(0, ALL_MASK_BITS),
             rng.randrange(-(2**31), 2**31),
             rng.randrange(-(2**31), 2**31),
             *[f() for _ in range(9)],
         ),
-        mav.MAVLink_command_long_message(1, 1, rng.choice(cmds), 0, *[f() for _ in range(7)]),
+        mav.MAVLink_command_long_message(1, 1, rng.choice(COMMANDS), 0, *[f() for _ in range(7)]),
         mav.MAVLink_command_int_message(
             1,
             1,
             0,
-            rng.choice(cmds),
+            rng.choice(COMMANDS),
             0,
             0,
             *[f() for _ in range(4)],
@@ -95,14 +135,14 @@ def bad_value_messages(rng: random.Random) -> list[mav.MAVLink_message]:
             rng.randrange(-(2**31), 2**31),
             f(),
         ),
-        mav.MAVLink_param_set_message(1, 1, rng.choice(SPECS).name.encode(), f(), 9),
+        mav.MAVLink_param_set_message(1, 1, rng.choice(SPECS).name.encode(), f(), REAL32),
     ]
 
 
 def fuzz_frames(n: int) -> list[bytes]:
     rng = random.Random(SEED)
-    encoder = mav.MAVLink(None, 255, 190)
-    template = mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(encoder)
+    encoder = mav.MAVLink(None, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    template = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(encoder)
     frames: list[bytes] = []
     while len(frames) < n:
         kind = rng.randrange(5)
@@ -123,16 +163,32 @@ def fuzz_frames(n: int) -> list[bytes]:
     return frames[: n + 1]
 
 
-def drain(sock: socket.socket, quiet_s: float = 0.0) -> None:
-    """Discard what the vehicle sent until it has been silent for ``quiet_s`` (wall)."""
-    while select.select([sock], [], [], quiet_s)[0]:
+def drain(sock: socket.socket) -> None:
+    """Discard what the vehicle has sent so far (keeps its send buffer from filling up)."""
+    while select.select([sock], [], [], 0.0)[0]:
         if not sock.recv(1 << 20):
             return
 
 
+def discard_until_timesync_answer(sock: socket.socket, ts1: int) -> None:
+    """Discard everything up to the vehicle's answer to our TIMESYNC ``ts1``: the vehicle handles
+    messages in arrival order, so every answer to a fuzzed frame came before it."""
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    deadline = time.monotonic() + SYNC_WALL_CAP_S
+    while time.monotonic() < deadline:
+        if not select.select([sock], [], [], 0.5)[0]:
+            continue
+        data = sock.recv(1 << 20)
+        assert data, "the vehicle closed the connection"
+        if any(m.get_type() == "TIMESYNC" and m.ts1 == ts1 for m in parser.parse_buffer(data) or []):
+            return
+    raise AssertionError(f"no answer to TIMESYNC {ts1:#x} within {SYNC_WALL_CAP_S} s (wall)")
+
+
 def test_vehicle_survives_ten_thousand_bad_frames_then_answers_and_flies() -> None:
     with SimThread(VehicleConfig(), lockstep=True) as sim:
-        fc = LockstepClient(connect(sim.port), timeout_wall_s=30.0)
+        fc = LockstepClient(connect(sim.address), timeout_wall_s=30.0)
         sock: socket.socket = fc.conn.port
         try:
             frames = fuzz_frames(N_FRAMES)
@@ -142,9 +198,10 @@ def test_vehicle_survives_ten_thousand_bad_frames_then_answers_and_flies() -> No
             # Resynchronise: junk may leave half a frame in the vehicle's parser, and the answers
             # to fuzzed commands must not be mistaken for answers to ours.
             for _ in range(30):  # 30 x 21 bytes > the longest frame a junk header can announce
-                fc.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
-            drain(sock, quiet_s=0.3)
-            fc.conn.mav = mav.MAVLink(fc.conn, 255, 190)
+                fc.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            fc.conn.mav.timesync_send(0, SYNC_TS1)
+            discard_until_timesync_answer(sock, SYNC_TS1)
+            fc.conn.mav = mav.MAVLink(fc.conn, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
             fc.step(1, 0.1)
             assert sim.server.handler_errors == 0, f"{sim.server.handler_errors} handler exceptions during fuzzing"
             assert sim.server.bad_frames > 0, "no bad frames detected: the fuzzer did not reach the parser"
@@ -165,19 +222,19 @@ def fly_one_setpoint(fc: LockstepClient) -> None:
         assert ack.result == mav.MAV_RESULT_ACCEPTED, f"SET_MESSAGE_INTERVAL {msg_id} default answered {ack.result}"
     for name, value in initial_values(VehicleConfig()).items():
         if name != "SIM_SEED":
-            fc.conn.mav.param_set_send(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
-    fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+            fc.conn.mav.param_set_send(1, 1, name.encode(), value, REAL32)
+    fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, DISARM_FORCE_MAGIC)
     on_ground = fc.step_until(
         lambda m: m["EXTENDED_SYS_STATE"].landed_state == mav.MAV_LANDED_STATE_ON_GROUND, limit_s=120, step_s=1.0
     )
     assert on_ground is not None, "vehicle not on the ground 120 s after a forced disarm"
-    assert fc.command(mav.MAV_CMD_DO_SET_MODE, 1, 4).result == mav.MAV_RESULT_ACCEPTED
-    assert fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989).result == mav.MAV_RESULT_ACCEPTED
+    assert fc.command(mav.MAV_CMD_DO_SET_MODE, 1, mav.COPTER_MODE_GUIDED).result == mav.MAV_RESULT_ACCEPTED
+    assert fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, ARM_FORCE_MAGIC).result == mav.MAV_RESULT_ACCEPTED
     assert fc.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == mav.MAV_RESULT_ACCEPTED
     assert fc.step_until(lambda m: m["GLOBAL_POSITION_INT"].relative_alt > 9_500, limit_s=20, step_s=0.5) is not None
     start = fc.latest["LOCAL_POSITION_NED"]
     for _ in range(30):
-        fc.conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0DC7, 0, 0, 0, 0, 5.0, 0, 0, 0, 0, 0, 0)
+        fc.send(velocity_target(0.0, 5.0))
         fc.step(1, 0.1)
     end = fc.latest["LOCAL_POSITION_NED"]
     assert abs(end.vy - 5.0) < 0.3, f"east velocity {end.vy:.2f} m/s after 3 s of a 5 m/s setpoint"

@@ -1,71 +1,117 @@
-"""Links and clocks: UDP out to a ground station (both ways), --speedup, connection strings."""
+"""The vehicle's links and clocks: UDP out to a ground station (both ways), --speedup, lockstep,
+and the vehicle's own endpoint strings (``--tcp``, ``--out``)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError
-from sim_vehicle.harness import SimThread, VehicleClock, wait_for
+from icsrl_mav.link.clock import VehicleClock, wait_for
+from icsrl_mav.link.lockstep import LockstepClient
+from icsrl_mav.link.mavlink import connect, local_port
+from sim_vehicle.config import VehicleConfig
 from sim_vehicle.links import Endpoint, parse_endpoint
+from sim_vehicle.server import IDLE_HEARTBEAT_WALL_S
+from sim_vehicle.testing import SimThread
 
-mavutil = pytest.importorskip("pymavlink.mavutil")
+GUIDED = mav.COPTER_MODE_GUIDED
+SPEEDUP = 20.0
+WALL_CAP_S = 20.0
+"""Safety cap on waits measured in vehicle time (reached only if the vehicle stops sending)."""
+
+
+def is_type(name: str) -> Callable[[mav.MAVLink_message], bool]:
+    return lambda m: m.get_type() == name
 
 
 def test_udp_out_ground_station_gets_telemetry_and_its_commands_are_answered() -> None:
-    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-    port = gcs.port.getsockname()[1]
+    gcs = connect("udpin:127.0.0.1:0", wait_heartbeat_s=None)
     clock = VehicleClock()
     try:
-        with SimThread(lockstep=False, speedup=10.0, outs=[Endpoint("udpout", "127.0.0.1", port)]):
-            hb = wait_for(gcs, clock, lambda m: m.get_type() == "HEARTBEAT", within_vehicle_s=20, wall_cap_s=10)
-            assert hb is not None, "no HEARTBEAT on the udpout link"
-            gcs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0)
-            ack = wait_for(gcs, clock, lambda m: m.get_type() == "COMMAND_ACK", within_vehicle_s=10, wall_cap_s=5)
+        out = Endpoint("udpout", "127.0.0.1", local_port(gcs))
+        with SimThread(lockstep=False, speedup=10.0, outs=[out]):
+            hb = wait_for(gcs, clock, is_type("HEARTBEAT"), within_vehicle_s=20, wall_cap_s=WALL_CAP_S)
+            assert hb is not None, "no HEARTBEAT on the udpout link within 20 s of vehicle time"
+            gcs.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0)
+            ack = wait_for(gcs, clock, is_type("COMMAND_ACK"), within_vehicle_s=10, wall_cap_s=WALL_CAP_S)
             assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED, f"DO_SET_MODE over UDP answered {ack}"
             guided = wait_for(
                 gcs,
                 clock,
-                lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 4,
+                lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == GUIDED,
                 within_vehicle_s=5,
-                wall_cap_s=5,
+                wall_cap_s=WALL_CAP_S,
             )
             assert guided is not None, "mode change over the udpout link not shown in HEARTBEAT"
     finally:
         gcs.close()
 
 
-def test_speedup_runs_vehicle_time_k_times_faster_than_wall_time() -> None:
-    speedup, wall_s = 20.0, 1.5
-    with SimThread(lockstep=False, speedup=speedup) as sim:
-        start_wall, start_vehicle = time.monotonic(), sim.vehicle.t_s
-        time.sleep(wall_s)
-        ratio = (sim.vehicle.t_s - start_vehicle) / (time.monotonic() - start_wall)
-    # Generous on the low side: CI machines are shared; the clock never runs ahead of K x wall.
-    assert 0.6 * speedup < ratio < 1.05 * speedup, f"vehicle time ran {ratio:.1f}x wall time, expected {speedup}x"
+def test_speedup_never_runs_vehicle_time_ahead_of_k_times_wall_time() -> None:
+    """The one wall-clock property of --speedup: vehicle time is paced by wall time x K. The bound
+    above is exact (the server never flies ahead of K x wall time since it started); the bound
+    below only says the vehicle runs faster than real time, which any machine that runs the
+    suite does."""
+    target_s = 20.0
+    gcs_start = time.monotonic()  # before the server's own start: a looser, never wrong, reference
+    with SimThread(lockstep=False, speedup=SPEEDUP) as sim:
+        conn = connect(sim.address)
+        try:
+            clock = VehicleClock()
+            reached = wait_for(
+                conn,
+                clock,
+                lambda m: getattr(m, "time_boot_ms", 0) >= target_s * 1000,
+                within_vehicle_s=2 * target_s,
+                wall_cap_s=target_s,  # = real time: a vehicle slower than that fails here
+            )
+            wall_s = time.monotonic() - gcs_start
+        finally:
+            conn.close()
+    assert reached is not None, f"vehicle time stopped at {clock.t_s} s"
+    tick_s = VehicleConfig().physics_dt_s
+    assert clock.t_s <= SPEEDUP * wall_s + tick_s, (
+        f"vehicle time {clock.t_s:.2f} s after {wall_s:.3f} s of wall time: ahead of x{SPEEDUP:g}"
+    )
+    assert clock.t_s > wall_s, f"vehicle time {clock.t_s:.2f} s after {wall_s:.2f} s of wall time: not sped up"
 
 
 def test_lockstep_vehicle_time_stands_still_without_step_requests() -> None:
+    """An idle lockstep vehicle sends its first HEARTBEAT a wall second after it started: by then
+    wall time has passed, and vehicle time must still be 0."""
+    started = time.monotonic()  # before the server starts, so never later than its own start
     with SimThread(lockstep=True) as sim:
-        time.sleep(0.3)
-        assert sim.vehicle.t_s == 0.0, f"lockstep vehicle time moved to {sim.vehicle.t_s} s on its own"
+        fc = LockstepClient(connect(sim.address))  # returns on the first idle HEARTBEAT
+        try:
+            waited_s = time.monotonic() - started
+            assert waited_s >= IDLE_HEARTBEAT_WALL_S, f"first idle HEARTBEAT after {waited_s:.2f} s (wall)"
+            fc.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_SYSTEM_TIME)
+            assert fc.latest["SYSTEM_TIME"].time_boot_ms == 0, "vehicle time moved without a step request"
+            assert fc.step(1, 1.5).time_boot_ms == 1500
+            fc.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_SYSTEM_TIME)
+            assert fc.latest["SYSTEM_TIME"].time_boot_ms == 1500, "vehicle time moved after the step"
+        finally:
+            fc.close()
 
 
 @pytest.mark.parametrize(
     ("text", "kind", "port"),
     [("127.0.0.1:5760", "tcpin", 5760), ("udpout:127.0.0.1:14550", "udpout", 14550), ("udp:10.0.0.2:1", "udpout", 1)],
 )
-def test_connection_strings_follow_pymavlink(text: str, kind: str, port: int) -> None:
+def test_vehicle_endpoints_follow_ardupilot_sitl_and_mavproxy(text: str, kind: str, port: int) -> None:
+    """``--tcp HOST:PORT`` serves like SITL's serial0; ``--out udp:`` sends, like MAVProxy's ``--out``."""
     ep = parse_endpoint(text, "tcpin")
     assert (ep.kind, ep.port) == (kind, port)
 
 
 @pytest.mark.parametrize("text", ["5760", "serial:/dev/ttyS0:57600", "udpout:host:0", "tcp:h:99999", "a:b:c:d"])
-def test_bad_connection_strings_are_refused(text: str) -> None:
+def test_bad_vehicle_endpoints_are_refused(text: str) -> None:
     with pytest.raises(ConfigError):
         parse_endpoint(text, "tcpin")
 

@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle.harness import VehicleClock, VehicleProcess, stop_process, wait_for
-
-mavutil = pytest.importorskip("pymavlink.mavutil")
+from icsrl_mav.link.clock import VehicleClock, wait_for
+from icsrl_mav.link.mavlink import connect, local_port
+from sim_vehicle.testing import VehicleProcess, stop_process
 
 SPEEDUP = 5.0
-GUIDED = 4
+GUIDED = mav.COPTER_MODE_GUIDED
 TAKEOFF_ALT_M = 30.0
 CLIMB_S = 15.0  # 30 m at the 5 m/s climb limit is 6 s
 REACT_S = 40.0
@@ -33,8 +33,8 @@ def _say(proc: subprocess.Popen, line: str) -> None:
 
 @pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py not installed")
 def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path: Path) -> None:
-    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=254)
-    gcs_port = gcs.port.getsockname()[1]
+    gcs = connect("udpin:127.0.0.1:0", source_system=254, wait_heartbeat_s=None)
+    gcs_port = local_port(gcs)
     clock = VehicleClock()
     mavproxy_log = tmp_path / "mavproxy.out"
     with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--speedup", str(SPEEDUP)) as vehicle:

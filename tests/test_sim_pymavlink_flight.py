@@ -6,10 +6,10 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle.harness import lockstep_vehicle
+from icsrl_mav.link.setpoint import MASK_VELOCITY
+from sim_vehicle.testing import lockstep_vehicle
 
-GUIDED = 4
-VELOCITY_ONLY = 0x0DC7  # ignore position, acceleration, yaw and yaw rate
+GUIDED = mav.COPTER_MODE_GUIDED
 COMMAND_S = 10.0
 VN_M_S, VE_M_S = 6.0, -3.0
 SETPOINT_RATE_HZ = 10.0
@@ -48,7 +48,7 @@ def test_pymavlink_script_takes_off_flies_velocity_setpoints_and_lands() -> None
         start = fc.latest["LOCAL_POSITION_NED"]
         for _ in range(int(COMMAND_S * SETPOINT_RATE_HZ)):
             fc.conn.mav.set_position_target_local_ned_send(
-                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, VN_M_S, VE_M_S, 0, 0, 0, 0, 0, 0
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, MASK_VELOCITY, 0, 0, 0, VN_M_S, VE_M_S, 0, 0, 0, 0, 0, 0
             )
             fc.step(1, 1.0 / SETPOINT_RATE_HZ)
         end = fc.latest["LOCAL_POSITION_NED"]

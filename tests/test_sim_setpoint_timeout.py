@@ -6,9 +6,11 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle.harness import LockstepClient, lockstep_vehicle
+from icsrl_mav.link.lockstep import LockstepClient
+from icsrl_mav.link.setpoint import IGNORE_POSITION, velocity_target
+from sim_vehicle.testing import lockstep_vehicle
 
-VELOCITY_ONLY = 0x0DC7
+GUIDED = mav.COPTER_MODE_GUIDED
 VN_M_S = 8.0
 HOLD_DRIFT_LIMIT_M = 0.5
 STOP_WITHIN_S = 5.0
@@ -17,7 +19,9 @@ STOPPED_M_S = 0.2
 
 def take_off(fc: LockstepClient, alt_m: float = 20.0) -> None:
     fc.step(2)
-    assert fc.command(mav.MAV_CMD_DO_SET_MODE, 1, 4).result == mav.MAV_RESULT_ACCEPTED
+    assert fc.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED).result == (
+        mav.MAV_RESULT_ACCEPTED
+    )
     assert fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mav.MAV_RESULT_ACCEPTED
     assert fc.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m).result == mav.MAV_RESULT_ACCEPTED
     took = fc.step_until(
@@ -28,9 +32,7 @@ def take_off(fc: LockstepClient, alt_m: float = 20.0) -> None:
 
 def stream_velocity(fc: LockstepClient, seconds: float, rate_hz: float = 10.0) -> None:
     for _ in range(int(seconds * rate_hz)):
-        fc.conn.mav.set_position_target_local_ned_send(
-            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, VN_M_S, 0, 0, 0, 0, 0, 0, 0
-        )
+        fc.send(velocity_target(VN_M_S, 0.0))
         fc.step(1, 1.0 / rate_hz)
 
 
@@ -57,7 +59,7 @@ def test_setpoint_timeout_stops_the_vehicle_and_it_holds_position() -> None:
         drift = math.dist((held.x, held.y, held.z), (now.x, now.y, now.z))
         assert drift < HOLD_DRIFT_LIMIT_M, f"drifted {drift:.2f} m while holding (> limit {HOLD_DRIFT_LIMIT_M} m)"
         echo = fc.latest["POSITION_TARGET_LOCAL_NED"]
-        assert not echo.type_mask & 0b111, f"hold should be a position target, echo type_mask {echo.type_mask:#x}"
+        assert not echo.type_mask & IGNORE_POSITION, f"hold should be a position target, echo mask {echo.type_mask:#x}"
 
 
 def test_guid_timeout_parameter_changes_the_timeout() -> None:

@@ -1,0 +1,182 @@
+"""pymavlink connections from the ecosystem's connection strings, with pymavlink's traps closed.
+
+Accepted (pymavlink's and MAVProxy's habit):
+
+| string | meaning |
+| --- | --- |
+| ``udpin:HOST:PORT`` | listen for UDP there, answer whoever spoke last (port 0: a free port, see :func:`local_port`) |
+| ``udpout:HOST:PORT`` | send UDP there (and read the replies) |
+| ``tcp:HOST:PORT`` | connect to a TCP server (ArduPilot SITL, ``sim_vehicle``) |
+| ``tcpin:HOST:PORT`` | listen for one TCP client (port 0: a free port) |
+| ``/dev/ttyUSB0``, ``/dev/ttyACM0,57600``, ``COM3`` | a serial port, optionally with its baud rate |
+| ``flight.tlog`` | a telemetry log, read-only (no HEARTBEAT wait) |
+
+Refused with a :class:`~icsrl_mav.errors.LinkError` that says what to write instead: a bare
+``HOST:PORT`` (pymavlink would silently *listen* on UDP there), ``udp:`` (pymavlink listens,
+MAVProxy's ``--out`` sends: ambiguous), MAVSDK-style URLs (``tcpout://...``), bad ports.
+
+MAVLink 2 with the ``ardupilotmega`` dialect throughout (``MAVLINK20`` is set before pymavlink
+loads, and the dialect is passed to every connection).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil picks MAVLink 2 from this
+
+from pymavlink import mavutil
+
+from icsrl_mav.errors import LinkError
+
+DIALECT = "ardupilotmega"
+GCS_SYSTEM_ID = 255
+"""System id a ground station uses (MAVProxy, QGroundControl)."""
+GCS_COMPONENT_ID = mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
+"""190, the ground-station component id."""
+DEFAULT_SERIAL_BAUD = 115_200
+HEARTBEAT_TIMEOUT_S = 10.0
+
+Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial", "tlog"]
+NETWORK_KINDS = ("udpin", "udpout", "tcp", "tcpin")
+LISTENING_KINDS = ("udpin", "tcpin")
+_SERIAL = re.compile(r"^(/dev/\S+|COM\d+)$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """A parsed connection string."""
+
+    kind: Kind
+    address: str
+    """Host for the network kinds, the path for ``serial`` and ``tlog``."""
+    port: int = 0
+    baud: int = 0
+
+    @property
+    def device(self) -> str:
+        """The string pymavlink's ``mavlink_connection`` gets."""
+        if self.kind in NETWORK_KINDS:
+            return f"{self.kind}:{self.address}:{self.port}"
+        return self.address
+
+    def __str__(self) -> str:
+        return f"{self.address},{self.baud}" if self.kind == "serial" else self.device
+
+
+def parse_connection(text: str) -> ConnectionSpec:
+    """Parse a connection string (table above); :class:`LinkError` says why one is refused."""
+    s = text.strip()
+    if not s:
+        raise LinkError("empty connection string: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, ...")
+    if s.lower().endswith(".tlog"):
+        return ConnectionSpec("tlog", s)
+    path, _, baud = s.partition(",")
+    if _SERIAL.match(path):
+        return ConnectionSpec("serial", path, baud=_baud(text, baud))
+    if "://" in s:
+        raise LinkError(
+            f"connection {text!r}: a MAVSDK-style URL; pymavlink's form is tcp:HOST:PORT, tcpin:HOST:PORT, "
+            "udpin:HOST:PORT or udpout:HOST:PORT"
+        )
+    parts = s.split(":")
+    if len(parts) == 2:
+        raise LinkError(
+            f"connection {text!r}: a bare HOST:PORT, on which pymavlink would silently listen for UDP; "
+            f"write udpin:{s} to listen, udpout:{s} to send, or tcp:{s} to connect over TCP"
+        )
+    if len(parts) != 3:
+        raise LinkError(f"connection {text!r}: expected KIND:HOST:PORT, a serial path or a .tlog file")
+    kind, host, port_text = parts
+    if kind == "udp":
+        raise LinkError(
+            f"connection {text!r}: 'udp:' listens in pymavlink but sends in MAVProxy's --out; "
+            f"write udpin:{host}:{port_text} or udpout:{host}:{port_text}"
+        )
+    if kind not in NETWORK_KINDS:
+        raise LinkError(f"connection {text!r}: unknown kind {kind!r} (udpin, udpout, tcp, tcpin)")
+    if not host:
+        raise LinkError(f"connection {text!r}: no host")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LinkError(f"connection {text!r}: port {port_text!r} is not a number") from None
+    lowest = 0 if kind in LISTENING_KINDS else 1
+    if not lowest <= port <= 65535:
+        raise LinkError(f"connection {text!r}: port {port} outside {lowest}..65535")
+    return ConnectionSpec(kind, host, port)  # type: ignore[arg-type]
+
+
+def _baud(text: str, baud: str) -> int:
+    if not baud:
+        return DEFAULT_SERIAL_BAUD
+    try:
+        value = int(baud)
+    except ValueError:
+        raise LinkError(f"connection {text!r}: baud rate {baud!r} is not a number") from None
+    if value <= 0:
+        raise LinkError(f"connection {text!r}: baud rate {value} must be positive")
+    return value
+
+
+def connect(
+    address: str | ConnectionSpec,
+    *,
+    source_system: int = GCS_SYSTEM_ID,
+    source_component: int = GCS_COMPONENT_ID,
+    wait_heartbeat_s: float | None = HEARTBEAT_TIMEOUT_S,
+) -> mavutil.mavfile:
+    """Open ``address`` as a ground station; by default return only once a HEARTBEAT arrived.
+
+    ``wait_heartbeat_s`` is wall time (nothing tells vehicle time before the first message);
+    None returns at once (a listening link whose peer speaks later). A ``.tlog`` is opened
+    read-only and never waits. Raises :class:`LinkError` when the link cannot be opened or no
+    HEARTBEAT came.
+    """
+    spec = address if isinstance(address, ConnectionSpec) else parse_connection(address)
+    if spec.kind == "tlog":
+        return open_tlog(spec.address)
+    try:
+        conn = mavutil.mavlink_connection(
+            spec.device,
+            baud=spec.baud or DEFAULT_SERIAL_BAUD,
+            source_system=source_system,
+            source_component=source_component,
+            dialect=DIALECT,
+            autoreconnect=False,
+            retries=1,  # one TCP connection attempt: pymavlink would otherwise print and sleep between tries
+        )
+    except (OSError, ValueError) as exc:  # serial.SerialException is an OSError
+        raise LinkError(f"cannot open {spec}: {exc}") from exc
+    if wait_heartbeat_s is not None and conn.wait_heartbeat(timeout=wait_heartbeat_s) is None:
+        conn.close()
+        raise LinkError(f"no HEARTBEAT on {spec} within {wait_heartbeat_s} s (wall)")
+    return conn
+
+
+def open_tlog(path: str | Path) -> mavutil.mavfile:
+    """A ``.tlog`` as a read-only pymavlink connection (``recv_match`` reads it message by message).
+
+    Opened directly, not through ``mavlink_connection``, which runs a file whose path contains
+    ``/bin/`` as a program.
+    """
+    if not Path(path).is_file():
+        raise LinkError(f"tlog {str(path)!r}: no such file")
+    mavutil.set_dialect(DIALECT)
+    try:
+        return mavutil.mavmmaplog(str(path))
+    except (OSError, ValueError) as exc:
+        raise LinkError(f"cannot read tlog {str(path)!r}: {exc}") from exc
+
+
+def local_port(conn: mavutil.mavfile) -> int:
+    """The local port a network connection is bound to (the free port picked for ``...:0``)."""
+    sock = getattr(conn, "listen", None) or getattr(conn, "port", None)  # tcpin listens on .listen
+    try:
+        return int(sock.getsockname()[1])  # type: ignore[union-attr]
+    except (AttributeError, OSError, IndexError, TypeError):
+        raise LinkError(f"{getattr(conn, 'address', conn)!r} is not a network connection") from None

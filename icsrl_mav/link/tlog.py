@@ -1,0 +1,125 @@
+"""The standard ``.tlog`` telemetry log (pymavlink, MAVProxy, QGroundControl): writer and reader.
+
+Each record is an 8-byte big-endian unsigned timestamp (microseconds since the Unix epoch)
+followed by one raw MAVLink frame (v1 ``0xFE`` or v2 ``0xFD``, signed or not). The format has
+no header and no record length, so the reader takes each frame's length from its header.
+
+No sockets here: ``sim_vehicle`` writes its log with :class:`TlogWriter` (timestamps
+``epoch + vehicle time``, so a lockstep log is reproducible), replay reads with
+:func:`read_tlog` (raw records) or :func:`decode_tlog` (pymavlink messages).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import BinaryIO
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from icsrl_mav.errors import LinkError
+
+STAMP = struct.Struct(">Q")
+FLUSH_EVERY_FRAMES = 500
+MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
+V1_OVERHEAD = 8  # magic, len, seq, sysid, compid, msgid, 2 CRC bytes
+V2_OVERHEAD = 12  # magic, len, incompat, compat, seq, sysid, compid, 3 msgid bytes, 2 CRC bytes
+V2_SIGNATURE = 13
+V2_SIGNED_FLAG = mav.MAVLINK_IFLAG_SIGNED
+
+
+@dataclass(frozen=True)
+class TlogRecord:
+    """One frame of a log and when it was logged."""
+
+    unix_us: int
+    frame: bytes
+
+    @property
+    def unix_s(self) -> float:
+        return self.unix_us / 1e6
+
+
+class TlogWriter:
+    """Appends records to a new ``.tlog`` (the file is replaced). Usable as a context manager."""
+
+    def __init__(self, path: Path) -> None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: BinaryIO = path.open("wb")
+        except OSError as exc:
+            raise LinkError(f"cannot open tlog {path}: {exc}") from exc
+        self.path = path
+        self.frames = 0
+
+    def write(self, unix_us: int, frame: bytes) -> None:
+        """Log ``frame`` at ``unix_us`` (negative times are logged as 0)."""
+        self._file.write(STAMP.pack(max(0, unix_us)) + frame)
+        self.frames += 1
+        if self.frames % FLUSH_EVERY_FRAMES == 0:
+            self._file.flush()  # a vehicle killed hard still leaves a readable log
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> TlogWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def frame_length(data: bytes, offset: int) -> int | None:
+    """Length of the MAVLink frame starting at ``data[offset]``; None if its header is cut short.
+
+    Raises :class:`LinkError` if no frame starts there.
+    """
+    magic = data[offset]
+    if magic == MAGIC_V1:
+        return V1_OVERHEAD + data[offset + 1] if offset + 1 < len(data) else None
+    if magic == MAGIC_V2:
+        if offset + 2 >= len(data):
+            return None
+        signed = data[offset + 2] & V2_SIGNED_FLAG
+        return V2_OVERHEAD + data[offset + 1] + (V2_SIGNATURE if signed else 0)
+    raise LinkError(f"byte {offset}: 0x{magic:02x} starts no MAVLink frame")
+
+
+def read_tlog(path: Path | str) -> Iterator[TlogRecord]:
+    """Every record of the log, in file order.
+
+    A record cut short at the end of the file (a writer killed mid-write) ends the log; a
+    record that starts no MAVLink frame raises :class:`LinkError` naming the file and offset.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LinkError(f"cannot read tlog {path}: {exc}") from exc
+    offset = 0
+    while offset + STAMP.size < len(data):
+        (unix_us,) = STAMP.unpack_from(data, offset)
+        start = offset + STAMP.size
+        try:
+            length = frame_length(data, start)
+        except LinkError as exc:
+            raise LinkError(f"tlog {path}: {exc} (record at byte {offset})") from None
+        if length is None or start + length > len(data):
+            return
+        yield TlogRecord(unix_us, data[start : start + length])
+        offset = start + length
+
+
+def decode_tlog(path: Path | str) -> Iterator[tuple[float, mav.MAVLink_message]]:
+    """``(unix_s, message)`` for every frame that decodes (bad CRCs and unknown ids are skipped)."""
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    for record in read_tlog(path):
+        for msg in parser.parse_buffer(record.frame) or []:
+            if msg.get_type() != "BAD_DATA":
+                yield record.unix_s, msg
