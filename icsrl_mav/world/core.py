@@ -177,7 +177,7 @@ class World:
         pos = np.asarray(pos, dtype=float).reshape(self.n, self.k, 2)
         heading = np.asarray(heading_rad, dtype=float).reshape(self.n, self.k)
         self._hostiles.place(pos, heading)
-        self._d2 = self._hostiles.squared_distance(self.pos)
+        self._hostiles.squared_distance(self.pos, out=self._d2)
         self._sensor.measure(self._d2, self._hostiles, self.rng)
 
     # ------------------------------------------------------------------------------------
@@ -235,7 +235,7 @@ class World:
         c = self.config
         self.t_s += dt_s
         self.steps += 1
-        self._d2 = self._hostiles.squared_distance(self.pos)
+        self._hostiles.squared_distance(self.pos, out=self._d2)
         self.prev_exposed = exposed = accumulate_exposure(
             c,
             self._d2.min(axis=0),

@@ -164,16 +164,23 @@ class Hostiles:
     # ------------------------------------------------------------------------------------
     # reading state
     # ------------------------------------------------------------------------------------
-    def squared_distance(self, pos_m: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+    def squared_distance(
+        self, pos_m: np.ndarray, idx: np.ndarray | None = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
         """Squared distances ``(K, N)`` float32 from every hostile to the friendly at ``pos_m``
-        ``(N, 2)``; with ``idx``, ``(K, M)`` for the worlds ``idx`` only (a new array)."""
-        if idx is None:
-            rn = self.north_m - pos_m[:, 0].astype(HOSTILE_DTYPE)
-            re = self.east_m - pos_m[:, 1].astype(HOSTILE_DTYPE)
-        else:
-            rn = self.north_m[:, idx] - pos_m[idx, 0].astype(HOSTILE_DTYPE)
-            re = self.east_m[:, idx] - pos_m[idx, 1].astype(HOSTILE_DTYPE)
-        return rn * rn + re * re
+        ``(N, 2)``, into ``out`` if given; with ``idx``, a new ``(K, M)`` array for the worlds
+        ``idx`` only."""
+        f32 = HOSTILE_DTYPE
+        if idx is not None:
+            rn = self.north_m[:, idx] - pos_m[idx, 0].astype(f32)
+            re = self.east_m[:, idx] - pos_m[idx, 1].astype(f32)
+            return rn * rn + re * re
+        rn, re = self._scratch[:2]  # free between steps
+        np.subtract(self.north_m, pos_m[:, 0].astype(f32), out=rn)
+        np.subtract(self.east_m, pos_m[:, 1].astype(f32), out=re)
+        np.multiply(rn, rn, out=rn)
+        np.multiply(re, re, out=re)
+        return np.add(rn, re, out=out)
 
     # ------------------------------------------------------------------------------------
     # one step
@@ -189,50 +196,51 @@ class Hostiles:
     def _aim_and_switch_modes(
         self, pos_m: np.ndarray, speed_m_s: np.ndarray, heading_rad: np.ndarray, h: float
     ) -> None:
-        """Fill the aim scratch arrays; update ``mode``, ``lost_s`` and ``last_seen``.
+        """Fill the to-aim scratch arrays (aim minus position); update ``mode``, ``lost_s``, ``last_seen``.
 
-        Dense: the friendly-hostile distance of every hostile and the patrol aim (the current
-        corner). Sparse: only the hostiles that see the friendly or are not patrolling.
+        Dense: the friendly-hostile distance of every hostile and the vector to the patrol aim
+        (the current corner). Sparse: the hostiles that see the friendly or are not patrolling.
         """
         c, f32 = self.config, HOSTILE_DTYPE
-        rn, re, d2, an, ae, t1 = self._scratch[:6]
+        rn, re, d2, to_n, to_e, t1 = self._scratch[:6]
         fn, fe = pos_m[:, 0].astype(f32), pos_m[:, 1].astype(f32)  # (N,), broadcast over (K, N)
         np.subtract(fn, self.north_m, out=rn)  # friendly relative to each hostile
         np.subtract(fe, self.east_m, out=re)
         np.multiply(rn, rn, out=d2)
         d2 += np.multiply(re, re, out=t1)
         sees = np.less(d2, f32(c.detect_radius_m**2), out=self._mask_a)
-        np.copyto(an, self.waypoint_north_m)  # aim points: patrolling hostiles aim at their corner
-        np.copyto(ae, self.waypoint_east_m)
+        np.subtract(self.waypoint_north_m, self.north_m, out=to_n)  # patrolling: aim at the corner
+        np.subtract(self.waypoint_east_m, self.east_m, out=to_e)
 
         active = np.flatnonzero(sees | (self.mode != PATROL))  # flat (K, N) indices: cheaper than nonzero
         if not active.size:
             return
-        wi = active % self.n  # world of each active hostile
         seen = sees.ravel()[active]
         # Modes: seeing -> intercept; lost contact -> search; searched give_up_s -> patrol.
         lost_s = np.where(seen, f32(0.0), self.lost_s.ravel()[active] + f32(h))
         search = ~seen & (lost_s <= c.give_up_s)
         self.lost_s.ravel()[active] = lost_s * search
         self.mode.ravel()[active] = INTERCEPT * seen + SEARCH * search
-        # Aims: lead pursuit of the friendly, or the dead-reckoned last sighting.
-        f_vn = (speed_m_s[wi] * np.cos(heading_rad[wi])).astype(f32)
-        f_ve = (speed_m_s[wi] * np.sin(heading_rad[wi])).astype(f32)
-        ws = wi[seen]
+        # Aims: lead pursuit of the friendly, or the dead-reckoned last sighting. Component-major
+        # (4, M) / (2, M) rows: the sparse copies then move contiguous rows (the aim functions get
+        # transposed views, which they broadcast like any other array).
+        wi = active % self.n  # world of each active hostile
+        speed, heading = speed_m_s[wi], heading_rad[wi]
+        friendly = np.empty((4, active.size), f32)  # north, east, vn, ve of the friendly in its world
+        friendly[0], friendly[1] = fn[wi], fe[wi]
+        friendly[2], friendly[3] = speed * np.cos(heading), speed * np.sin(heading)
         last_seen = self.last_seen.reshape(4, -1)
-        last_seen[:, active[seen]] = np.stack([fn[ws], fe[ws], f_vn[seen], f_ve[seen]])
+        last_seen[:, active[seen]] = friendly[:, seen]
         lead = lead_pursuit_aim(
-            np.stack([fn[wi], fe[wi]], axis=-1),
-            np.stack([f_vn, f_ve], axis=-1),
-            np.sqrt(d2.ravel()[active]),
-            c.hostile_speed_m_s,
-            c.intercept_lead_max_s,
-        )
+            friendly[:2].T, friendly[2:].T, np.sqrt(d2.ravel()[active]), c.hostile_speed_m_s, c.intercept_lead_max_s
+        ).T
         last = last_seen[:, active]
-        searched = dead_reckoned_aim(last[:2].T, last[2:].T, lost_s, c.intercept_lead_max_s)
+        searched = dead_reckoned_aim(last[:2].T, last[2:].T, lost_s, c.intercept_lead_max_s).T
         chase = seen | search
-        for axis, flat in enumerate((an.ravel(), ae.ravel())):
-            flat[active] = np.where(chase, np.where(seen, lead[:, axis], searched[:, axis]), flat[active])
+        aim = np.where(seen, lead, searched)[:, chase]
+        chasing = active[chase]
+        to_n.ravel()[chasing] = aim[0] - self.north_m.ravel()[chasing]
+        to_e.ravel()[chasing] = aim[1] - self.east_m.ravel()[chasing]
 
     def _steer_and_move(self, h: float) -> None:
         """Turn each unit heading vector towards its aim by at most ``w_max * h``, then fly ``v * h``.
@@ -242,8 +250,7 @@ class Hostiles:
         already within the turn (``within``: cosine of the angle to the aim >= cos(w_max h)).
         """
         c, f32 = self.config, HOSTILE_DTYPE
-        _, _, _, an, ae, t1, t2, inv, un, ue, new_n, new_e = self._scratch
-        tn, te = np.subtract(an, self.north_m, out=an), np.subtract(ae, self.east_m, out=ae)
+        _, _, _, tn, te, t1, t2, inv, un, ue, new_n, new_e = self._scratch
         np.multiply(tn, tn, out=inv)
         inv += np.multiply(te, te, out=t1)
         np.sqrt(inv, out=inv)
