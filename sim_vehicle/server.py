@@ -6,7 +6,8 @@ Two clocks:
   ticks between socket polls;
 - ``lockstep``: vehicle time moves only when a client sends the step request
   (``COMMAND_LONG`` ``MAV_CMD_USER_1``, see ``docs/sim_vehicle.md``). While idle the
-  server sends a HEARTBEAT each wall-clock second so clients can find it; it carries no time.
+  server sends a HEARTBEAT each wall-clock second, and one to each new TCP client at once, so
+  clients can find it; it carries no time.
 
 Everything received (valid frames) and sent is written to the tlog when one is given.
 """
@@ -165,6 +166,9 @@ class SimServer:
                 if link is not None:
                     self.links.append(link)
                     log.info("client connected: %s", link.name)
+                    if self.vehicle.lockstep:  # let it find the vehicle now, not at the next idle HEARTBEAT
+                        self.vehicle.send(self.vehicle.heartbeat())
+                        self.flush()
             else:
                 stepped |= self._receive(r)
         for link in self.links:

@@ -83,14 +83,13 @@ def test_speedup_never_runs_vehicle_time_ahead_of_k_times_wall_time() -> None:
 
 
 def test_lockstep_vehicle_time_stands_still_without_step_requests() -> None:
-    """An idle lockstep vehicle sends its first HEARTBEAT a wall second after it started: by then
-    wall time has passed, and vehicle time must still be 0."""
-    started = time.monotonic()  # before the server starts, so never later than its own start
+    """The idle HEARTBEATs come one per wall second: when the next one arrives, wall time has
+    passed, and vehicle time must still be 0."""
     with SimThread(lockstep=True) as sim:
-        fc = LockstepClient(connect(sim.address))  # returns on the first idle HEARTBEAT
+        fc = LockstepClient(connect(sim.address))  # the vehicle greets a new client with a HEARTBEAT
         try:
-            waited_s = time.monotonic() - started
-            assert waited_s >= IDLE_HEARTBEAT_WALL_S, f"first idle HEARTBEAT after {waited_s:.2f} s (wall)"
+            idle = fc.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10 * IDLE_HEARTBEAT_WALL_S)
+            assert idle is not None, f"no idle HEARTBEAT within {10 * IDLE_HEARTBEAT_WALL_S} s (wall)"
             fc.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_SYSTEM_TIME)
             assert fc.latest["SYSTEM_TIME"].time_boot_ms == 0, "vehicle time moved without a step request"
             assert fc.step(1, 1.5).time_boot_ms == 1500

@@ -19,9 +19,11 @@ SPEEDUP = 5.0
 GUIDED = mav.COPTER_MODE_GUIDED
 TAKEOFF_ALT_M = 30.0
 CLIMB_S = 15.0  # 30 m at the 5 m/s climb limit is 6 s
-REACT_S = 40.0
-"""Vehicle seconds MAVProxy may take to act on a stdin line (8 s of wall time at x5: its main
-loop is slow to start on a loaded machine)."""
+REACT_S = 100.0
+"""Vehicle seconds MAVProxy may take to act on a stdin line. MAVProxy reads its stdin on wall
+time, so this is generous (20 s of wall time at x5); it usually acts within a second."""
+WALL_CAP_S = 60.0
+"""Safety cap on each wait (a vehicle or MAVProxy that stopped); the limits are vehicle time."""
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
 
 
@@ -58,7 +60,7 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
             )
         try:
-            hb = wait_for(gcs, clock, lambda m: m.get_type() == "HEARTBEAT", within_vehicle_s=60, wall_cap_s=30)
+            hb = wait_for(gcs, clock, lambda m: m.get_type() == "HEARTBEAT", within_vehicle_s=60, wall_cap_s=WALL_CAP_S)
             assert hb is not None, f"no HEARTBEAT forwarded by MAVProxy; its output:\n{mavproxy_log.read_text()}"
             ready = wait_for(
                 gcs,
@@ -67,7 +69,7 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                     m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
                 ),
                 within_vehicle_s=10,
-                wall_cap_s=10,
+                wall_cap_s=WALL_CAP_S,
             )
             assert ready is not None, "pre-arm checks not reported as passed within 10 s of vehicle time"
 
@@ -77,7 +79,7 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                 clock,
                 lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == GUIDED,
                 within_vehicle_s=REACT_S,
-                wall_cap_s=30,
+                wall_cap_s=WALL_CAP_S,
             )
             assert guided is not None, f"mode not GUIDED within {REACT_S} s:\n{mavproxy_log.read_text()}"
 
@@ -87,7 +89,7 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                 clock,
                 lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED,
                 within_vehicle_s=REACT_S,
-                wall_cap_s=30,
+                wall_cap_s=WALL_CAP_S,
             )
             assert armed is not None, f"not armed within {REACT_S} s:\n{mavproxy_log.read_text()}"
 
@@ -97,7 +99,7 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                 clock,
                 lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt >= (TAKEOFF_ALT_M - 1) * 1000,
                 within_vehicle_s=REACT_S + CLIMB_S,
-                wall_cap_s=40,
+                wall_cap_s=WALL_CAP_S,
             )
             last = gcs.messages.get("GLOBAL_POSITION_INT")
             alt_m = last.relative_alt / 1000 if last is not None else float("nan")
@@ -109,7 +111,7 @@ def test_mavproxy_sets_guided_arms_and_takes_off_and_telemetry_shows_it(tmp_path
                 clock,
                 lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mav.MAV_LANDED_STATE_IN_AIR,
                 within_vehicle_s=5,
-                wall_cap_s=5,
+                wall_cap_s=WALL_CAP_S,
             )
             assert in_air is not None, "EXTENDED_SYS_STATE does not report IN_AIR after the climb"
             stop_process(proxy)

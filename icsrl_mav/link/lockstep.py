@@ -63,6 +63,8 @@ class LockstepClient:
         self.texts: list[str] = []
         self.time_boot_ms = 0
         """Vehicle time after the last step."""
+        if not hasattr(conn.port, "recv"):  # a tcpin link before its client, a serial port, a log
+            raise LinkError(f"LockstepClient needs a connected socket link (tcp:HOST:PORT), not {conn.address!r}")
         self._sock = conn.port
         self._queue: deque[mav.MAVLink_message] = deque()
 
@@ -124,20 +126,23 @@ class LockstepClient:
     def step_until(
         self, done: Callable[[dict[str, mav.MAVLink_message]], bool], limit_s: float, step_s: float = 0.1
     ) -> float | None:
-        """Step ``step_s`` at a time until ``done(latest)``; vehicle seconds it took, None past ``limit_s``.
+        """Step ``step_s`` at a time until ``done(latest)``: the vehicle seconds it took, or None once
+        ``limit_s`` of vehicle time has been flown without it.
 
-        ``done`` may index ``latest`` freely: a message not received yet counts as not done."""
+        ``done`` is checked before the first step and after each one; it may index ``latest``
+        freely: a message not received yet counts as not done."""
         elapsed = 0.0
-        while elapsed <= limit_s + STEP_TOLERANCE_S:
+        while True:
             try:
                 finished = done(self.latest)
             except KeyError:  # a message the predicate reads has not arrived yet
                 finished = False
             if finished:
                 return elapsed
+            if elapsed >= limit_s - STEP_TOLERANCE_S:
+                return None
             self.step(1, step_s)
             elapsed += step_s
-        return None
 
     def close(self) -> None:
         self.conn.close()
