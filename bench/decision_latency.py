@@ -1,19 +1,29 @@
-"""Decision latency, first part: Kalman tracker update + LSTM intent inference for 5 tracks.
+"""Decision latency of the intent half of a decision: tracker + history + LSTM, and S_aug for 256 worlds.
 
-One decision = one ``TrackManager.step`` with a scan of 5 hostile detections (position and
-velocity, ADS-B style), one ``HistoryBuffer.push`` and one ``IntentPredictor.predict`` on the 5
-windows (features, LSTM, decoding). Scans come from a seeded world rollout, so the inputs are
-realistic. Each pass starts a fresh tracker; the first window-fill steps of a pass are not timed.
-Reports p50/p99 (and mean) in microseconds per decision, prints a table, and writes
-``bench/results/decision_latency.json``.
+Three measurements, one run, torch on one thread:
 
-    python bench/decision_latency.py                 # 3000 timed decisions
-    python bench/decision_latency.py --quick         # 300, for a smoke test
+1. **5 tracks, one world (live flight)**: one ``IntentStage`` call with N = 1, K = 5: the
+   batched Kalman update of 5 hostile slots (position and velocity, ADS-B style), the history
+   ring, and the LSTM on the 5 full windows (features, network, decoding). Reported whole
+   (``total``) and in parts timed separately on the same inputs: ``tracker_update``
+   (``BatchTracker.update`` + ``HistoryRing.push``) and ``intent_inference``
+   (``IntentPredictor.positions`` on the 5 windows). Each pass starts a fresh stage; the first
+   window-fill steps of a pass are not timed.
+2. **TrackManager.step, 5 tagged detections**: the id-associating manager the live link feeds.
+3. **S_aug for 256 worlds**: one ``IntentStage`` call with N = 256, K = 5 (1,280 full windows
+   through the LSTM in one batch).
+
+Scans come from a seeded world rollout with every hostile measured (``measure_all``), so the
+inputs are realistic. Prints a table and writes ``bench/results/decision_latency.json``.
+
+    python bench/decision_latency.py                 # 3000 timed decisions, 200 S_aug calls
+    python bench/decision_latency.py --quick         # 300 and 20, for a smoke test
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -23,30 +33,31 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from icsrl_mav.intent.predictor import HistoryBuffer, IntentPredictor
+from icsrl_mav.intent.history import HistoryRing
+from icsrl_mav.intent.predictor import IntentPredictor
+from icsrl_mav.intent.stage import IntentStage
+from icsrl_mav.observation import DecisionInput
 from icsrl_mav.scenario import get_scenario
-from icsrl_mav.tracking import Detection, TrackerConfig, TrackManager
+from icsrl_mav.tracking import BatchTracker, Detection, TrackerConfig, TrackManager
 from icsrl_mav.world import World
 
 
-def record_scans(steps: int, seed: int) -> tuple[list[list[Detection]], np.ndarray]:
-    """``steps`` scans of every hostile of one world (friendly flying straight ahead) and its own states."""
-    config = get_scenario("static")
-    try:
-        world = World(config, n=1, seed=seed, measure_all=True)
-    except TypeError:
-        world = World(config, n=1, seed=seed)
-    scans, own = [], []
+def record_inputs(n: int, steps: int, seed: int) -> list[DecisionInput]:
+    """``steps`` DecisionInputs of ``n`` worlds with every hostile measured (friendly flying straight)."""
+    world = World(get_scenario("static"), n=n, seed=seed, measure_all=True)
+    out = []
     for _ in range(steps):
-        pos, vel = world.meas_pos[0], world.meas_vel[0]
-        scans.append(
-            [Detection(float(p[0]), float(p[1]), float(v[0]), float(v[1]), track_id=f"ICAO{j:02d}")
-             for j, (p, v) in enumerate(zip(pos, vel, strict=True))]
-        )  # fmt: skip
-        heading = float(world.heading[0])
-        own.append([*world.pos[0], world.speed[0] * np.cos(heading), world.speed[0] * np.sin(heading)])
-        world.step(np.zeros((1, 2)))
-    return scans, np.asarray(own, dtype=float)
+        pos, vel = world.meas_pos, world.meas_vel
+        out.append(
+            dataclasses.replace(
+                world.decision_input(),
+                hostile_valid=np.isfinite(pos).all(axis=-1),
+                hostile_pos_m=np.nan_to_num(pos),
+                hostile_vel_m_s=np.nan_to_num(vel),
+            )
+        )
+        world.step(np.zeros((n, 2)))
+    return out
 
 
 def percentiles(samples_s: list[float]) -> dict[str, float]:
@@ -59,69 +70,132 @@ def percentiles(samples_s: list[float]) -> dict[str, float]:
     }
 
 
+def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], decisions: int) -> dict[str, dict]:
+    """Section 1: IntentStage N = 1 whole, and its tracker and inference parts on the same inputs."""
+    window = predictor.layout.window_steps
+    config = get_scenario("static")
+    total, tracker, intent = [], [], []
+    while len(total) < decisions:
+        stage = IntentStage.for_scenario(config, predictor, 1)
+        parts = BatchTracker(1, 5, stage.tracker.config)
+        ring = HistoryRing(1, 5, window, predictor.layout.dt_s)
+        for step, x in enumerate(inputs):
+            t0 = time.perf_counter()
+            stage(x)
+            t1 = time.perf_counter()
+            scan = parts.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid)
+            ring.push(x.t_s, scan.state, scan.live, scan.born, np.concatenate([x.pos_m, x.vel_m_s], 1))
+            t2 = time.perf_counter()
+            wi, ki = np.nonzero(ring.ready)
+            if step >= window - 1:
+                if wi.size != 5:
+                    raise RuntimeError(f"expected 5 full windows at step {step}, got {wi.size}")
+                track, own = ring.windows(wi, ki)
+                t3 = time.perf_counter()
+                predictor.positions(track, own)
+                t4 = time.perf_counter()
+                total.append(t1 - t0)
+                tracker.append(t2 - t1)
+                intent.append(t4 - t3)
+            if len(total) >= decisions:
+                break
+    return {
+        "tracker_update": percentiles(tracker),
+        "intent_inference": percentiles(intent),
+        "total": percentiles(total),
+    }
+
+
+def time_track_manager(inputs: list[DecisionInput], decisions: int) -> dict[str, float]:
+    """Section 2: TrackManager.step with 5 tagged position+velocity detections."""
+    scans = [
+        [Detection(*x.hostile_pos_m[0, j], *x.hostile_vel_m_s[0, j], track_id=f"ICAO{j:02d}") for j in range(5)]
+        for x in inputs
+    ]
+    samples: list[float] = []
+    while len(samples) < decisions:
+        manager = TrackManager(TrackerConfig())
+        for x, scan in zip(inputs, scans, strict=True):
+            t0 = time.perf_counter()
+            manager.step(float(x.t_s[0]), scan)
+            samples.append(time.perf_counter() - t0)
+            if len(samples) >= decisions:
+                break
+    return percentiles(samples)
+
+
+def time_many_worlds(predictor: IntentPredictor, inputs: list[DecisionInput], calls: int) -> dict[str, float]:
+    """Section 3: IntentStage N = 256 (K = 5), after the windows are full."""
+    window = predictor.layout.window_steps
+    n = inputs[0].n
+    stage = IntentStage.for_scenario(get_scenario("static"), predictor, n)
+    samples = []
+    for step, x in enumerate(inputs):
+        t0 = time.perf_counter()
+        stage(x)
+        elapsed = time.perf_counter() - t0
+        if step >= window - 1:
+            if not stage.ready.all():
+                raise RuntimeError(f"expected every window full at step {step}")
+            samples.append(elapsed)
+        if len(samples) >= calls:
+            break
+    return percentiles(samples)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, default=Path("policies/intent"), help="intent checkpoint dir")
-    parser.add_argument("--decisions", type=int, default=3000, help="timed decisions")
+    parser.add_argument("--decisions", type=int, default=3000, help="timed decisions, 5 tracks (default: 3000)")
+    parser.add_argument("--worlds", type=int, default=256, help="worlds in the S_aug measurement (default: 256)")
+    parser.add_argument("--calls", type=int, default=200, help="timed S_aug calls (default: 200)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the recorded world")
-    parser.add_argument("--quick", action="store_true", help="300 decisions (smoke test)")
+    parser.add_argument("--quick", action="store_true", help="300 decisions and 20 S_aug calls (smoke test)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "decision_latency.json")
     args = parser.parse_args()
-    decisions = 300 if args.quick else args.decisions
+    decisions, calls = (300, 20) if args.quick else (args.decisions, args.calls)
 
     torch.set_num_threads(args.threads)
     predictor = IntentPredictor.load(args.checkpoint)
     window = predictor.layout.window_steps
-    dt_s = predictor.layout.dt_s
-    pass_steps = 300
-    scans, own = record_scans(pass_steps, args.seed)
+    single = record_inputs(1, 300, args.seed)
+    many = record_inputs(args.worlds, window - 1 + calls, args.seed)
 
-    tracker_s: list[float] = []
-    intent_s: list[float] = []
-    total_s: list[float] = []
-    while len(total_s) < decisions:
-        manager = TrackManager(TrackerConfig())
-        buffer = HistoryBuffer(window, dt_s)
-        for step in range(pass_steps):
-            t_s = step * dt_s
-            t0 = time.perf_counter()
-            result = manager.step(t_s, scans[step])
-            buffer.push(t_s, result.tracks, own[step])
-            t1 = time.perf_counter()
-            ids, track, own_hist = buffer.windows()
-            if ids:
-                predictor.predict(track, own_hist)
-            t2 = time.perf_counter()
-            if step >= window - 1:
-                assert len(ids) == 5, ids
-                tracker_s.append(t1 - t0)
-                intent_s.append(t2 - t1)
-                total_s.append(t2 - t0)
-            if len(total_s) >= decisions:
-                break
-
+    sections = time_single_world(predictor, single, decisions)
+    manager = time_track_manager(single, decisions)
+    s_aug = time_many_worlds(predictor, many, calls)
     result = {
-        "what": "tracker update (5 detections) + intent LSTM inference (5 tracks) per decision",
+        "what": "IntentStage per decision (N=1, 5 tracks: batched tracker + history ring + LSTM); "
+        "TrackManager.step (5 tagged detections); IntentStage S_aug for N worlds (K=5, every window full)",
         "tracks": 5,
         "window_steps": window,
         "horizon_steps": predictor.layout.horizon_steps,
         "hidden_size": predictor.model.config.hidden_size,
         "torch_threads": args.threads,
-        "tracker_update": percentiles(tracker_s),
-        "intent_inference": percentiles(intent_s),
-        "total": percentiles(total_s),
+        **sections,
+        "track_manager_step": manager,
+        "s_aug_worlds": args.worlds,
+        "s_aug": s_aug,
         "torch": torch.__version__,
+        "numpy": np.__version__,
         "python": platform.python_version(),
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
         "command": "python bench/decision_latency.py" + (" --quick" if args.quick else ""),
     }
-    print(f"decision latency, 5 tracks, {len(total_s)} decisions, torch threads {args.threads}")
-    print(f"{'stage':<18}{'p50 (us)':>10}{'p99 (us)':>10}{'mean (us)':>11}")
-    for name in ("tracker_update", "intent_inference", "total"):
-        r = result[name]
-        print(f"{name:<18}{r['p50_us']:>10.0f}{r['p99_us']:>10.0f}{r['mean_us']:>11.0f}")
+    print(f"decision latency, torch threads {args.threads}")
+    print(f"{'stage':<44}{'p50 (us)':>10}{'p99 (us)':>10}{'mean (us)':>11}{'n':>7}")
+    rows = [
+        ("tracker_update", "tracker + history ring (N=1, 5 tracks)"),
+        ("intent_inference", "intent inference (5 windows)"),
+        ("total", "IntentStage call (N=1, 5 tracks)"),
+        ("track_manager_step", "TrackManager.step (5 detections)"),
+        ("s_aug", f"S_aug IntentStage call (N={args.worlds}, K=5)"),
+    ]
+    for key, label in rows:
+        r = result[key]
+        print(f"{label:<44}{r['p50_us']:>10.0f}{r['p99_us']:>10.0f}{r['mean_us']:>11.0f}{r['n']:>7}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")

@@ -134,7 +134,8 @@ def test_inference_path_equals_the_module_forward() -> None:
     predictor = _small_predictor()
     feats = torch.randn(7, 4, 9)
     with torch.inference_mode():
-        torch.testing.assert_close(predictor.model.infer(feats), predictor.model(feats), rtol=0, atol=0)
+        time_major = feats.transpose(0, 1).contiguous()
+        torch.testing.assert_close(predictor.model.infer(time_major), predictor.model(feats), rtol=0, atol=0)
 
 
 def _measured_input(world: World):

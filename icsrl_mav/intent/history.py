@@ -79,8 +79,9 @@ class HistoryRing:
             rows = np.flatnonzero(gap < 0)[:10].tolist()
             raise InputError(f"HistoryRing.push: decision step went back in world(s) {rows}; reset those worlds first")
         offset = step * dt - t_s  # move off-grid states to the step's time
-        state = _shift(state, offset[:, None])
-        own = _shift(own, offset)
+        if offset.any():
+            state = _shift(state, offset[:, None])
+            own = _shift(own, offset)
 
         # Missing steps: coast from the latest entry. Step s - m (m = 1 .. min(gap, L) - 1) is the
         # latest entry predicted (gap - m) steps ahead; the latest entry is read before any write.
@@ -99,7 +100,7 @@ class HistoryRing:
         rows = np.arange(n)
         self.track[rows, :, head] = state
         self.own[rows, head] = own
-        self.head, self.step = head, np.where(first, step, np.maximum(self.step, step))
+        self.head, self.step = head, step
         # Continuing slots grow by the steps advanced; born slots restart; others are empty.
         count = np.where(self._live & ~born, np.minimum(self.count + gap[:, None], big_l), 1)
         self.count = np.where(live, count, 0)

@@ -32,19 +32,21 @@ class IntentLSTM(nn.Module):
         h_t = out[:, -1]  # hidden state after the latest observation
         return self.head(h_t).view(-1, self.config.horizon_steps, 2)
 
-    def infer(self, features: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` for inference, without ``nn.LSTM``'s per-call Python checks.
+    def infer(self, features_time_major: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` for inference, on time-major features ``(L, B, input_size)``.
 
-        Calls the same ATen kernel ``nn.LSTM.forward`` calls (``torch.lstm``) with the same
-        weights, so the result is identical; at a batch of 5 windows that saves about a third of
-        the call. Use under ``torch.inference_mode()`` on an eval-mode model.
+        Calls the ATen kernel ``nn.LSTM.forward`` calls (``torch.lstm``) with the same weights,
+        without the module's per-call Python checks and on time-major input (what the kernel
+        runs on; batch-first input is transposed there). The result equals :meth:`forward`; at a
+        batch of 5 windows the call is about a third faster. Use under ``torch.inference_mode()``.
         """
-        lstm, batch = self.lstm, features.shape[0]
-        zeros = features.new_zeros((lstm.num_layers, batch, lstm.hidden_size))
+        lstm, batch = self.lstm, features_time_major.shape[1]
+        zeros = features_time_major.new_zeros((lstm.num_layers, batch, lstm.hidden_size))
         weights = [getattr(lstm, f"{kind}_l{layer}") for layer in range(lstm.num_layers) for kind in _LSTM_WEIGHTS]
-        out, _, _ = torch.lstm(features, (zeros, zeros), weights, True, lstm.num_layers, 0.0, False, False, True)
-        h_t = out[:, -1]
-        return torch.addmm(self.head.bias, h_t, self.head.weight.t()).view(-1, self.config.horizon_steps, 2)
+        out, _, _ = torch.lstm(
+            features_time_major, (zeros, zeros), weights, True, lstm.num_layers, 0.0, False, False, False
+        )
+        return torch.addmm(self.head.bias, out[-1], self.head.weight.t()).view(-1, self.config.horizon_steps, 2)
 
 
 _LSTM_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")

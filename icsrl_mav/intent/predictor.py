@@ -132,5 +132,5 @@ class IntentPredictor:
         (finite, window-long): :meth:`predict` without the checks, for the intent stage."""
         feats, rot = build_features(track, own)
         with torch.inference_mode():
-            out = self.model.infer(torch.from_numpy(feats)).numpy()
+            out = self.model.infer(torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))).numpy()
         return decode_positions(out, track[:, -1], rot, self.layout.lead_s)

@@ -92,12 +92,12 @@ class IntentStage:
         scan = self.tracker.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, valid)
         self.history.push(x.t_s, scan.state, scan.live, scan.born, own)
 
-        live, state = scan.live, scan.state
+        live, state, ready = scan.live, scan.state, self.history.ready
         predicted = np.zeros((self.n, self.k, self.lead_s.size, 2))
-        young = live & ~self.history.ready
+        young = live & ~ready
         if young.any():
             predicted[young] = cv_extrapolate(state[young], self.lead_s)
-        wi, ki = np.nonzero(self.history.ready)
+        wi, ki = np.nonzero(ready)
         if wi.size:
             track, own_window = self.history.windows(wi, ki)
             positions = self.predictor.positions(track, own_window)

@@ -93,13 +93,16 @@ class BatchTracker:
         """
         n, k, c = self.n, self.k, self.config
         t_s = np.asarray(t_s, dtype=float)
+        pos_m = np.asarray(pos_m, dtype=float)
         valid = np.asarray(valid, dtype=bool)
         if t_s.shape != (n,) or np.shape(pos_m) != (n, k, 2) or valid.shape != (n, k):
             raise InputError(
                 f"BatchTracker.update: need t_s ({n},), pos_m ({n}, {k}, 2), valid ({n}, {k}); "
                 f"got {t_s.shape}, {np.shape(pos_m)}, {valid.shape}"
             )
-        if vel_m_s is not None and np.shape(vel_m_s) != (n, k, 2):
+        if vel_m_s is not None:
+            vel_m_s = np.asarray(vel_m_s, dtype=float)
+        if vel_m_s is not None and vel_m_s.shape != (n, k, 2):
             raise InputError(f"BatchTracker.update: vel_m_s must be ({n}, {k}, 2), got {np.shape(vel_m_s)}")
         dt = t_s - self.t_s
         bad = ~np.isfinite(t_s) | (dt <= 0)  # NaN dt (first scan) compares False: fine
@@ -109,10 +112,8 @@ class BatchTracker:
                 f"BatchTracker.update: scan time not finite or not after the previous scan in world(s) {rows} "
                 f"(t_s={t_s[rows].tolist()}, previous {self.t_s[rows].tolist()}); reset those worlds first"
             )
-        measured, rejected = self._accept(np.asarray(pos_m, dtype=float), vel_m_s, valid)
-        pos_m = np.where(measured[..., None], pos_m, 0.0)
+        measured, rejected = self._accept(pos_m, vel_m_s, valid)
         use_vel = vel_m_s is not None and c.use_velocity
-        vel = np.where(measured[..., None], vel_m_s, 0.0) if vel_m_s is not None else None
 
         # Delete first: a track past the timeout is never predicted (bounds the prediction step).
         deleted = self.live & ((t_s[:, None] - self.last_update_s) > c.coast_timeout_s)
@@ -120,24 +121,26 @@ class BatchTracker:
             self.drop(deleted)
         live = self.live
         if live.any():
-            dt_slot = np.where(live, dt[:, None], 0.0)
-            self.x, self.p = batched.predict(self.x, self.p, dt_slot, c.q_m2_s3)
+            self.x, self.p = batched.predict(self.x, self.p, np.where(live, dt[:, None], 0.0), c.q_m2_s3)
 
         fuse = measured & live
-        if fuse.any():
-            i = np.nonzero(fuse)
-            z = np.concatenate([pos_m[i], vel[i]], axis=-1) if use_vel else pos_m[i]
-            r = self._r_pos_vel if use_vel else self._r_pos
-            self.x[i], self.p[i] = batched.update(self.x[i], self.p[i], z, r)
         born = measured & ~live
+        r = self._r_pos_vel if use_vel else self._r_pos
+        if fuse.all():  # every slot measured and tracked (full coverage): no gather
+            z = np.concatenate([pos_m, vel_m_s], axis=-1) if use_vel else pos_m  # type: ignore[list-item]
+            self.x, self.p = batched.update(self.x, self.p, z, r)
+        elif fuse.any():
+            i = np.nonzero(fuse)
+            z = np.concatenate([pos_m[i], vel_m_s[i]], axis=-1) if use_vel else pos_m[i]  # type: ignore[index]
+            self.x[i], self.p[i] = batched.update(self.x[i], self.p[i], z, r)
         if born.any():
             i = np.nonzero(born)
-            self.x[i], self.p[i] = batched.initiate(pos_m[i], None if vel is None else vel[i], use_vel, c)
-        self.live = live | born
-        self.last_update_s = np.where(measured, t_s[:, None], self.last_update_s)
+            self.x[i], self.p[i] = batched.initiate(pos_m[i], vel_m_s[i] if use_vel else None, use_vel, c)  # type: ignore[index]
+            self.live = live | born
+        self.last_update_s[measured] = np.broadcast_to(t_s[:, None], measured.shape)[measured]
         self.t_s = t_s.copy()
         return BatchUpdate(
-            t_s=t_s.copy(),
+            t_s=self.t_s.copy(),
             state=self.x.copy(),
             covariance=self.p.copy(),
             live=self.live.copy(),
@@ -155,6 +158,6 @@ class BatchTracker:
         with np.errstate(invalid="ignore", over="ignore"):
             ok = (np.abs(pos_m) <= c.max_abs_position_m).all(axis=-1)  # NaN fails the comparison
             if vel_m_s is not None:
-                vel = np.asarray(vel_m_s, dtype=float)
-                ok &= np.isfinite(vel).all(axis=-1) & (np.hypot(vel[..., 0], vel[..., 1]) <= c.max_speed_m_s)
-        return valid & ok, valid & ~ok
+                ok &= np.hypot(vel_m_s[..., 0], vel_m_s[..., 1]) <= c.max_speed_m_s
+        measured = valid & ok
+        return measured, valid ^ measured

@@ -17,32 +17,39 @@ from __future__ import annotations
 import numpy as np
 
 from icsrl_mav.tracking.config import TrackerConfig
-from icsrl_mav.tracking.model import noise_terms
+from icsrl_mav.tracking.model import H_POSITION, H_POSITION_VELOCITY, noise_terms
+
+
+def _q_basis() -> np.ndarray:
+    """``(3, 16)``: Q = qpp B0 + qpv B1 + qvv B2 per axis pair (position, velocity); the axes do not couple."""
+    basis = np.zeros((3, 4, 4))
+    for pos, vel in ((0, 2), (1, 3)):
+        basis[0, pos, pos] = 1.0
+        basis[1, pos, vel] = basis[1, vel, pos] = 1.0
+        basis[2, vel, vel] = 1.0
+    return basis.reshape(3, 16)
+
+
+_Q_BASIS = _q_basis()
 
 
 def predict(x: np.ndarray, p: np.ndarray, dt_s: np.ndarray | float, q_m2_s3: float) -> tuple[np.ndarray, np.ndarray]:
     """Predict ``dt_s`` ahead (broadcast against the batch shape ``x.shape[:-1]``; 0 leaves a track as it is).
 
-    ``x = F x``; ``P = F P F' + Q``, with ``F P F'`` expanded per 2x2 block (position ``p``,
-    velocity ``v``): ``Ppp + dt (Ppv + Pvp) + dt^2 Pvv``, ``Ppv + dt Pvv``, ``Pvv``.
+    ``x = F x``; ``P = F P F' + Q``. ``F = I + dt E`` (``E`` moves velocity into position), so
+    ``F P`` adds ``dt`` x the velocity rows to the position rows and ``(F P) F'`` does the same
+    with the columns: the same products as the matrix multiplication, without the zeros.
     """
     dt = np.asarray(dt_s, dtype=float)
     dt1 = dt[..., None]
-    dt2 = dt[..., None, None]
+    dt2 = dt1[..., None]
     x_new = x.copy()
     x_new[..., :2] += dt1 * x[..., 2:]
-    pp, pv, vp, vv = p[..., :2, :2], p[..., :2, 2:], p[..., 2:, :2], p[..., 2:, 2:]
-    p_new = np.empty_like(p)
-    p_new[..., :2, :2] = pp + dt2 * (pv + vp) + (dt2 * dt2) * vv
-    p_new[..., :2, 2:] = pv + dt2 * vv
-    p_new[..., 2:, :2] = vp + dt2 * vv
-    p_new[..., 2:, 2:] = vv
-    qpp, qpv, qvv = noise_terms(dt, q_m2_s3)
-    for pos, vel in ((0, 2), (1, 3)):  # + Q: the axes do not couple
-        p_new[..., pos, pos] += qpp
-        p_new[..., pos, vel] += qpv
-        p_new[..., vel, pos] += qpv
-        p_new[..., vel, vel] += qvv
+    p_new = p.copy()
+    p_new[..., :2, :] += dt2 * p[..., 2:, :]  # F P
+    p_new[..., :, :2] += dt2 * p_new[..., :, 2:]  # (F P) F'
+    coef = noise_terms(dt, q_m2_s3)  # (..., 3)
+    p_new += (coef @ _Q_BASIS).reshape(*coef.shape[:-1], 4, 4)  # + Q
     return x_new, p_new
 
 
@@ -64,17 +71,21 @@ def mahalanobis2(y: np.ndarray, s: np.ndarray) -> np.ndarray:
 def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fuse measurements ``z`` ``(..., m)`` with noise ``r`` ``(m, m)`` (or ``(..., m, m)``).
 
-    ``m = 2``: position only; ``m = 4``: position and velocity. filterpy's equations:
-    ``K = P H' S^-1``; ``x = x + K y``; ``P = (I - K H) P (I - K H)' + K R K'`` (Joseph form).
+    ``m = 2``: position only (``H_POSITION``); ``m = 4``: position and velocity (``H = I``).
+    filterpy's equations: ``K = P H' S^-1``; ``x = x + K y``;
+    ``P = (I - K H) P (I - K H)' + K R K'`` (Joseph form).
     """
-    m = z.shape[-1]
+    h = _H[z.shape[-1]]
     y, s = innovation(x, p, z, r)
-    gain = p[..., :, :m] @ np.linalg.inv(s)  # P H' S^-1, (..., 4, m)
+    gain = p @ h.T @ np.linalg.inv(s)  # (..., 4, m)
     x_new = x + (gain @ y[..., None])[..., 0]
-    i_kh = np.broadcast_to(np.eye(4), p.shape).copy()
-    i_kh[..., :, :m] -= gain  # I - K H: H selects the first m components
-    p_new = i_kh @ p @ np.swapaxes(i_kh, -1, -2) + gain @ r @ np.swapaxes(gain, -1, -2)
+    i_kh = _EYE4 - gain @ h
+    p_new = i_kh @ p @ i_kh.mT + gain @ r @ gain.mT
     return x_new, p_new
+
+
+_EYE4 = np.eye(4)
+_H = {2: H_POSITION, 4: H_POSITION_VELOCITY}
 
 
 def initiate(

@@ -33,10 +33,13 @@ def _check_dt(dt_s: float | np.ndarray, where: str) -> np.ndarray:
     return dt
 
 
-def noise_terms(dt_s: np.ndarray, q_m2_s3: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-axis entries of ``Q(dt)``: ``(q dt^3/3, q dt^2/2, q dt)`` for position-position,
-    position-velocity and velocity-velocity. No checks: callers pass ``0 <= dt <= MAX_DT_S``."""
-    return q_m2_s3 * dt_s**3 / 3.0, q_m2_s3 * dt_s**2 / 2.0, q_m2_s3 * dt_s
+_NOISE_POWERS = np.array([3.0, 2.0, 1.0])
+
+
+def noise_terms(dt_s: np.ndarray, q_m2_s3: float) -> np.ndarray:
+    """Per-axis entries of ``Q(dt)``, ``(..., 3)``: ``q dt^3/3, q dt^2/2, q dt`` (position-position,
+    position-velocity, velocity-velocity). No checks: callers pass ``0 <= dt <= MAX_DT_S``."""
+    return np.asarray(dt_s, dtype=float)[..., None] ** _NOISE_POWERS * (q_m2_s3 / _NOISE_POWERS)
 
 
 def transition(dt_s: float | np.ndarray) -> np.ndarray:
@@ -54,7 +57,7 @@ def process_noise(dt_s: float | np.ndarray, q_m2_s3: float) -> np.ndarray:
     step outside ``(0, MAX_DT_S]`` raises :class:`~icsrl_mav.errors.TrackingError`.
     """
     dt = _check_dt(dt_s, "process_noise")
-    qpp, qpv, qvv = noise_terms(dt, q_m2_s3)
+    qpp, qpv, qvv = np.moveaxis(noise_terms(dt, q_m2_s3), -1, 0)
     q = np.zeros((*dt.shape, 4, 4))
     for pos, vel in ((0, 2), (1, 3)):
         q[..., pos, pos] = qpp
