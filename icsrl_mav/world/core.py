@@ -18,16 +18,15 @@ from icsrl_mav.errors import ConfigError
 from icsrl_mav.observation import DecisionInput, ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world.hostiles import HOSTILE_DTYPE, Hostiles
-from icsrl_mav.world.kinematics import step_friendly, wrap_angle
+from icsrl_mav.world.kinematics import row_norm, step_friendly, wrap_angle
 from icsrl_mav.world.scoring import (
     RUNNING,
     EpisodeStats,
     RewardTerms,
     accumulate_exposure,
-    latch_outcome,
     outside_area,
     reward_terms,
-    step_outcome,
+    settle_outcomes,
 )
 from icsrl_mav.world.sensing import Sensor
 from icsrl_mav.world.spawn import draw_spawn
@@ -159,7 +158,7 @@ class World:
 
         self.t_s[idx] = 0.0
         self.steps[idx] = 0
-        self.prev_dist[idx] = np.linalg.norm(self.target[idx] - new.start_m, axis=1)
+        self.prev_dist[idx] = row_norm(self.target[idx] - new.start_m)
         self.prev_exposed[idx] = False
         self.attack_time_s[idx] = 0.0
         self.exposure_time_s[idx] = 0.0
@@ -193,9 +192,9 @@ class World:
         commands = np.asarray(commands, dtype=float)
         if commands.shape != (self.n, 2):
             raise ConfigError(f"World.step: commands must have shape ({self.n}, 2), got {commands.shape}")
-        finite = np.isfinite(commands).all(axis=1)
-        if not finite.all():
-            raise ConfigError(f"World.step: non-finite command in world(s) {np.flatnonzero(~finite)[:10].tolist()}")
+        if not np.isfinite(commands).all():  # the per-world check only to name the worlds: it is slower
+            bad = np.flatnonzero(~np.isfinite(commands).all(axis=1))
+            raise ConfigError(f"World.step: non-finite command in world(s) {bad[:10].tolist()}")
         c = self.config
         h = c.dt_s / c.substeps
         for _ in range(c.substeps):
@@ -259,7 +258,7 @@ class World:
         out = outside_area(c, self.pos)
         fail = self.attack_time_s > c.t_safe_s
         success = dist < c.success_radius_m
-        self.outcome = latch_outcome(self.outcome, step_outcome(out, fail, success, self.steps, c.max_steps))
+        settle_outcomes(self.outcome, out, fail, success, self.steps, c.max_steps)
         self._sensor.measure(self._d2, self._hostiles, self.rng)
         return reward_terms(progress, exposed, out, fail, success)
 

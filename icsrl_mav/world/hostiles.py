@@ -138,7 +138,7 @@ class Hostiles:
         """Start new episodes in the worlds ``idx`` (``(M,)`` indices), world-major inputs:
         loops ``(M, K, N_LOOP_CORNERS, 2)``, current corner ``(M, K)``, positions ``(M, K, 2)``
         and unit heading vectors ``(M, K, 2)``. Every hostile starts in PATROL."""
-        next_wp = np.take_along_axis(waypoints_m, waypoint_index[..., None, None], axis=2)[:, :, 0]
+        next_wp = waypoints_m[np.arange(idx.size)[:, None], np.arange(self.k), waypoint_index]
         self.waypoints[:, idx] = waypoints_m.transpose(1, 0, 2, 3)
         self.waypoint_index[:, idx] = waypoint_index.T
         self.waypoint_north_m[:, idx] = next_wp[..., 0].T

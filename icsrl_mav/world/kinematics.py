@@ -24,6 +24,13 @@ SPEED_FLOOR_M_S = 1e-6
 vehicle hovering, a test) gives the plain ``w_max`` limit instead of a division by zero."""
 
 
+def row_norm(x: np.ndarray, keepdims: bool = False) -> np.ndarray:
+    """Euclidean norm over the last axis: ``np.linalg.norm(x, axis=-1)``'s exact arithmetic
+    (``sqrt(add.reduce(x * x))``) without its Python-level dispatch, which dominates on the few
+    rows of a partial reset."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1, keepdims=keepdims))
+
+
 def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
     """Wrap angles into [-pi, pi)."""
     return (angle_rad + np.pi) % TWO_PI - np.pi

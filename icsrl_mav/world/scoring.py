@@ -124,13 +124,20 @@ def outside_area(config: ScenarioConfig, pos_m: np.ndarray) -> np.ndarray:
 def step_outcome(
     out: np.ndarray, fail: np.ndarray, success: np.ndarray, steps: np.ndarray, max_steps: int
 ) -> np.ndarray:
-    """The outcome this step would give, ``(N,)`` codes: failures first, then success, then timeout."""
+    """The outcome this step would give, ``(M,)`` codes: failures first, then success, then timeout."""
     return np.select([out, fail, success, steps >= max_steps], [OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT], RUNNING)
 
 
-def latch_outcome(outcome: np.ndarray, new: np.ndarray) -> np.ndarray:
-    """An episode that has ended keeps its outcome; running ones take ``new`` (int8 codes)."""
-    return np.where(outcome == RUNNING, new, outcome).astype(np.int8)
+def settle_outcomes(
+    outcome: np.ndarray, out: np.ndarray, fail: np.ndarray, success: np.ndarray, steps: np.ndarray, max_steps: int
+) -> None:
+    """In place: the running episodes that end this step take their :func:`step_outcome`; an
+    episode that has ended keeps its outcome. Only the few ending worlds are coded."""
+    ending = out | fail | success | (steps >= max_steps)
+    ending &= outcome == RUNNING
+    idx = np.flatnonzero(ending)
+    if idx.size:
+        outcome[idx] = step_outcome(out[idx], fail[idx], success[idx], steps[idx], max_steps)
 
 
 def reward_terms(

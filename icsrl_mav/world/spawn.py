@@ -26,7 +26,7 @@ import numpy as np
 
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world.hostiles import N_LOOP_CORNERS
-from icsrl_mav.world.kinematics import TWO_PI, wrap_angle
+from icsrl_mav.world.kinematics import TWO_PI, row_norm, wrap_angle
 
 PATROL_SECTOR_JITTER_RAD = 0.15
 """Ours: each hostile's sector centre is moved by up to +-this from the even K-way split of the
@@ -50,6 +50,10 @@ rounding a corner stays inside the area."""
 LEG_LENGTH_FLOOR_M = 1e-9
 """Ours: a start leg is normalised by ``max(length, this)``: a degenerate leg (two corners clipped
 onto the same point) gives a zero heading vector instead of a NaN."""
+
+
+_CORNER_DEPTH = np.array(LOOP_CORNER_DEPTH)
+_CORNER_ARC = np.array(LOOP_CORNER_ARC)
 
 
 @dataclass(frozen=True)
@@ -95,8 +99,8 @@ def draw_patrol_loops(config: ScenarioConfig, rng: np.random.Generator, centre_m
         + rng.uniform(-PATROL_SECTOR_JITTER_RAD, PATROL_SECTOR_JITTER_RAD, (m, k))
     )
     radius = rng.uniform(*c.patrol_ring_m, (m, k))
-    corner_r = radius[..., None] + c.patrol_depth_m * np.array(LOOP_CORNER_DEPTH)
-    corner_a = theta[..., None] + c.patrol_arc_rad * np.array(LOOP_CORNER_ARC)
+    corner_r = radius[..., None] + c.patrol_depth_m * _CORNER_DEPTH
+    corner_a = theta[..., None] + c.patrol_arc_rad * _CORNER_ARC
     reverse = rng.random((m, k)) < REVERSE_LOOP_PROBABILITY
     corner_a = np.where(reverse[..., None], corner_a[..., ::-1], corner_a)
     corner_r = np.where(reverse[..., None], corner_r[..., ::-1], corner_r)
@@ -112,9 +116,10 @@ def place_on_loops(rng: np.random.Generator, waypoints_m: np.ndarray) -> tuple[n
     """
     m, k = waypoints_m.shape[:2]
     wp_idx = rng.integers(0, N_LOOP_CORNERS, (m, k))
-    prev_wp = np.take_along_axis(waypoints_m, ((wp_idx - 1) % N_LOOP_CORNERS)[..., None, None], axis=2)[:, :, 0]
-    next_wp = np.take_along_axis(waypoints_m, wp_idx[..., None, None], axis=2)[:, :, 0]
+    rows, cols = np.arange(m)[:, None], np.arange(k)
+    prev_wp = waypoints_m[rows, cols, (wp_idx - 1) % N_LOOP_CORNERS]
+    next_wp = waypoints_m[rows, cols, wp_idx]
     pos = prev_wp + rng.random((m, k, 1)) * (next_wp - prev_wp)
     leg = next_wp - pos
-    leg /= np.maximum(np.linalg.norm(leg, axis=-1, keepdims=True), LEG_LENGTH_FLOOR_M)
+    leg /= np.maximum(row_norm(leg, keepdims=True), LEG_LENGTH_FLOOR_M)
     return wp_idx, pos, leg
