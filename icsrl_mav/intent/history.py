@@ -43,6 +43,7 @@ class HistoryRing:
         self.count = np.zeros((n, k), dtype=np.int64)
         """Steps in each slot's window (0..L)."""
         self._live = np.zeros((n, k), dtype=bool)
+        self._rows = np.arange(n)
 
     @property
     def ready(self) -> np.ndarray:
@@ -66,15 +67,18 @@ class HistoryRing:
         Raises :class:`InputError` when a world's step index goes back (reset it first).
         """
         n, k, big_l, dt = self.n, self.k, self.window_steps, self.dt_s
-        t_s = np.asarray(t_s, dtype=float)
-        if t_s.shape != (n,) or state.shape != (n, k, 4) or own.shape != (n, 4):
+        if np.shape(t_s) != (n,) or state.shape != (n, k, 4) or own.shape != (n, 4):
             raise InputError(
                 f"HistoryRing.push: need t_s ({n},), state ({n}, {k}, 4), own ({n}, 4); "
-                f"got {t_s.shape}, {state.shape}, {own.shape}"
+                f"got {np.shape(t_s)}, {state.shape}, {own.shape}"
             )
         step = np.rint(t_s / dt).astype(np.int64)
+        gap = step - self.step
+        head = self.head
         first = self.step < 0
-        gap = np.where(first, 1, step - self.step)
+        if first.any():  # a world's first step: its ring starts at index 0, nothing to fill
+            gap[first] = 1
+            head = np.where(first, -1, head)
         if (gap < 0).any():
             rows = np.flatnonzero(gap < 0)[:10].tolist()
             raise InputError(f"HistoryRing.push: decision step went back in world(s) {rows}; reset those worlds first")
@@ -82,29 +86,35 @@ class HistoryRing:
         if offset.any():
             state = _shift(state, offset[:, None])
             own = _shift(own, offset)
-
-        # Missing steps: coast from the latest entry. Step s - m (m = 1 .. min(gap, L) - 1) is the
-        # latest entry predicted (gap - m) steps ahead; the latest entry is read before any write.
-        back = np.where(first, 0, np.minimum(gap, big_l) - 1)
-        if back.any():
-            rows = np.flatnonzero(back)
-            last_track = self.track[rows, :, self.head[rows]]
-            last_own = self.own[rows, self.head[rows]]
-            for m in range(1, int(back.max()) + 1):
-                sel = back[rows] >= m
-                r, ahead = rows[sel], gap[rows[sel]] - m
-                dst = (self.head[r] + ahead) % big_l
-                self.track[r, :, dst] = _shift(last_track[sel], (ahead * dt)[:, None])
-                self.own[r, dst] = _shift(last_own[sel], ahead * dt)
-        head = np.where(first, 0, (self.head + gap) % big_l)
-        rows = np.arange(n)
-        self.track[rows, :, head] = state
-        self.own[rows, head] = own
+        if (gap > 1).any():
+            self._coast(gap)
+        head = (head + gap) % big_l
+        self.track[self._rows, :, head] = state
+        self.own[self._rows, head] = own
         self.head, self.step = head, step
         # Continuing slots grow by the steps advanced; born slots restart; others are empty.
-        count = np.where(self._live & ~born, np.minimum(self.count + gap[:, None], big_l), 1)
-        self.count = np.where(live, count, 0)
-        self._live = np.asarray(live, dtype=bool).copy()
+        restart = born | ~self._live
+        self.count = np.where(live, np.where(restart, 1, np.minimum(self.count + gap[:, None], big_l)), 0)
+        self._live = live.copy()
+
+    def _coast(self, gap: np.ndarray) -> None:
+        """Fill the missing steps before a world's new step with the latest entry's prediction.
+
+        Step ``s - m`` (``m = 1 .. min(gap, L) - 1``) is the latest entry moved ``gap - m`` steps
+        along its velocity (for the CV model, the Kalman prediction of the mean). The latest
+        entries are read before any is overwritten.
+        """
+        big_l, dt = self.window_steps, self.dt_s
+        back = np.minimum(gap, big_l) - 1
+        rows = np.flatnonzero(back > 0)
+        last_track = self.track[rows, :, self.head[rows]]
+        last_own = self.own[rows, self.head[rows]]
+        for m in range(1, int(back.max()) + 1):
+            sel = back[rows] >= m
+            r, ahead = rows[sel], gap[rows[sel]] - m
+            dst = (self.head[r] + ahead) % big_l
+            self.track[r, :, dst] = _shift(last_track[sel], (ahead * dt)[:, None])
+            self.own[r, dst] = _shift(last_own[sel], ahead * dt)
 
     def windows(self, world: np.ndarray, slot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Windows of the slots ``(world[b], slot[b])``, oldest first: track ``(B, L, 4)`` and own ``(B, L, 4)``.

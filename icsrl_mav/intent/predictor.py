@@ -62,6 +62,8 @@ class IntentPredictor:
         self.model = model.eval()
         self.layout = layout
         self.meta = meta
+        self._weights = model.lstm_weights()  # inference path: no per-call lookups or allocations
+        self._zeros = torch.zeros((model.config.num_layers, 0, model.config.hidden_size))
 
     @classmethod
     def load(cls, directory: str | Path, layout: IntentLayout | None = None) -> IntentPredictor:
@@ -131,6 +133,10 @@ class IntentPredictor:
         """Predicted positions ``(B, K, 2)`` from float64 histories ``(B, L, 4)`` the caller has checked
         (finite, window-long): :meth:`predict` without the checks, for the intent stage."""
         feats, rot = build_features(track, own)
+        batch = feats.shape[0]
+        if self._zeros.shape[1] < batch:
+            self._zeros = torch.zeros((self._zeros.shape[0], batch, self._zeros.shape[2]))
         with torch.inference_mode():
-            out = self.model.infer(torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))).numpy()
+            time_major = torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))
+            out = self.model.infer(time_major, self._weights, self._zeros[:, :batch]).numpy()
         return decode_positions(out, track[:, -1], rot, self.layout.lead_s)
