@@ -12,8 +12,10 @@ Presets (:data:`PRESETS`):
 - ``fast`` (the default, ``DQNConfig()``): sized for 2 shared CPU cores and one torch thread.
   On those, one update of a 256x256 network on 256 samples takes about 3 ms and the vector env
   steps at about 30,000 env steps/s, so updates dominate: 16 envs with one update per vector
-  step (replay ratio 16) spend about 3/4 of the time learning. 3 M env steps (about 12,000
-  episodes) take about 15 minutes. See each field's docstring for why its value.
+  step (replay ratio 16) spend about 3/4 of the time learning. 3 M env steps (about 14,000
+  episodes) ran at 2,700-3,500 env steps/s, 14-19 minutes depending on the load of the shared
+  cores; on ``static`` with the default rewards greedy SR passed 90% after ~1 M env steps
+  (``docs/agents.md``). See each field's docstring for why its value.
 - ``paper``: the paper's stated settings (replay 5e5, 40,000 episodes, lr 1e-5, gamma 0.99,
   batch 512); what it does not state is taken from ``fast``.
 - ``ci``: a few seconds, for tests.
@@ -37,7 +39,8 @@ class DQNConfig:
     """Worlds stepped together in the native vector env. 16: the env costs ~0.5 ms per vector
     step at this width, a sixth of one update, and 16 rows still decorrelate the replay."""
     total_env_steps: int = 3_000_000
-    """Stop after this many env steps (all rows). 3 M: about 12,000 episodes, ~15 min on 1 thread."""
+    """Stop after this many env steps (all rows). 3 M: about 14,000 episodes, 14-19 min on 1 thread;
+    the greedy SR plateaus after ~1 M on ``static``, the rest buys stability and margin."""
     total_episodes: int = 0
     """Also stop once this many training episodes have ended (0: no episode limit)."""
 
