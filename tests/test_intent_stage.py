@@ -285,3 +285,34 @@ def test_collected_tracks_equal_a_track_manager_per_world_and_sensor_coverage_co
     assert 0 < len(sensed) < len(full)
     track, _, _ = sensed.windows()
     assert (np.abs(track).sum(axis=-1) > 0).all()  # every window lies inside one track's life
+
+
+def test_scans_off_the_step_grid_predict_the_same_motion_from_their_own_time() -> None:
+    """Hostiles at constant velocity, measured exactly, once on whole steps and once 0.3 s late:
+    the late stage's windows are moved back onto the grid, so it predicts the same positions
+    shifted by 0.3 s of motion."""
+    predictor = _small_predictor()
+    config = get_scenario("static")
+    base = World(config, 1, seed=0).decision_input()
+    k = base.k
+    vel = np.stack([np.linspace(-15, 15, k), np.linspace(10, -10, k)], axis=1)
+    start = np.stack([np.linspace(2000, 8000, k), np.full(k, 5000.0)], axis=1)
+
+    def frame(t: float):
+        return dataclasses.replace(
+            base,
+            t_s=np.array([t]),
+            pos_m=np.array([[1000.0 + 25.0 * t, 3000.0]]),
+            vel_m_s=np.array([[25.0, 0.0]]),
+            hostile_valid=np.ones((1, k), dtype=bool),
+            hostile_pos_m=(start + t * vel)[None],
+            hostile_vel_m_s=vel[None],
+        )
+
+    on_grid = IntentStage.for_scenario(config, predictor, 1)
+    late = IntentStage.for_scenario(config, predictor, 1)
+    for step in range(8):
+        a = on_grid(frame(float(step)))
+        b = late(frame(step + 0.3))
+    assert on_grid.ready.all() and late.ready.all()
+    np.testing.assert_allclose(b.predicted_m, a.predicted_m + 0.3 * vel[None, :, None, :], rtol=0, atol=1e-6)

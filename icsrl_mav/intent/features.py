@@ -120,7 +120,13 @@ def anchor_rotation(track_last: np.ndarray) -> np.ndarray:
 
 
 def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Features ``(B, L, F)`` float32 and the rotation ``(B, 2, 2)`` used, from histories ``(B, L, 4)``.
+    """Features ``(B, L, F)`` float32 and the rotation ``(B, 2, 2)`` used, from histories ``(B, L, 4)``."""
+    feats, c, s = anchor_features(track, own)
+    return feats, np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
+
+
+def anchor_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`build_features` with the anchor frame as the cosine and sine ``(B,)`` of its x axis.
 
     Written out per component (no einsum): the intent stage calls it every decision step.
     """
@@ -129,12 +135,12 @@ def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.n
     if track.ndim != 3 or track.shape[-1] != 4 or own.shape != track.shape:
         raise ConfigError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
     c, s = _anchor_axes(track[:, -1])
-    c, s = c[:, None], s[:, None]
+    c2, s2 = c[:, None], s[:, None]
     feats = np.empty((*track.shape[:2], len(FEATURE_NAMES)), dtype=np.float32)
 
     def put(col: int, vn: np.ndarray, ve: np.ndarray, scale: float) -> None:  # north-east -> anchor frame
-        feats[..., col] = (c * vn + s * ve) * scale
-        feats[..., col + 1] = (c * ve - s * vn) * scale
+        feats[..., col] = (c2 * vn + s2 * ve) * scale
+        feats[..., col + 1] = (c2 * ve - s2 * vn) * scale
 
     put(0, track[..., 0] - track[:, -1:, 0], track[..., 1] - track[:, -1:, 1], 1.0 / POS_SCALE_M)
     put(2, track[..., 2], track[..., 3], 1.0 / VEL_SCALE_M_S)
@@ -144,9 +150,7 @@ def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.n
     put(4, to_n * inv_dist, to_e * inv_dist, 1.0)
     feats[..., 6] = np.minimum(dist / RANGE_SCALE_M, RANGE_CLIP)
     put(7, own[..., 2], own[..., 3], 1.0 / OWN_VEL_SCALE_M_S)
-    c, s = c[:, 0], s[:, 0]
-    rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
-    return feats, rot
+    return feats, c, s
 
 
 def cv_positions(track_last: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
@@ -156,8 +160,21 @@ def cv_positions(track_last: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
 
 def decode_positions(out: np.ndarray, track_last: np.ndarray, rot: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
     """Local-frame positions ``(B, K, 2)`` from network outputs ``(B, K, 2)`` (anchor frame, /OUT_SCALE_M)."""
-    correction = np.einsum("bji,bkj->bki", rot, np.asarray(out, dtype=float) * OUT_SCALE_M)
-    return cv_positions(track_last, lead_s) + correction
+    return decode_anchor(out, track_last, rot[:, 0, 0], rot[:, 0, 1], lead_s)
+
+
+def decode_anchor(
+    out: np.ndarray, track_last: np.ndarray, c: np.ndarray, s: np.ndarray, lead_s: np.ndarray
+) -> np.ndarray:
+    """:func:`decode_positions` with the anchor frame as the cosine and sine ``(B,)`` of its x axis."""
+    out = np.asarray(out, dtype=float) * OUT_SCALE_M
+    ox, oy = out[..., 0], out[..., 1]
+    c, s = c[:, None], s[:, None]
+    positions = cv_positions(track_last, lead_s)
+    # Anchor -> north-east: out_x along the x axis (c, s) plus out_y along the y axis (-s, c).
+    positions[..., 0] += c * ox - s * oy
+    positions[..., 1] += s * ox + c * oy
+    return positions
 
 
 def encode_targets(future: np.ndarray, track_last: np.ndarray, rot: np.ndarray, lead_s: np.ndarray) -> np.ndarray:

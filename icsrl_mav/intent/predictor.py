@@ -19,7 +19,7 @@ import torch
 
 from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, save_checkpoint
 from icsrl_mav.errors import CheckpointError, ConfigError
-from icsrl_mav.intent.features import IntentLayout, build_features, decode_positions
+from icsrl_mav.intent.features import IntentLayout, anchor_features, decode_anchor
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
 
 MODEL_CLASS = f"{IntentLSTM.__module__}.{IntentLSTM.__qualname__}"
@@ -132,11 +132,11 @@ class IntentPredictor:
     def positions(self, track: np.ndarray, own: np.ndarray) -> np.ndarray:
         """Predicted positions ``(B, K, 2)`` from float64 histories ``(B, L, 4)`` the caller has checked
         (finite, window-long): :meth:`predict` without the checks, for the intent stage."""
-        feats, rot = build_features(track, own)
+        feats, c, s = anchor_features(track, own)
         batch = feats.shape[0]
         if self._zeros.shape[1] < batch:
             self._zeros = torch.zeros((self._zeros.shape[0], batch, self._zeros.shape[2]))
         with torch.inference_mode():
             time_major = torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))
             out = self.model.infer(time_major, self._weights, self._zeros[:, :batch]).numpy()
-        return decode_positions(out, track[:, -1], rot, self.layout.lead_s)
+        return decode_anchor(out, track[:, -1], c, s, self.layout.lead_s)

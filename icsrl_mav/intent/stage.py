@@ -103,7 +103,9 @@ class IntentStage:
             positions = self.predictor.positions(track, own_window)
             # The windows sit on whole steps; move the forecast from that step's time to t_s.
             off_grid = x.t_s[wi] - self.history.step[wi] * self.history.dt_s
-            predicted[wi, ki] = positions + (off_grid[:, None] * state[wi, ki, 2:])[:, None, :]
+            if off_grid.any():
+                positions += (off_grid[:, None] * state[wi, ki, 2:])[:, None, :]
+            predicted[wi, ki] = positions
         return dataclasses.replace(
             x,
             hostile_id=np.where(live, self.slot_id, x.hostile_id),
