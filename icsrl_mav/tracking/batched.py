@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from icsrl_mav.tracking.config import TrackerConfig
-from icsrl_mav.tracking.model import H_POSITION, H_POSITION_VELOCITY, noise_terms
+from icsrl_mav.tracking.model import H_POSITION, H_POSITION_VELOCITY, noise_terms, transition
 
 
 def _q_basis() -> np.ndarray:
@@ -31,26 +31,25 @@ def _q_basis() -> np.ndarray:
 
 
 _Q_BASIS = _q_basis()
+_EYE4 = np.eye(4)
+_E_VEL = transition(1.0) - _EYE4  # F(dt) = I + dt E
+_H = {  # measurement matrix by measurement size
+    2: H_POSITION,
+    4: H_POSITION_VELOCITY,
+}
 
 
 def predict(x: np.ndarray, p: np.ndarray, dt_s: np.ndarray | float, q_m2_s3: float) -> tuple[np.ndarray, np.ndarray]:
     """Predict ``dt_s`` ahead (broadcast against the batch shape ``x.shape[:-1]``; 0 leaves a track as it is).
 
-    ``x = F x``; ``P = F P F' + Q``. ``F = I + dt E`` (``E`` moves velocity into position), so
-    ``F P`` adds ``dt`` x the velocity rows to the position rows and ``(F P) F'`` does the same
-    with the columns: the same products as the matrix multiplication, without the zeros.
+    ``x = F x``; ``P = F P F' + Q`` with ``F = I + dt E`` (``E`` adds velocity to position:
+    :func:`~icsrl_mav.tracking.model.transition`, here also for dt = 0).
     """
     dt = np.asarray(dt_s, dtype=float)
-    dt1 = dt[..., None]
-    dt2 = dt1[..., None]
-    x_new = x.copy()
-    x_new[..., :2] += dt1 * x[..., 2:]
-    p_new = p.copy()
-    p_new[..., :2, :] += dt2 * p[..., 2:, :]  # F P
-    p_new[..., :, :2] += dt2 * p_new[..., :, 2:]  # (F P) F'
+    f = _EYE4 + dt[..., None, None] * _E_VEL
     coef = noise_terms(dt, q_m2_s3)  # (..., 3)
-    p_new += (coef @ _Q_BASIS).reshape(*coef.shape[:-1], 4, 4)  # + Q
-    return x_new, p_new
+    q = (coef @ _Q_BASIS).reshape(*coef.shape[:-1], 4, 4)
+    return (f @ x[..., None])[..., 0], f @ p @ f.mT + q
 
 
 def innovation(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -82,10 +81,6 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[
     i_kh = _EYE4 - gain @ h
     p_new = i_kh @ p @ i_kh.mT + gain @ r @ gain.mT
     return x_new, p_new
-
-
-_EYE4 = np.eye(4)
-_H = {2: H_POSITION, 4: H_POSITION_VELOCITY}
 
 
 def initiate(
