@@ -21,6 +21,8 @@ Autoreset: the native vector env uses ``AutoresetMode.SAME_STEP``. When a sub-en
 ends, the returned observation of that row is already the first observation of the next
 episode; the last observation is in ``infos["final_obs"]`` and the episode summary in
 ``infos["episode"]`` (rows flagged by ``infos["_final_obs"]`` / ``infos["_episode"]``).
+Every step's ``infos["reward_terms"]`` is the world's raw :class:`~icsrl_mav.world.RewardTerms`
+(arrays over all rows), so a trainer can score other :class:`RewardWeights` on the same step.
 This is what off-policy training wants: ``(obs, action, reward, final_obs, terminated)``
 is a valid transition with no dummy step.
 """
@@ -179,7 +181,8 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         terminated, truncated = _terminal_flags(world.outcome)
         done = terminated | truncated
         obs = self._observe()
-        infos: dict[str, Any] = {}
+        # The raw terms let one step score several reward weightings (one per expert).
+        infos: dict[str, Any] = {"reward_terms": terms}
         if done.any():
             rows = np.flatnonzero(done)
             stats = world.episode_stats()

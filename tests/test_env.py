@@ -130,3 +130,16 @@ def test_single_env_step_after_end_needs_reset() -> None:
     assert truncated and not terminated and info["outcome"] == "timeout"
     with pytest.raises(gym.error.ResetNeeded):
         env.step(7)
+
+
+def test_vector_env_reports_raw_reward_terms_that_reproduce_the_reward() -> None:
+    from icsrl_mav.world import RewardWeights
+
+    vec = InfiltrationVectorEnv(8, "static")
+    vec.reset(seed=3)
+    other = RewardWeights(c_enemy=-5.0, lambda_dis=0.02)
+    for _ in range(300):
+        _, rewards, _, _, infos = vec.step(np.full(8, 7))
+        terms = infos["reward_terms"]
+        np.testing.assert_array_equal(rewards, RewardWeights().total(terms))
+        assert other.total(terms).shape == (8,)
