@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -66,9 +67,12 @@ class MethodSpec:
     paper: PaperRow | None = None
     """The paper's row, or None where the paper has no such method."""
     requires: tuple[str, ...] = ()
-    """Files or folders (relative to the repository root) the method needs, e.g. a checkpoint."""
+    """Files or folders (relative to the repository root) the method needs by default, e.g. its
+    shipped checkpoint; not needed when a ``policy_dir`` is given to :meth:`build`."""
+    learned: bool = False
+    """The factory takes ``policy_dir`` (a checkpoint folder; None: the shipped one)."""
 
-    def unavailable(self) -> str | None:
+    def unavailable(self, policy_dir: str | Path | None = None) -> str | None:
         """Why this method cannot be built here (None if it can), without building or importing it."""
         module_name = self.factory.split(":")[0]
         try:
@@ -77,19 +81,32 @@ class MethodSpec:
             found = False
         if not found:
             return f"module {module_name} is not available in this build"
+        if policy_dir is not None:
+            if not self.learned:
+                return f"{self.name} is not a learned method: it takes no policy folder"
+            return None if Path(policy_dir).is_dir() else f"policy folder {policy_dir} not found"
         missing = [p for p in self.requires if not (REPO_ROOT / p).exists()]
         if missing:
             return f"needs {', '.join(missing)} (not found under {REPO_ROOT})"
         return None
 
-    def build(self, config: ScenarioConfig, seed: int | None = None) -> Method:
-        """Import the factory and build the method for ``config``."""
-        reason = self.unavailable()
+    def build(self, config: ScenarioConfig, seed: int | None = None, policy_dir: str | Path | None = None) -> Method:
+        """Import the factory and build the method for ``config`` (a learned one from ``policy_dir``)."""
+        reason = self.unavailable(policy_dir)
         if reason is not None:
             raise ConfigError(f"method {self.name!r} cannot be built: {reason}")
         module_name, attr = self.factory.split(":")
         factory = getattr(importlib.import_module(module_name), attr)
+        if self.learned:
+            return factory(config, seed=seed, policy_dir=policy_dir)
         return factory(config, seed=seed)
+
+    def builder(self, policy_dir: str | Path | None = None) -> Callable[[ScenarioConfig, int], Method]:
+        """``(config, seed) -> Method`` as ``run_episodes`` takes it; checked once, here."""
+        reason = self.unavailable(policy_dir)
+        if reason is not None:
+            raise ConfigError(f"method {self.name!r} cannot be built: {reason}")
+        return lambda config, seed: self.build(config, seed, policy_dir)
 
 
 METHODS: dict[str, MethodSpec] = {}
@@ -111,9 +128,11 @@ def get_method(name: str) -> MethodSpec:
         raise ConfigError(f"unknown method {name!r}; choose one of {list(METHODS)}") from None
 
 
-def make_method(name: str, config: ScenarioConfig, seed: int | None = None) -> Method:
-    """Build the named method for ``config``."""
-    return get_method(name).build(config, seed)
+def make_method(
+    name: str, config: ScenarioConfig, seed: int | None = None, policy_dir: str | Path | None = None
+) -> Method:
+    """Build the named method for ``config`` (a learned one from ``policy_dir``, default: shipped)."""
+    return get_method(name).build(config, seed, policy_dir)
 
 
 def available_methods() -> list[str]:

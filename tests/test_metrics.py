@@ -90,3 +90,10 @@ def test_a_chosen_batch_reruns_exactly_as_in_the_full_evaluation() -> None:
     np.testing.assert_array_equal(part.stats.path_length_m, full.stats.path_length_m[200:250])
     assert len(part.trajectories) == 5
     assert part.trajectories[3].outcome == full.stats.outcome[203]
+
+
+def test_evaluate_cli_refuses_a_policy_folder_for_a_baseline(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["evaluate", "--method", "pso", "--policy", str(tmp_path), "--episodes", "1"]) == 2
+    assert "pso is not a learned method" in capsys.readouterr().err

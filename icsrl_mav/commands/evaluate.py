@@ -31,6 +31,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=d["seed"],
         help="seed of the episode layouts and of the method (default: %(default)s)",
     )
+    p.add_argument(
+        "--policy",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="checkpoint folder of a learned method (default: its shipped policy under policies/)",
+    )
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the metrics as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -61,21 +68,19 @@ def format_table(summary: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from icsrl_mav.commands._common import check_writable, write_json
-    from icsrl_mav.errors import ConfigError
     from icsrl_mav.evaluate import run_episodes
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 
     ev = EvaluationConfig(method=args.method, scenario=args.scenario, episodes=args.episodes, seed=args.seed)
     check_writable(args.json, "--json")
-    spec = get_method(ev.method)
-    reason = spec.unavailable()
-    if reason is not None:
-        raise ConfigError(f"method {ev.method!r} cannot be built: {reason}")
+    build = get_method(ev.method).builder(args.policy)
     config = get_scenario(ev.scenario)
-    result = run_episodes(spec.build, config, ev.episodes, ev.seed, progress=not args.no_progress)
+    result = run_episodes(build, config, ev.episodes, ev.seed, progress=not args.no_progress)
     summary = {"method": ev.method, "scenario": ev.scenario, "seed": ev.seed, **result.summary()}
     summary["scenario_digest"] = config.digest()
+    if args.policy is not None:
+        summary["policy"] = str(args.policy)
     print(format_table(summary))
     if args.json:
         write_json(args.json, summary)
