@@ -1,17 +1,22 @@
 """Decision latency of the intent half of a decision: tracker + history + LSTM, and S_aug for 256 worlds.
 
-Three measurements, one run, torch on one thread:
+Four measurements, one run, torch on one thread:
 
 1. **5 tracks, one world (live flight)**: one ``IntentStage`` call with N = 1, K = 5: the
    batched Kalman update of 5 hostile slots (position and velocity, ADS-B style), the history
    ring, and the LSTM on the 5 full windows (features, network, decoding). Reported whole
    (``total``) and in parts timed separately on the same inputs: ``tracker_update``
    (``BatchTracker.update`` + ``HistoryRing.push``) and ``intent_inference``
-   (``IntentPredictor.positions`` on the 5 windows). Each pass starts a fresh stage; the first
-   window-fill steps of a pass are not timed.
+   (``IntentPredictor.positions`` on the 5 windows), each timed in a loop of its own (so the
+   parts run with warmer caches than inside the whole call). Each pass starts a fresh stage;
+   the first window-fill steps of a pass are not timed. A busy-wait as long as the median
+   call, timed the same way (``busy_wait_same_length``), shows what the shared machine's
+   scheduler alone adds to the tail.
 2. **TrackManager.step, 5 tagged detections**: the id-associating manager the live link feeds.
 3. **S_aug for 256 worlds**: one ``IntentStage`` call with N = 256, K = 5 (1,280 full windows
    through the LSTM in one batch).
+4. **A crowded scan**: ``TrackManager.step`` with 10,000 untagged detections against 10,000
+   tracks (caps raised to 10,000), 3 repeats: the gating bound of issue 13.
 
 Scans come from a seeded world rollout with every hostile measured (``measure_all``), so the
 inputs are realistic. Prints a table and writes ``bench/results/decision_latency.json``.
@@ -71,34 +76,44 @@ def percentiles(samples_s: list[float]) -> dict[str, float]:
 
 
 def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], decisions: int) -> dict[str, dict]:
-    """Section 1: IntentStage N = 1 whole, and its tracker and inference parts on the same inputs."""
+    """Section 1: IntentStage N = 1 whole, then its tracker and inference parts, each in its own loop."""
     window = predictor.layout.window_steps
     config = get_scenario("static")
-    total, tracker, intent = [], [], []
+    total: list[float] = []
     while len(total) < decisions:
         stage = IntentStage.for_scenario(config, predictor, 1)
-        parts = BatchTracker(1, 5, stage.tracker.config)
-        ring = HistoryRing(1, 5, window, predictor.layout.dt_s)
         for step, x in enumerate(inputs):
             t0 = time.perf_counter()
             stage(x)
-            t1 = time.perf_counter()
-            scan = parts.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid)
-            ring.push(x.t_s, scan.state, scan.live, scan.born, np.concatenate([x.pos_m, x.vel_m_s], 1))
-            t2 = time.perf_counter()
-            wi, ki = np.nonzero(ring.ready)
+            elapsed = time.perf_counter() - t0
             if step >= window - 1:
-                if wi.size != 5:
-                    raise RuntimeError(f"expected 5 full windows at step {step}, got {wi.size}")
-                track, own = ring.windows(wi, ki)
-                t3 = time.perf_counter()
-                predictor.positions(track, own)
-                t4 = time.perf_counter()
-                total.append(t1 - t0)
-                tracker.append(t2 - t1)
-                intent.append(t4 - t3)
+                if not stage.ready.all():
+                    raise RuntimeError(f"expected 5 full windows at step {step}, got {stage.ready.sum()}")
+                total.append(elapsed)
             if len(total) >= decisions:
                 break
+    tracker: list[float] = []
+    windows: list[tuple[np.ndarray, np.ndarray]] = []
+    while len(tracker) < decisions:
+        parts = BatchTracker(1, 5, stage.tracker.config)
+        ring = HistoryRing(1, 5, window, predictor.layout.dt_s)
+        for step, x in enumerate(inputs):
+            own = np.concatenate([x.pos_m, x.vel_m_s], 1)
+            t0 = time.perf_counter()
+            scan = parts.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid)
+            ring.push(x.t_s, scan.state, scan.live, scan.born, own)
+            elapsed = time.perf_counter() - t0
+            if step >= window - 1:
+                tracker.append(elapsed)
+                if len(windows) < decisions:
+                    windows.append(ring.windows(*np.nonzero(ring.ready)))
+            if len(tracker) >= decisions:
+                break
+    intent = []
+    for track, own in windows:
+        t0 = time.perf_counter()
+        predictor.positions(track, own)
+        intent.append(time.perf_counter() - t0)
     return {
         "tracker_update": percentiles(tracker),
         "intent_inference": percentiles(intent),
@@ -121,6 +136,42 @@ def time_track_manager(inputs: list[DecisionInput], decisions: int) -> dict[str,
             samples.append(time.perf_counter() - t0)
             if len(samples) >= decisions:
                 break
+    return percentiles(samples)
+
+
+def time_busy_wait(duration_s: float, repeats: int) -> dict[str, float]:
+    """Calibration: a pure busy-wait as long as the median decision, timed the same way.
+
+    On a shared machine its p99 is the scheduler's, not the code's: whatever exceeds it in the
+    decision's p99 is the code's own variation.
+    """
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        end = t0 + duration_s
+        while time.perf_counter() < end:
+            pass
+        samples.append(time.perf_counter() - t0)
+    return percentiles(samples)
+
+
+def time_crowded_scan(repeats: int) -> dict[str, float]:
+    """Section 4: one scan of 10,000 untagged detections against 10,000 tracks (caps raised)."""
+    rng = np.random.default_rng(0)
+    side = 100
+    truth = np.stack(np.divmod(np.arange(side * side), side), axis=1) * 1_000.0  # 1 km apart
+    config = TrackerConfig(use_velocity=False, max_detections_per_scan=side * side, max_tracks=side * side)
+    samples = []
+    for _ in range(repeats):
+        manager = TrackManager(config)
+        manager.step(0.0, [Detection(*p) for p in truth.tolist()])
+        noisy = truth[rng.permutation(truth.shape[0])] + rng.normal(0, 10.0, truth.shape)
+        scan = [Detection(*p) for p in noisy.tolist()]
+        t0 = time.perf_counter()
+        result = manager.step(1.0, scan)
+        samples.append(time.perf_counter() - t0)
+        if result.born or result.rejections:
+            raise RuntimeError("the crowded scan should associate every detection")
     return percentiles(samples)
 
 
@@ -163,8 +214,10 @@ def main() -> None:
     many = record_inputs(args.worlds, window - 1 + calls, args.seed)
 
     sections = time_single_world(predictor, single, decisions)
+    busy = time_busy_wait(sections["total"]["p50_us"] * 1e-6, decisions)
     manager = time_track_manager(single, decisions)
     s_aug = time_many_worlds(predictor, many, calls)
+    crowded = time_crowded_scan(3)
     result = {
         "what": "IntentStage per decision (N=1, 5 tracks: batched tracker + history ring + LSTM); "
         "TrackManager.step (5 tagged detections); IntentStage S_aug for N worlds (K=5, every window full)",
@@ -174,9 +227,11 @@ def main() -> None:
         "hidden_size": predictor.model.config.hidden_size,
         "torch_threads": args.threads,
         **sections,
+        "busy_wait_same_length": busy,
         "track_manager_step": manager,
         "s_aug_worlds": args.worlds,
         "s_aug": s_aug,
+        "crowded_scan_10000": crowded,
         "torch": torch.__version__,
         "numpy": np.__version__,
         "python": platform.python_version(),
@@ -190,8 +245,10 @@ def main() -> None:
         ("tracker_update", "tracker + history ring (N=1, 5 tracks)"),
         ("intent_inference", "intent inference (5 windows)"),
         ("total", "IntentStage call (N=1, 5 tracks)"),
+        ("busy_wait_same_length", "  busy-wait of its p50 (scheduler noise)"),
         ("track_manager_step", "TrackManager.step (5 detections)"),
         ("s_aug", f"S_aug IntentStage call (N={args.worlds}, K=5)"),
+        ("crowded_scan_10000", "TrackManager.step, 10,000 x 10,000 untagged"),
     ]
     for key, label in rows:
         r = result[key]

@@ -55,10 +55,11 @@ class IntentLSTM(nn.Module):
         if zeros is None:
             zeros = features_time_major.new_zeros((lstm.num_layers, batch, lstm.hidden_size))
         flat = self.lstm_weights() if weights is None else weights
-        out, _, _ = torch.lstm(
+        _, h_n, _ = torch.lstm(
             features_time_major, (zeros, zeros), flat, True, lstm.num_layers, 0.0, False, False, False
         )
-        return torch.addmm(self.head.bias, out[-1], self.head.weight.t()).view(-1, self.config.horizon_steps, 2)
+        head = self.head
+        return torch.addmm(head.bias, h_n[-1], head.weight.t()).view(-1, self.config.horizon_steps, 2)
 
 
 _LSTM_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")

@@ -62,8 +62,11 @@ class IntentPredictor:
         self.model = model.eval()
         self.layout = layout
         self.meta = meta
-        self._weights = model.lstm_weights()  # inference path: no per-call lookups or allocations
+        # The inference path (:meth:`positions`): the model's tensors, detached (shared storage, no
+        # autograd), looked up once; the initial state kept for the last batch size.
+        self._weights = [w.detach() for w in model.lstm_weights()]
         self._zeros = torch.zeros((model.config.num_layers, 0, model.config.hidden_size))
+        self._lead_s = layout.lead_s
 
     @classmethod
     def load(cls, directory: str | Path, layout: IntentLayout | None = None) -> IntentPredictor:
@@ -131,12 +134,18 @@ class IntentPredictor:
 
     def positions(self, track: np.ndarray, own: np.ndarray) -> np.ndarray:
         """Predicted positions ``(B, K, 2)`` from float64 histories ``(B, L, 4)`` the caller has checked
-        (finite, window-long): :meth:`predict` without the checks, for the intent stage."""
+        (finite, window-long): :meth:`predict` without the checks, for the intent stage.
+
+        The network runs through :meth:`IntentLSTM.infer` (the ATen kernels ``nn.LSTM`` and
+        ``nn.Linear`` call, time-major, on the module's own weights), which equals the module's
+        ``forward`` (tests/test_intent_stage.py). Torch, not numpy, does the matrix products:
+        numpy's BLAS would start threads of its own on large batches.
+        """
         feats, c, s = anchor_features(track, own)
         batch = feats.shape[0]
-        if self._zeros.shape[1] < batch:
+        if self._zeros.shape[1] != batch:
             self._zeros = torch.zeros((self._zeros.shape[0], batch, self._zeros.shape[2]))
-        with torch.inference_mode():
-            time_major = torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))
-            out = self.model.infer(time_major, self._weights, self._zeros[:, :batch]).numpy()
-        return decode_anchor(out, track[:, -1], c, s, self.layout.lead_s)
+        time_major = torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))
+        with torch.inference_mode():  # also selects the oneDNN kernel (about twice as fast at large batches)
+            out = self.model.infer(time_major, self._weights, self._zeros).numpy()
+        return decode_anchor(out, track[:, -1], c, s, self._lead_s)

@@ -48,7 +48,7 @@ def predict(x: np.ndarray, p: np.ndarray, dt_s: np.ndarray | float, q_m2_s3: flo
     dt = np.asarray(dt_s, dtype=float)
     f = _EYE4 + dt[..., None, None] * _E_VEL
     coef = noise_terms(dt, q_m2_s3)  # (..., 3)
-    q = (coef @ _Q_BASIS).reshape(*coef.shape[:-1], 4, 4)
+    q = (coef[..., None] * _Q_BASIS).sum(axis=-2).reshape(*coef.shape[:-1], 4, 4)  # no BLAS: no threads
     return (f @ x[..., None])[..., 0], f @ p @ f.mT + q
 
 
