@@ -85,12 +85,10 @@ class IntentStage:
         if own.shape != (self.n, 4) or not np.isfinite(own).all():
             raise InputError("IntentStage: own position/velocity must be finite, shaped (N, 2) each")
         valid = x.hostile_valid
-        new_id = valid & (x.hostile_id != self.slot_id)
-        if new_id.any():  # another hostile in this slot: its track starts over
-            self.tracker.drop(new_id & self.tracker.live)
-            self.slot_id = np.where(new_id, x.hostile_id, self.slot_id)
-        scan = self.tracker.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, valid)
+        new_id = valid & (x.hostile_id != self.slot_id)  # another hostile in this slot: a new track
+        scan = self.tracker.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, valid, restart=new_id)
         self.history.push(x.t_s, scan.state, scan.live, scan.born, own)
+        self.slot_id = np.where(new_id, x.hostile_id, self.slot_id)
 
         live, state, ready = scan.live, scan.state, self.history.ready
         predicted = np.zeros((self.n, self.k, self.lead_s.size, 2))

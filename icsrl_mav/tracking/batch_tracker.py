@@ -84,9 +84,12 @@ class BatchTracker:
         pos_m: np.ndarray,
         vel_m_s: np.ndarray | None,
         valid: np.ndarray,
+        restart: np.ndarray | None = None,
     ) -> BatchUpdate:
         """One scan per world: times ``(N,)``, positions ``(N, K, 2)``, velocities ``(N, K, 2)``
-        or None (position only), ``valid`` ``(N, K)``: the slot was measured.
+        or None (position only), ``valid`` ``(N, K)``: the slot was measured. ``restart`` ``(N, K)``
+        ends the tracks of those slots before the scan (another hostile took the slot), so a
+        measurement there starts a new track.
 
         Raises :class:`InputError` on wrong shapes or on times that are not finite or not later
         than the world's previous scan (nothing is changed then).
@@ -115,6 +118,8 @@ class BatchTracker:
         measured, rejected = self._accept(pos_m, vel_m_s, valid)
         use_vel = vel_m_s is not None and c.use_velocity
 
+        if restart is not None and restart.any():
+            self.drop(restart)
         # Delete first: a track past the timeout is never predicted (bounds the prediction step).
         deleted = self.live & ((t_s[:, None] - self.last_update_s) > c.coast_timeout_s)
         if deleted.any():
