@@ -142,7 +142,7 @@ class BatchTracker:
             i = np.nonzero(born)
             self.x[i], self.p[i] = batched.initiate(pos_m[i], vel_m_s[i] if use_vel else None, use_vel, c)  # type: ignore[index]
             self.live = live | born
-        self.last_update_s[measured] = np.broadcast_to(t_s[:, None], measured.shape)[measured]
+        np.copyto(self.last_update_s, t_s[:, None], where=measured)
         self.t_s = t_s.copy()
         return BatchUpdate(
             t_s=self.t_s.copy(),
