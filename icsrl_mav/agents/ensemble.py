@@ -1,0 +1,271 @@
+"""The expert ensemble: the max-advantage switch, its ablation rules, and the ensemble as a method.
+
+The paper's switch (Sec. "Context Synergy"): every expert ``k`` gives ``V_k(s)`` and
+``A_k(s, .)``; the action is
+
+    a* = argmax_a max_k A_k(s, a),      k* = the expert that attains it.
+
+``A_k`` is the *centred* advantage ``Q_k - V_k`` (zero mean over actions), the only part of a
+dueling head that is identifiable and hence comparable across networks.
+
+Rules (:data:`SWITCH_RULES`): ``max_advantage`` (the paper's), ``max_q`` (argmax over experts
+and actions of Q), ``mean_q`` (argmax of the experts' mean Q; the reported expert is the one with
+the largest advantage on that action), and each expert alone (its own argmax Q).
+
+:class:`EnsemblePolicy` is a :class:`~icsrl_mav.methods.Method`: it receives the *measured*
+hostiles of each decision step (``World.decision_input()`` or the live pipeline's equivalent)
+and, where an expert reads S_aug, keeps its own :class:`~icsrl_mav.intent.stage.IntentStage`
+(tracks that coast out of sensor range, LSTM predictions), reset with ``reset(mask)``. One
+network alone is the degenerate ensemble (``ddqn``).
+
+A policy folder holds one Q-network checkpoint per expert (``<folder>/<expert>/``, written by
+:func:`~icsrl_mav.agents.store.save_q_network`) and ``ensemble.json`` naming the experts in
+order; a folder that is itself one Q-network checkpoint is a one-expert ensemble. A method's
+shipped folder may hold one such policy per observation layout (``policies/ics/static/``,
+``policies/ics/contested/``); :func:`resolve_policy` picks the one whose layout the scenario
+gives.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from icsrl_mav.agents.network import DuelingQNetwork
+from icsrl_mav.agents.store import load_q_network
+from icsrl_mav.env import OBS_BOUND
+from icsrl_mav.errors import CheckpointError, ConfigError
+from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
+from icsrl_mav.scenario import ScenarioConfig
+
+SWITCH_RULES = ("max_advantage", "max_q", "mean_q")
+"""Combination rules over all experts; an expert's name is also a rule (that expert alone)."""
+MANIFEST = "ensemble.json"
+INTENT_LEADS = (5, 10)
+"""Decision-step leads of the predicted hostile positions in S_aug (5 s = the PA horizon, 10 s =
+the model's last lead)."""
+
+
+@dataclass(frozen=True)
+class SwitchResult:
+    action: np.ndarray
+    """``(N,)`` int64 chosen action."""
+    expert: np.ndarray
+    """``(N,)`` int64 winning (reported) expert index."""
+
+
+def switch(q: np.ndarray, value: np.ndarray, rule: str = "max_advantage", names: Sequence[str] = ()) -> SwitchResult:
+    """Combine ``E`` experts' ``q`` ``(N, E, A)`` and ``value`` ``(N, E)`` by ``rule``.
+
+    Ties go to the lower expert index, then the lower action index (``argmax`` order).
+    """
+    n, e, a = q.shape
+    advantage = q - value[:, :, None]
+    if rule in ("max_advantage", "max_q"):
+        score = advantage if rule == "max_advantage" else q
+        flat = score.reshape(n, e * a).argmax(axis=1)
+        return SwitchResult(action=flat % a, expert=flat // a)
+    if rule == "mean_q":
+        action = q.mean(axis=1).argmax(axis=1)
+        expert = advantage[np.arange(n), :, action].argmax(axis=1)
+        return SwitchResult(action=action, expert=expert)
+    if rule in names:
+        k = list(names).index(rule)
+        return SwitchResult(action=q[:, k].argmax(axis=1), expert=np.full(n, k, dtype=np.int64))
+    raise ConfigError(f"unknown switch rule {rule!r}; choose one of {[*SWITCH_RULES, *names]}")
+
+
+@dataclass
+class Expert:
+    """One expert of an ensemble: its name, network and the observation layout it reads."""
+
+    name: str
+    network: DuelingQNetwork
+    layout: ObservationLayout
+
+    @property
+    def uses_intent(self) -> bool:
+        return bool(self.layout.intent_leads)
+
+
+def expert_outputs(experts: Sequence[Expert], obs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(q (N, E, A), value (N, E))`` of each expert on its own flat observations (clipped here)."""
+    qs, vs = [], []
+    with torch.no_grad():
+        for expert, o in zip(experts, obs, strict=True):
+            x = torch.from_numpy(np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32, copy=False))
+            out = expert.network(x)
+            qs.append(out.q.numpy())
+            vs.append(out.value[:, 0].numpy())
+    return np.stack(qs, axis=1), np.stack(vs, axis=1)
+
+
+def load_intent_stage_factory(config: ScenarioConfig, model_dir: str | Path | None = None) -> Any:
+    """``n -> IntentStage`` for ``config`` with the shipped intent model (or ``model_dir``)."""
+    from icsrl_mav.intent.predictor import IntentPredictor
+    from icsrl_mav.intent.stage import IntentStage
+    from icsrl_mav.methods import REPO_ROOT
+
+    predictor = IntentPredictor.load(model_dir or REPO_ROOT / "policies" / "intent")
+    return lambda n: IntentStage.for_scenario(config, predictor, n)
+
+
+class EnsemblePolicy:
+    """Greedy ensemble of dueling experts, batched over ``N`` rows (a Method).
+
+    ``decide`` encodes the measured input for the experts without intent, and S_aug (the
+    :class:`IntentStage`'s tracked hostiles with predictions) for those with; combines them by
+    ``rule``; reports ``Decision.expert`` and ``info["advantages"]`` ``(N, E, A)`` (centred),
+    ``info["q"]`` ``(N, E, A)``.
+    """
+
+    def __init__(
+        self,
+        experts: Sequence[Expert],
+        config: ScenarioConfig,
+        rule: str = "max_advantage",
+        intent_stage_factory: Any = None,
+    ) -> None:
+        if not experts:
+            raise ConfigError("EnsemblePolicy: need at least one expert")
+        self.experts = list(experts)
+        self.names = tuple(e.name for e in self.experts)
+        self.config = config
+        self.grid = action_grid(config)
+        switch(np.zeros((1, len(self.experts), len(self.grid))), np.zeros((1, len(self.experts))), rule, self.names)
+        self.rule = rule
+        for e in self.experts:
+            if e.layout.size != e.network.obs_size or e.network.n_actions != len(self.grid):
+                raise ConfigError(f"EnsemblePolicy: expert {e.name} does not fit the layout or the action grid")
+        self.uses_intent = any(e.uses_intent for e in self.experts)
+        if self.uses_intent and intent_stage_factory is None:
+            intent_stage_factory = load_intent_stage_factory(config)
+        self._stage_factory = intent_stage_factory
+        self.stage: Any = None
+        self.last_input: DecisionInput | None = None
+        """S_aug of the last decision (for intent metrics), None without intent."""
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the tracks and histories of the rows in ``mask`` (all rows if None)."""
+        if self.stage is None:
+            return
+        if mask is None:
+            self.stage = None  # rebuilt at the next decision, for that batch size
+        else:
+            self.stage.reset(mask)
+
+    def observations(self, x: DecisionInput) -> list[np.ndarray]:
+        """Each expert's flat observation of ``x`` (S_aug for the intent experts)."""
+        aug = None
+        if self.uses_intent:
+            if self.stage is None or self.stage.n != x.n:
+                self.stage = self._stage_factory(x.n)
+            aug = self.stage(x)
+            self.last_input = aug
+        return [e.layout.encode(aug if e.uses_intent else x) for e in self.experts]
+
+    def decide(self, x: DecisionInput) -> Decision:
+        q, value = expert_outputs(self.experts, self.observations(x))
+        chosen = switch(q, value, self.rule, self.names)
+        return Decision(
+            command=self.grid[chosen.action],
+            action=chosen.action,
+            expert=chosen.expert,
+            info={"advantages": q - value[:, :, None], "q": q, "experts": self.names},
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# policy folders
+# --------------------------------------------------------------------------------------------
+def read_manifest(directory: str | Path) -> dict[str, Any]:
+    """The ensemble manifest of ``directory``; a single Q-network checkpoint reads as one expert."""
+    directory = Path(directory)
+    if (directory / MANIFEST).is_file():
+        return json.loads((directory / MANIFEST).read_text())
+    if (directory / "checkpoint.json").is_file():
+        return {"experts": ["."], "rule": "max_advantage"}
+    raise CheckpointError(f"{directory}: neither {MANIFEST} nor checkpoint.json (not a policy folder)")
+
+
+def write_manifest(directory: str | Path, experts: Sequence[str], **fields: Any) -> Path:
+    path = Path(directory) / MANIFEST
+    path.write_text(json.dumps({"experts": list(experts), **fields}, indent=2) + "\n")
+    return path
+
+
+def _stored_layout(directory: Path) -> dict[str, Any]:
+    from icsrl_mav.checkpoint import read_meta
+
+    return dict(read_meta(directory).observation_layout)
+
+
+def _fits(directory: Path, config: ScenarioConfig) -> bool:
+    manifest = read_manifest(directory)
+    for name in manifest["experts"]:
+        stored = _stored_layout(directory / name)
+        leads = tuple(int(v) for v in stored.get("intent_leads", ()))
+        if ObservationLayout.for_scenario(config, intent_leads=leads).to_dict() != stored:
+            return False
+    return True
+
+
+def resolve_policy(root: str | Path, config: ScenarioConfig) -> Path:
+    """The policy folder under ``root`` (``root`` itself or one of its sub-folders) whose observation
+    layouts equal the ones ``config`` gives; :class:`CheckpointError` if none does."""
+    root = Path(root)
+    candidates = [root] if (root / MANIFEST).is_file() or (root / "checkpoint.json").is_file() else []
+    if not candidates:
+        candidates = (
+            sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
+        )
+    for folder in candidates:
+        try:
+            if _fits(folder, config):
+                return folder
+        except CheckpointError:
+            continue
+    raise CheckpointError(
+        f"{root}: no policy for scenario {config.name!r} (its observation layout, sensor range "
+        f"{config.sensor_range_m:.0f} m, matches none of {[p.name for p in candidates]})"
+    )
+
+
+def load_ensemble(
+    directory: str | Path, config: ScenarioConfig, rule: str | None = None, intent_stage_factory: Any = None
+) -> EnsemblePolicy:
+    """The ensemble policy in ``directory`` (resolved for ``config``, see :func:`resolve_policy`)."""
+    folder = resolve_policy(directory, config)
+    manifest = read_manifest(folder)
+    experts = []
+    for name in manifest["experts"]:
+        stored = _stored_layout(folder / name)
+        layout = ObservationLayout.for_scenario(
+            config, intent_leads=tuple(int(v) for v in stored.get("intent_leads", ()))
+        )
+        network, meta = load_q_network(folder / name, layout=layout)
+        label = name if name != "." else str(meta.extra.get("expert", meta.extra.get("method", "dqn")))
+        experts.append(Expert(label, network, layout))
+    return EnsemblePolicy(experts, config, rule or manifest.get("rule", "max_advantage"), intent_stage_factory)
+
+
+def _factory(method: str) -> Any:
+    def build(config: ScenarioConfig, seed: int | None = None, policy_dir: str | Path | None = None) -> EnsemblePolicy:
+        from icsrl_mav.methods import REPO_ROOT
+
+        return load_ensemble(policy_dir or REPO_ROOT / "policies" / method, config)
+
+    build.__name__ = f"make_{method}"
+    build.__doc__ = f"The ``{method}`` method: its policy from ``policy_dir`` (default: ``policies/{method}/``)."
+    return build
+
+
+make_ddqn = _factory("ddqn")
+make_ca = _factory("ca")
+make_ics = _factory("ics")
