@@ -171,3 +171,36 @@ register(
         paper=PaperRow(0.77, 1.41),
     )
 )
+register(
+    MethodSpec(
+        "ddqn",
+        "Standard DDQN",
+        "one Dueling Double DQN on the total reward, no intent (policies/ddqn)",
+        "icsrl_mav.agents.ensemble:make_ddqn",
+        paper=PaperRow(0.64, 1.56),
+        requires=("policies/ddqn",),
+        learned=True,
+    )
+)
+register(
+    MethodSpec(
+        "ca",
+        "CA-DDQN (no intent)",
+        "nav/main/eva experts, max-advantage switch, no intent (policies/ca)",
+        "icsrl_mav.agents.ensemble:make_ca",
+        paper=PaperRow(0.80, 1.15),
+        requires=("policies/ca",),
+        learned=True,
+    )
+)
+register(
+    MethodSpec(
+        "ics",
+        "ICS-RL",
+        "nav/main/eva experts, max-advantage switch, main reads S_aug from the intent LSTM (policies/ics)",
+        "icsrl_mav.agents.ensemble:make_ics",
+        paper=PaperRow(0.88, 0.24, pa=0.802),
+        requires=("policies/ics",),
+        learned=True,
+    )
+)
