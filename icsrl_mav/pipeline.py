@@ -104,8 +104,8 @@ class PipelineConfig:
     scale: float = 1.0
     """K: the vehicle flies every distance and speed K times the scenario's (times unchanged)."""
     max_report_age_s: float | None = None
-    """A hostile report older than this at the decision time is not a measurement of this step
-    (None: one decision step, ``scenario.dt_s``)."""
+    """A hostile report this old or older at the decision time is not a measurement of this step
+    (None: one decision step, ``scenario.dt_s``, so the previous step's report never counts)."""
     icao_base: int | None = None
     """If given, ICAO ``icao_base + k`` (k < K) always sits in slot k (``sim_vehicle``'s numbering,
     so slots equal the in-process world's); other addresses take the lowest free slot."""
@@ -301,8 +301,8 @@ class DecisionPipeline:
                 reason = "non-finite"
             elif age < -STEP_TOLERANCE_S:
                 reason = f"from the future ({-age:.3f} s)"
-            elif age > c.report_age_s + STEP_TOLERANCE_S:
-                reason = f"stale ({age:.3f} s > {c.report_age_s} s)"
+            elif age > c.report_age_s - STEP_TOLERANCE_S:
+                reason = f"stale ({age:.3f} s >= {c.report_age_s} s)"
             slot = None if reason else self.slots.slot(icao, h.t_s)
             if reason is None and slot is None:
                 reason = f"no free slot (K = {k})"

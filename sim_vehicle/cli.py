@@ -67,6 +67,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="UNIX_S",
         help="UTC at vehicle time 0 (default: now; give one for reproducible logs)",
     )
+    p.add_argument(
+        "--seed-key",
+        type=int,
+        default=None,
+        metavar="B",
+        help="seed the world with SeedSequence([seed, B]): episode B of an evaluation run one world per batch",
+    )
+    p.add_argument(
+        "--velocity-tc",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="SIM_VEL_TC_S: velocity loop time constant (default 0.5; 0 = velocity setpoints flown at once)",
+    )
+    p.add_argument(
+        "--airborne",
+        type=float,
+        default=None,
+        metavar="ALT",
+        help="start armed in GUIDED at ALT m, at the world's start velocity, episode clock running (evaluation)",
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s of wall time")
     p.add_argument("-v", "--verbose", action="store_true", help="log connections and handler errors")
 
@@ -90,6 +111,9 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         setpoint_timeout_s=args.setpoint_timeout,
         ready_after_s=args.ready_after,
         epoch_unix_s=time.time() if args.epoch is None else args.epoch,
+        seed_key=args.seed_key,
+        velocity_tc_s=args.velocity_tc,
+        airborne_alt_m=args.airborne,
     )
 
 

@@ -70,6 +70,16 @@ class VehicleConfig:
     """UTC time at vehicle time 0 (SYSTEM_TIME, GPS time); injected, so runs are reproducible."""
     rates_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
     """Initial telemetry rates (Hz, vehicle time), by message name."""
+    seed_key: int | None = None
+    """If given, the world is seeded with ``SeedSequence([seed, seed_key])``: episode ``seed_key``
+    of ``run_episodes(..., seed, batch=1)``, so a lockstep evaluation meets the in-process worlds."""
+    velocity_tc_s: float = 0.5
+    """``SIM_VEL_TC_S``: time constant of the horizontal velocity loop; 0 flies a velocity setpoint
+    at once, without the acceleration limit (the scenario's point mass, for lockstep evaluation)."""
+    airborne_alt_m: float | None = None
+    """If given, the vehicle starts armed in GUIDED at this altitude above home, flying the world's
+    start velocity (cruise speed along its start heading), with the episode clock running from
+    vehicle time 0: the in-process world's start, for lockstep evaluation."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -84,6 +94,9 @@ class VehicleConfig:
                 f"unknown stream(s) {set(self.rates_hz) - set(DEFAULT_RATES_HZ)}",
             ),
         ]
+        checks.append((0.0 <= self.velocity_tc_s <= 5.0, f"velocity_tc_s must be in [0, 5], got {self.velocity_tc_s}"))
+        alt = self.airborne_alt_m
+        checks.append((alt is None or (math.isfinite(alt) and alt > 0), f"airborne_alt_m must be > 0, got {alt}"))
         for value in (self.speed_xy_max_m_s, self.accel_xy_max_m_s2):
             checks.append((value is None or (math.isfinite(value) and value > 0), f"limits must be > 0, got {value}"))
         for ok, message in checks:

@@ -34,6 +34,9 @@ class Limits:
     accel_xy_max_m_s2: float
     accel_z_max_m_s2: float
     yaw_rate_max_rad_s: float
+    velocity_tc_s: float = 1.0 / VEL_GAIN_1_S
+    """Horizontal velocity loop time constant; 0: the velocity setpoint is flown at once, unclipped
+    by the acceleration limit (a point mass, as the scenario's kinematics)."""
 
 
 @dataclass(frozen=True)
@@ -149,13 +152,19 @@ def step(state: KinematicState, sp: Setpoint, lim: Limits, dt_s: float) -> None:
     vdn, vde, vdd = desired_velocity(state, sp, lim)
     (_, _, afn, tn), (_, _, afe, te), (_, _, afd, td) = sp.plans
     vn0, ve0, vd0 = state.vn_m_s, state.ve_m_s, state.vd_m_s
-    an = (VEL_GAIN_1_S * (vdn - vn0) if tn else 0.0) + afn
-    ae = (VEL_GAIN_1_S * (vde - ve0) if te else 0.0) + afe
+    instant = lim.velocity_tc_s <= 0.0
+    gain_xy = 1.0 / dt_s if instant else 1.0 / lim.velocity_tc_s
+    an = (gain_xy * (vdn - vn0) if tn else 0.0) + afn
+    ae = (gain_xy * (vde - ve0) if te else 0.0) + afe
     ad = (VEL_GAIN_1_S * (vdd - vd0) if td else 0.0) + afd
-    an, ae = _clip_norm(an, ae, lim.accel_xy_max_m_s2)
+    if not instant:
+        an, ae = _clip_norm(an, ae, lim.accel_xy_max_m_s2)
     ad = min(max(ad, -lim.accel_z_max_m_s2), lim.accel_z_max_m_s2)
 
-    vn, ve = _clip_norm(vn0 + an * dt_s, ve0 + ae * dt_s, lim.speed_xy_max_m_s)
+    if instant and tn and te and afn == 0.0 and afe == 0.0:
+        vn, ve = _clip_norm(vdn, vde, lim.speed_xy_max_m_s)  # exactly the setpoint, no rounding of v0 + dv
+    else:
+        vn, ve = _clip_norm(vn0 + an * dt_s, ve0 + ae * dt_s, lim.speed_xy_max_m_s)
     vd = min(max(vd0 + ad * dt_s, -lim.speed_up_max_m_s), lim.speed_down_max_m_s)
     state.an_m_s2, state.ae_m_s2, state.ad_m_s2 = (vn - vn0) / dt_s, (ve - ve0) / dt_s, (vd - vd0) / dt_s
     state.vn_m_s, state.ve_m_s, state.vd_m_s = vn, ve, vd

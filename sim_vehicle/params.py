@@ -37,6 +37,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SIM_RTL_ALT_M", 2.0, 500.0, "m", "RTL climbs to at least this altitude above home"),
     ParamSpec("SIM_ADSB_ALT_M", 0.0, 5000.0, "m", "altitude above home reported for hostiles"),
     ParamSpec("SIM_SEED", 0.0, 16_777_215.0, "", "scenario seed; setting it while disarmed starts a new episode"),
+    ParamSpec("SIM_VEL_TC_S", 0.0, 5.0, "s", "velocity loop time constant; 0: velocity setpoints flown at once"),
 )
 """The parameter set, in PARAM_VALUE index order."""
 
@@ -58,6 +59,7 @@ def initial_values(config: VehicleConfig) -> dict[str, float]:
         "SIM_RTL_ALT_M": config.rtl_alt_m,
         "SIM_ADSB_ALT_M": config.hostile_alt_m,
         "SIM_SEED": float(config.seed),
+        "SIM_VEL_TC_S": config.velocity_tc_s,
     }
 
 

@@ -204,15 +204,18 @@ def statustext(severity: int, text: str) -> mav.MAVLink_message:
     return mav.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)
 
 
-SCENARIO_VALUES = ("tgt_n_m", "tgt_e_m", "ep_t_s", "att_t_s", "outcome")
+SCENARIO_VALUES = ("tgt_n_m", "tgt_e_m", "ep_t_s", "att_t_s", "outcome", "org_n_m", "org_e_m")
 """NAMED_VALUE_FLOAT names of the scenario state: target north/east from home (m), episode
-time (s), accumulated time under attack (s), outcome code (index into ``world.OUTCOMES``)."""
+time (s), accumulated time under attack (s), outcome code (index into ``world.OUTCOMES``), and
+home's position in the scenario's area frame (m from its south-west corner), which a decision
+method needs (``world = local + origin``)."""
 
 
 def scenario_values(referee: Referee, t_ms: int) -> list[mav.MAVLink_message]:
     """The scenario state, one NAMED_VALUE_FLOAT per name of ``SCENARIO_VALUES``."""
     tn, te = referee.target_ne_m
-    values = (tn, te, referee.episode_time_s, referee.attack_time_s, float(referee.outcome_code))
+    on, oe = (float(v) for v in referee.origin_ne_m)
+    values = (tn, te, referee.episode_time_s, referee.attack_time_s, float(referee.outcome_code), on, oe)
     return [
         mav.MAVLink_named_value_float_message(t_ms, name.encode(), value)
         for name, value in zip(SCENARIO_VALUES, values, strict=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.geo import NedFrame
@@ -66,7 +67,7 @@ class Vehicle:
         self.rtl_phase = ""
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
-        self.referee = Referee(config.scenario, config.seed)
+        self.referee = self._new_referee(config.seed)
         """The scenario world the vehicle flies in (scores its trajectory while armed)."""
         self._limits: Limits | None = None
         self.output_hook: Callable[[], None] | None = None
@@ -94,6 +95,24 @@ class Vehicle:
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
+        if config.airborne_alt_m is not None:
+            self._start_airborne(config.airborne_alt_m)
+
+    def _new_referee(self, seed: int) -> Referee:
+        key = self.config.seed_key
+        return Referee(self.config.scenario, seed if key is None else np.random.SeedSequence([seed, key]))  # type: ignore[arg-type]
+
+    def _start_airborne(self, alt_m: float) -> None:
+        """Armed in GUIDED at ``alt_m``, flying the world's start velocity; episode clock from t = 0."""
+        w = self.referee.world
+        speed, heading = float(w.speed[0]), float(w.heading[0])
+        s = self.state
+        s.down_m, s.yaw_rad = -alt_m, heading
+        s.vn_m_s, s.ve_m_s = speed * math.cos(heading), speed * math.sin(heading)
+        self.armed, self.mode, self.landed_state = True, GUIDED, mav.MAV_LANDED_STATE_IN_AIR
+        self.setpoint = Setpoint(vel_ned_m_s=(s.vn_m_s, s.ve_m_s, 0.0), hold_ned_m=s.pos)
+        self.setpoint_time_s = 0.0
+        self.referee.report(self._fix())  # the episode clock starts at vehicle time 0
 
     # ------------------------------------------------------------------------------------
     # state queries
@@ -125,6 +144,7 @@ class Vehicle:
             accel_xy_max_m_s2=p["SIM_ACC_XY_MSS"],
             accel_z_max_m_s2=self.config.accel_z_max_m_s2,
             yaw_rate_max_rad_s=math.radians(p["SIM_YAWRATE_DPS"]),
+            velocity_tc_s=p["SIM_VEL_TC_S"],
         )
 
     def system_status(self) -> int:
@@ -542,7 +562,7 @@ class Vehicle:
                 self.text(SEV_WARNING, "SIM_SEED: disarm first")
                 self.send(self._param_value(name))
                 return
-            self.referee = Referee(self.config.scenario, int(value))
+            self.referee = self._new_referee(int(value))
             self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
         self.params.values[name] = value
         self._limits = None

@@ -109,6 +109,19 @@ class LockstepClient:
             if msg.get_type() == "COMMAND_ACK" and msg.command == command:
                 return msg
 
+    def exchange(self, command: int, *params: float) -> StepResult:
+        """COMMAND_LONG answered without a step (REQUEST_MESSAGE, PARAM reads by command, ...):
+        every message that arrived before its COMMAND_ACK, the ACK last; ``time_boot_ms`` unchanged."""
+        p = [*params, *[0.0] * (7 - len(params))]
+        self.conn.mav.command_long_send(*self.target, command, 0, *p)
+        deadline = time.monotonic() + self.timeout_wall_s
+        result = StepResult(time_boot_ms=self.time_boot_ms)
+        while True:
+            msg = self._recv(deadline)
+            result.messages.append(msg)
+            if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                return result
+
     def step(self, steps: int = 1, step_s: float = 0.0) -> StepResult:
         """Advance ``steps`` x ``step_s`` (0 = the scenario's decision step) and collect the traffic."""
         self.conn.mav.command_long_send(*self.target, LOCKSTEP_STEP_CMD, 0, float(steps), float(step_s), 0, 0, 0, 0, 0)

@@ -1,0 +1,152 @@
+"""``icsrl fly``: fly a decision method on a MAVLink vehicle (sim_vehicle, ArduPilot SITL, ...)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from icsrl_mav.methods import METHODS
+from icsrl_mav.scenario import SCENARIOS
+
+DEFAULT_METHOD = "pso"
+"""Until the ICS-RL policy ships; then ``ics``."""
+EXIT_CODES = (
+    "exit codes: 0 mission succeeded, 1 mission failed (shot down, out of area, timeout, interrupted), "
+    "2 bad arguments or unsupported vehicle, 3 link lost"
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "fly",
+        help="fly a method on a MAVLink vehicle: take off, fly the mission, hold/land/RTL",
+        description="Connect to a MAVLink vehicle, take off in GUIDED (ArduPilot Copter), fly the scenario's mission "
+        "with the chosen decision method (velocity + yaw-rate setpoints at --rate-hz, one decision per decision "
+        "step of vehicle time), then hold, land or return. A sim_vehicle in --lockstep is stepped. "
+        f"See docs/fly.md. {EXIT_CODES}.",
+    )
+    p.add_argument(
+        "--connect", required=True, metavar="STRING", help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial"
+    )
+    p.add_argument(
+        "--method",
+        default=DEFAULT_METHOD,
+        choices=list(METHODS),
+        help="decision method (default: %(default)s; becomes ics when its policy ships)",
+    )
+    p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
+    p.add_argument(
+        "--threats",
+        default="mavlink",
+        metavar="mavlink|sim:SEED",
+        help="mavlink: hostiles from ADSB_VEHICLE and the scenario from the vehicle (sim_vehicle); "
+        "sim:SEED: run the scenario's hostiles and referee in this process (default: mavlink)",
+    )
+    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="fly every distance and speed x K, times unchanged (default 1)",
+    )
+    p.add_argument("--rate-hz", type=float, default=20.0, metavar="HZ", help="setpoint stream rate (default 20)")
+    p.add_argument("--takeoff-alt", type=float, default=50.0, metavar="M", help="take-off altitude (default 50 m)")
+    p.add_argument("--on-exit", default="hold", choices=["hold", "land", "rtl"], help="mode at the end (default: hold)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the method (default 0)")
+    p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write decisions.jsonl and flight.tlog here")
+    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the mission summary as JSON")
+    p.add_argument(
+        "--allow-real-vehicle", action="store_true", help="fly a vehicle that has no SIM_* parameters (a real one)"
+    )
+    p.add_argument("--link-lost", type=float, default=10.0, metavar="S", help="wall s without telemetry = link lost")
+    p.set_defaults(func=run)
+
+
+def parse_threats(text: str) -> int | None:
+    """``mavlink`` -> None; ``sim:SEED`` -> SEED."""
+    from icsrl_mav.errors import ConfigError
+
+    if text == "mavlink":
+        return None
+    kind, _, seed = text.partition(":")
+    if kind == "sim" and seed.strip().isdigit():
+        return int(seed)
+    raise ConfigError(f"--threats {text!r}: expected mavlink or sim:SEED (e.g. sim:3)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from icsrl_mav.commands._common import check_writable, write_json
+    from icsrl_mav.errors import ConfigError, LinkError
+    from icsrl_mav.link.autopilot import UnsupportedVehicle
+    from icsrl_mav.methods import get_method
+    from icsrl_mav.runtime import (
+        EXIT_BAD_ARGS,
+        EXIT_LINK_LOST,
+        MissionOptions,
+        fly_mission,
+        open_session,
+        stop_on_signals,
+    )
+    from icsrl_mav.scenario import get_scenario
+
+    try:
+        threats_seed = parse_threats(args.threats)
+        if not args.scale > 0:
+            raise ConfigError(f"--scale must be > 0, got {args.scale}")
+        check_writable(args.json, "--json")
+        config = get_scenario(args.scenario)
+        options = MissionOptions(
+            config,
+            threats_seed=threats_seed,
+            scale=args.scale,
+            rate_hz=args.rate_hz,
+            on_exit=args.on_exit,
+            takeoff_alt_m=args.takeoff_alt,
+            link_lost_s=args.link_lost,
+        )
+        method = get_method(args.method).build(config, args.seed, args.policy)
+    except ConfigError as exc:
+        print(f"icsrl fly: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    log_dir: Path | None = args.log
+    tlog = log_dir / "flight.tlog" if log_dir is not None else None
+    try:
+        session = open_session(args.connect, allow_real_vehicle=args.allow_real_vehicle, tlog_path=tlog)
+    except UnsupportedVehicle as exc:
+        print(f"icsrl fly: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    except LinkError as exc:
+        print(f"icsrl fly: error: {exc}", file=sys.stderr)
+        return EXIT_LINK_LOST
+    clock = "lockstep" if session.lockstep else "real time"
+    print(f"fly: {args.method} on {args.connect} ({clock}), scale {args.scale:g}")
+    decision_log = None
+    try:
+        if log_dir is not None:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            decision_log = (log_dir / "decisions.jsonl").open("w")
+        with stop_on_signals() as stop:
+            try:
+                result = fly_mission(session, method, options, decision_log=decision_log, stop=stop, say=print)
+            except LinkError as exc:
+                print(f"icsrl fly: link lost: {exc}", file=sys.stderr)
+                return EXIT_LINK_LOST
+    finally:
+        if decision_log is not None:
+            decision_log.close()
+        session.close()
+    summary = {"method": args.method, "scenario": args.scenario, "connect": args.connect, **result.summary()}
+    print(
+        f"fly: outcome {result.outcome} after {result.mission_time_s:.0f} s, {result.decisions} decisions, "
+        f"{result.setpoints_sent} setpoints, exposures {result.exposure_events}"
+    )
+    if args.json:
+        write_json(args.json, summary)
+    if log_dir is not None:
+        print(f"fly: logs in {log_dir} (decisions.jsonl, flight.tlog)")
+    if result.exit_code == EXIT_LINK_LOST:
+        print(f"icsrl fly: {result.reason}", file=sys.stderr)
+    return result.exit_code

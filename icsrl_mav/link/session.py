@@ -1,0 +1,212 @@
+"""A ground-station session with one vehicle: time passes, telemetry is decoded, frames are logged.
+
+Two ways for vehicle time to pass behind one interface (:class:`Session`):
+
+- :class:`LockstepSession`: a lockstep vehicle (``sim_vehicle --lockstep``) flies exactly the
+  requested vehicle time (:class:`~icsrl_mav.link.lockstep.LockstepClient`); deterministic.
+- :class:`RealtimeSession`: any other vehicle (ArduPilot, PX4, ``sim_vehicle`` in real time);
+  :meth:`Session.advance` reads telemetry for that long on the wall clock and sends our GCS
+  heartbeat once a second. No telemetry for ``telemetry_timeout_s`` marks the link stale
+  (:attr:`Session.stale`); the caller stops streaming setpoints then.
+
+Every frame received and sent goes through :meth:`Session.log`, into a ``.tlog`` when one is
+given (``unix_us`` = wall time of the ground station, as MAVProxy writes them).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from icsrl_mav.errors import LinkError
+from icsrl_mav.link.lockstep import LockstepClient
+from icsrl_mav.link.mavlink import mavutil
+from icsrl_mav.link.telemetry import Telemetry
+from icsrl_mav.link.tlog import TlogWriter
+
+GCS_HEARTBEAT_PERIOD_S = 1.0
+TELEMETRY_TIMEOUT_S = 1.0
+"""No telemetry for longer than this (wall time) and the link is stale: setpoints stop."""
+COMMAND_TIMEOUT_S = 5.0
+PARAM_TIMEOUT_S = 2.0
+PARAM_STEP_S = 0.05
+"""Vehicle time a lockstep parameter read takes (one physics tick)."""
+
+
+def _param_id(msg: mav.MAVLink_message) -> str:
+    raw = msg.param_id
+    text = raw.decode(errors="replace") if isinstance(raw, bytes) else raw
+    return text.split("\x00", 1)[0]
+
+
+class Session:
+    """The common part: telemetry, the tlog, the GCS heartbeat, commands."""
+
+    lockstep = False
+
+    def __init__(self, conn: mavutil.mavfile, tlog_path: Path | None = None) -> None:
+        self.conn = conn
+        self.telemetry = Telemetry()
+        self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        self.sent = 0
+        self.received = 0
+        self.stale = False
+        self.link_drops = 0
+        self._next_heartbeat_s = 0.0
+        conn.mav.set_send_callback(self._on_send)
+
+    # --- logging ------------------------------------------------------------------------------
+    def log(self, msg: mav.MAVLink_message) -> None:
+        if self.tlog is not None:
+            self.tlog.write(time.time_ns() // 1000, bytes(msg.get_msgbuf()))
+
+    def log_only(self, msg: mav.MAVLink_message) -> None:
+        """Pack ``msg`` with our ids and write it to the tlog without sending it (decision records)."""
+        msg.pack(self.conn.mav)
+        self.log(msg)
+
+    def _on_send(self, msg: mav.MAVLink_message) -> None:
+        self.sent += 1
+        self.log(msg)
+
+    def take(self, msg: mav.MAVLink_message) -> None:
+        """One received message: logged and decoded."""
+        if msg.get_type() == "BAD_DATA":
+            return
+        self.received += 1
+        self.log(msg)
+        self.telemetry.update(msg)
+
+    # --- sending ------------------------------------------------------------------------------
+    @property
+    def target(self) -> tuple[int, int]:
+        v = self.telemetry.vehicle
+        return (v.system_id, v.component_id) if v is not None else (1, 1)
+
+    def send(self, msg: mav.MAVLink_message) -> None:
+        self.conn.mav.send(msg)
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+
+    def command(self, command: int, *params: float) -> mav.MAVLink_message:
+        """COMMAND_LONG to the vehicle and its COMMAND_ACK."""
+        raise NotImplementedError
+
+    def param(self, name: str) -> float | None:
+        """The vehicle's parameter ``name``, or None if it has none by that name."""
+        raise NotImplementedError
+
+    def advance(self, duration_s: float) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None
+        self.conn.close()
+
+
+class LockstepSession(Session):
+    """Vehicle time moves by step requests; ``advance`` is one step of that length."""
+
+    lockstep = True
+
+    def __init__(self, conn: mavutil.mavfile, tlog_path: Path | None = None, timeout_wall_s: float = 10.0) -> None:
+        super().__init__(conn, tlog_path)
+        self.client = LockstepClient(conn, timeout_wall_s=timeout_wall_s)
+
+    def command(self, command: int, *params: float) -> mav.MAVLink_message:
+        result = self.client.exchange(command, *params)
+        for msg in result.messages:
+            self.take(msg)
+        return result.messages[-1]
+
+    def param(self, name: str) -> float | None:
+        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+        result = self.client.step(1, PARAM_STEP_S)  # the answer precedes the step's ACK
+        found = None
+        for msg in result.messages:
+            self.take(msg)
+            if msg.get_type() == "PARAM_VALUE" and _param_id(msg) == name:
+                found = float(msg.param_value)
+        return found
+
+    def advance(self, duration_s: float) -> None:
+        if self.telemetry.time_boot_ms >= self._next_heartbeat_ms:
+            self.heartbeat()
+            self._next_heartbeat_ms = self.telemetry.time_boot_ms + round(1000 * GCS_HEARTBEAT_PERIOD_S)
+        result = self.client.step(1, duration_s)
+        for msg in result.messages:
+            self.take(msg)
+        self.telemetry.time_boot_ms = max(self.telemetry.time_boot_ms, result.time_boot_ms)
+
+    _next_heartbeat_ms = 0
+
+
+class RealtimeSession(Session):
+    """A vehicle on its own clock: telemetry is read for the asked wall time."""
+
+    def __init__(
+        self, conn: mavutil.mavfile, tlog_path: Path | None = None, telemetry_timeout_s: float = TELEMETRY_TIMEOUT_S
+    ) -> None:
+        super().__init__(conn, tlog_path)
+        self.telemetry_timeout_s = telemetry_timeout_s
+        self.last_rx_wall = time.monotonic()
+
+    def _read(self, until_wall: float, want_ack: int | None = None) -> mav.MAVLink_message | None:
+        while True:
+            now = time.monotonic()
+            if now - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S:
+                self.heartbeat()
+                self._last_heartbeat_wall = now
+            left = until_wall - now
+            if left <= 0:
+                return None
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=min(left, 0.05))
+            except (OSError, ConnectionError) as exc:
+                raise LinkError(f"link failed: {exc}") from exc
+            now = time.monotonic()
+            if msg is None:
+                if now - self.last_rx_wall > self.telemetry_timeout_s and not self.stale:
+                    self.stale = True
+                    self.link_drops += 1
+                continue
+            if msg.get_type() == "BAD_DATA":
+                continue
+            self.last_rx_wall = now
+            self.stale = False
+            self.take(msg)
+            if want_ack is not None and msg.get_type() == "COMMAND_ACK" and msg.command == want_ack:
+                return msg
+
+    _last_heartbeat_wall = 0.0
+
+    def advance(self, duration_s: float) -> None:
+        self._read(time.monotonic() + duration_s)
+
+    def param(self, name: str) -> float | None:
+        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+        deadline = time.monotonic() + PARAM_TIMEOUT_S
+        while time.monotonic() < deadline:
+            try:
+                msg = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
+            except (OSError, ConnectionError) as exc:
+                raise LinkError(f"link failed: {exc}") from exc
+            if msg is not None:
+                self.take(msg)
+                if _param_id(msg) == name:
+                    return float(msg.param_value)
+        return None
+
+    def command(self, command: int, *params: float) -> mav.MAVLink_message:
+        p = [*params, *[0.0] * (7 - len(params))]
+        for _ in range(3):  # COMMAND_LONG may be lost on UDP: resend with confirmation + 1
+            self.conn.mav.command_long_send(*self.target, command, 0, *p)
+            ack = self._read(time.monotonic() + COMMAND_TIMEOUT_S / 3, want_ack=command)
+            if ack is not None:
+                return ack
+        raise LinkError(f"no COMMAND_ACK for command {command} within {COMMAND_TIMEOUT_S} s")

@@ -1,0 +1,192 @@
+"""Typed decoding: MAVLink telemetry becomes the pipeline's values here and nowhere else.
+
+:class:`Telemetry` is fed every received message (:meth:`Telemetry.update`) and keeps, in
+vehicle time (``time_boot_ms``):
+
+- the own state (:class:`~icsrl_mav.pipeline.OwnState`, local NED from home) from
+  LOCAL_POSITION_NED (preferred) or GLOBAL_POSITION_INT (converted about HOME_POSITION, or the
+  first fix when no home was reported), with the yaw from ATTITUDE;
+- hostiles from ADSB_VEHICLE by ICAO address (:class:`~icsrl_mav.pipeline.HostileMeasurement`):
+  ADSB carries no timestamp, so a report is stamped with the vehicle time of the telemetry that
+  preceded it (``sim_vehicle`` sends each step's reports after that step's LOCAL_POSITION_NED);
+  lat/lon converted to local NED, ground speed and heading to a NED velocity;
+- the scenario values of ``sim_vehicle`` (NAMED_VALUE_FLOAT: target, episode time, time under
+  attack, outcome, home's area-frame position);
+- the autopilot identity, mode and armed flag from the vehicle's HEARTBEAT, and STATUSTEXTs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from icsrl_mav.geo import GeoPoint, NedFrame
+from icsrl_mav.pipeline import HostileMeasurement, MissionState, OwnState
+
+SIM_ICAO_BASE = 0xC1C500
+"""``sim_vehicle`` reports hostile k as ICAO ``0xC1C500 + k``."""
+ADSB_HEADING_INVALID = 65535
+
+
+@dataclass(frozen=True)
+class VehicleIdentity:
+    """Who the vehicle says it is (its HEARTBEAT)."""
+
+    system_id: int
+    component_id: int
+    autopilot: int
+    vehicle_type: int
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def autopilot_name(self) -> str:
+        entry = mav.enums["MAV_AUTOPILOT"].get(self.autopilot)
+        return entry.name if entry is not None else str(self.autopilot)
+
+    @property
+    def type_name(self) -> str:
+        entry = mav.enums["MAV_TYPE"].get(self.vehicle_type)
+        return entry.name if entry is not None else str(self.vehicle_type)
+
+
+@dataclass
+class Telemetry:
+    """The latest typed state of one vehicle, from the messages passed to :meth:`update`."""
+
+    target_system: int | None = None
+    """Only messages from this system count (None: the first vehicle heard)."""
+    time_boot_ms: int = 0
+    own: OwnState | None = None
+    down_m: float = 0.0
+    vehicle: VehicleIdentity | None = None
+    hostiles: dict[int, HostileMeasurement] = field(default_factory=dict)
+    scenario: dict[str, float] = field(default_factory=dict)
+    texts: list[str] = field(default_factory=list)
+    home: GeoPoint | None = None
+    messages: int = 0
+    scenario_sources: frozenset[int] = frozenset()
+    """Other systems whose ADSB_VEHICLE and NAMED_VALUE_FLOAT count (replay: the hostiles and
+    scenario state ``icsrl fly --threats sim:SEED`` logged as the ground station, system 255)."""
+    _frame: NedFrame | None = None
+    _yaw_rad: float = 0.0
+    _has_local: bool = False
+
+    @property
+    def t_s(self) -> float:
+        return self.time_boot_ms / 1000.0
+
+    def update(self, msg: mav.MAVLink_message) -> None:
+        """Take one received message (others' systems and GCS traffic are ignored)."""
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        src = msg.get_srcSystem()
+        if kind == "HEARTBEAT":
+            if msg.type == mav.MAV_TYPE_GCS or msg.autopilot == mav.MAV_AUTOPILOT_INVALID:
+                return  # another ground station, or a companion computer
+            if self.target_system is None:
+                self.target_system = src
+        scenario_frame = src in self.scenario_sources and kind in ("ADSB_VEHICLE", "NAMED_VALUE_FLOAT")
+        if self.target_system is not None and src != self.target_system and not scenario_frame:
+            return
+        self.messages += 1
+        t = getattr(msg, "time_boot_ms", None)
+        if t is not None and t > self.time_boot_ms:
+            self.time_boot_ms = t
+        handler = _HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, msg)
+
+    # --- decoders ---------------------------------------------------------------------------
+    def _heartbeat(self, msg: mav.MAVLink_message) -> None:
+        self.vehicle = VehicleIdentity(
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
+            msg.autopilot,
+            msg.type,
+            msg.base_mode,
+            msg.custom_mode,
+            msg.system_status,
+        )
+
+    def _local(self, msg: mav.MAVLink_message) -> None:
+        self._has_local = True
+        self.down_m = float(msg.z)
+        self.own = OwnState(
+            msg.time_boot_ms / 1000.0, float(msg.x), float(msg.y), float(msg.vx), float(msg.vy), self._yaw_rad
+        )
+
+    def _global(self, msg: mav.MAVLink_message) -> None:
+        if self._has_local:
+            return  # LOCAL_POSITION_NED is the vehicle's own frame: prefer it
+        if self._frame is None:
+            self.home = self.home or GeoPoint(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3 - msg.relative_alt * 1e-3)
+            self._frame = NedFrame(self.home)
+        n, e, d = self._frame.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        self.down_m = d
+        self.own = OwnState(msg.time_boot_ms / 1000.0, n, e, msg.vx / 100.0, msg.vy / 100.0, self._yaw_rad)
+
+    def _home(self, msg: mav.MAVLink_message) -> None:
+        home = GeoPoint(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        if self.home != home:
+            self.home, self._frame = home, NedFrame(home)
+
+    def _attitude(self, msg: mav.MAVLink_message) -> None:
+        self._yaw_rad = float(msg.yaw)
+        if self.own is not None:
+            self.own = dataclasses.replace(self.own, yaw_rad=self._yaw_rad)
+
+    def _adsb(self, msg: mav.MAVLink_message) -> None:
+        if self._frame is None:
+            return  # no home yet: cannot place it
+        n, e, _ = self._frame.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3)
+        speed = msg.hor_velocity / 100.0
+        heading = math.radians(msg.heading / 100.0) if msg.heading != ADSB_HEADING_INVALID else 0.0
+        vn, ve = speed * math.cos(heading), speed * math.sin(heading)
+        self.hostiles[int(msg.ICAO_address)] = HostileMeasurement(int(msg.ICAO_address), self.t_s, n, e, vn, ve)
+
+    def _named_value(self, msg: mav.MAVLink_message) -> None:
+        name = msg.name.decode() if isinstance(msg.name, bytes) else msg.name
+        self.scenario[name.rstrip("\x00")] = float(msg.value)
+
+    def _statustext(self, msg: mav.MAVLink_message) -> None:
+        text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else msg.text
+        self.texts.append(text.rstrip("\x00"))
+
+    # --- views --------------------------------------------------------------------------------
+    def mission(self) -> MissionState | None:
+        """The scenario state reported by ``sim_vehicle`` (None until its target is known)."""
+        s = self.scenario
+        if "tgt_n_m" not in s or "tgt_e_m" not in s:
+            return None
+        return MissionState(s["tgt_n_m"], s["tgt_e_m"], s.get("ep_t_s", 0.0), s.get("att_t_s", 0.0))
+
+    def origin_ne_m(self) -> tuple[float, float] | None:
+        """Home's area-frame position as ``sim_vehicle`` reports it (None if not reported)."""
+        s = self.scenario
+        return (s["org_n_m"], s["org_e_m"]) if "org_n_m" in s and "org_e_m" in s else None
+
+    def hostiles_at(self, t_s: float) -> list[HostileMeasurement]:
+        """Every ICAO's latest report (the pipeline decides which are measurements of the step)."""
+        return list(self.hostiles.values())
+
+
+_HANDLERS = {
+    "HEARTBEAT": Telemetry._heartbeat,
+    "LOCAL_POSITION_NED": Telemetry._local,
+    "GLOBAL_POSITION_INT": Telemetry._global,
+    "HOME_POSITION": Telemetry._home,
+    "ATTITUDE": Telemetry._attitude,
+    "ADSB_VEHICLE": Telemetry._adsb,
+    "NAMED_VALUE_FLOAT": Telemetry._named_value,
+    "STATUSTEXT": Telemetry._statustext,
+}

@@ -1,0 +1,441 @@
+"""The live loop: telemetry in, the pipeline at every decision step, setpoints out (the edge).
+
+:func:`open_session` connects, identifies the vehicle (ArduPilot Copter, or a clear refusal),
+applies the real-vehicle guard and picks the clock: a simulated vehicle that accepts the
+lockstep step request (``sim_vehicle --lockstep``) is stepped, anything else runs on its own
+clock. :func:`fly_mission` then flies one mission:
+
+1. take off (unless the vehicle already flies in GUIDED, as ``sim_vehicle --airborne``);
+2. every ``1 / rate_hz`` s: read telemetry; at each whole decision step of vehicle time build
+   the decision with :class:`~icsrl_mav.pipeline.DecisionPipeline`; stream the velocity +
+   yaw-rate setpoint from :class:`~icsrl_mav.pipeline.CommandIntegrator`;
+3. end on the scenario's outcome, then hold, land or return (``on_exit``).
+
+Failsafes: no telemetry for more than 1 s stops the setpoint stream (the autopilot's own
+timeout then holds the vehicle: ArduPilot's GUID_TIMEOUT); if it does not come back within
+``link_lost_s`` the mission ends with :data:`EXIT_LINK_LOST`. SIGINT/SIGTERM end the loop and
+leave the vehicle in the ``on_exit`` mode, never flying the last command.
+
+Threats: ``mavlink`` reads hostiles from ADSB_VEHICLE and the scenario state from the vehicle
+(``sim_vehicle``); ``sim:SEED`` runs the scenario's hostiles and the referee in this process
+against the vehicle's reported position (for autopilots that know nothing of hostiles), and
+logs them into the tlog as the ADSB_VEHICLE / NAMED_VALUE_FLOAT frames a vehicle would send
+(source system 255), so replay sees them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import struct
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from icsrl_mav.errors import ConfigError, InputError, LinkError
+from icsrl_mav.geo import NedFrame
+from icsrl_mav.link import autopilot
+from icsrl_mav.link.mavlink import connect
+from icsrl_mav.link.session import LockstepSession, RealtimeSession, Session
+from icsrl_mav.link.setpoint import velocity_target
+from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
+from icsrl_mav.methods import Method
+from icsrl_mav.pipeline import (
+    CommandIntegrator,
+    DecisionPipeline,
+    DecisionRecord,
+    HostileMeasurement,
+    MissionState,
+    PipelineConfig,
+    summarise_experts,
+)
+from icsrl_mav.referee import FriendlyFix, Referee
+from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.world import OUTCOMES, RUNNING, SUCCESS
+
+EXIT_SUCCESS, EXIT_MISSION_FAILED, EXIT_BAD_ARGS, EXIT_LINK_LOST = 0, 1, 2, 3
+DECISION_RECORD_TYPE = 0x1C
+"""MEMORY_VECT ``type`` of our decision records in the tlog (logged, never sent): ``value`` holds
+``<dddd``: vehicle time s, a m/s^2, w rad/s, expert (-1 none); ``address`` = step & 0xFFFF."""
+DECISION_RECORD_VER = 1
+OWN_STATE_MAX_AGE_S = 0.25
+"""The own state a decision uses must be at most this old (vehicle time)."""
+LOCKSTEP_START_STREAMS = ("HOME_POSITION", "LOCAL_POSITION_NED", "ATTITUDE", "NAMED_VALUE_FLOAT", "ADSB_VEHICLE")
+
+
+@dataclass(frozen=True)
+class MissionOptions:
+    """One mission (``icsrl fly`` maps its flags onto these fields)."""
+
+    scenario: ScenarioConfig
+    threats_seed: int | None = None
+    """None: hostiles from ADSB_VEHICLE (``--threats mavlink``); a seed: ``--threats sim:SEED``."""
+    scale: float = 1.0
+    rate_hz: float = 20.0
+    on_exit: str | None = "hold"
+    """hold, land, rtl; None leaves the mode as it is (lockstep evaluation)."""
+    takeoff_alt_m: float = 50.0
+    link_lost_s: float = 10.0
+    """Wall seconds without telemetry after which the link counts as lost for good."""
+    max_mission_s: float | None = None
+    """Vehicle-time cap on the mission (default: the scenario's time limit + 60 s)."""
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 200.0):
+            raise ConfigError(f"MissionOptions: rate_hz must be in [1, 200], got {self.rate_hz}")
+        if self.on_exit is not None and self.on_exit not in autopilot.EXIT_MODES:
+            raise ConfigError(
+                f"MissionOptions: on_exit must be one of {list(autopilot.EXIT_MODES)}, got {self.on_exit}"
+            )
+        if not self.takeoff_alt_m > 0:
+            raise ConfigError(f"MissionOptions: takeoff_alt_m must be > 0, got {self.takeoff_alt_m}")
+
+
+@dataclass
+class MissionResult:
+    """How a mission ended (``--json`` writes :meth:`summary`)."""
+
+    outcome: str = "aborted"
+    exit_code: int = EXIT_MISSION_FAILED
+    mission_time_s: float = 0.0
+    exposure_events: int | None = None
+    decisions: int = 0
+    setpoints_sent: int = 0
+    link_drops: int = 0
+    expert_usage: dict[str, int] = field(default_factory=dict)
+    reason: str = ""
+    records: list[DecisionRecord] = field(default_factory=list)
+    track: list[tuple[float, float, float]] = field(default_factory=list)
+    """(t_s, north_m, east_m) of the vehicle, local NED at vehicle scale, once per decision."""
+    hostile_tracks: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+    origin_ne_m: tuple[float, float] = (0.0, 0.0)
+    lockstep: bool = False
+    scale: float = 1.0
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "outcome": self.outcome,
+            "exit_code": self.exit_code,
+            "mission_time_s": self.mission_time_s,
+            "exposure_events": self.exposure_events,
+            "decisions": self.decisions,
+            "setpoints_sent": self.setpoints_sent,
+            "link_drops": self.link_drops,
+            "expert_usage": self.expert_usage,
+            "scale": self.scale,
+            "lockstep": self.lockstep,
+            "reason": self.reason,
+        }
+
+
+# --- connecting ---------------------------------------------------------------------------------
+def open_session(
+    address: str, *, allow_real_vehicle: bool = False, tlog_path: Path | None = None, heartbeat_wall_s: float = 10.0
+) -> Session:
+    """Connect, check the vehicle and the guard, and return the right session (lockstep or not).
+
+    Raises :class:`~icsrl_mav.link.autopilot.UnsupportedVehicle` (an unsupported autopilot or
+    type, or a real vehicle without ``allow_real_vehicle``) and :class:`LinkError`.
+    """
+    conn = connect(address, wait_heartbeat_s=heartbeat_wall_s)
+    session: Session = RealtimeSession(conn, tlog_path)
+    try:
+        heartbeat = conn.messages.get("HEARTBEAT")
+        if heartbeat is not None:
+            session.take(heartbeat)  # the frame pymavlink's wait consumed
+        autopilot.check_supported(session.telemetry.vehicle)
+        simulated = autopilot.guard_real_vehicle(session, allow_real_vehicle)
+        if simulated and hasattr(conn.port, "recv"):
+            ack = session.command(mav.MAV_CMD_USER_1, 1, 0.05)  # the lockstep step request
+            if ack.result == mav.MAV_RESULT_ACCEPTED:
+                telemetry, tlog = session.telemetry, session.tlog
+                session.tlog = None
+                session = LockstepSession(conn)
+                session.telemetry, session.tlog = telemetry, tlog
+    except BaseException:
+        session.close()
+        raise
+    return session
+
+
+# --- the mission ----------------------------------------------------------------------------------
+class _Stop:
+    """Set by SIGINT/SIGTERM: the loop ends at its next tick and the exit mode is set."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.signal = signum
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[_Stop]:
+    stop = _Stop()
+    try:
+        previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:  # not the main thread: no handlers (tests driving a mission from a thread)
+        yield stop
+        return
+    try:
+        yield stop
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _lockstep_start(session: LockstepSession) -> None:
+    """Ask for the current state at once (a lockstep vehicle sends nothing until stepped)."""
+    for name in LOCKSTEP_START_STREAMS:
+        session.command(mav.MAV_CMD_REQUEST_MESSAGE, getattr(mav, f"MAVLINK_MSG_ID_{name}"))
+
+
+def _decision_frame(record: DecisionRecord) -> mav.MAVLink_message:
+    a, w = record.command
+    expert = -1 if record.expert is None else record.expert
+    raw = struct.pack("<dddd", record.t_s, a, w, float(expert))
+    values = list(struct.unpack("<32b", raw))
+    return mav.MAVLink_memory_vect_message(record.step & 0xFFFF, DECISION_RECORD_VER, DECISION_RECORD_TYPE, values)
+
+
+def decode_decision_frame(msg: mav.MAVLink_message) -> tuple[int, float, float, float, int | None] | None:
+    """``(step & 0xFFFF, t_s, a, w, expert)`` of one of our decision records, else None."""
+    if msg.get_type() != "MEMORY_VECT" or msg.type != DECISION_RECORD_TYPE or msg.ver != DECISION_RECORD_VER:
+        return None
+    t_s, a, w, expert = struct.unpack("<dddd", struct.pack("<32b", *msg.value))
+    return msg.address, t_s, a, w, None if expert < 0 else int(expert)
+
+
+class SimThreats:
+    """``--threats sim:SEED``: the referee in this process, fed with the vehicle's position."""
+
+    def __init__(self, config: ScenarioConfig, seed: int, scale: float) -> None:
+        self.referee = Referee(config, seed)
+        self.scale = scale
+        self.last_step = -1
+
+    def report(self, telemetry: Telemetry) -> list[str]:
+        own = telemetry.own
+        if own is None:
+            return []
+        k = 1.0 / self.scale
+        fix = FriendlyFix.from_velocity(
+            own.t_s, own.north_m * k, own.east_m * k, own.vn_m_s * k, own.ve_m_s * k, own.yaw_rad
+        )
+        try:
+            events = self.referee.report(fix)
+        except InputError:
+            return []  # an older fix than the last (telemetry reordered): skip it
+        if self.referee.steps != self.last_step:
+            self.last_step = self.referee.steps
+            t = own.t_s
+            for h in self.referee.visible_hostiles():
+                telemetry.hostiles[SIM_ICAO_BASE + h.index] = HostileMeasurement(
+                    SIM_ICAO_BASE + h.index,
+                    t,
+                    h.north_m * self.scale,
+                    h.east_m * self.scale,
+                    h.vn_m_s * self.scale,
+                    h.ve_m_s * self.scale,
+                )
+            tn, te = self.referee.target_ne_m
+            telemetry.scenario.update(
+                tgt_n_m=tn * self.scale,
+                tgt_e_m=te * self.scale,
+                ep_t_s=self.referee.episode_time_s,
+                att_t_s=self.referee.attack_time_s,
+                outcome=float(self.referee.outcome_code),
+                org_n_m=float(self.referee.origin_ne_m[0]),
+                org_e_m=float(self.referee.origin_ne_m[1]),
+            )
+        return [e.text for e in events]
+
+    def frames(self, telemetry: Telemetry, frame: NedFrame | None, t_ms: int) -> list[mav.MAVLink_message]:
+        """The hostiles and scenario state as the frames a vehicle would send (for the tlog)."""
+        out = [
+            mav.MAVLink_named_value_float_message(t_ms, name.encode(), value)
+            for name, value in telemetry.scenario.items()
+        ]
+        if frame is not None:
+            for h in self.referee.visible_hostiles():
+                s = self.scale
+                lat, lon, alt = frame.to_geodetic(h.north_m * s, h.east_m * s, -100.0)
+                out.append(
+                    mav.MAVLink_adsb_vehicle_message(
+                        SIM_ICAO_BASE + h.index,
+                        round(lat * 1e7),
+                        round(lon * 1e7),
+                        1,
+                        round(alt * 1000),
+                        round(math.degrees(math.atan2(h.ve_m_s, h.vn_m_s)) % 360 * 100) % 36000,
+                        round(math.hypot(h.vn_m_s, h.ve_m_s) * s * 100),
+                        0,
+                        f"HOST{h.index}".encode(),
+                        14,
+                        0,
+                        0x1FF,
+                        0,
+                    )
+                )
+        return out
+
+
+def fly_mission(
+    session: Session,
+    method: Method,
+    options: MissionOptions,
+    *,
+    decision_log: IO[str] | None = None,
+    stop: _Stop | None = None,
+    say: Callable[[str], None] | None = None,
+) -> MissionResult:
+    """Fly one mission with ``method`` on ``session``; the vehicle is left in ``options.on_exit``."""
+    say = say or (lambda text: print(text, file=sys.stderr, flush=True))
+    stop = stop or _Stop()
+    c = options.scenario
+    tel = session.telemetry
+    result = MissionResult(lockstep=session.lockstep, scale=options.scale)
+    tick_s = 1.0 / options.rate_hz
+    threats = SimThreats(c, options.threats_seed, options.scale) if options.threats_seed is not None else None
+    try:
+        if session.lockstep:
+            _lockstep_start(session)
+        else:
+            session.advance(0.5)
+        v = tel.vehicle
+        airborne = v is not None and v.armed and v.custom_mode == mav.COPTER_MODE_GUIDED and -tel.down_m > 1.0
+        if not airborne:
+            climb_s = autopilot.take_off(session, options.takeoff_alt_m)
+            say(f"fly: took off to {options.takeoff_alt_m:.0f} m in {climb_s:.1f} s (vehicle time)")
+        if threats is not None:
+            threats.report(tel)
+        origin = tel.origin_ne_m()
+        wait_until = tel.t_s + 5.0
+        while (tel.own is None or tel.mission() is None or origin is None) and tel.t_s < wait_until:
+            session.advance(tick_s)
+            if threats is not None:
+                threats.report(tel)
+            origin = tel.origin_ne_m()
+        if tel.own is None or tel.mission() is None or origin is None:
+            raise LinkError(
+                "no own state or scenario state from the vehicle (is it sim_vehicle? else use --threats sim:SEED)"
+            )
+        result.origin_ne_m = origin
+        pipeline = DecisionPipeline(PipelineConfig(c, origin, scale=options.scale, icao_base=SIM_ICAO_BASE), method)
+        integrator = CommandIntegrator(c, options.scale)
+        own = tel.own
+        integrator.start(own.speed_m_s / options.scale, own.course_rad)
+        start_t = tel.t_s
+        pipeline.start(start_t)
+        limit_s = options.max_mission_s if options.max_mission_s is not None else c.time_limit_s + 60.0
+        frame = NedFrame(tel.home) if tel.home is not None else None
+        stale_since: float | None = None
+        say(
+            f"fly: mission started at t={start_t:.2f} s, scale {options.scale:g}, "
+            f"{'lockstep' if session.lockstep else 'real time'}"
+        )
+        while True:
+            if stop.signal is not None:
+                result.outcome, result.reason = "interrupted", f"signal {stop.signal}"
+                result.exit_code = EXIT_MISSION_FAILED
+                break
+            if threats is not None:
+                for text in threats.report(tel):
+                    say(f"fly: {text}")
+            t = tel.t_s
+            if session.stale:
+                stale_since = time.monotonic() if stale_since is None else stale_since
+                if time.monotonic() - stale_since > options.link_lost_s:
+                    result.outcome, result.reason = "link_lost", f"no telemetry for {options.link_lost_s} s"
+                    result.exit_code = EXIT_LINK_LOST
+                    return result
+                session.advance(tick_s)
+                continue
+            if stale_since is not None:
+                stale_since = None
+                v = tel.vehicle
+                if v is None or not v.armed or v.custom_mode != mav.COPTER_MODE_GUIDED:
+                    result.outcome, result.reason = "aborted", "vehicle left GUIDED or disarmed during a link loss"
+                    break
+            outcome = int(tel.scenario.get("outcome", RUNNING))
+            if outcome != RUNNING:
+                result.outcome = OUTCOMES[outcome]
+                result.exit_code = EXIT_SUCCESS if outcome == SUCCESS else EXIT_MISSION_FAILED
+                break
+            if t - start_t > limit_s:
+                result.outcome, result.reason = "timeout", f"mission ran {limit_s:.0f} s of vehicle time"
+                break
+            step = pipeline.step_at(t)
+            own = tel.own
+            if step is not None and own is not None and t - own.t_s <= OWN_STATE_MAX_AGE_S:
+                mission = tel.mission()
+                assert mission is not None
+                record = pipeline.decide(pipeline.decision_time(step), own, tel.hostiles_at(t), mission)
+                a, w = record.command
+                integrator.command(record.t_s, a, w)
+                result.records.append(record)
+                result.track.append((t, own.north_m, own.east_m))
+                for h in record.hostiles:
+                    m = tel.hostiles[h["icao"]]
+                    result.hostile_tracks.setdefault(h["slot"], []).append((t, m.north_m, m.east_m))
+                if decision_log is not None:
+                    decision_log.write(json.dumps(record.to_json()) + "\n")
+                if threats is not None and session.tlog is not None:
+                    for f in threats.frames(tel, frame, tel.time_boot_ms):
+                        session.log_only(f)
+                session.log_only(_decision_frame(record))
+                if options.progress and record.step % 10 == 0:
+                    say(_progress(record, mission))
+            sp = integrator.setpoint(t)
+            target = session.target
+            session.send(
+                velocity_target(
+                    sp.vn_m_s,
+                    sp.ve_m_s,
+                    0.0,
+                    sp.yaw_rate_rad_s,
+                    target_system=target[0],
+                    target_component=target[1],
+                    time_boot_ms=tel.time_boot_ms,
+                )
+            )
+            result.setpoints_sent += 1
+            session.advance(tick_s)
+        return result
+    finally:
+        result.decisions = len(result.records)
+        result.expert_usage = summarise_experts(result.records)
+        result.link_drops = session.link_drops
+        if result.records:
+            result.mission_time_s = result.records[-1].t_s - result.records[0].t_s
+        if threats is not None:
+            result.exposure_events = int(threats.referee.stats().exposure_events[0])
+            result.mission_time_s = threats.referee.episode_time_s
+        else:
+            result.exposure_events = sum(t == "Scenario: exposed to a hostile" for t in tel.texts)
+            result.mission_time_s = tel.scenario.get("ep_t_s", result.mission_time_s)
+        if result.exit_code != EXIT_LINK_LOST and options.on_exit is not None:
+            try:
+                autopilot.leave(session, options.on_exit)
+                say(f"fly: vehicle left in {options.on_exit.upper()}")
+            except LinkError as exc:
+                say(f"fly: could not set the exit mode: {exc}")
+
+
+def _progress(record: DecisionRecord, mission: MissionState) -> str:
+    x = record.x
+    to_t = x.target_m[0] - x.pos_m[0]
+    a, w = record.command
+    expert = "" if record.expert is None else f" expert {record.expert}"
+    return (
+        f"fly: t={mission.episode_t_s:5.0f} s  target {math.hypot(*to_t):6.0f} m  speed {x.speed_m_s[0]:4.1f} m/s  "
+        f"hostiles {int(x.hostile_valid.sum())}  attack {mission.attack_time_s:4.1f} s  a={a:+.2f} w={w:+.3f}{expert}"
+    )
