@@ -73,3 +73,64 @@ def draw_trajectory(
     ax.set_title(f"{title + ': ' if title else ''}{outcome}, {duration_s:.0f} s", fontsize=9)
     if legend:
         ax.legend(loc="lower right", fontsize=7)
+
+
+EXPERT_COLOURS = ("tab:blue", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
+
+
+def draw_flight(
+    ax: Any,
+    trajectory: Trajectory,
+    config: ScenarioConfig,
+    *,
+    experts: np.ndarray | None = None,
+    exposed: np.ndarray | None = None,
+    title: str | None = None,
+) -> None:
+    """Draw a flown mission (``icsrl demo``, ``icsrl replay``) in the style of :func:`draw_trajectory`.
+
+    ``trajectory.hostiles`` may hold NaN where a hostile was not seen (its track then has gaps);
+    detection and attack circles are drawn around each hostile's last *seen* position.
+    ``experts`` ``(T,)`` colours the friendly's track by the expert in control (-1: none);
+    ``exposed`` ``(T,)`` marks the decision points inside some hostile's detection radius.
+    """
+    from matplotlib.patches import Circle
+
+    draw_trajectory(ax, trajectory, config, title=title, circles=False)
+    c = config
+    for k in range(trajectory.hostiles.shape[1]):
+        seen = np.flatnonzero(np.isfinite(trajectory.hostiles[:, k, 0]))
+        if seen.size:
+            end = trajectory.hostiles[seen[-1], k]
+            ax.add_patch(Circle((end[1], end[0]), c.detect_radius_m, fill=False, edgecolor="tab:orange", linewidth=0.6))
+            ax.add_patch(Circle((end[1], end[0]), c.attack_radius_m, facecolor="tab:red", alpha=0.12, linewidth=0))
+    f = trajectory.friendly
+    if experts is not None and (experts >= 0).any():
+        for e in np.unique(experts[experts >= 0]):
+            at = experts == e
+            colour = EXPERT_COLOURS[int(e) % len(EXPERT_COLOURS)]
+            ax.scatter(f[at, 1], f[at, 0], s=4, color=colour, zorder=3, label=f"expert {int(e)}")
+    if exposed is not None and exposed.any():
+        ax.scatter(f[exposed, 1], f[exposed, 0], s=10, marker="x", color="tab:red", zorder=4, label="exposed")
+    ax.legend(loc="lower right", fontsize=7)
+
+
+def flight_from_records(
+    records: list[Any], config: ScenarioConfig, outcome: int, waypoints: np.ndarray | None = None
+) -> tuple[Trajectory, np.ndarray, np.ndarray]:
+    """A :class:`Trajectory` (area frame, full scale), experts ``(T,)`` and exposed ``(T,)`` from
+    the pipeline's decision records (``icsrl_mav.pipeline.DecisionRecord``, one per decision).
+
+    Hostiles are NaN where they were not measured; ``waypoints`` (``(K, 4, 2)``, the patrol loops)
+    are known only when the scenario world is (``--threats sim:SEED``, or a seeded demo).
+    """
+    k = config.n_hostiles
+    friendly = np.array([r.x.pos_m[0] for r in records])
+    target = np.array([r.x.target_m[0] for r in records])
+    hostiles = np.array([np.where(r.x.hostile_valid[0][:, None], r.x.hostile_pos_m[0], np.nan) for r in records])
+    experts = np.array([-1 if r.expert is None else r.expert for r in records])
+    rel = hostiles - friendly[:, None, :]
+    with np.errstate(invalid="ignore"):
+        exposed = np.nan_to_num(np.hypot(rel[..., 0], rel[..., 1]), nan=np.inf).min(axis=1) < config.detect_radius_m
+    loops = waypoints if waypoints is not None else np.full((k, 4, 2), np.nan)
+    return Trajectory(friendly, hostiles, target, loops, outcome), experts, exposed

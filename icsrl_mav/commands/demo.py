@@ -1,0 +1,87 @@
+"""``icsrl demo``: a seeded mission flown through MAVLink on sim_vehicle, with its picture and logs."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from icsrl_mav.methods import METHODS
+
+DEFAULT_METHOD = "pso"
+"""Until the ICS-RL policy ships; then ``ics``."""
+DEFAULT_SEED = 4
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="fly a seeded mission through MAVLink on sim_vehicle; write demo.png and the logs",
+        description="Start sim_vehicle (lockstep) as a subprocess, take off and fly one seeded mission of the "
+        "static scenario through MAVLink with the chosen method, print progress and the outcome, and write "
+        "OUT/demo.png (track coloured by the expert in control, hostiles, detection and attack circles, "
+        "exposures), OUT/decisions.jsonl, OUT/flight.tlog (ours) and OUT/vehicle.tlog (the vehicle's).",
+    )
+    p.add_argument(
+        "--method",
+        default=DEFAULT_METHOD,
+        choices=list(METHODS),
+        help="decision method (default: %(default)s; becomes ics when its policy ships)",
+    )
+    p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scenario and method seed (default: %(default)s)")
+    p.add_argument("--scenario", default="static", help="scenario (default: static)")
+    p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR", help="output folder (default: demo/)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from icsrl_mav.commands._common import write_json
+    from icsrl_mav.methods import get_method
+    from icsrl_mav.plotting import draw_flight, flight_from_records
+    from icsrl_mav.runtime import MissionOptions, fly_mission, open_session, stop_on_signals
+    from icsrl_mav.scenario import get_scenario
+    from icsrl_mav.world import OUTCOMES, World
+    from sim_vehicle.testing import VehicleProcess
+
+    start = time.monotonic()
+    config = get_scenario(args.scenario)
+    method = get_method(args.method).build(config, args.seed, args.policy)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    sim = [sys.executable, "-m", "sim_vehicle", "--lockstep", "--seed", str(args.seed), "--scenario", args.scenario]
+    sim += ["--epoch", "1700000000", "--tlog", str(out / "vehicle.tlog")]
+    print(f"demo: {args.method} on sim_vehicle (lockstep, scenario {args.scenario}, seed {args.seed})")
+    with VehicleProcess(sim) as vehicle:
+        session = open_session(vehicle.address, tlog_path=out / "flight.tlog")
+        try:
+            with (out / "decisions.jsonl").open("w") as log, stop_on_signals() as stop:
+                options = MissionOptions(config, on_exit="land")
+                result = fly_mission(session, method, options, decision_log=log, stop=stop, say=print)
+        finally:
+            session.close()
+    outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
+    waypoints = World(config, n=1, seed=args.seed).h_waypoints[0]  # the vehicle's world: same seed
+    trajectory, experts, exposed = flight_from_records(result.records, config, outcome, waypoints)
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    title = f"{get_method(args.method).label} over MAVLink, seed {args.seed}"
+    draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=title)
+    fig.tight_layout()
+    fig.savefig(out / "demo.png", dpi=120)
+    plt.close(fig)
+    wall_s = time.monotonic() - start
+    summary = {"method": args.method, "seed": args.seed, "scenario": args.scenario, **result.summary()}
+    summary["wall_s"] = round(wall_s, 2)
+    write_json(out / "summary.json", summary)
+    print(
+        f"demo: {result.outcome} in {result.mission_time_s:.0f} s of mission time, {result.decisions} decisions, "
+        f"{result.exposure_events} exposures; {wall_s:.1f} s wall. Wrote {out / 'demo.png'}"
+    )
+    return result.exit_code
