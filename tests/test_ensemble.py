@@ -165,3 +165,13 @@ def test_shared_scheme_updates_every_expert_on_every_batch() -> None:
     assert result.metrics["updates"] == 800 // 4 - 200 // 4 + 1
     with pytest.raises(ConfigError, match="unknown training scheme"):
         train_ensemble(config, "static", scheme="everyone")
+
+
+def test_intent_metrics_score_predictions_against_later_measurements(tiny_ics) -> None:
+    folder, _ = tiny_ics
+    contested = get_scenario("contested")
+    policy = load_ensemble(folder, contested)
+    assert policy.intent_metrics() == {}
+    run_episodes(lambda c, s: policy, contested, 8, 1)
+    m = policy.intent_metrics()
+    assert m["predictions"] > 0 and 0.0 <= m["pa"] <= 1.0 and m["fde_m"] >= 0.0 and m["ade_m"] > 0.0

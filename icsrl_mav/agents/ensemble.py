@@ -29,6 +29,7 @@ gives.
 from __future__ import annotations
 
 import json
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,8 @@ from icsrl_mav.scenario import ScenarioConfig
 SWITCH_RULES = ("max_advantage", "max_q", "mean_q")
 """Combination rules over all experts; an expert's name is also a rule (that expert alone)."""
 MANIFEST = "ensemble.json"
+PA_LEAD_STEPS = 5
+"""Decision steps of the lead scored by :meth:`EnsemblePolicy.intent_metrics` (``PA_HORIZON_S`` at 1 s steps)."""
 INTENT_LEADS = (5, 10)
 """Decision-step leads of the predicted hostile positions in S_aug (5 s = the PA horizon, 10 s =
 the model's last lead)."""
@@ -150,6 +153,10 @@ class EnsemblePolicy:
         self.stage: Any = None
         self.last_input: DecisionInput | None = None
         """S_aug of the last decision (for intent metrics), None without intent."""
+        self._past: deque[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=PA_LEAD_STEPS)
+        self._age: np.ndarray | None = None
+        self._errors: list[np.ndarray] = []
+        self._final_errors: list[np.ndarray] = []
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget the tracks and histories of the rows in ``mask`` (all rows if None)."""
@@ -157,8 +164,11 @@ class EnsemblePolicy:
             return
         if mask is None:
             self.stage = None  # rebuilt at the next decision, for that batch size
+            self._past.clear()
         else:
             self.stage.reset(mask)
+            if self._age is not None:
+                self._age[np.asarray(mask, dtype=bool)] = 0
 
     def observations(self, x: DecisionInput) -> list[np.ndarray]:
         """Each expert's flat observation of ``x`` (S_aug for the intent experts)."""
@@ -168,7 +178,51 @@ class EnsemblePolicy:
                 self.stage = self._stage_factory(x.n)
             aug = self.stage(x)
             self.last_input = aug
+            self._score_past_predictions(x, aug)
         return [e.layout.encode(aug if e.uses_intent else x) for e in self.experts]
+
+    def _score_past_predictions(self, x: DecisionInput, aug: DecisionInput) -> None:
+        """Compare the predictions made L = 1..PA_LEAD_STEPS decisions ago (lead L) with the hostiles
+        measured now (same id, row not reset since, time advanced by exactly L steps)."""
+        if self._age is None or self._age.shape[0] != x.n or not self._past:
+            self._age = np.zeros(x.n, dtype=np.int64)
+            self._past.clear()
+        dt = self.config.dt_s
+        for back, (t_s, ids, live, predicted) in enumerate(reversed(self._past), start=1):
+            if back > predicted.shape[2]:
+                break
+            ok = (
+                live
+                & x.hostile_valid
+                & (ids == x.hostile_id)
+                & (self._age >= back)[:, None]
+                & (np.abs(x.t_s - t_s - back * dt) < 1e-6)[:, None]
+            )
+            if ok.any():
+                err = np.linalg.norm(predicted[:, :, back - 1][ok] - x.hostile_pos_m[ok], axis=1)
+                self._errors.append(err)
+                if back == PA_LEAD_STEPS:
+                    self._final_errors.append(err)
+        self._past.append((x.t_s.copy(), aug.hostile_id.copy(), aug.hostile_valid.copy(), aug.predicted_m))
+        self._age += 1
+
+    def intent_metrics(self) -> dict[str, Any]:
+        """PA / ADE / FDE of the intent predictions this method made, scored against the hostiles it
+        measured later (so only predictions of hostiles inside sensor range at the lead, and with
+        the sensor's noise in the reference): PA at ``PA_HORIZON_S`` within ``PA_RADIUS_M``."""
+        from icsrl_mav.intent.metrics import PA_RADIUS_M
+
+        if not self._final_errors:
+            return {}
+        final = np.concatenate(self._final_errors)
+        every = np.concatenate(self._errors)
+        return {
+            "pa": float(np.mean(final <= PA_RADIUS_M)),
+            "fde_m": float(final.mean()),
+            "ade_m": float(every.mean()),
+            "predictions": int(final.size),
+            "reference": "later measurement (noisy, inside sensor range)",
+        }
 
     def decide(self, x: DecisionInput) -> Decision:
         q, value = expert_outputs(self.experts, self.observations(x))
