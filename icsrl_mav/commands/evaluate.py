@@ -40,6 +40,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the metrics as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument(
+        "--via-mavlink",
+        action="store_true",
+        help="fly every episode through MAVLink on a lockstep sim_vehicle (one world per batch: the worlds of "
+        "the in-process run with batch size 1); see docs/fly.md",
+    )
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="with --via-mavlink: also run the same worlds in-process and report per-episode outcome agreement",
+    )
     p.set_defaults(func=run)
 
 
@@ -76,12 +87,27 @@ def run(args: argparse.Namespace) -> int:
     check_writable(args.json, "--json")
     build = get_method(ev.method).builder(args.policy)
     config = get_scenario(ev.scenario)
-    result = run_episodes(build, config, ev.episodes, ev.seed, progress=not args.no_progress)
+    if args.via_mavlink:
+        from icsrl_mav.runtime import run_episodes_via_mavlink
+
+        result, _ = run_episodes_via_mavlink(build, config, ev.episodes, ev.seed, progress=not args.no_progress)
+    else:
+        result = run_episodes(build, config, ev.episodes, ev.seed, progress=not args.no_progress)
     summary = {"method": ev.method, "scenario": ev.scenario, "seed": ev.seed, **result.summary()}
+    if args.via_mavlink:
+        summary["via_mavlink"] = True
+        if args.compare:
+            reference = run_episodes(build, config, ev.episodes, ev.seed, batch=1, progress=not args.no_progress)
+            same = result.stats.outcome == reference.stats.outcome
+            summary["in_process_success_rate"] = float((reference.stats.outcome == 1).mean())
+            summary["outcome_agreement"] = float(same.mean())
+            summary["outcome_differs"] = [int(i) for i in (~same).nonzero()[0]]
     summary["scenario_digest"] = config.digest()
     if args.policy is not None:
         summary["policy"] = str(args.policy)
     print(format_table(summary))
+    if "outcome_agreement" in summary:
+        print(f"same outcome as in-process on {100 * summary['outcome_agreement']:.1f}% of episodes")
     if args.json:
         write_json(args.json, summary)
     return 0
