@@ -45,13 +45,12 @@ from icsrl_mav.link import autopilot
 from icsrl_mav.link.mavlink import connect
 from icsrl_mav.link.session import LockstepSession, RealtimeSession, Session
 from icsrl_mav.link.setpoint import velocity_target
-from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
+from icsrl_mav.link.telemetry import SIM_ICAO_BASE
 from icsrl_mav.methods import Method
 from icsrl_mav.pipeline import (
     CommandIntegrator,
     DecisionPipeline,
     DecisionRecord,
-    HostileMeasurement,
     MissionState,
     PipelineConfig,
     summarise_experts,
@@ -67,6 +66,11 @@ DECISION_RECORD_TYPE = 0x1C
 DECISION_RECORD_VER = 1
 OWN_STATE_MAX_AGE_S = 0.25
 """The own state a decision uses must be at most this old (vehicle time)."""
+SIM_THREAT_ALT_M = 100.0
+SIM_THREAT_FLAGS = 0x1FF
+"""ADSB flags of the referee's hostiles: coords, altitude, heading, velocity, callsign, simulated."""
+HEADER_PREFIX = "icsrl fly:"
+"""STATUSTEXT logged (not sent) at the mission start: ``icsrl fly: METHOD seed S SCENARIO K=SCALE``."""
 LOCKSTEP_START_STREAMS = ("HOME_POSITION", "LOCAL_POSITION_NED", "ATTITUDE", "NAMED_VALUE_FLOAT", "ADSB_VEHICLE")
 
 
@@ -215,15 +219,22 @@ def decode_decision_frame(msg: mav.MAVLink_message) -> tuple[int, float, float, 
 
 
 class SimThreats:
-    """``--threats sim:SEED``: the referee in this process, fed with the vehicle's position."""
+    """``--threats sim:SEED``: the referee in this process, fed with the vehicle's position.
+
+    At each referee step its hostiles and scenario state become the ADSB_VEHICLE and
+    NAMED_VALUE_FLOAT frames a vehicle would send (source system 255, logged into the tlog),
+    decoded by the same :class:`Telemetry` as a vehicle's: live flight and replay see the same
+    values, quantisation included.
+    """
 
     def __init__(self, config: ScenarioConfig, seed: int, scale: float) -> None:
         self.referee = Referee(config, seed)
         self.scale = scale
         self.last_step = -1
 
-    def report(self, telemetry: Telemetry) -> list[str]:
-        own = telemetry.own
+    def report(self, session: Session) -> list[str]:
+        tel = session.telemetry
+        own = tel.own
         if own is None:
             return []
         k = 1.0 / self.scale
@@ -234,57 +245,51 @@ class SimThreats:
             events = self.referee.report(fix)
         except InputError:
             return []  # an older fix than the last (telemetry reordered): skip it
-        if self.referee.steps != self.last_step:
+        if self.referee.steps != self.last_step or self.last_step < 0:
             self.last_step = self.referee.steps
-            t = own.t_s
-            for h in self.referee.visible_hostiles():
-                telemetry.hostiles[SIM_ICAO_BASE + h.index] = HostileMeasurement(
-                    SIM_ICAO_BASE + h.index,
-                    t,
-                    h.north_m * self.scale,
-                    h.east_m * self.scale,
-                    h.vn_m_s * self.scale,
-                    h.ve_m_s * self.scale,
-                )
-            tn, te = self.referee.target_ne_m
-            telemetry.scenario.update(
-                tgt_n_m=tn * self.scale,
-                tgt_e_m=te * self.scale,
-                ep_t_s=self.referee.episode_time_s,
-                att_t_s=self.referee.attack_time_s,
-                outcome=float(self.referee.outcome_code),
-                org_n_m=float(self.referee.origin_ne_m[0]),
-                org_e_m=float(self.referee.origin_ne_m[1]),
-            )
+            tel.scenario_sources = frozenset({session.conn.mav.srcSystem})
+            frame = NedFrame(tel.home) if tel.home is not None else None
+            for msg in self.frames(frame, tel.time_boot_ms):
+                session.log_only(msg)  # packs it with our system id
+                tel.update(msg)
         return [e.text for e in events]
 
-    def frames(self, telemetry: Telemetry, frame: NedFrame | None, t_ms: int) -> list[mav.MAVLink_message]:
-        """The hostiles and scenario state as the frames a vehicle would send (for the tlog)."""
-        out = [
-            mav.MAVLink_named_value_float_message(t_ms, name.encode(), value)
-            for name, value in telemetry.scenario.items()
-        ]
-        if frame is not None:
-            for h in self.referee.visible_hostiles():
-                s = self.scale
-                lat, lon, alt = frame.to_geodetic(h.north_m * s, h.east_m * s, -100.0)
-                out.append(
-                    mav.MAVLink_adsb_vehicle_message(
-                        SIM_ICAO_BASE + h.index,
-                        round(lat * 1e7),
-                        round(lon * 1e7),
-                        1,
-                        round(alt * 1000),
-                        round(math.degrees(math.atan2(h.ve_m_s, h.vn_m_s)) % 360 * 100) % 36000,
-                        round(math.hypot(h.vn_m_s, h.ve_m_s) * s * 100),
-                        0,
-                        f"HOST{h.index}".encode(),
-                        14,
-                        0,
-                        0x1FF,
-                        0,
-                    )
+    def frames(self, frame: NedFrame | None, t_ms: int) -> list[mav.MAVLink_message]:
+        """The hostiles and scenario state as the frames a vehicle would send."""
+        r, s = self.referee, self.scale
+        tn, te = r.target_ne_m
+        values = {
+            "tgt_n_m": tn * s,
+            "tgt_e_m": te * s,
+            "ep_t_s": r.episode_time_s,
+            "att_t_s": r.attack_time_s,
+            "outcome": float(r.outcome_code),
+            "org_n_m": float(r.origin_ne_m[0]),
+            "org_e_m": float(r.origin_ne_m[1]),
+        }
+        out = [mav.MAVLink_named_value_float_message(t_ms, name.encode(), v) for name, v in values.items()]
+        if frame is None:
+            return out
+        for h in r.visible_hostiles():
+            lat, lon, alt = frame.to_geodetic(h.north_m * s, h.east_m * s, -SIM_THREAT_ALT_M)
+            heading_cdeg = round(math.degrees(math.atan2(h.ve_m_s, h.vn_m_s)) % 360.0 * 100) % 36000
+            out.append(
+                mav.MAVLink_adsb_vehicle_message(
+                    SIM_ICAO_BASE + h.index,
+                    round(lat * 1e7),
+                    round(lon * 1e7),
+                    mav.ADSB_ALTITUDE_TYPE_GEOMETRIC,
+                    round(alt * 1000),
+                    heading_cdeg,
+                    round(math.hypot(h.vn_m_s, h.ve_m_s) * s * 100),
+                    0,
+                    f"HOST{h.index}".encode(),
+                    mav.ADSB_EMITTER_TYPE_UAV,
+                    0,
+                    SIM_THREAT_FLAGS,
+                    0,
                 )
+            )
         return out
 
 
@@ -296,8 +301,11 @@ def fly_mission(
     decision_log: IO[str] | None = None,
     stop: _Stop | None = None,
     say: Callable[[str], None] | None = None,
+    header: str = "",
 ) -> MissionResult:
-    """Fly one mission with ``method`` on ``session``; the vehicle is left in ``options.on_exit``."""
+    """Fly one mission with ``method`` on ``session``; the vehicle is left in ``options.on_exit``.
+
+    ``header`` (``METHOD seed S SCENARIO K=SCALE``) is logged into the tlog at the start, for replay."""
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     stop = stop or _Stop()
     c = options.scenario
@@ -316,13 +324,13 @@ def fly_mission(
             climb_s = autopilot.take_off(session, options.takeoff_alt_m)
             say(f"fly: took off to {options.takeoff_alt_m:.0f} m in {climb_s:.1f} s (vehicle time)")
         if threats is not None:
-            threats.report(tel)
+            threats.report(session)
         origin = tel.origin_ne_m()
         wait_until = tel.t_s + 5.0
         while (tel.own is None or tel.mission() is None or origin is None) and tel.t_s < wait_until:
             session.advance(tick_s)
             if threats is not None:
-                threats.report(tel)
+                threats.report(session)
             origin = tel.origin_ne_m()
         if tel.own is None or tel.mission() is None or origin is None:
             raise LinkError(
@@ -335,8 +343,9 @@ def fly_mission(
         integrator.start(own.speed_m_s / options.scale, own.course_rad)
         start_t = tel.t_s
         pipeline.start(start_t)
+        text = f"{HEADER_PREFIX} {header}".strip()[:50]
+        session.log_only(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_INFO, text.encode(), 0, 0))
         limit_s = options.max_mission_s if options.max_mission_s is not None else c.time_limit_s + 60.0
-        frame = NedFrame(tel.home) if tel.home is not None else None
         stale_since: float | None = None
         say(
             f"fly: mission started at t={start_t:.2f} s, scale {options.scale:g}, "
@@ -348,7 +357,7 @@ def fly_mission(
                 result.exit_code = EXIT_MISSION_FAILED
                 break
             if threats is not None:
-                for text in threats.report(tel):
+                for text in threats.report(session):
                     say(f"fly: {text}")
             t = tel.t_s
             if session.stale:
@@ -388,9 +397,6 @@ def fly_mission(
                     result.hostile_tracks.setdefault(h["slot"], []).append((t, m.north_m, m.east_m))
                 if decision_log is not None:
                     decision_log.write(json.dumps(record.to_json()) + "\n")
-                if threats is not None and session.tlog is not None:
-                    for f in threats.frames(tel, frame, tel.time_boot_ms):
-                        session.log_only(f)
                 session.log_only(_decision_frame(record))
                 if options.progress and record.step % 10 == 0:
                     say(_progress(record, mission))

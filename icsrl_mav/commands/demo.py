@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             with (out / "decisions.jsonl").open("w") as log, stop_on_signals() as stop:
                 options = MissionOptions(config, on_exit="land")
-                result = fly_mission(session, method, options, decision_log=log, stop=stop, say=print)
+                header = f"{args.method} seed {args.seed} {args.scenario} K=1"
+                result = fly_mission(session, method, options, decision_log=log, stop=stop, say=print, header=header)
         finally:
             session.close()
     outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0

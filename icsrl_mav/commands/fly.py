@@ -130,7 +130,10 @@ def run(args: argparse.Namespace) -> int:
             decision_log = (log_dir / "decisions.jsonl").open("w")
         with stop_on_signals() as stop:
             try:
-                result = fly_mission(session, method, options, decision_log=decision_log, stop=stop, say=print)
+                header = f"{args.method} seed {args.seed} {args.scenario} K={args.scale:g}"
+                result = fly_mission(
+                    session, method, options, decision_log=decision_log, stop=stop, say=print, header=header
+                )
             except LinkError as exc:
                 print(f"icsrl fly: link lost: {exc}", file=sys.stderr)
                 return EXIT_LINK_LOST

@@ -126,11 +126,11 @@ class Telemetry:
         )
 
     def _global(self, msg: mav.MAVLink_message) -> None:
-        if self._has_local:
-            return  # LOCAL_POSITION_NED is the vehicle's own frame: prefer it
-        if self._frame is None:
+        if self._frame is None:  # no HOME_POSITION yet: home is below the first fix
             self.home = self.home or GeoPoint(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3 - msg.relative_alt * 1e-3)
             self._frame = NedFrame(self.home)
+        if self._has_local:
+            return  # LOCAL_POSITION_NED is the vehicle's own frame: prefer it
         n, e, d = self._frame.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
         self.down_m = d
         self.own = OwnState(msg.time_boot_ms / 1000.0, n, e, msg.vx / 100.0, msg.vy / 100.0, self._yaw_rad)
