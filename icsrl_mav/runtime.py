@@ -43,6 +43,7 @@ from icsrl_mav.errors import ConfigError, InputError, LinkError
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.link import autopilot
 from icsrl_mav.link.mavlink import connect
+from icsrl_mav.link.replay import DECISION_RECORD_TYPE, DECISION_RECORD_VER, HEADER_PREFIX
 from icsrl_mav.link.session import LockstepSession, RealtimeSession, Session
 from icsrl_mav.link.setpoint import velocity_target
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE
@@ -60,17 +61,11 @@ from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import OUTCOMES, RUNNING, SUCCESS
 
 EXIT_SUCCESS, EXIT_MISSION_FAILED, EXIT_BAD_ARGS, EXIT_LINK_LOST = 0, 1, 2, 3
-DECISION_RECORD_TYPE = 0x1C
-"""MEMORY_VECT ``type`` of our decision records in the tlog (logged, never sent): ``value`` holds
-``<dddd``: vehicle time s, a m/s^2, w rad/s, expert (-1 none); ``address`` = step & 0xFFFF."""
-DECISION_RECORD_VER = 1
 OWN_STATE_MAX_AGE_S = 0.25
 """The own state a decision uses must be at most this old (vehicle time)."""
 SIM_THREAT_ALT_M = 100.0
 SIM_THREAT_FLAGS = 0x1FF
 """ADSB flags of the referee's hostiles: coords, altitude, heading, velocity, callsign, simulated."""
-HEADER_PREFIX = "icsrl fly:"
-"""STATUSTEXT logged (not sent) at the mission start: ``icsrl fly: METHOD seed S SCENARIO K=SCALE``."""
 LOCKSTEP_START_STREAMS = ("HOME_POSITION", "LOCAL_POSITION_NED", "ATTITUDE", "NAMED_VALUE_FLOAT", "ADSB_VEHICLE")
 
 
@@ -203,6 +198,7 @@ def _lockstep_start(session: LockstepSession) -> None:
 
 
 def _decision_frame(record: DecisionRecord) -> mav.MAVLink_message:
+    """The decision as a MEMORY_VECT for the tlog: ``<dddd`` t_s, a, w, expert (-1: none)."""
     a, w = record.command
     expert = -1 if record.expert is None else record.expert
     raw = struct.pack("<dddd", record.t_s, a, w, float(expert))
@@ -210,12 +206,7 @@ def _decision_frame(record: DecisionRecord) -> mav.MAVLink_message:
     return mav.MAVLink_memory_vect_message(record.step & 0xFFFF, DECISION_RECORD_VER, DECISION_RECORD_TYPE, values)
 
 
-def decode_decision_frame(msg: mav.MAVLink_message) -> tuple[int, float, float, float, int | None] | None:
-    """``(step & 0xFFFF, t_s, a, w, expert)`` of one of our decision records, else None."""
-    if msg.get_type() != "MEMORY_VECT" or msg.type != DECISION_RECORD_TYPE or msg.ver != DECISION_RECORD_VER:
-        return None
-    t_s, a, w, expert = struct.unpack("<dddd", struct.pack("<32b", *msg.value))
-    return msg.address, t_s, a, w, None if expert < 0 else int(expert)
+_DECODER = mav.MAVLink(None)
 
 
 class SimThreats:
@@ -251,7 +242,7 @@ class SimThreats:
             frame = NedFrame(tel.home) if tel.home is not None else None
             for msg in self.frames(frame, tel.time_boot_ms):
                 session.log_only(msg)  # packs it with our system id
-                tel.update(msg)
+                tel.update(_DECODER.decode(bytearray(msg.get_msgbuf())))  # as replay will read it: float32
         return [e.text for e in events]
 
     def frames(self, frame: NedFrame | None, t_ms: int) -> list[mav.MAVLink_message]:

@@ -123,3 +123,36 @@ def decode_tlog(path: Path | str) -> Iterator[tuple[float, mav.MAVLink_message]]
         for msg in parser.parse_buffer(record.frame) or []:
             if msg.get_type() != "BAD_DATA":
                 yield record.unix_s, msg
+
+
+class TlogTruncated(LinkError):
+    """The log ends inside a record: ``offset`` is the byte where the cut record starts."""
+
+    def __init__(self, path: Path, offset: int, size: int) -> None:
+        super().__init__(f"tlog {path} is truncated: the record at byte {offset} is cut short (file has {size} bytes)")
+        self.path, self.offset, self.size = path, offset, size
+
+
+def read_tlog_records(path: Path | str) -> Iterator[tuple[int, TlogRecord]]:
+    """``(byte offset, record)`` for every complete record, then :class:`TlogTruncated` if the
+    file ends inside one (after every readable record has been yielded); :class:`LinkError` with
+    the offset for a record that starts no MAVLink frame."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LinkError(f"cannot read tlog {path}: {exc}") from exc
+    offset = 0
+    while offset < len(data):
+        start = offset + STAMP.size
+        if start >= len(data):
+            raise TlogTruncated(path, offset, len(data))
+        (unix_us,) = STAMP.unpack_from(data, offset)
+        try:
+            length = frame_length(data, start)
+        except LinkError as exc:
+            raise LinkError(f"tlog {path}: {exc} (record at byte {offset})") from None
+        if length is None or start + length > len(data):
+            raise TlogTruncated(path, offset, len(data))
+        yield offset, TlogRecord(unix_us, data[start : start + length])
+        offset = start + length
