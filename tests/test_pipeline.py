@@ -162,3 +162,16 @@ def test_the_integrator_flies_the_scenarios_kinematics_and_never_below_v_min() -
         integrator.command(float(step), -config.a_max_m_s2, 0.0)
     sp = integrator.setpoint(30.0)
     assert math.hypot(sp.vn_m_s, sp.ve_m_s) == pytest.approx(0.5 * config.v_min_m_s)
+
+
+def test_the_pipeline_imports_no_pymavlink_and_the_edge_no_torch() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import icsrl_mav.pipeline; assert 'pymavlink' not in sys.modules, 'pipeline imports pymavlink'; "
+        "import icsrl_mav.runtime, icsrl_mav.link.replay, icsrl_mav.link.autopilot; "
+        "bad = [m for m in ('torch', 'icsrl_mav.agents') if m in sys.modules]; assert not bad, bad"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
