@@ -310,10 +310,19 @@ def fly_mission(
         else:
             session.advance(0.5)
         v = tel.vehicle
-        airborne = v is not None and v.armed and v.custom_mode == mav.COPTER_MODE_GUIDED and -tel.down_m > 1.0
+        airborne = v is not None and v.armed and autopilot.in_guided(v) and -tel.down_m > 1.0
         if not airborne:
             climb_s = autopilot.take_off(session, options.takeoff_alt_m)
             say(f"fly: took off to {options.takeoff_alt_m:.0f} m in {climb_s:.1f} s (vehicle time)")
+            target = session.target
+
+            def send_hold() -> None:
+                session.send(velocity_target(0.0, 0.0, 0.0, 0.0, target_system=target[0], target_component=target[1]))
+                result.setpoints_sent += 1
+
+            autopilot.enter_offboard(session, send_hold, tick_s)
+            if autopilot.is_px4(tel.vehicle):
+                say("fly: PX4 in OFFBOARD after a 1.2 s setpoint stream")
         if threats is not None:
             threats.report(session)
         origin = tel.origin_ne_m()
@@ -362,7 +371,7 @@ def fly_mission(
             if stale_since is not None:
                 stale_since = None
                 v = tel.vehicle
-                if v is None or not v.armed or v.custom_mode != mav.COPTER_MODE_GUIDED:
+                if v is None or not v.armed or not autopilot.in_guided(v):
                     result.outcome, result.reason = "aborted", "vehicle left GUIDED or disarmed during a link loss"
                     break
             outcome = int(tel.scenario.get("outcome", RUNNING))

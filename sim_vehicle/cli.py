@@ -68,6 +68,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="UTC at vehicle time 0 (default: now; give one for reproducible logs)",
     )
     p.add_argument(
+        "--autopilot",
+        default="ardupilot",
+        choices=["ardupilot", "px4"],
+        help="personality: ArduCopter (default) or PX4 (modes, OFFBOARD sequence); see docs/fly.md",
+    )
+    p.add_argument(
         "--seed-key",
         type=int,
         default=None,
@@ -112,6 +118,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         ready_after_s=args.ready_after,
         epoch_unix_s=time.time() if args.epoch is None else args.epoch,
         seed_key=args.seed_key,
+        autopilot=args.autopilot,
         velocity_tc_s=args.velocity_tc,
         airborne_alt_m=args.airborne,
     )

@@ -70,6 +70,9 @@ class VehicleConfig:
     """UTC time at vehicle time 0 (SYSTEM_TIME, GPS time); injected, so runs are reproducible."""
     rates_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
     """Initial telemetry rates (Hz, vehicle time), by message name."""
+    autopilot: str = "ardupilot"
+    """Personality: ``ardupilot`` (ArduCopter modes) or ``px4`` (PX4 autopilot id and custom-mode
+    encoding, OFFBOARD refused without a prior setpoint stream, NAV_TAKEOFF to AMSL altitude)."""
     seed_key: int | None = None
     """If given, the world is seeded with ``SeedSequence([seed, seed_key])``: episode ``seed_key``
     of ``run_episodes(..., seed, batch=1)``, so a lockstep evaluation meets the in-process worlds."""
@@ -94,6 +97,9 @@ class VehicleConfig:
                 f"unknown stream(s) {set(self.rates_hz) - set(DEFAULT_RATES_HZ)}",
             ),
         ]
+        checks.append(
+            (self.autopilot in ("ardupilot", "px4"), f"autopilot must be ardupilot or px4, got {self.autopilot}")
+        )
         checks.append((0.0 <= self.velocity_tc_s <= 5.0, f"velocity_tc_s must be in [0, 5], got {self.velocity_tc_s}"))
         alt = self.airborne_alt_m
         checks.append((alt is None or (math.isfinite(alt) and alt > 0), f"airborne_alt_m must be > 0, got {alt}"))

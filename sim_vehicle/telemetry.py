@@ -51,13 +51,17 @@ def _i16(x: float) -> int:
     return int(max(-32767, min(32767, round(x))))
 
 
-def heartbeat(custom_mode: int, armed: bool, guided_like: bool, system_status: int) -> mav.MAVLink_message:
+def heartbeat(
+    custom_mode: int,
+    armed: bool,
+    guided_like: bool,
+    system_status: int,
+    autopilot: int = mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+) -> mav.MAVLink_message:
     base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
     base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED if guided_like else 0
     base |= mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-    return mav.MAVLink_heartbeat_message(
-        mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom_mode, system_status, 3
-    )
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, autopilot, base, custom_mode, system_status, 3)
 
 
 def sys_status(ready: bool, battery_remaining_pct: int) -> mav.MAVLink_message:

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.referee import FriendlyFix, Referee
+from sim_vehicle import px4
 from sim_vehicle import telemetry as tm
 from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
@@ -67,6 +68,12 @@ class Vehicle:
         self.rtl_phase = ""
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
+        self.px4 = config.autopilot == "px4"
+        """PX4 personality (``sim_vehicle/px4.py``): PX4 modes over the same internal ones."""
+        self.px4_takeoff = False
+        self._stream_start_s: float | None = None
+        self._last_setpoint_rx_s = -math.inf
+        self._pending_setpoint: Decoded | None = None
         self.referee = self._new_referee(config.seed)
         """The scenario world the vehicle flies in (scores its trajectory while armed)."""
         self._limits: Limits | None = None
@@ -271,6 +278,9 @@ class Vehicle:
         if taking_off and -s.down_m >= self.takeoff_alt_m - 0.5:
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
             self.takeoff_alt_m = None
+            if self.px4_takeoff:  # PX4: AUTO.TAKEOFF ends in AUTO.LOITER
+                self.px4_takeoff = False
+                self.set_mode(LOITER)
         landing = self.mode == LAND or (self.mode == RTL and self.rtl_phase == "land")
         if self.armed and not self.landed and landing:
             self.landed_state = mav.MAV_LANDED_STATE_LANDING
@@ -294,7 +304,61 @@ class Vehicle:
                 self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
         return True
 
+    def px4_mode(self) -> tuple[int, int]:
+        """The PX4 (main, sub) mode the vehicle reports."""
+        if self.px4_takeoff:
+            return (px4.AUTO, px4.SUB_TAKEOFF)
+        return px4.FROM_INTERNAL[self.mode]
+
+    def offboard_stream_ok(self) -> bool:
+        """Setpoints streaming above 2 Hz for at least 1 s, the last one fresh (PX4's condition)."""
+        start = self._stream_start_s
+        fresh = self.t_s - self._last_setpoint_rx_s <= px4.OFFBOARD_MAX_GAP_S
+        return start is not None and fresh and self.t_s - start >= px4.OFFBOARD_STREAM_S - 1e-9
+
+    def _px4_stream(self, decoded: Decoded) -> bool:
+        """Count a setpoint into PX4's offboard stream; True if it is to be flown now (OFFBOARD)."""
+        if self.t_s - self._last_setpoint_rx_s > px4.OFFBOARD_MAX_GAP_S:
+            self._stream_start_s = self.t_s
+        self._last_setpoint_rx_s = self.t_s
+        self._pending_setpoint = decoded
+        return self.mode == GUIDED and not self.px4_takeoff
+
+    def _px4_set_mode(self, main: int, sub: int) -> int:
+        internal = px4.TO_INTERNAL.get((main, sub))
+        if internal is None:
+            self.text(SEV_WARNING, f"Mode change rejected: unsupported mode {main}/{sub}")
+            return mav.MAV_RESULT_FAILED
+        if main == px4.OFFBOARD and not self.offboard_stream_ok():
+            self.text(SEV_CRITICAL, "Switching to Offboard rejected: no setpoint stream (> 2 Hz for 1 s)")
+            return mav.MAV_RESULT_FAILED
+        self.px4_takeoff = False
+        self.set_mode(internal)
+        if main == px4.OFFBOARD and self._pending_setpoint is not None:
+            self.accept_setpoint(self._pending_setpoint)
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _px4_takeoff(self, p: tuple[float, ...]) -> int:
+        """NAV_TAKEOFF on PX4: param7 is the altitude AMSL (NaN: 2.5 m above home); armed, landed."""
+        alt_amsl = p[6]
+        alt = 2.5 if not math.isfinite(alt_amsl) else alt_amsl - self.frame.home.alt_m
+        if not self.armed or not self.landed or not 0.0 < alt <= 1000.0:
+            self.text(SEV_WARNING, "Takeoff rejected: needs armed, landed, a valid altitude")
+            return mav.MAV_RESULT_FAILED
+        self.set_mode(GUIDED)
+        self.px4_takeoff = True
+        s = self.state
+        self.takeoff_alt_m = alt
+        self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
+        self.setpoint = hold_at((s.north_m, s.east_m, -alt))
+        self.setpoint_time_s = self.t_s
+        self.timed_out = False
+        self.text(SEV_INFO, f"Takeoff to {alt:.1f} m")
+        return mav.MAV_RESULT_ACCEPTED
+
     def accept_setpoint(self, decoded: Decoded) -> None:
+        if self.px4 and decoded is not self._pending_setpoint and not self._px4_stream(decoded):
+            return  # outside OFFBOARD a setpoint only feeds the stream PX4 wants before OFFBOARD
         if self.mode != GUIDED or not self.armed or self.landed:
             return  # ArduCopter ignores guided targets unless flying in GUIDED
         self.setpoint = decoded.setpoint
@@ -342,6 +406,10 @@ class Vehicle:
             self.reject_setpoint(result.reason)
 
     def _on_set_mode(self, msg: mav.MAVLink_message) -> None:
+        if self.px4:
+            result = self._px4_set_mode(*px4.decode(int(msg.custom_mode)))
+            self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, result)
+            return
         ok = self.set_mode(int(msg.custom_mode))
         # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id.
         self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED)
@@ -385,6 +453,8 @@ class Vehicle:
     def _cmd_set_mode(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
         if not math.isfinite(p[0]) or not math.isfinite(p[1]) or not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mav.MAV_RESULT_DENIED
+        if self.px4:
+            return self._px4_set_mode(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
         return self._mode_result(int(p[1]))
 
     def _cmd_arm(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
@@ -427,6 +497,8 @@ class Vehicle:
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_takeoff(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
+        if self.px4:
+            return self._px4_takeoff(p)
         alt = p[6]
         if self.mode != GUIDED or not self.armed:
             self.text(SEV_WARNING, "Takeoff: needs GUIDED and armed")
@@ -632,7 +704,11 @@ class Vehicle:
         self._next_stream_due_s = min(active) - 1e-6 if active else math.inf
 
     def heartbeat(self) -> mav.MAVLink_message:
-        return tm.heartbeat(self.mode, self.armed, self.mode in (GUIDED, RTL, LAND), self.system_status())
+        guided_like = self.mode in (GUIDED, RTL, LAND)
+        if self.px4:
+            mode = px4.encode(*self.px4_mode())
+            return tm.heartbeat(mode, self.armed, guided_like, self.system_status(), mav.MAV_AUTOPILOT_PX4)
+        return tm.heartbeat(self.mode, self.armed, guided_like, self.system_status())
 
     def _emit(self, name: str) -> None:
         s, t_ms = self.state, self.time_boot_ms

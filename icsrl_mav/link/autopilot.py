@@ -6,6 +6,10 @@ From the HEARTBEAT's ``autopilot`` and ``type`` fields:
   is one): GUIDED (custom mode 4) by COMMAND_LONG DO_SET_MODE, arm (400), takeoff (22), then
   wait for the altitude; its GUID_TIMEOUT holds the vehicle if the setpoint stream stops.
   Exit modes: LOITER (hold), LAND, RTL.
+- PX4 multicopters (``MAV_AUTOPILOT_PX4``): arm, NAV_TAKEOFF (param7 = altitude AMSL), wait for
+  the altitude; at the mission start, stream setpoints above 2 Hz for at least 1 s, then
+  OFFBOARD (main mode 6 in DO_SET_MODE's param2), as PX4 requires; its COM_OF_LOSS_T failsafe
+  holds the vehicle if the stream stops. Exit modes: AUTO.LOITER, AUTO.LAND, AUTO.RTL.
 - Anything else: :class:`UnsupportedVehicle` naming the autopilot and the vehicle type.
 
 The real-vehicle guard: a vehicle counts as simulated if it has a ``SIM_*`` parameter
@@ -13,6 +17,9 @@ The real-vehicle guard: a vehicle counts as simulated if it has a ``SIM_*`` para
 """
 
 from __future__ import annotations
+
+import math
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -44,15 +51,41 @@ class UnsupportedVehicle(IcsrlError):
     """The vehicle is not one we can fly (autopilot / type), or refused by the real-vehicle guard."""
 
 
+PX4_AUTO, PX4_OFFBOARD = 4, 6
+PX4_SUB_LOITER, PX4_SUB_RTL, PX4_SUB_LAND = 3, 5, 6
+PX4_EXIT_MODES = {"hold": (PX4_AUTO, PX4_SUB_LOITER), "land": (PX4_AUTO, PX4_SUB_LAND), "rtl": (PX4_AUTO, PX4_SUB_RTL)}
+OFFBOARD_PRESTREAM_S = 1.2
+"""Vehicle seconds of setpoints streamed before asking for OFFBOARD (PX4 wants at least 1 s)."""
+
+
+def is_px4(vehicle: VehicleIdentity | None) -> bool:
+    return vehicle is not None and vehicle.autopilot == mav.MAV_AUTOPILOT_PX4
+
+
+def px4_mode(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 HEARTBEAT ``custom_mode``."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def in_guided(vehicle: VehicleIdentity | None) -> bool:
+    """Flying on our setpoints: ArduPilot GUIDED, PX4 OFFBOARD."""
+    if vehicle is None:
+        return False
+    if is_px4(vehicle):
+        return px4_mode(vehicle.custom_mode)[0] == PX4_OFFBOARD
+    return vehicle.custom_mode == mav.COPTER_MODE_GUIDED
+
+
 def check_supported(vehicle: VehicleIdentity | None) -> VehicleIdentity:
     """The vehicle if we can fly it; :class:`UnsupportedVehicle` naming autopilot and type otherwise."""
     if vehicle is None:
         raise UnsupportedVehicle("no vehicle HEARTBEAT received")
-    if vehicle.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA and vehicle.vehicle_type in COPTER_TYPES:
+    known = vehicle.autopilot in (mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_AUTOPILOT_PX4)
+    if known and vehicle.vehicle_type in COPTER_TYPES:
         return vehicle
     raise UnsupportedVehicle(
         f"unsupported vehicle: autopilot {vehicle.autopilot_name}, type {vehicle.type_name} "
-        "(supported: ArduPilot Copter; PX4 is planned, see docs/fly.md)"
+        "(supported: ArduPilot and PX4 multicopters)"
     )
 
 
@@ -109,9 +142,18 @@ def take_off(session: Session, altitude_m: float, poll_s: float = 0.5) -> float:
     altitude if the budget (``TAKEOFF_VEHICLE_S_PER_M`` per metre + 10 s) runs out.
     """
     wait_ready(session)
-    set_mode(session, mav.COPTER_MODE_GUIDED)
-    _accepted(session, "arming", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    _accepted(session, "take-off", mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
+    if is_px4(session.telemetry.vehicle):
+        home = session.telemetry.home
+        if home is None:
+            raise LinkError("PX4 take-off needs the home position (HOME_POSITION not received)")
+        _accepted(session, "arming", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        _accepted(
+            session, "take-off", mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, home.alt_m + altitude_m
+        )
+    else:
+        set_mode(session, mav.COPTER_MODE_GUIDED)
+        _accepted(session, "arming", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        _accepted(session, "take-off", mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
     budget = TAKEOFF_VEHICLE_S_PER_M * altitude_m + 10.0
     start = session.telemetry.t_s
     while True:
@@ -123,6 +165,30 @@ def take_off(session: Session, altitude_m: float, poll_s: float = 0.5) -> float:
         session.advance(poll_s)
 
 
+def set_px4_mode(session: Session, main: int, sub: int) -> None:
+    _accepted(
+        session, f"PX4 mode {main}/{sub}", mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub
+    )
+
+
+def enter_offboard(session: Session, send_hold: Callable[[], None], tick_s: float) -> None:
+    """PX4: stream ``send_hold`` every ``tick_s`` for ``OFFBOARD_PRESTREAM_S`` of vehicle time, then
+    OFFBOARD. ArduPilot (already in GUIDED): nothing to do."""
+    if not is_px4(session.telemetry.vehicle):
+        return
+    if tick_s > 0.5:
+        raise LinkError(f"PX4 needs setpoints above 2 Hz before OFFBOARD; the stream runs every {tick_s} s")
+    start = session.telemetry.t_s
+    while session.telemetry.t_s - start < OFFBOARD_PRESTREAM_S:
+        send_hold()
+        session.advance(tick_s)
+    send_hold()
+    set_px4_mode(session, PX4_OFFBOARD, 0)
+
+
 def leave(session: Session, on_exit: str) -> None:
-    """Hold, land or return (``EXIT_MODES``); never leaves the vehicle flying the last setpoint."""
-    set_mode(session, EXIT_MODES[on_exit])
+    """Hold, land or return; never leaves the vehicle flying the last setpoint."""
+    if is_px4(session.telemetry.vehicle):
+        set_px4_mode(session, *PX4_EXIT_MODES[on_exit])
+    else:
+        set_mode(session, EXIT_MODES[on_exit])
