@@ -186,7 +186,16 @@ class RealtimeSession(Session):
     _last_heartbeat_wall = 0.0
 
     def advance(self, duration_s: float) -> None:
-        self._read(time.monotonic() + duration_s)
+        """Read telemetry until the next tick of a fixed-rate schedule ``duration_s`` apart (wall
+        time); a loop that fell more than one tick behind restarts the schedule from now."""
+        now = time.monotonic()
+        deadline = self._next_tick_wall + duration_s
+        if not now - duration_s <= deadline - duration_s <= now + duration_s:
+            deadline = now + duration_s
+        self._next_tick_wall = deadline
+        self._read(deadline)
+
+    _next_tick_wall = -1e18
 
     def param(self, name: str) -> float | None:
         self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
