@@ -145,7 +145,7 @@ def open_session(
     type, or a real vehicle without ``allow_real_vehicle``) and :class:`LinkError`.
     """
     conn = connect(address, wait_heartbeat_s=heartbeat_wall_s)
-    session: Session = RealtimeSession(conn, tlog_path)
+    session: Session = RealtimeSession(conn, tlog_path, address=address)
     try:
         heartbeat = conn.messages.get("HEARTBEAT")
         if heartbeat is not None:
@@ -347,6 +347,7 @@ def fly_mission(
         session.log_only(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_INFO, text.encode(), 0, 0))
         limit_s = options.max_mission_s if options.max_mission_s is not None else c.time_limit_s + 60.0
         stale_since: float | None = None
+        drops_seen = session.link_drops
         say(
             f"fly: mission started at t={start_t:.2f} s, scale {options.scale:g}, "
             f"{'lockstep' if session.lockstep else 'real time'}"
@@ -360,8 +361,13 @@ def fly_mission(
                 for text in threats.report(session):
                     say(f"fly: {text}")
             t = tel.t_s
+            if session.stale or session.link_drops != drops_seen:  # a drop, even one already reconnected
+                drops_seen = session.link_drops
+                if stale_since is None:
+                    stale_since = time.monotonic()
+                    say("fly: no telemetry for 1 s: setpoint stream stopped (the vehicle's own timeout holds it)")
             if session.stale:
-                stale_since = time.monotonic() if stale_since is None else stale_since
+                assert stale_since is not None
                 if time.monotonic() - stale_since > options.link_lost_s:
                     result.outcome, result.reason = "link_lost", f"no telemetry for {options.link_lost_s} s"
                     result.exit_code = EXIT_LINK_LOST
@@ -369,11 +375,15 @@ def fly_mission(
                 session.advance(tick_s)
                 continue
             if stale_since is not None:
-                stale_since = None
-                v = tel.vehicle
-                if v is None or not v.armed or not autopilot.in_guided(v):
+                gap_s, stale_since = time.monotonic() - stale_since, None
+                session.advance(0.5)  # a fresh HEARTBEAT and state before judging the vehicle
+                v, own = tel.vehicle, tel.own
+                if v is None or not v.armed or not autopilot.in_guided(v) or own is None:
                     result.outcome, result.reason = "aborted", "vehicle left GUIDED or disarmed during a link loss"
                     break
+                integrator.start(own.speed_m_s / options.scale, own.course_rad)  # it stopped: start again from it
+                say(f"fly: telemetry back after {gap_s:.1f} s; armed in guided mode: resuming")
+                continue
             outcome = int(tel.scenario.get("outcome", RUNNING))
             if outcome != RUNNING:
                 result.outcome = OUTCOMES[outcome]

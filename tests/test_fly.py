@@ -6,6 +6,7 @@ mission starts) with wall-clock caps, never sleeps.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import socket
@@ -180,3 +181,86 @@ def test_an_unsupported_autopilot_is_named() -> None:
 def test_bad_threats_argument_is_exit_2() -> None:
     done = fly("--connect", "tcp:127.0.0.1:9", "--threats", "sim:x")
     assert done.returncode == 2 and "sim:SEED" in done.stderr, done.stderr
+
+
+class CuttableRelay:
+    """A TCP relay between fly and the vehicle whose link the test can cut (a fault we cannot
+    cause otherwise without killing the vehicle). Each new client gets a new upstream link."""
+
+    def __init__(self, upstream_port: int) -> None:
+        self.upstream_port = upstream_port
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.pairs: list[tuple[socket.socket, socket.socket]] = []
+        self.accepted = 0
+        self.thread = threading.Thread(target=self._accept, daemon=True)
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self.server.accept()
+            except OSError:
+                return
+            upstream = socket.create_connection(("127.0.0.1", self.upstream_port))
+            self.pairs.append((client, upstream))
+            self.accepted += 1
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    @staticmethod
+    def _pump(src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while data := src.recv(65536):
+                dst.sendall(data)
+        except OSError:
+            pass
+        for s in (src, dst):
+            with contextlib.suppress(OSError):
+                s.shutdown(socket.SHUT_RDWR)
+            s.close()
+
+    def cut(self) -> None:
+        for client, upstream in self.pairs:
+            for s in (client, upstream):
+                with contextlib.suppress(OSError):
+                    s.shutdown(socket.SHUT_RDWR)
+
+    def __enter__(self) -> CuttableRelay:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.close()
+        self.cut()
+
+
+def test_a_cut_link_stops_the_stream_then_reconnects_and_resumes(tmp_path: Path) -> None:
+    with VehicleProcess(SIM, "--speedup", "5", "--seed", "2") as vehicle, CuttableRelay(vehicle.port) as relay:
+        proc = subprocess.Popen(
+            [
+                *FLY,
+                "--connect",
+                f"tcp:127.0.0.1:{relay.port}",
+                "--method",
+                "straight",
+                "--json",
+                str(tmp_path / "s.json"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        try:
+            seen = _wait_for_line(proc, "mission started", WALL_CAP_S)
+            relay.cut()
+            seen += _wait_for_line(proc, "setpoint stream stopped", 30)
+            seen += _wait_for_line(proc, "resuming", 30)
+            seen += _wait_for_line(proc, "fly: t=", 30)  # deciding again
+            proc.send_signal(signal.SIGTERM)
+            out, _ = proc.communicate(timeout=30)
+        finally:
+            stop_process(proc)
+    out = "".join(seen) + out
+    assert proc.returncode == 1 and "vehicle left in HOLD" in out, out
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["link_drops"] >= 1 and relay.accepted >= 2, (summary, relay.accepted)

@@ -15,6 +15,8 @@ given (``unix_us`` = wall time of the ground station, as MAVProxy writes them).
 
 from __future__ import annotations
 
+import select
+import socket
 import time
 from pathlib import Path
 
@@ -31,6 +33,9 @@ TELEMETRY_TIMEOUT_S = 1.0
 """No telemetry for longer than this (wall time) and the link is stale: setpoints stop."""
 COMMAND_TIMEOUT_S = 5.0
 PARAM_TIMEOUT_S = 2.0
+RECONNECT_FIRST_S = 0.5
+RECONNECT_MAX_S = 4.0
+"""A stale link is reopened after 0.5 s, then 1, 2, 4, 4, ... s (each try waits that long for a HEARTBEAT)."""
 PARAM_STEP_S = 0.05
 """Vehicle time a lockstep parameter read takes (one physics tick)."""
 
@@ -150,11 +155,45 @@ class RealtimeSession(Session):
     """A vehicle on its own clock: telemetry is read for the asked wall time."""
 
     def __init__(
-        self, conn: mavutil.mavfile, tlog_path: Path | None = None, telemetry_timeout_s: float = TELEMETRY_TIMEOUT_S
+        self,
+        conn: mavutil.mavfile,
+        tlog_path: Path | None = None,
+        telemetry_timeout_s: float = TELEMETRY_TIMEOUT_S,
+        address: str | None = None,
     ) -> None:
         super().__init__(conn, tlog_path)
         self.telemetry_timeout_s = telemetry_timeout_s
         self.last_rx_wall = time.monotonic()
+        self.address = address
+        """Connection string to reopen a stale link with (None: never reconnect)."""
+        self.reconnects = 0
+        self._backoff_s = RECONNECT_FIRST_S
+        self._next_reconnect_wall = 0.0
+
+    def _reconnect(self, now: float) -> None:
+        """A stale stream link (TCP): reopen it, waiting longer each time (backoff)."""
+        if self.address is None or not self.address.startswith(("tcp:", "udpout:")) or now < self._next_reconnect_wall:
+            return
+        from icsrl_mav.link.mavlink import connect
+
+        self._next_reconnect_wall = now + self._backoff_s
+        wait_s = min(self._backoff_s, RECONNECT_MAX_S)
+        self._backoff_s = min(2.0 * self._backoff_s, RECONNECT_MAX_S)
+        try:
+            conn = connect(self.address, wait_heartbeat_s=wait_s)
+        except LinkError:
+            return
+        self.conn.close()
+        self.conn = conn
+        self._eof = False
+        conn.mav.set_send_callback(self._on_send)
+        self.reconnects += 1
+        self._backoff_s = RECONNECT_FIRST_S
+        heartbeat = conn.messages.get("HEARTBEAT")
+        if heartbeat is not None:
+            self.take(heartbeat)
+            self.last_rx_wall = time.monotonic()
+            self.stale = False
 
     def _read(self, until_wall: float, want_ack: int | None = None) -> mav.MAVLink_message | None:
         while True:
@@ -166,14 +205,18 @@ class RealtimeSession(Session):
             if left <= 0:
                 return None
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=min(left, 0.05))
+                msg = self._recv_one(min(left, 0.05))
             except (OSError, ConnectionError) as exc:
-                raise LinkError(f"link failed: {exc}") from exc
+                if self.address is None:
+                    raise LinkError(f"link failed: {exc}") from exc
+                msg = None  # a broken socket is a stale link: reopened below
             now = time.monotonic()
             if msg is None:
                 if now - self.last_rx_wall > self.telemetry_timeout_s and not self.stale:
                     self.stale = True
                     self.link_drops += 1
+                if self.stale:
+                    self._reconnect(now)
                 continue
             if msg.get_type() == "BAD_DATA":
                 continue
@@ -184,6 +227,32 @@ class RealtimeSession(Session):
                 return msg
 
     _last_heartbeat_wall = 0.0
+
+    def _recv_one(self, wait_s: float) -> mav.MAVLink_message | None:
+        """One message within ``wait_s``, or None. A TCP peer that closed is seen here (peek for
+        EOF): pymavlink would report it as an empty read on every call, printing each time."""
+        sock = getattr(self.conn, "port", None)
+        if not isinstance(sock, socket.socket):
+            return self.conn.recv_match(blocking=True, timeout=wait_s)
+        msg = self.conn.recv_match(blocking=False)  # whatever is already buffered first
+        if msg is not None:
+            return msg
+        if self._eof:
+            time.sleep(wait_s)  # nothing to read until the link is reopened
+            return None
+        ready, _, _ = select.select([sock], [], [], wait_s)
+        if not ready:
+            return None
+        try:
+            peek = sock.recv(1, socket.MSG_PEEK)
+        except BlockingIOError:
+            return None
+        if not peek:
+            self._eof = True
+            return None
+        return self.conn.recv_match(blocking=False)
+
+    _eof = False
 
     def advance(self, duration_s: float) -> None:
         """Read telemetry until the next tick of a fixed-rate schedule ``duration_s`` apart (wall
