@@ -7,6 +7,11 @@ acceleration limits set to 0.4 of the full-scale ones, so it is geometrically si
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from icsrl_mav.methods import make_method
@@ -40,3 +45,34 @@ def test_a_mission_at_scale_0_4_ends_like_the_full_scale_one(seed: int) -> None:
     assert abs(small.mission_time_s - full.mission_time_s) <= 3.0, (small.mission_time_s, full.mission_time_s)
     assert small.exposure_events == full.exposure_events
     assert small.scale == 0.4 and small.records[0].to_json()["scale"] == 0.4
+
+
+def test_fly_picks_the_scale_the_vehicle_can_fly(tmp_path: Path) -> None:
+    config = get_scenario("static")
+    vehicle = VehicleConfig(scenario=config, seed=2, speed_xy_max_m_s=14.0, accel_xy_max_m_s2=2.4)
+    with SimThread(vehicle, lockstep=True) as sim:
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "icsrl_mav",
+                "fly",
+                "--connect",
+                sim.address,
+                "--method",
+                "straight",
+                "--threats",
+                "sim:2",
+                "--takeoff-alt",
+                "20",
+                "--json",
+                str(tmp_path / "s.json"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "scale K = 0.4 (SIM_SPD_XY_MS = 14 m/s, v_max 35 m/s)" in done.stdout, done.stdout
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["scale"] == 0.4 and summary["outcome"] == "success", summary

@@ -46,9 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scale",
         type=float,
-        default=1.0,
+        default=None,
         metavar="K",
-        help="fly every distance and speed x K, times unchanged (default 1)",
+        help="fly every distance and speed x K, times unchanged; with --threats sim:SEED only (default: what the "
+        "vehicle can fly, its speed limit parameter over the scenario's v_max, at most 1; 1 with --threats mavlink)",
     )
     p.add_argument("--rate-hz", type=float, default=20.0, metavar="HZ", help="setpoint stream rate (default 20)")
     p.add_argument("--takeoff-alt", type=float, default=50.0, metavar="M", help="take-off altitude (default 50 m)")
@@ -94,14 +95,18 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         threats_seed = parse_threats(args.threats)
-        if not args.scale > 0:
+        if args.scale is not None and not args.scale > 0:
             raise ConfigError(f"--scale must be > 0, got {args.scale}")
+        if threats_seed is None and args.scale not in (None, 1.0):
+            raise ConfigError(
+                "--scale needs --threats sim:SEED: with --threats mavlink the vehicle plays the scenario at full scale"
+            )
         check_writable(args.json, "--json")
         config = get_scenario(args.scenario)
         options = MissionOptions(
             config,
             threats_seed=threats_seed,
-            scale=args.scale,
+            scale=1.0 if args.scale is None else args.scale,
             rate_hz=args.rate_hz,
             on_exit=args.on_exit,
             takeoff_alt_m=args.takeoff_alt,
@@ -121,6 +126,17 @@ def run(args: argparse.Namespace) -> int:
     except LinkError as exc:
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
+    if args.scale is None and threats_seed is not None:
+        import dataclasses
+
+        from icsrl_mav.link.autopilot import vehicle_top_speed
+
+        top = vehicle_top_speed(session)
+        scale = 1.0 if top is None else min(1.0, top[1] / config.v_max_m_s)
+        why = "no speed limit reported" if top is None else f"{top[0]} = {top[1]:g} m/s, v_max {config.v_max_m_s:g} m/s"
+        print(f"fly: scale K = {scale:.3g} ({why})")
+        options = dataclasses.replace(options, scale=scale)
+    args.scale = options.scale
     clock = "lockstep" if session.lockstep else "real time"
     print(f"fly: {args.method} on {args.connect} ({clock}), scale {args.scale:g}")
     decision_log = None

@@ -192,3 +192,17 @@ def leave(session: Session, on_exit: str) -> None:
         set_px4_mode(session, *PX4_EXIT_MODES[on_exit])
     else:
         set_mode(session, EXIT_MODES[on_exit])
+
+
+TOP_SPEED_PARAMS = (("SIM_SPD_XY_MS", 1.0), ("WPNAV_SPEED", 0.01), ("MPC_XY_VEL_MAX", 1.0))
+"""Where a vehicle tells its horizontal top speed, with the factor to m/s: sim_vehicle, ArduCopter
+(cm/s; measured on SITL it also flies faster setpoints at about this speed), PX4."""
+
+
+def vehicle_top_speed(session: Session) -> tuple[str, float] | None:
+    """``(parameter, m/s)`` of the vehicle's horizontal speed limit, or None if it reports none."""
+    for name, factor in TOP_SPEED_PARAMS:
+        value = session.param(name)
+        if value is not None and value > 0:
+            return name, value * factor
+    return None
