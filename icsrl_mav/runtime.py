@@ -333,8 +333,9 @@ def fly_mission(
                 threats.report(session)
             origin = tel.origin_ne_m()
         if tel.own is None or tel.mission() is None or origin is None:
-            raise LinkError(
-                "no own state or scenario state from the vehicle (is it sim_vehicle? else use --threats sim:SEED)"
+            raise autopilot.UnsupportedVehicle(
+                "no own state or no scenario state from the vehicle within 5 s: --threats mavlink needs sim_vehicle's "
+                "scenario telemetry; fly other autopilots with --threats sim:SEED"
             )
         result.origin_ne_m = origin
         pipeline = DecisionPipeline(PipelineConfig(c, origin, scale=options.scale, icao_base=SIM_ICAO_BASE), method)
