@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "fly",
         help="fly a method on a MAVLink vehicle: take off, fly the mission, hold/land/RTL",
-        description="Connect to a MAVLink vehicle, take off in GUIDED (ArduPilot Copter), fly the scenario's mission "
+        description="Connect to a MAVLink vehicle, take off (ArduPilot Copter: GUIDED; PX4: OFFBOARD after a 1 s "
+        "setpoint stream), fly the scenario's mission "
         "with the chosen decision method (velocity + yaw-rate setpoints at --rate-hz, one decision per decision "
         "step of vehicle time), then hold, land or return. A sim_vehicle in --lockstep is stepped. "
         f"See docs/fly.md. {EXIT_CODES}.",
@@ -42,7 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="mavlink: hostiles from ADSB_VEHICLE and the scenario from the vehicle (sim_vehicle); "
         "sim:SEED: run the scenario's hostiles and referee in this process (default: mavlink)",
     )
-    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument(
+        "--scenario",
+        default="static",
+        choices=list(SCENARIOS),
+        help="scenario (default: %(default)s; with --threats mavlink it must be the vehicle's)",
+    )
     p.add_argument(
         "--scale",
         type=float,
