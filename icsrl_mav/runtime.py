@@ -308,6 +308,9 @@ def fly_mission(
         if session.lockstep:
             _lockstep_start(session)
         else:
+            refused = autopilot.request_streams(session)
+            if refused:
+                say(f"fly: stream requests refused: {', '.join(refused)}")
             session.advance(0.5)
         v = tel.vehicle
         airborne = v is not None and v.armed and autopilot.in_guided(v) and -tel.down_m > 1.0

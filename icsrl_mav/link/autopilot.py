@@ -206,3 +206,27 @@ def vehicle_top_speed(session: Session) -> tuple[str, float] | None:
         if value is not None and value > 0:
             return name, value * factor
     return None
+
+
+STREAMS_HZ = {"LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 10.0, "ATTITUDE": 10.0, "HEARTBEAT": 1.0}
+"""What the live loop needs, asked for by SET_MESSAGE_INTERVAL: ArduPilot and PX4 send a ground
+station only the streams it asks for (or their SRx_/MAV_ defaults)."""
+
+
+def request_streams(session: Session) -> list[str]:
+    """Ask for :data:`STREAMS_HZ` and for HOME_POSITION once; returns the requests refused."""
+    refused = []
+    for name, rate_hz in STREAMS_HZ.items():
+        msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+        try:
+            ack = session.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+        except LinkError:
+            refused.append(f"{name} (no answer)")
+            continue
+        if ack.result != mav.MAV_RESULT_ACCEPTED:
+            refused.append(f"{name} (MAV_RESULT {ack.result})")
+    try:
+        session.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION)
+    except LinkError:
+        refused.append("HOME_POSITION (no answer)")
+    return refused
