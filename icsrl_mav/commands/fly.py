@@ -87,11 +87,12 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.commands._common import check_writable, write_json
     from icsrl_mav.errors import ConfigError, LinkError
-    from icsrl_mav.link.autopilot import UnsupportedVehicle
+    from icsrl_mav.link.autopilot import CommandRefused, UnsupportedVehicle
     from icsrl_mav.methods import get_method
     from icsrl_mav.runtime import (
         EXIT_BAD_ARGS,
         EXIT_LINK_LOST,
+        EXIT_MISSION_FAILED,
         MissionOptions,
         fly_mission,
         open_session,
@@ -159,6 +160,9 @@ def run(args: argparse.Namespace) -> int:
             except LinkError as exc:
                 print(f"icsrl fly: link lost: {exc}", file=sys.stderr)
                 return EXIT_LINK_LOST
+            except CommandRefused as exc:
+                print(f"icsrl fly: mission not flown: {exc}", file=sys.stderr)
+                return EXIT_MISSION_FAILED
     finally:
         if decision_log is not None:
             decision_log.close()

@@ -51,6 +51,10 @@ class UnsupportedVehicle(IcsrlError):
     """The vehicle is not one we can fly (autopilot / type), or refused by the real-vehicle guard."""
 
 
+class CommandRefused(IcsrlError):
+    """The vehicle refused a command of the sequence (mode, arming, take-off): the mission is not flown."""
+
+
 PX4_AUTO, PX4_OFFBOARD = 4, 6
 PX4_SUB_LOITER, PX4_SUB_RTL, PX4_SUB_LAND = 3, 5, 6
 PX4_EXIT_MODES = {"hold": (PX4_AUTO, PX4_SUB_LOITER), "land": (PX4_AUTO, PX4_SUB_LAND), "rtl": (PX4_AUTO, PX4_SUB_RTL)}
@@ -109,7 +113,7 @@ def _accepted(session: Session, what: str, command: int, *params: float) -> None
     ack = session.command(command, *params)
     if ack.result != mav.MAV_RESULT_ACCEPTED:
         texts = "; ".join(session.telemetry.texts[-3:])
-        raise LinkError(f"{what} refused (MAV_RESULT {ack.result}){': ' + texts if texts else ''}")
+        raise CommandRefused(f"{what} refused (MAV_RESULT {ack.result}){': ' + texts if texts else ''}")
 
 
 def set_mode(session: Session, custom_mode: int) -> None:
@@ -123,15 +127,23 @@ def set_mode(session: Session, custom_mode: int) -> None:
     )
 
 
-def wait_ready(session: Session, within_vehicle_s: float = 30.0, poll_s: float = 0.5) -> None:
-    """Wait (vehicle time) until the vehicle is armable: ArduPilot reports MAV_STATE_STANDBY."""
-    start = session.telemetry.t_s
+def wait_ready(session: Session, within_vehicle_s: float = 120.0, poll_s: float = 0.5) -> None:
+    """Wait (vehicle time) until the vehicle is armable: STANDBY, a local position, and the
+    PREARM_CHECK health bit where SYS_STATUS reports it (ArduPilot SITL sets its EKF origin about
+    40 s after start)."""
+    tel = session.telemetry
+    start = tel.t_s
     while True:
-        v = session.telemetry.vehicle
-        if v is not None and v.system_status in (mav.MAV_STATE_STANDBY, mav.MAV_STATE_ACTIVE):
+        v = tel.vehicle
+        standby = v is not None and v.system_status in (mav.MAV_STATE_STANDBY, mav.MAV_STATE_ACTIVE)
+        if standby and tel.own is not None and tel.prearm_ok is not False:
             return
-        if session.telemetry.t_s - start > within_vehicle_s:
-            raise LinkError(f"vehicle not ready after {within_vehicle_s} s of vehicle time")
+        if tel.t_s - start > within_vehicle_s:
+            raise CommandRefused(
+                f"vehicle not ready to arm after {within_vehicle_s:.0f} s of vehicle time (status "
+                f"{None if v is None else v.system_status}, position {'yes' if tel.own else 'no'}, "
+                f"prearm {tel.prearm_ok})"
+            )
         session.advance(poll_s)
 
 

@@ -73,6 +73,8 @@ class Telemetry:
     texts: list[str] = field(default_factory=list)
     home: GeoPoint | None = None
     messages: int = 0
+    prearm_ok: bool | None = None
+    """SYS_STATUS's PREARM_CHECK health bit (ArduPilot >= 4.1, sim_vehicle); None until reported."""
     scenario_sources: frozenset[int] = frozenset()
     """Other systems whose ADSB_VEHICLE and NAMED_VALUE_FLOAT count (replay: the hostiles and
     scenario state ``icsrl fly --threats sim:SEED`` logged as the ground station, system 255)."""
@@ -107,6 +109,10 @@ class Telemetry:
             handler(self, msg)
 
     # --- decoders ---------------------------------------------------------------------------
+    def _sys_status(self, msg: mav.MAVLink_message) -> None:
+        bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+        self.prearm_ok = bool(msg.onboard_control_sensors_present & bit and msg.onboard_control_sensors_health & bit)
+
     def _heartbeat(self, msg: mav.MAVLink_message) -> None:
         self.vehicle = VehicleIdentity(
             msg.get_srcSystem(),
@@ -182,6 +188,7 @@ class Telemetry:
 
 _HANDLERS = {
     "HEARTBEAT": Telemetry._heartbeat,
+    "SYS_STATUS": Telemetry._sys_status,
     "LOCAL_POSITION_NED": Telemetry._local,
     "GLOBAL_POSITION_INT": Telemetry._global,
     "HOME_POSITION": Telemetry._home,
