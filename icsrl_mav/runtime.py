@@ -153,8 +153,11 @@ def open_session(
         autopilot.check_supported(session.telemetry.vehicle)
         simulated = autopilot.guard_real_vehicle(session, allow_real_vehicle)
         if simulated and hasattr(conn.port, "recv"):
-            ack = session.command(mav.MAV_CMD_USER_1, 1, 0.05)  # the lockstep step request
-            if ack.result == mav.MAV_RESULT_ACCEPTED:
+            try:
+                ack = session.command(mav.MAV_CMD_USER_1, 1, 0.05)  # the lockstep step request
+            except LinkError:
+                ack = None  # a simulator that does not answer it: not a lockstep vehicle
+            if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
                 telemetry, tlog = session.telemetry, session.tlog
                 session.tlog = None
                 session = LockstepSession(conn)
