@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
 from icsrl_mav.world import (
     OUT_OF_AREA,
@@ -72,12 +72,19 @@ def test_commands_beyond_the_limits_are_clipped() -> None:
     assert world.speed[0] == pytest.approx(c.v_min_m_s)
 
 
-def test_non_finite_commands_are_rejected_with_the_world_index() -> None:
+def test_bad_runtime_input_is_rejected_with_the_world_index_and_changes_nothing() -> None:
     world = quiet_world(n=3)
-    with pytest.raises(ConfigError, match=r"world\(s\) \[1\]"):
+    before = world.pos.copy(), world.h_pos, world.t_s.copy()
+    with pytest.raises(InputError, match=r"world\(s\) \[1\]"):
         world.step(np.array([[0.0, 0.0], [np.nan, 0.0], [0.0, 0.0]]))
-    with pytest.raises(ConfigError, match="shape"):
+    with pytest.raises(InputError, match="shape"):
         world.step(np.zeros((2, 2)))
+    with pytest.raises(InputError, match="non-finite friendly state"):
+        world.step_external(np.full((3, 2), np.inf), np.zeros(3), np.zeros(3), 1.0)
+    with pytest.raises(InputError, match="dt_s must be positive"):
+        world.step_external(world.pos, world.speed, world.heading, 0.0)
+    for was, now in zip(before, (world.pos, world.h_pos, world.t_s), strict=True):
+        np.testing.assert_array_equal(was, now)
 
 
 def test_threat_term_inside_detection_radius_only() -> None:

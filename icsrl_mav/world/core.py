@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.observation import DecisionInput, ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world.hostiles import HOSTILE_DTYPE, Hostiles
@@ -188,13 +188,14 @@ class World:
         ``a`` is the longitudinal acceleration (m/s^2), ``w`` the turn rate (rad/s, positive
         turns clockwise seen from above, i.e. towards east when heading north). Worlds whose
         episode already ended are stepped too (their outcome stays); callers reset them.
+        Raises :class:`InputError` (and changes nothing) for a wrong shape or a non-finite command.
         """
         commands = np.asarray(commands, dtype=float)
         if commands.shape != (self.n, 2):
-            raise ConfigError(f"World.step: commands must have shape ({self.n}, 2), got {commands.shape}")
+            raise InputError(f"World.step: commands must have shape ({self.n}, 2), got {commands.shape}")
         if not np.isfinite(commands).all():  # the per-world check only to name the worlds: it is slower
             bad = np.flatnonzero(~np.isfinite(commands).all(axis=1))
-            raise ConfigError(f"World.step: non-finite command in world(s) {bad[:10].tolist()}")
+            raise InputError(f"World.step: non-finite command in world(s) {bad[:10].tolist()}")
         c = self.config
         h = c.dt_s / c.substeps
         for _ in range(c.substeps):
@@ -210,15 +211,16 @@ class World:
 
         For vehicles with their own dynamics (``sim_vehicle``): the friendly is placed at
         ``pos`` with ``speed``/``heading`` (arrays ``(N, 2)``, ``(N,)``, ``(N,)``), then the
-        hostiles move, and the step is scored like :meth:`step`.
+        hostiles move, and the step is scored like :meth:`step`. Raises :class:`InputError` (and
+        changes nothing) for a non-positive ``dt_s`` or a non-finite state.
         """
         if not dt_s > 0:
-            raise ConfigError(f"World.step_external: dt_s must be positive, got {dt_s}")
+            raise InputError(f"World.step_external: dt_s must be positive, got {dt_s}")
         pos = np.asarray(pos, dtype=float).reshape(self.n, 2)
         speed = np.asarray(speed, dtype=float).reshape(self.n)
         heading = np.asarray(heading, dtype=float).reshape(self.n)
         if not (np.isfinite(pos).all() and np.isfinite(speed).all() and np.isfinite(heading).all()):
-            raise ConfigError("World.step_external: non-finite friendly state")
+            raise InputError("World.step_external: non-finite friendly state")
         moved = np.linalg.norm(pos - self.pos, axis=1)
         self.pos = pos.copy()
         self.speed = speed.copy()
