@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from icsrl_mav.cli import main as cli_main
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.intent.dataset import RolloutConfig, collect
 from icsrl_mav.intent.evaluate import prediction_errors, summarise
 from icsrl_mav.intent.features import (
@@ -146,10 +146,10 @@ def test_predictor_is_deterministic_and_checks_inputs() -> None:
     np.testing.assert_array_equal(a.positions_m, b.positions_m)
     assert a.positions_m.shape == (3, 4, 2) and a.next_step_m.shape == (3, 2) and a.at(4.0).shape == (3, 2)
     assert a.next_heading_rad.shape == (3,)
-    with pytest.raises(ConfigError):
+    with pytest.raises(InputError):
         predictor.predict(track[:, :4], own[:, :4])
     track[0, 0, 0] = np.nan
-    with pytest.raises(ConfigError, match="non-finite"):
+    with pytest.raises(InputError, match="non-finite"):
         predictor.predict(track, own)
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, InputError
 
 FEATURE_NAMES = (
     "track_dx",  # track position minus latest track position, anchor frame, / POS_SCALE_M
@@ -133,7 +133,7 @@ def anchor_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.
     track = np.asarray(track, dtype=float)
     own = np.asarray(own, dtype=float)
     if track.ndim != 3 or track.shape[-1] != 4 or own.shape != track.shape:
-        raise ConfigError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
+        raise InputError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
     c, s = _anchor_axes(track[:, -1])
     c2, s2 = c[:, None], s[:, None]
     feats = np.empty((*track.shape[:2], len(FEATURE_NAMES)), dtype=np.float32)

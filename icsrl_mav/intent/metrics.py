@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, InputError
 
 PA_HORIZON_S = 5.0
 """Default horizon H (s) of PA and FDE."""
@@ -41,7 +41,7 @@ def displacement_errors(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """Euclidean errors ``(B, K)`` in metres."""
     predicted, truth = np.asarray(predicted, dtype=float), np.asarray(truth, dtype=float)
     if predicted.shape != truth.shape or predicted.shape[-1] != 2:
-        raise ConfigError(f"displacement_errors: shapes {predicted.shape} and {truth.shape} must match (..., 2)")
+        raise InputError(f"displacement_errors: shapes {predicted.shape} and {truth.shape} must match (..., 2)")
     return np.linalg.norm(predicted - truth, axis=-1)
 
 
@@ -50,7 +50,7 @@ def score(errors_m: np.ndarray, horizon_index: int, radius_m: float) -> Predicti
     if errors_m.ndim != 2 or not 0 <= horizon_index < errors_m.shape[1]:
         raise ConfigError(f"score: horizon index {horizon_index} outside errors of shape {errors_m.shape}")
     if errors_m.shape[0] == 0:
-        raise ConfigError("score: no samples")
+        raise InputError("score: no samples")
     final = errors_m[:, horizon_index]
     return PredictionScores(
         pa=float(np.mean(final <= radius_m)),

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, save_checkpoint
-from icsrl_mav.errors import CheckpointError, ConfigError
+from icsrl_mav.errors import CheckpointError, ConfigError, InputError
 from icsrl_mav.intent.features import IntentLayout, anchor_features, decode_anchor
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
 
@@ -119,7 +119,7 @@ class IntentPredictor:
     def predict(self, track: np.ndarray, own: np.ndarray) -> IntentForecast:
         """Forecast from histories ``(B, L, 4)`` (tracker posterior and friendly state, oldest first).
 
-        ``L`` must equal the layout's window; every value must be finite.
+        ``L`` must equal the layout's window; every value must be finite (else :class:`InputError`).
         """
         track = np.asarray(track, dtype=float)
         own = np.asarray(own, dtype=float)
@@ -127,9 +127,9 @@ class IntentPredictor:
             track, own = track[None], own[None]
         want = (track.shape[0], self.layout.window_steps, 4)
         if track.shape != want or own.shape != want:
-            raise ConfigError(f"predict: need track and own shaped {want}, got {track.shape} and {own.shape}")
+            raise InputError(f"predict: need track and own shaped {want}, got {track.shape} and {own.shape}")
         if not (np.isfinite(track).all() and np.isfinite(own).all()):
-            raise ConfigError("predict: histories contain non-finite values")
+            raise InputError("predict: histories contain non-finite values")
         return IntentForecast(positions_m=self.positions(track, own), lead_s=self.layout.lead_s.copy())
 
     def positions(self, track: np.ndarray, own: np.ndarray) -> np.ndarray:
