@@ -139,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
         from icsrl_mav.link.autopilot import vehicle_top_speed
 
         top = vehicle_top_speed(session)
-        scale = 1.0 if top is None else min(1.0, top[1] / config.v_max_m_s)
+        # 3 significant digits: the value is printed, logged in the tlog header and replayed exactly
+        scale = 1.0 if top is None else float(f"{min(1.0, top[1] / config.v_max_m_s):.3g}")
         why = "no speed limit reported" if top is None else f"{top[0]} = {top[1]:g} m/s, v_max {config.v_max_m_s:g} m/s"
         print(f"fly: scale K = {scale:.3g} ({why})")
         options = dataclasses.replace(options, scale=scale)
@@ -153,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
             decision_log = (log_dir / "decisions.jsonl").open("w")
         with stop_on_signals() as stop:
             try:
-                header = f"{args.method} seed {args.seed} {args.scenario} K={args.scale:g}"
+                header = f"{args.method} seed {args.seed} {args.scenario} K={args.scale!r}"
                 result = fly_mission(
                     session, method, options, decision_log=decision_log, stop=stop, say=print, header=header
                 )

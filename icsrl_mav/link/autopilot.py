@@ -109,6 +109,24 @@ def guard_real_vehicle(session: Session, allow_real_vehicle: bool) -> bool:
     return simulated
 
 
+ARM_RETRY_S = 2.0
+ARM_BUDGET_S = 30.0
+"""Arming is retried every 2 s of vehicle time for up to 30 s (pre-arm checks that pass late)."""
+
+
+def arm(session: Session) -> None:
+    """Arm, retrying while the vehicle refuses for up to ``ARM_BUDGET_S`` of vehicle time."""
+    start = session.telemetry.t_s
+    while True:
+        try:
+            _accepted(session, "arming", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            return
+        except CommandRefused:
+            if session.telemetry.t_s - start > ARM_BUDGET_S:
+                raise
+        session.advance(ARM_RETRY_S)
+
+
 def _accepted(session: Session, what: str, command: int, *params: float) -> None:
     ack = session.command(command, *params)
     if ack.result != mav.MAV_RESULT_ACCEPTED:
@@ -158,13 +176,13 @@ def take_off(session: Session, altitude_m: float, poll_s: float = 0.5) -> float:
         home = session.telemetry.home
         if home is None:
             raise LinkError("PX4 take-off needs the home position (HOME_POSITION not received)")
-        _accepted(session, "arming", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        arm(session)
         _accepted(
             session, "take-off", mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, home.alt_m + altitude_m
         )
     else:
         set_mode(session, mav.COPTER_MODE_GUIDED)
-        _accepted(session, "arming", mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        arm(session)
         _accepted(session, "take-off", mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
     budget = TAKEOFF_VEHICLE_S_PER_M * altitude_m + 10.0
     start = session.telemetry.t_s
@@ -220,7 +238,13 @@ def vehicle_top_speed(session: Session) -> tuple[str, float] | None:
     return None
 
 
-STREAMS_HZ = {"LOCAL_POSITION_NED": 10.0, "GLOBAL_POSITION_INT": 10.0, "ATTITUDE": 10.0, "HEARTBEAT": 1.0}
+STREAMS_HZ = {
+    "LOCAL_POSITION_NED": 10.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "ATTITUDE": 10.0,
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+}
 """What the live loop needs, asked for by SET_MESSAGE_INTERVAL: ArduPilot and PX4 send a ground
 station only the streams it asks for (or their SRx_/MAV_ defaults)."""
 
