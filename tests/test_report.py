@@ -132,3 +132,29 @@ def test_methods_that_cannot_be_built_are_skipped_without_building_them(
     assert "needs policies/nope" in report.skipped["ddqn"]
     assert "icsrl_mav.no_such_module is not available" in report.skipped["ca"]
     assert "`ddqn`: needs policies/nope" in (tmp_path / "r.md").read_text()
+
+
+class StaticOnlyPolicy(StraightLinePolicy):
+    """A learned method whose policy exists for one scenario only (e.g. a per-scenario checkpoint)."""
+
+    def __init__(self, config: object, seed: int | None = None) -> None:
+        from icsrl_mav.errors import CheckpointError
+
+        if getattr(config, "name", None) != "static":
+            raise CheckpointError(f"no policy for {getattr(config, 'name', None)}")
+        super().__init__(config, seed)  # type: ignore[arg-type]
+
+
+def test_a_cell_without_its_policy_is_skipped_and_the_rest_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(methods.METHODS, "ics", MethodSpec("ics", "ICS-RL", "fake", "test_report:StaticOnlyPolicy"))
+    report = build_report(
+        ReportConfig(episodes=1, seed=0, out_dir=tmp_path / "r", methods=("straight", "ics"),
+                     scenarios=("static", "contested"), progress=False),
+        log=lambda _: None,
+    )  # fmt: skip
+    assert list(report.runs["static"]) == ["straight", "ics"]
+    assert list(report.runs["contested"]) == ["straight"]
+    assert report.skipped == {"ics on contested": "CheckpointError: no policy for contested"}
+    assert "`ics on contested`: CheckpointError" in (tmp_path / "r.md").read_text()

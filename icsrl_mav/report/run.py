@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.evaluate import run_episodes
 from icsrl_mav.methods import METHODS, Method, available_methods, make_method
 from icsrl_mav.report.data import MethodRun, Report, ReportConfig, average_intent
@@ -47,18 +47,27 @@ def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: in
     )
 
 
+def _evaluate_cell(method: str, config: ScenarioConfig, episodes: int, seed: int, progress: bool) -> MethodRun | str:
+    """The cell's run, or why it has none: a learned method without a policy for this scenario."""
+    try:
+        return evaluate_method(method, config, episodes, seed, progress)
+    except CheckpointError as exc:
+        return f"CheckpointError: {exc}"
+
+
 def run_cells(
     config: ReportConfig,
     methods: list[str],
     scenarios: dict[str, ScenarioConfig],
-    on_done: Callable[[str, str, MethodRun], None],
-) -> dict[str, dict[str, MethodRun]]:
-    """Evaluate every (scenario, method) cell; ``runs[scenario][method]`` in the order asked for."""
+    on_done: Callable[[str, str, MethodRun | str], None],
+) -> dict[str, dict[str, MethodRun | str]]:
+    """Evaluate every (scenario, method) cell; ``cells[scenario][method]`` in the order asked for:
+    the run, or the reason the cell could not be run."""
     cells = [(s, m) for s in scenarios for m in methods]
-    runs: dict[str, dict[str, MethodRun]] = {}
+    runs: dict[str, dict[str, MethodRun | str]] = {}
     if config.jobs == 1:
         for scenario, method in cells:
-            run = evaluate_method(method, scenarios[scenario], config.episodes, config.seed, config.progress)
+            run = _evaluate_cell(method, scenarios[scenario], config.episodes, config.seed, config.progress)
             runs.setdefault(scenario, {})[method] = run
             on_done(scenario, method, run)
     else:
@@ -66,7 +75,7 @@ def run_cells(
 
         with ProcessPoolExecutor(max_workers=config.jobs) as pool:
             futures = {
-                cell: pool.submit(evaluate_method, cell[1], scenarios[cell[0]], config.episodes, config.seed, False)
+                cell: pool.submit(_evaluate_cell, cell[1], scenarios[cell[0]], config.episodes, config.seed, False)
                 for cell in cells
             }
             for (scenario, method), future in futures.items():
@@ -97,15 +106,20 @@ def build_report(config: ReportConfig, log: Callable[[str], None] = print) -> Re
     scenarios = {name: get_scenario(name) for name in config.scenarios}
     bar = tqdm(total=len(scenarios) * len(methods), desc="report", unit="cell", disable=not config.progress)
 
-    def on_done(scenario: str, method: str, run: MethodRun) -> None:
-        s = run.summary
+    def on_done(scenario: str, method: str, run: MethodRun | str) -> None:
         bar.update(1)
+        if isinstance(run, str):
+            report.skipped[f"{method} on {scenario}"] = run
+            log(f"{scenario:9s} {method:9s} skipped: {run}")
+            return
+        s = run.summary
         log(
             f"{scenario:9s} {method:9s} SR {100 * s['success_rate']:5.1f}%  AEC {s['aec']:.2f}  "
             f"{s['decision_time_ms_per_step']:.3f} ms/step"
         )
 
-    report.runs = run_cells(config, methods, scenarios, on_done)
+    cells = run_cells(config, methods, scenarios, on_done)
+    report.runs = {s: {m: r for m, r in row.items() if isinstance(r, MethodRun)} for s, row in cells.items()}
     bar.close()
     config.out_dir.mkdir(parents=True, exist_ok=True)
     report.files = [
