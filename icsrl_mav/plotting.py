@@ -109,9 +109,19 @@ def draw_flight(
         for e in np.unique(experts[experts >= 0]):
             at = experts == e
             colour = EXPERT_COLOURS[int(e) % len(EXPERT_COLOURS)]
-            ax.scatter(f[at, 1], f[at, 0], s=4, color=colour, zorder=3, label=f"expert {int(e)}")
+            ax.scatter(f[at, 1], f[at, 0], s=5, color=colour, zorder=4, label=f"expert {int(e)}")
     if exposed is not None and exposed.any():
-        ax.scatter(f[exposed, 1], f[exposed, 0], s=10, marker="x", color="tab:red", zorder=4, label="exposed")
+        ax.scatter(
+            f[exposed, 1],
+            f[exposed, 0],
+            s=40,
+            marker="o",
+            facecolors="none",
+            edgecolors="tab:red",
+            linewidths=0.4,
+            zorder=2,
+            label="exposed",
+        )
     ax.legend(loc="lower right", fontsize=7)
 
 
