@@ -118,7 +118,7 @@ class Referee:
     :attr:`world` may be read (hostile positions, statistics) but is stepped only here.
     """
 
-    def __init__(self, config: ScenarioConfig, seed: int) -> None:
+    def __init__(self, config: ScenarioConfig, seed: int | np.random.SeedSequence) -> None:
         self.config = config
         self.seed = seed
         self.world = World(config, n=1, seed=seed)
