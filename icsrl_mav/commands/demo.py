@@ -7,7 +7,7 @@ from pathlib import Path
 
 from icsrl_mav.methods import METHODS
 
-DEFAULT_METHOD = "pso"
+DEFAULT_METHOD = "ics"
 """Until the ICS-RL policy ships; then ``ics``."""
 DEFAULT_SEED = 4
 
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method",
         default=DEFAULT_METHOD,
         choices=list(METHODS),
-        help="decision method (default: %(default)s; becomes ics when its policy ships)",
+        help="decision method (default: %(default)s, the shipped ICS-RL policy)",
     )
     p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scenario and method seed (default: %(default)s)")

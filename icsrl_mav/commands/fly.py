@@ -8,7 +8,7 @@ from pathlib import Path
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scenario import SCENARIOS
 
-DEFAULT_METHOD = "pso"
+DEFAULT_METHOD = "ics"
 """Until the ICS-RL policy ships; then ``ics``."""
 EXIT_CODES = (
     "exit codes: 0 mission succeeded, 1 mission failed (shot down, out of area, timeout, interrupted), "
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method",
         default=DEFAULT_METHOD,
         choices=list(METHODS),
-        help="decision method (default: %(default)s; becomes ics when its policy ships)",
+        help="decision method (default: %(default)s, the shipped ICS-RL policy)",
     )
     p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
     p.add_argument(
