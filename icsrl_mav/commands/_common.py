@@ -39,3 +39,18 @@ def check_writable(path: Path | None, flag: str) -> None:
         raise ConfigError(f"{flag} {path}: is a directory")
     if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
         raise ConfigError(f"{flag} {path}: cannot write under {existing}")
+
+
+def add_method_arguments(parser: Any, default_method: str) -> None:
+    """``--method NAME`` (any registered method) and ``--policy DIR`` (a learned method's checkpoint)."""
+    from icsrl_mav.methods import METHODS
+
+    parser.add_argument(
+        "--method",
+        default=default_method,
+        choices=list(METHODS),
+        help="decision method (default: %(default)s, the shipped ICS-RL policy)",
+    )
+    parser.add_argument(
+        "--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method"
+    )

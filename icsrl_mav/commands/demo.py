@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.methods import METHODS
+from icsrl_mav.commands._common import add_method_arguments
 
 DEFAULT_METHOD = "ics"
 """Until the ICS-RL policy ships; then ``ics``."""
@@ -21,13 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "OUT/demo.png (track coloured by the expert in control, hostiles, detection and attack circles, "
         "exposures), OUT/decisions.jsonl, OUT/flight.tlog (ours) and OUT/vehicle.tlog (the vehicle's).",
     )
-    p.add_argument(
-        "--method",
-        default=DEFAULT_METHOD,
-        choices=list(METHODS),
-        help="decision method (default: %(default)s, the shipped ICS-RL policy)",
-    )
-    p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
+    add_method_arguments(p, DEFAULT_METHOD)
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scenario and method seed (default: %(default)s)")
     p.add_argument("--scenario", default="static", help="scenario (default: static)")
     p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR", help="output folder (default: demo/)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.methods import METHODS
+from icsrl_mav.commands._common import add_method_arguments
 from icsrl_mav.scenario import SCENARIOS
 
 DEFAULT_METHOD = "ics"
@@ -29,13 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--connect", required=True, metavar="STRING", help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial"
     )
-    p.add_argument(
-        "--method",
-        default=DEFAULT_METHOD,
-        choices=list(METHODS),
-        help="decision method (default: %(default)s, the shipped ICS-RL policy)",
-    )
-    p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
+    add_method_arguments(p, DEFAULT_METHOD)
     p.add_argument(
         "--threats",
         default="mavlink",
