@@ -16,4 +16,9 @@ export PIP_DISABLE_PIP_VERSION_CHECK=1
 quiet() { "$@" 2>&1 | { grep -v "^WARNING: Location 'file://" || true; }; }
 quiet .venv/bin/pip install -q "torch==2.13.0"
 quiet .venv/bin/pip install -q -e ".[dev]"
+# The MQTT tests run a real broker: Debian's mosquitto, installed when missing (root + apt only).
+if ! command -v mosquitto >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto; } >/dev/null 2>&1 \
+    || echo "setup: could not install mosquitto (the MQTT tests will skip)" >&2
+fi
 echo "setup: ready (.venv/bin/icsrl --help)"
