@@ -10,7 +10,7 @@ alone with identical results (how ``icsrl plot-episode`` redraws one episode of 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,6 +65,8 @@ class EvaluationResult:
     trajectories: list[Trajectory] = field(default_factory=list)
     expert_steps: np.ndarray | None = None
     """For ensembles: decisions won by each expert (running worlds only), ``(E,)``."""
+    decisions: int = 0
+    """Decisions of running worlds that ``decision_s_per_step`` averages over."""
 
     def summary(self) -> dict[str, Any]:
         out = summarize(self.stats)
@@ -172,6 +174,30 @@ def run_episodes(
         decision_s_per_step=policy_s / max(decisions, 1),
         trajectories=trajectories,
         expert_steps=expert_steps,
+        decisions=decisions,
+    )
+
+
+def merge_results(parts: Sequence[EvaluationResult]) -> EvaluationResult:
+    """One result from the results of consecutive batches run alone (``batches={b}``), in batch order.
+
+    Statistics, returns, trajectories and expert counts equal those of one run over all the
+    batches; ``decision_s_per_step`` is the decision-weighted mean of the parts' (a timing).
+    """
+    if not parts:
+        raise ValueError("merge_results: no results to merge")
+    decisions = sum(p.decisions for p in parts)
+    expert_steps: np.ndarray | None = None
+    for p in parts:
+        if p.expert_steps is not None:
+            expert_steps = p.expert_steps if expert_steps is None else _add_counts(expert_steps, p.expert_steps)
+    return EvaluationResult(
+        stats=concat_stats([p.stats for p in parts]),
+        returns=np.concatenate([p.returns for p in parts]),
+        decision_s_per_step=sum(p.decision_s_per_step * p.decisions for p in parts) / max(decisions, 1),
+        trajectories=[t for p in parts for t in p.trajectories],
+        expert_steps=expert_steps,
+        decisions=decisions,
     )
 
 
