@@ -7,11 +7,11 @@ weighting); the report averages it over the evaluation batches.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any
 
 from icsrl_mav.errors import CheckpointError, ConfigError
-from icsrl_mav.evaluate import run_episodes
+from icsrl_mav.evaluate import EvaluationResult, run_episodes
 from icsrl_mav.methods import METHODS, Method, available_methods, make_method
 from icsrl_mav.report.data import MethodRun, Report, ReportConfig, average_intent
 from icsrl_mav.report.render import write_boxplot, write_gallery, write_json, write_markdown
@@ -20,6 +20,23 @@ from icsrl_mav.scenario import ScenarioConfig, get_scenario
 
 def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: int, progress: bool) -> MethodRun:
     """``run_episodes`` of one method, recording episode 0 and collecting intent metrics if offered."""
+    result, intent_parts = evaluate_batches(method, config, episodes, seed, progress)
+    return method_run(method, config, seed, result, intent_parts)
+
+
+def evaluate_batches(
+    method: str,
+    config: ScenarioConfig,
+    episodes: int,
+    seed: int,
+    progress: bool,
+    batches: Collection[int] | None = None,
+) -> tuple[EvaluationResult, list[dict[str, Any]]]:
+    """The cell's evaluation (only ``batches``, if given) and the intent metrics of each batch's method.
+
+    Episode 0 is recorded where batch 0 runs; so the batches of a cell run apart and joined in order
+    (:func:`icsrl_mav.evaluate.merge_results`, the parts concatenated) give exactly the whole run.
+    """
     built: list[Method] = []
     intent_parts: list[dict[str, Any]] = []
 
@@ -32,8 +49,16 @@ def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: in
         built.append(make_method(method, cfg, seed=method_seed))
         return built[-1]
 
-    result = run_episodes(factory, config, episodes, seed, record=1, progress=progress)
+    record = 1 if batches is None or 0 in batches else 0
+    result = run_episodes(factory, config, episodes, seed, record=record, progress=progress, batches=batches)
     collect_intent()
+    return result, intent_parts
+
+
+def method_run(
+    method: str, config: ScenarioConfig, seed: int, result: EvaluationResult, intent_parts: list[dict[str, Any]]
+) -> MethodRun:
+    """The cell's summary, returns, first trajectory and averaged intent metrics."""
     summary = {"method": method, "scenario": config.name, "seed": seed, **result.summary()}
     summary["scenario_digest"] = config.digest()
     intent = average_intent(intent_parts)
