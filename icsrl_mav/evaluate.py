@@ -73,7 +73,7 @@ class EvaluationResult:
         out["return_mean"] = float(self.returns.mean()) if self.returns.size else None
         out["decision_time_ms_per_step"] = 1e3 * self.decision_s_per_step
         if self.expert_steps is not None:
-            out["expert_share"] = (self.expert_steps / max(self.expert_steps.sum(), 1)).round(4).tolist()
+            out["expert_usage"] = (self.expert_steps / max(self.expert_steps.sum(), 1)).round(4).tolist()
         return out
 
 

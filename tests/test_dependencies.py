@@ -43,9 +43,13 @@ def _imported_distributions() -> dict[str, set[str]]:
 def test_runtime_dependencies_are_exactly_the_runtime_imports() -> None:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     declared = _requirement_names(project["dependencies"])
+    # Optional extras other than dev (e.g. `train`: tensorboard) may be imported, lazily, at run time.
+    optional = set().union(
+        *(_requirement_names(reqs) for name, reqs in project["optional-dependencies"].items() if name != "dev")
+    )
     imported = _imported_distributions()
     # mavsdk-grpc ships the same top-level module name as mavsdk; only mavsdk matters here.
-    missing = set(imported) - declared
+    missing = set(imported) - declared - optional
     unused = declared - set(imported)
     assert not missing, f"imported at runtime but not declared: { {d: sorted(imported[d]) for d in missing} }"
     assert not unused, f"declared runtime dependencies that no runtime module imports: {sorted(unused)}"

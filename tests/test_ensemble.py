@@ -149,12 +149,12 @@ def test_training_writes_a_loadable_ensemble_with_intent_for_main(tiny_ics) -> N
     np.testing.assert_array_equal(live.expert, loaded.expert)
 
 
-def test_ensemble_method_runs_episodes_and_reports_expert_share(tiny_ics) -> None:
+def test_ensemble_method_runs_episodes_and_reports_expert_usage(tiny_ics) -> None:
     folder, _ = tiny_ics
     contested = get_scenario("contested")
     policy = load_ensemble(folder, contested)
     summary = run_episodes(lambda c, s: policy, contested, 6, 0).summary()
-    assert len(summary["expert_share"]) >= 1 and abs(sum(summary["expert_share"]) - 1.0) < 1e-3
+    assert len(summary["expert_usage"]) >= 1 and abs(sum(summary["expert_usage"]) - 1.0) < 1e-3
     assert policy.last_input is not None and policy.last_input.predicted_m.shape == (6, 5, 10, 2)
 
 

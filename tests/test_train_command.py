@@ -36,4 +36,4 @@ def test_train_writes_policy_logs_and_record_that_evaluate_flies(method: str, tm
     evaluate = ["evaluate", "--method", method, "--policy", str(out), "--episodes", "3", "--no-progress"]
     assert main([*evaluate, "--json", str(summary)]) == 0
     result = json.loads(summary.read_text())
-    assert result["episodes"] == 3 and len(result["expert_share"]) >= 1
+    assert result["episodes"] == 3 and len(result["expert_usage"]) >= 1

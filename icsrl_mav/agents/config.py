@@ -106,6 +106,9 @@ class DQNConfig:
     """Greedy episodes per evaluation, all started from ``eval_seed``."""
     eval_seed: int = 1_000_003
     """Seed of the evaluation episodes: the same episodes every time, apart from training seeds."""
+    keep_best: bool = True
+    """Ship the networks of the best monitoring evaluation (highest SR, then fewest exposures)
+    rather than the last ones (ours: runs can collapse late; the record names the pick)."""
 
     def __post_init__(self) -> None:
         checks = [

@@ -7,14 +7,13 @@
    double-DQN target ``r + gamma (1 - done) Q_target(s', argmax_a Q_online(s', a))``, with
    gradient-norm clipping; the target net follows every ``target_update_interval`` updates;
 4. every ``eval_interval`` env steps: a greedy evaluation on the same seeded episodes and one
-   line of the training log.
+   line of the training log; with ``keep_best`` the best evaluated network is the one returned.
 
 Deterministic for a seed on one torch thread: same seed, same weights and loss curve.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections import deque
 from collections.abc import Callable
@@ -31,6 +30,7 @@ from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.policy import greedy_actions
 from icsrl_mav.agents.replay import ReplayBatch, ReplayBuffer
 from icsrl_mav.agents.store import save_q_network
+from icsrl_mav.agents.trainlog import BestSnapshot, TrainLog, postfix
 from icsrl_mav.env import InfiltrationVectorEnv
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
 from icsrl_mav.world import OUTCOMES, SUCCESS, RewardWeights
@@ -124,6 +124,8 @@ class TrainRecord:
     updates: int = 0
     wall_s: float = 0.0
     final_eval: dict[str, Any] = field(default_factory=dict)
+    selected: dict[str, Any] | None = None
+    """Which monitoring evaluation's network was kept (``keep_best``), with the last one's numbers."""
 
     def metrics(self) -> dict[str, Any]:
         """The summary stored in a checkpoint's ``metrics``."""
@@ -134,13 +136,14 @@ class TrainRecord:
             "wall_s": round(self.wall_s, 1),
             "env_steps_per_s": round(self.env_steps / max(self.wall_s, 1e-9), 1),
             "final_eval": self.final_eval,
+            "selected": self.selected,
         }
 
 
 @dataclass
 class TrainResult:
     network: DuelingQNetwork
-    """The online network after the last update (eval mode)."""
+    """The kept online network (eval mode): the best monitored one with ``keep_best``, else the last."""
     record: TrainRecord
     checkpoint: Path | None = None
 
@@ -151,6 +154,8 @@ def train_dqn(
     weights: RewardWeights | None = None,
     *,
     log_path: str | Path | None = None,
+    csv_path: str | Path | None = None,
+    tensorboard_dir: str | Path | None = None,
     checkpoint_dir: str | Path | None = None,
     command: str = "",
     extra: dict[str, Any] | None = None,
@@ -159,8 +164,9 @@ def train_dqn(
 ) -> TrainResult:
     """Train one Dueling Double DQN on ``scenario`` with reward ``weights`` (default: the paper's).
 
-    ``log_path``: a JSON-lines training log (one object per evaluation). ``checkpoint_dir``:
-    where to save the network and its record. ``torch.set_num_threads`` is set process-wide.
+    ``log_path`` / ``csv_path`` / ``tensorboard_dir``: the training log (one entry per
+    evaluation) as JSON lines, CSV and TensorBoard scalars. ``checkpoint_dir``: where to save the
+    network and its record. ``torch.set_num_threads`` is set process-wide.
     """
     scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
     weights = weights or RewardWeights()
@@ -192,12 +198,15 @@ def train_dqn(
     recent_success: deque[bool] = deque(maxlen=RECENT_EPISODES)
     losses: list[float] = []
     q_means: list[float] = []
-    log_file = open(log_path, "w") if log_path is not None else None  # noqa: SIM115 - closed in finally
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=config.total_env_steps, desc="train-dqn", unit="step", unit_scale=True, mininterval=1.0)
+    best = BestSnapshot(config.keep_best and config.eval_episodes > 0)
+    log = TrainLog(
+        jsonl=log_path,
+        csv_path=csv_path,
+        tensorboard=tensorboard_dir,
+        progress=progress,
+        total_steps=config.total_env_steps,
+        desc="train-dqn",
+    )
 
     def log_entry() -> dict[str, Any]:
         entry = {
@@ -212,13 +221,18 @@ def train_dqn(
         }
         if config.eval_episodes:
             ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
-            entry |= {"eval_sr": ev["sr"], "eval_return_mean": ev["return_mean"], "eval": ev}
+            entry |= {
+                "eval_sr": ev["sr"],
+                "eval_aec": ev["exposure_events_mean"],
+                "eval_return_mean": ev["return_mean"],
+                "eval": ev,
+            }
         entry["wall_s"] = round(time.perf_counter() - start, 2)
         losses.clear()
         q_means.clear()
         return entry
 
-    try:
+    with log:
         next_log = config.eval_interval
         iteration = 0
         while record.env_steps < config.total_env_steps and not (
@@ -261,35 +275,25 @@ def train_dqn(
                 next_log += config.eval_interval
                 entry = log_entry()
                 record.history.append(entry)
-                if log_file is not None:
-                    log_file.write(json.dumps(entry) + "\n")
-                    log_file.flush()
+                best.offer(entry, [q_network])
+                log.write(entry)
                 if on_log is not None:
                     on_log(entry)
-            if bar is not None:
-                bar.update(config.num_envs)
-                if iteration % 200 == 0:
-                    last = record.history[-1] if record.history else {}
-                    bar.set_postfix(
-                        sr=f"{np.mean(recent_success):.2f}" if recent_success else "-",
-                        ret=f"{np.mean(recent_return):.1f}" if recent_return else "-",
-                        eval_sr=f"{last['eval_sr']:.2f}" if "eval_sr" in last else "-",
-                        eps=f"{epsilon:.2f}",
-                        refresh=False,
-                    )
-    finally:
-        if bar is not None:
-            bar.close()
-        if log_file is not None:
-            log_file.close()
+            log.advance(
+                config.num_envs,
+                lambda: postfix(recent_success, record.history[-1] if record.history else {}, epsilon),  # noqa: B023
+            )
 
     q_network.eval()
     if config.eval_episodes:
         last = record.history[-1] if record.history else None
-        if last is not None and last["env_steps"] == record.env_steps:
-            record.final_eval = last["eval"]
-        else:
-            record.final_eval = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
+        if last is None or last["env_steps"] != record.env_steps:
+            last = {"env_steps": record.env_steps}
+            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
+            last |= {"eval_sr": ev["sr"], "eval_aec": ev["exposure_events_mean"], "eval": ev}
+            best.offer(last, [q_network])
+        record.selected = best.restore([q_network], last)
+        record.final_eval = (best.entry or last)["eval"]
     record.wall_s = time.perf_counter() - start
     checkpoint = None
     if checkpoint_dir is not None:

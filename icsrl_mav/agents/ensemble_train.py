@@ -18,7 +18,8 @@
 
 4. every ``eval_interval`` env steps: a greedy evaluation of the ensemble on the same seeded
    episodes (``run_episodes``, through :class:`EnsemblePolicy`, i.e. exactly the method) and one
-   log line (JSON lines, and CSV).
+   log line (JSON lines, CSV and TensorBoard); with ``keep_best`` the experts of the best
+   evaluation are the ones saved.
 
 S_aug inside the loop: an :class:`IntentStage` over the ``num_envs`` rows sees every step's
 measured hostiles, as the method does in evaluation. A row that restarts is reset in the stage;
@@ -28,8 +29,6 @@ a fresh stage gives at its first call), and the stage sees the row again from t 
 
 from __future__ import annotations
 
-import csv
-import json
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -55,6 +54,7 @@ from icsrl_mav.agents.experts import get_expert
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.replay import ReplayBatch
 from icsrl_mav.agents.store import save_q_network
+from icsrl_mav.agents.trainlog import BestSnapshot, TrainLog, postfix
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.observation import DecisionInput, ObservationLayout, action_grid
@@ -143,6 +143,7 @@ def train_ensemble(
     method: str = "ics",
     log_path: str | Path | None = None,
     csv_path: str | Path | None = None,
+    tensorboard_dir: str | Path | None = None,
     checkpoint_dir: str | Path | None = None,
     command: str = "",
     progress: bool = False,
@@ -201,14 +202,15 @@ def train_ensemble(
     steps_since_log = 0
     env_steps = episodes = updates = 0
     pools: list[np.ndarray] = [np.zeros(0, np.int64) for _ in team]
-    log_file = open(log_path, "w") if log_path is not None else None  # noqa: SIM115 - closed in finally
-    csv_file = open(csv_path, "w", newline="") if csv_path is not None else None  # noqa: SIM115
-    csv_writer = None
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=config.total_env_steps, desc=f"train-{method}", unit="step", unit_scale=True, mininterval=1.0)
+    best = BestSnapshot(config.keep_best and config.eval_episodes > 0)
+    log = TrainLog(
+        jsonl=log_path,
+        csv_path=csv_path,
+        tensorboard=tensorboard_dir,
+        progress=progress,
+        total_steps=config.total_env_steps,
+        desc=f"train-{method}",
+    )
 
     def evaluate() -> dict[str, Any]:
         from icsrl_mav.evaluate import run_episodes
@@ -243,7 +245,7 @@ def train_ensemble(
         if config.eval_episodes:
             ev = evaluate()
             entry |= {"eval_sr": ev["success_rate"], "eval_aec": ev["aec"]}
-            share = list(ev.get("expert_share", [])) + [0.0] * len(team)
+            share = list(ev.get("expert_usage", [])) + [0.0] * len(team)
             for e, s in zip(team, share, strict=False):
                 entry[f"eval_share_{e.name}"] = s
         entry["wall_s"] = round(time.perf_counter() - start, 2)
@@ -259,7 +261,7 @@ def train_ensemble(
         idx = pools[k][rb.rng.integers(0, pools[k].size, size=config.batch_size)]
         return idx[rb.winner[idx] == k]
 
-    try:
+    with log:
         next_log = config.eval_interval
         iteration = 0
         while env_steps < config.total_env_steps and not (config.total_episodes and episodes >= config.total_episodes):
@@ -322,42 +324,23 @@ def train_ensemble(
                 next_log += config.eval_interval
                 entry = log_entry()
                 history.append(entry)
-                if log_file is not None:
-                    log_file.write(json.dumps(entry) + "\n")
-                    log_file.flush()
-                if csv_file is not None:
-                    if csv_writer is None:
-                        csv_writer = csv.DictWriter(csv_file, fieldnames=list(entry))
-                        csv_writer.writeheader()
-                    csv_writer.writerow(entry)
-                    csv_file.flush()
-            if bar is not None:
-                bar.update(n)
-                if iteration % 200 == 0:
-                    last = history[-1] if history else {}
-                    bar.set_postfix(
-                        sr=f"{np.mean(recent_success):.2f}" if recent_success else "-",
-                        eval_sr=f"{last['eval_sr']:.2f}" if "eval_sr" in last else "-",
-                        eps=f"{epsilon:.2f}",
-                        refresh=False,
-                    )
-    finally:
-        if bar is not None:
-            bar.close()
-        for f in (log_file, csv_file):
-            if f is not None:
-                f.close()
+                best.offer(entry, online)
+                log.write(entry)
+            log.advance(n, lambda: postfix(recent_success, history[-1] if history else {}, epsilon))  # noqa: B023
 
+    selected = best.restore(online, history[-1] if history else None)
     for o in online:
         o.eval()
     wall_s = time.perf_counter() - start
+    kept = best.entry or (history[-1] if history else {})
     metrics = {
         "env_steps": env_steps,
         "episodes": episodes,
         "updates": updates,
         "wall_s": round(wall_s, 1),
         "env_steps_per_s": round(env_steps / max(wall_s, 1e-9), 1),
-        "final_eval": {k: v for k, v in history[-1].items() if k.startswith("eval")} if history else {},
+        "final_eval": {k: v for k, v in kept.items() if k.startswith("eval")},
+        "selected": selected,
     }
     result = EnsembleTrainResult(experts=team, history=history, metrics=metrics)
     if checkpoint_dir is not None:

@@ -3,14 +3,16 @@
 OUT receives the policy (``ddqn``: one Q-network checkpoint; ``ca``/``ics``: ``ensemble.json`` and
 one checkpoint per expert), ``train_log.jsonl`` and ``train_log.csv`` (one row per evaluation
 interval: episodes, epsilon, training return and SR over the last 100 episodes, share of
-positive-reward steps, loss, expert usage, greedy evaluation SR/AEC) and ``training_record.json``
-(command, seed, preset and overrides, wall time, final metrics, scenario digest).
+positive-reward steps, loss, expert usage, greedy evaluation SR/AEC), the same scalars as
+TensorBoard event files in ``tensorboard/`` (when the ``tensorboard`` package is installed:
+``tensorboard --logdir OUT/tensorboard``) and ``training_record.json`` (command, seed, preset and
+overrides, wall time, final metrics, which monitoring evaluation's networks were kept, scenario
+digest).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import shlex
@@ -49,6 +51,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("winner", "shared"),
         help="ensemble training scheme (ca, ics; default: the documented default)",
     )
+    p.add_argument(
+        "--tensorboard",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="TensorBoard log folder (default: OUT/tensorboard when the tensorboard package is installed)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -84,11 +93,33 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     command = shlex.join(["icsrl", *sys.argv[1:]]) if sys.argv[0].endswith("icsrl") else shlex.join(sys.argv)
-    log_path, csv_path = out / "train_log.jsonl", out / "train_log.csv"
+    from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
+
+    logs = {"log_path": out / "train_log.jsonl", "csv_path": out / "train_log.csv"}
+    if tensorboard_available():
+        logs["tensorboard_dir"] = args.tensorboard or out / "tensorboard"
+    elif args.tensorboard is not None:
+        from icsrl_mav.errors import ConfigError
+
+        raise ConfigError(f"--tensorboard {args.tensorboard}: {TENSORBOARD_HINT}")
     progress = not args.no_progress
 
     if args.method == "ddqn":
-        metrics, history = _train_ddqn(config, scenario, out, command, log_path, csv_path, progress)
+        from icsrl_mav.agents.dqn import train_dqn
+        from icsrl_mav.world import RewardWeights
+
+        trained = train_dqn(
+            config,
+            scenario,
+            RewardWeights(),
+            checkpoint_dir=out,
+            command=command,
+            extra={"method": "ddqn"},
+            progress=progress,
+            **logs,
+        )
+        history = [{k: v for k, v in h.items() if k != "eval"} for h in trained.record.history]
+        metrics = trained.record.metrics()
         scheme = None
     else:
         from icsrl_mav.agents.ensemble_train import DEFAULT_SCHEME, train_ensemble
@@ -100,11 +131,10 @@ def run(args: argparse.Namespace) -> int:
             intent=args.method == "ics",
             scheme=scheme,
             method=args.method,
-            log_path=log_path,
-            csv_path=csv_path,
             checkpoint_dir=out,
             command=command,
             progress=progress,
+            **logs,
         )
         metrics, history = result.metrics, result.history
     record = {
@@ -119,42 +149,10 @@ def run(args: argparse.Namespace) -> int:
         "torch_threads": config.torch_threads,
         "wall_s": metrics["wall_s"],
         "metrics": metrics,
+        "selected": metrics.get("selected"),
         "final": history[-1] if history else {},
     }
     (out / "training_record.json").write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps({k: record[k] for k in ("method", "scenario", "seed", "wall_s")} | {"final": record["final"]}))
     print(f"wrote {out}")
     return 0
-
-
-def _train_ddqn(config, scenario, out: Path, command: str, log_path: Path, csv_path: Path, progress: bool):
-    from icsrl_mav.agents.dqn import train_dqn
-    from icsrl_mav.world import RewardWeights
-
-    with open(csv_path, "w", newline="") as f:
-        writer: csv.DictWriter | None = None
-
-        def on_log(entry: dict[str, Any]) -> None:
-            nonlocal writer
-            row = {k: v for k, v in entry.items() if k != "eval"}
-            if "eval" in entry:
-                row["eval_aec"] = entry["eval"]["exposure_events_mean"]
-            if writer is None:
-                writer = csv.DictWriter(f, fieldnames=list(row))
-                writer.writeheader()
-            writer.writerow(row)
-            f.flush()
-
-        result = train_dqn(
-            config,
-            scenario,
-            RewardWeights(),
-            log_path=log_path,
-            checkpoint_dir=out,
-            command=command,
-            extra={"method": "ddqn"},
-            progress=progress,
-            on_log=on_log,
-        )
-    history = [{k: v for k, v in h.items() if k != "eval"} for h in result.record.history]
-    return result.record.metrics(), history
