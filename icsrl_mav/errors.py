@@ -30,3 +30,7 @@ class InputError(IcsrlError, ValueError):
 
 class SolverError(IcsrlError):
     """A numerical solver (a planner's LP, an optimiser) failed on a well-formed problem."""
+
+
+class ClusterError(IcsrlError):
+    """A Ray cluster could not be reached, or a task failed there beyond its retries."""
