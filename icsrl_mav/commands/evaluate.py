@@ -8,6 +8,7 @@ from pathlib import Path
 from icsrl_mav.commands._common import default
 from icsrl_mav.evaluate import EvaluationConfig
 from icsrl_mav.methods import METHODS
+from icsrl_mav.scale import add_ray_argument
 from icsrl_mav.scenario import SCENARIOS
 
 
@@ -51,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="with --via-mavlink: also run the same worlds in-process and report per-episode outcome agreement",
     )
+    add_ray_argument(p, "the evaluation batches (100 episodes each)")
     p.set_defaults(func=run)
 
 
@@ -81,6 +83,7 @@ def format_table(summary: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from icsrl_mav.commands._common import check_writable, write_json
+    from icsrl_mav.errors import ConfigError
     from icsrl_mav.evaluate import run_episodes
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
@@ -89,7 +92,14 @@ def run(args: argparse.Namespace) -> int:
     check_writable(args.json, "--json")
     build = get_method(ev.method).builder(args.policy)
     config = get_scenario(ev.scenario)
-    if args.via_mavlink:
+    if args.ray is not None and args.via_mavlink:
+        raise ConfigError("--ray and --via-mavlink cannot be combined: a MAVLink run flies on this machine")
+    if args.ray is not None:
+        from icsrl_mav.scale import RayConfig, evaluate_on_ray
+
+        cluster, progress = RayConfig(args.ray), not args.no_progress
+        result = evaluate_on_ray(cluster, ev.method, args.policy, config, ev.episodes, ev.seed, progress=progress)
+    elif args.via_mavlink:
         from icsrl_mav.runtime import run_episodes_via_mavlink
 
         result, _ = run_episodes_via_mavlink(build, config, ev.episodes, ev.seed, progress=not args.no_progress)
