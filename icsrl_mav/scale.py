@@ -1,0 +1,303 @@
+"""Scale-out on Ray: the work units that already exist, run as Ray tasks on one machine or a cluster.
+
+Three units, each the one a local run already has, so a run on Ray gives the same numbers:
+
+- an **evaluation batch**: ``run_episodes(..., batches={b})``, worlds from ``SeedSequence([seed, b])``
+  and the method seeded ``seed + b`` (``icsrl evaluate --ray``);
+- a **report cell's batch**: the same batch of one (scenario, method) cell with the intent metrics
+  of its method (``icsrl report --ray``);
+- a **training run**: one (method, seed) of ``icsrl train`` (``--ray`` with ``--seeds``), which
+  trains into a scratch folder on the worker and sends back the bytes of every file it wrote
+  (safetensors + JSON, as :mod:`icsrl_mav.checkpoint` writes them), never a pickled policy.
+
+The driver joins the results in task order (:func:`icsrl_mav.evaluate.merge_results`), so the
+files written are those of a local run. A task whose worker dies (killed, out of memory, a node
+lost) is run again, up to ``max_retries`` times; an error raised by the task itself is not retried.
+Ray is imported only when a run asks for it; without it installed nothing else changes.
+See docs/scale.md.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from icsrl_mav.errors import ClusterError, ConfigError, IcsrlError
+
+INSTALL_HINT = "pip install 'icsrl-mav[ray]'"
+
+RETRIES = 3
+"""Times a task is run again after its worker died (Ray's ``max_retries``)."""
+
+
+@dataclass(frozen=True)
+class RayConfig:
+    """Where the tasks run and how (``--ray`` maps onto ``address``)."""
+
+    address: str = "local"
+    """``local`` (a private Ray instance on this machine, stopped at the end), ``auto`` (the
+    cluster this machine belongs to), or a cluster address: ``HOST:PORT`` of the head's GCS or
+    ``ray://HOST:10001`` (Ray Client)."""
+    max_retries: int = RETRIES
+    """Runs of a task after its worker died."""
+    num_cpus: int | None = None
+    """``local`` only: worker slots (None: every core); one task takes one."""
+    object_store_mb: int | None = None
+    """``local`` only: object store size in MiB (None: Ray's default)."""
+
+    def __post_init__(self) -> None:
+        if not self.address.strip():
+            raise ConfigError("--ray: give local, auto or a cluster address (HOST:PORT or ray://HOST:PORT)")
+        if self.max_retries < 0:
+            raise ConfigError(f"RayConfig: max_retries must be >= 0, got {self.max_retries}")
+        if self.num_cpus is not None and self.num_cpus < 1:
+            raise ConfigError(f"RayConfig: num_cpus must be >= 1, got {self.num_cpus}")
+        if self.address != "local" and (self.num_cpus is not None or self.object_store_mb is not None):
+            raise ConfigError(f"RayConfig: num_cpus and object_store_mb apply to local only, not {self.address!r}")
+
+
+def add_ray_argument(parser: Any, unit: str) -> None:
+    """``--ray ADDRESS|auto|local``: run the ``unit`` tasks on Ray (default: the local process)."""
+    parser.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help=f"run {unit} as Ray tasks: 'local' (a private Ray instance on this machine), 'auto' (the cluster "
+        "this machine is part of) or the head's HOST:PORT / ray://HOST:10001; results and files are those of "
+        f"a local run (needs {INSTALL_HINT}; docs/scale.md)",
+    )
+
+
+def import_ray() -> Any:
+    """The ``ray`` module, or a :class:`ConfigError` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(f"--ray needs Ray, which is not installed here: {INSTALL_HINT}") from None
+    return ray
+
+
+@contextmanager
+def ray_session(config: RayConfig) -> Iterator[Any]:
+    """Connect to (or, for ``local``, start) Ray for the block; disconnect (or stop it) after."""
+    ray = import_ray()
+    kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": "WARNING"}
+    if config.address == "local":
+        kwargs["num_cpus"] = config.num_cpus
+        if config.object_store_mb is not None:
+            kwargs["object_store_memory"] = config.object_store_mb * 1024 * 1024
+    else:
+        kwargs.pop("include_dashboard")  # a property of the cluster, not of this driver
+    try:
+        ray.init(address=config.address, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise ClusterError(f"--ray {config.address}: cannot connect to Ray ({exc})") from None
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def run_tasks(
+    ray: Any,
+    function: Callable[..., Any],
+    calls: Sequence[tuple[Any, ...]],
+    *,
+    max_retries: int,
+    progress: bool,
+    desc: str,
+    on_ready: Callable[[int, Any], None] | None = None,
+) -> list[Any]:
+    """``function(*call)`` for every call as Ray tasks; the results in call order.
+
+    A bar counts finished tasks; ``on_ready(i, result)`` is called in call order, as soon as call
+    ``i`` and every call before it have finished. An :class:`IcsrlError` raised by a task is raised
+    here as it is; a task lost beyond its retries raises :class:`ClusterError`.
+    """
+    from tqdm import tqdm
+
+    remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(function)
+    refs = [remote.remote(*call) for call in calls]
+    index = {ref: i for i, ref in enumerate(refs)}
+    results: dict[int, Any] = {}
+    next_ready = 0
+    bar = tqdm(total=len(refs), desc=desc, unit="task", disable=not progress)
+    pending = list(refs)
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            if pending:  # whatever else has finished meanwhile
+                more, pending = ray.wait(pending, num_returns=len(pending), timeout=0)
+                done += more
+            for ref in done:
+                results[index[ref]] = _get(ray, ref)
+            bar.update(len(done))
+            while next_ready in results:
+                if on_ready is not None:
+                    on_ready(next_ready, results[next_ready])
+                next_ready += 1
+    finally:
+        bar.close()
+        for ref in pending:
+            ray.cancel(ref)
+    return [results[i] for i in range(len(refs))]
+
+
+def _get(ray: Any, ref: Any) -> Any:
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, IcsrlError):
+            raise exc.cause from None
+        raise
+    except ray.exceptions.RayError as exc:
+        raise ClusterError(f"a Ray task was lost: {type(exc).__name__}: {exc}") from None
+
+
+# --- folders as bytes: policies out to the workers, training artefacts back -----------------------
+
+
+def pack_folder(folder: str | Path) -> dict[str, bytes]:
+    """Every regular file under ``folder`` by its relative POSIX path (sorted)."""
+    root = Path(folder)
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def unpack_folder(files: dict[str, bytes], folder: str | Path) -> Path:
+    """Write ``files`` (as :func:`pack_folder` gives them) under ``folder``; refuse paths leaving it."""
+    root = Path(folder)
+    for name, data in files.items():
+        path = root / name
+        if Path(name).is_absolute() or ".." in Path(name).parts:
+            raise ClusterError(f"refusing to write {name!r}: not a path inside {root}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+    return root
+
+
+_UNPACKED: dict[str, Path] = {}
+"""Per worker process: policy folders already unpacked, by content digest."""
+
+
+def _policy_folder(files: dict[str, bytes] | None) -> Path | None:
+    """The shipped policy folder on this worker (unpacked once per process), None for the default."""
+    if files is None:
+        return None
+    digest = hashlib.sha256(b"".join(name.encode() + b"\0" + data for name, data in files.items())).hexdigest()
+    if digest not in _UNPACKED:
+        scratch = Path(tempfile.mkdtemp(prefix="icsrl-policy-"))
+        atexit.register(shutil.rmtree, scratch, True)
+        _UNPACKED[digest] = unpack_folder(files, scratch)
+    return _UNPACKED[digest]
+
+
+# --- the tasks ---------------------------------------------------------------------------------------
+
+
+def _evaluation_batch(
+    method: str, policy: dict[str, bytes] | None, config: Any, episodes: int, seed: int, batch: int
+) -> Any:
+    from icsrl_mav.evaluate import run_episodes
+    from icsrl_mav.methods import get_method
+
+    build = get_method(method).builder(_policy_folder(policy))
+    return run_episodes(build, config, episodes, seed, batches={batch})
+
+
+def _report_batch(method: str, config: Any, episodes: int, seed: int, batch: int) -> Any:
+    from icsrl_mav.errors import CheckpointError
+    from icsrl_mav.report.run import evaluate_batches
+
+    try:
+        return evaluate_batches(method, config, episodes, seed, progress=False, batches={batch})
+    except CheckpointError as exc:  # as a local run: the cell is skipped with the reason
+        return f"CheckpointError: {exc}"
+
+
+# --- what the commands call --------------------------------------------------------------------------
+
+
+def batch_count(episodes: int) -> int:
+    from icsrl_mav.evaluate import EVAL_BATCH
+
+    return -(-episodes // EVAL_BATCH)
+
+
+def evaluate_on_ray(
+    ray_config: RayConfig,
+    method: str,
+    policy_dir: str | Path | None,
+    config: Any,
+    episodes: int,
+    seed: int,
+    *,
+    progress: bool = True,
+) -> Any:
+    """``run_episodes`` of ``method`` on ``config`` with one Ray task per batch: the same
+    :class:`~icsrl_mav.evaluate.EvaluationResult` (up to the decision timing) as a local run.
+
+    ``policy_dir`` (a learned method's checkpoint folder) travels to the workers as bytes, so it
+    need not exist on them; the default (shipped) policy must be installed on every node.
+    """
+    from icsrl_mav.evaluate import merge_results
+    from icsrl_mav.methods import get_method
+
+    get_method(method).builder(policy_dir)  # fail here, before any task, if it cannot be built
+    with ray_session(ray_config) as ray:
+        policy = ray.put(pack_folder(policy_dir)) if policy_dir is not None else None
+        calls = [(method, policy, config, episodes, seed, b) for b in range(batch_count(episodes))]
+        parts = run_tasks(
+            ray, _evaluation_batch, calls, max_retries=ray_config.max_retries, progress=progress, desc="batches"
+        )
+    return merge_results(parts)
+
+
+def run_cells_on_ray(
+    ray_config: RayConfig,
+    episodes: int,
+    seed: int,
+    methods: Sequence[str],
+    scenarios: dict[str, Any],
+    on_done: Callable[[str, str, Any], None],
+    *,
+    progress: bool = True,
+) -> dict[str, dict[str, Any]]:
+    """The report's cells, one Ray task per cell and batch; ``cells[scenario][method]`` as
+    :func:`icsrl_mav.report.run.run_cells` gives them (``on_done`` called in cell order)."""
+    from icsrl_mav.evaluate import merge_results
+    from icsrl_mav.report.run import method_run
+
+    cells = [(s, m) for s in scenarios for m in methods]
+    n_batches = batch_count(episodes)
+    calls = [(m, scenarios[s], episodes, seed, b) for s, m in cells for b in range(n_batches)]
+    runs: dict[str, dict[str, Any]] = {}
+    parts: list[Any] = []  # the finished batches of the cell in turn
+
+    def on_ready(i: int, part: Any) -> None:
+        parts.append(part)
+        if len(parts) < n_batches:
+            return
+        scenario, method = cells[i // n_batches]
+        reason = next((p for p in parts if isinstance(p, str)), None)
+        if reason is not None:
+            run: Any = reason
+        else:
+            result = merge_results([p[0] for p in parts])
+            run = method_run(method, scenarios[scenario], seed, result, [d for p in parts for d in p[1]])
+        parts.clear()
+        runs.setdefault(scenario, {})[method] = run
+        on_done(scenario, method, run)
+
+    with ray_session(ray_config) as ray:
+        run_tasks(
+            ray, _report_batch, calls, max_retries=ray_config.max_retries, progress=progress, desc="ray tasks",
+            on_ready=on_ready,
+        )  # fmt: skip
+    return {s: {m: runs[s][m] for m in methods} for s in scenarios}
