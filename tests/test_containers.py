@@ -1,0 +1,204 @@
+"""The container stack, for real: compose flies a whole mission; the policy image flies a host vehicle.
+
+The images are built without any registry by ``scripts/containers.sh prepare`` (Debian's docker.io,
+a dockerd started here, a debootstrapped base image, a host-built wheelhouse installed with
+``--no-index``). ``scripts/test.sh`` runs it before pytest and sets ``ICSRL_CONTAINERS_PREPARED=1``;
+run alone, the ``stack`` fixture runs it itself. Where docker cannot start the tests skip with the
+reason the set-up found; a later set-up step that fails fails the tests, naming the step.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from icsrl_mav.scenario import get_scenario
+from sim_vehicle.testing import VehicleProcess
+
+ROOT = Path(__file__).resolve().parents[1]
+STATE = ROOT / "build" / "containers"
+COMPOSE_FILE = ROOT / "docker" / "compose.yaml"
+PREPARE_WALL_S = 1800
+MISSION_WALL_S = 900
+"""Wall caps, generous: the mission runs in lockstep, its wall time follows the machine's load."""
+SEED = 4
+"""The demo's seed (tests/test_demo.py): the shipped ICS-RL policy succeeds on it."""
+CONTAINER_UID = 10002
+"""The policy image's user (docker/policy.Dockerfile)."""
+
+
+@dataclass(frozen=True)
+class Stack:
+    """The images ``scripts/containers.sh prepare`` built."""
+
+    vehicle: str
+    policy: str
+    broker: str
+    compose: list[str]
+
+
+_seconds: dict[str, float] = {}
+
+
+def _compose_command() -> list[str]:
+    if subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
+        return ["docker", "compose"]
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    pytest.fail("container set-up passed but neither `docker compose` nor `docker-compose` runs")
+
+
+@pytest.fixture(scope="session")
+def stack() -> Iterator[Stack]:
+    start = time.monotonic()
+    if os.environ.get("ICSRL_CONTAINERS_PREPARED") != "1" or not (STATE / "prepare.json").exists():
+        done = subprocess.run(
+            ["bash", str(ROOT / "scripts" / "containers.sh"), "prepare"],
+            capture_output=True,
+            text=True,
+            timeout=PREPARE_WALL_S,
+        )
+        if not (STATE / "prepare.json").exists():
+            pytest.fail(f"scripts/containers.sh prepare wrote no status (exit {done.returncode}): {done.stderr}")
+    status = json.loads((STATE / "prepare.json").read_text())
+    if not status["available"]:
+        pytest.skip(f"docker cannot run here: {status['reason']}")
+    if status["failed_step"]:
+        pytest.fail(f"container set-up step {status['failed_step']!r} failed: {status['reason']}")
+    images = status["images"]
+    _seconds["fixture"] = time.monotonic() - start
+    yield Stack(images["vehicle"], images["policy"], images["broker"], _compose_command())
+    STATE.mkdir(parents=True, exist_ok=True)
+    (STATE / "tests.json").write_text(json.dumps({"seconds": {k: round(v, 1) for k, v in _seconds.items()}}))
+
+
+def _log_folder(tmp_path: Path) -> Path:
+    """A host folder the container's user may write into."""
+    out = tmp_path / "out"
+    out.mkdir()
+    out.chmod(0o777)
+    return out
+
+
+def _assert_mission_succeeded(out: Path, returncode: int, output: str) -> None:
+    """The exit code, the summary and the decision log all say: target reached."""
+    assert returncode == 0, f"policy container exited {returncode}:\n{output[-4000:]}"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "success" and summary["exit_code"] == 0 and summary["lockstep"], summary
+    records = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    assert len(records) == summary["decisions"] > 100, (len(records), summary)
+    assert [r["step"] for r in records] == list(range(len(records))), "decision steps not consecutive"
+    config = get_scenario("static")
+    last = records[-1]
+    distance_m = math.hypot(last["own"]["north_m"] - last["target"][0], last["own"]["east_m"] - last["target"][1])
+    # success is declared within one decision step of the last decision
+    reach_m = config.success_radius_m + config.v_max_m_s * config.dt_s
+    assert distance_m <= reach_m, f"last decision {distance_m:.0f} m from the target (> {reach_m:.0f} m)"
+    assert (out / "flight.tlog").stat().st_size > 0
+
+
+def test_compose_stack_flies_a_whole_mission_and_the_policy_exits_0(stack: Stack, tmp_path: Path) -> None:
+    out = _log_folder(tmp_path)
+    project = f"icsrl-test-{os.getpid()}"
+    env = {
+        **os.environ,
+        "ICSRL_VEHICLE_IMAGE": stack.vehicle,
+        "ICSRL_POLICY_IMAGE": stack.policy,
+        "ICSRL_BROKER_IMAGE": stack.broker,
+        "ICSRL_OUT": str(out),
+        "ICSRL_SEED": str(SEED),
+    }
+    compose = [*stack.compose, "-f", str(COMPOSE_FILE), "-p", project]
+    start = time.monotonic()
+    try:
+        done = subprocess.run(
+            [*compose, "up", "--no-build", "--exit-code-from", "policy"],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=MISSION_WALL_S,
+        )
+    finally:
+        subprocess.run([*compose, "down", "--volumes", "--timeout", "5"], capture_output=True, env=env, timeout=120)
+    _seconds["compose mission"] = time.monotonic() - start
+    _assert_mission_succeeded(out, done.returncode, done.stdout + done.stderr)
+    # the policy started only once both health checks passed, and then flew to the outcome
+    assert "fly: " in done.stdout + done.stderr
+
+
+def test_policy_container_flies_a_vehicle_outside_compose(stack: Stack, tmp_path: Path) -> None:
+    out = _log_folder(tmp_path)
+    argv = [sys.executable, "-m", "sim_vehicle"]
+    start = time.monotonic()
+    with VehicleProcess(argv, "--lockstep", "--seed", str(SEED), "--epoch", "1700000000") as vehicle:
+        # The way a user points the image at their own SITL: host networking, --connect to its port.
+        docker = ["docker", "run", "--rm", "--init", "--network", "host", "-v", f"{out}:/out", stack.policy]
+        fly = ["fly", "--connect", vehicle.address, "--seed", str(SEED), "--on-exit", "land"]
+        done = subprocess.run(
+            [*docker, *fly, "--log", "/out", "--json", "/out/summary.json"],
+            capture_output=True,
+            text=True,
+            timeout=MISSION_WALL_S,
+        )
+    _seconds["external vehicle mission"] = time.monotonic() - start
+    _assert_mission_succeeded(out, done.returncode, done.stdout + done.stderr + "".join(vehicle.output))
+
+
+def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
+    script = (
+        "import importlib.util as u, torch; "
+        "print(torch.__version__, torch.cuda.is_available(), "
+        "[m for m in ('pytest', 'ruff', 'filterpy', 'MAVProxy') if u.find_spec(m)])"
+    )
+    done = subprocess.run(
+        ["docker", "run", "--rm", "--entrypoint", "python", stack.policy, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["2.13.0+cpu", "False", "[]"], done.stdout
+
+
+def test_vehicle_image_holds_no_torch(stack: Stack) -> None:
+    script = "import importlib.util as u; print(u.find_spec('torch') is None, u.find_spec('pymavlink') is not None)"
+    done = subprocess.run(
+        ["docker", "run", "--rm", "--entrypoint", "python", stack.vehicle, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "True"], done.stdout
+
+
+# --- the image helpers on the host (no docker needed) ------------------------------------------
+def test_heartbeat_check_passes_on_a_vehicle_and_names_a_closed_port() -> None:
+    check = [sys.executable, str(ROOT / "docker" / "heartbeat_check.py")]
+    with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--lockstep") as vehicle:
+        ok = subprocess.run([*check, f"127.0.0.1:{vehicle.port}", "--timeout", "30"], capture_output=True, text=True)
+        port = vehicle.port
+    assert ok.returncode == 0, ok.stderr
+    closed = subprocess.run([*check, f"127.0.0.1:{port}", "--timeout", "5"], capture_output=True, text=True)
+    assert closed.returncode == 1
+    assert f"tcp:127.0.0.1:{port} refused the connection" in closed.stderr
+
+
+def test_requirements_lists_pyproject_dependencies_and_refuses_unknown_names(tmp_path: Path) -> None:
+    script = [sys.executable, str(ROOT / "docker" / "requirements.py"), str(ROOT / "pyproject.toml")]
+    everything = subprocess.run(script, capture_output=True, text=True, check=True).stdout.split()
+    assert "torch==2.13.0" in everything
+    vehicle = subprocess.run([*script, "numpy", "pymavlink"], capture_output=True, text=True, check=True).stdout
+    assert [line.split(">")[0] for line in vehicle.split()] == ["numpy", "pymavlink"]
+    unknown = subprocess.run([*script, "tensorflow"], capture_output=True, text=True)
+    assert unknown.returncode == 2 and "tensorflow not in" in unknown.stderr
