@@ -38,10 +38,15 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SIM_ADSB_ALT_M", 0.0, 5000.0, "m", "altitude above home reported for hostiles"),
     ParamSpec("SIM_SEED", 0.0, 16_777_215.0, "", "scenario seed; setting it while disarmed starts a new episode"),
     ParamSpec("SIM_VEL_TC_S", 0.0, 5.0, "s", "velocity loop time constant; 0: velocity setpoints flown at once"),
+    ParamSpec("FS_GCS_ENABLE", 0.0, 6.0, "", "GCS failsafe: 0 off, 5 LAND, other values RTL (ArduCopter's numbering)"),
+    ParamSpec("FS_GCS_TIMEOUT", 2.0, 120.0, "s", "GCS failsafe after this long without a ground-station HEARTBEAT"),
+    ParamSpec("SYSID_MYGCS", 1.0, 255.0, "", "system id whose HEARTBEATs count as the ground station's"),
 )
 """The parameter set, in PARAM_VALUE index order."""
 
 _BY_NAME = {s.name: i for i, s in enumerate(SPECS)}
+INTEGER_PARAMS = frozenset({"SIM_SEED", "ARMING_CHECK", "FS_GCS_ENABLE", "SYSID_MYGCS"})
+"""Parameters whose values are rounded to whole numbers when set."""
 
 
 def initial_values(config: VehicleConfig) -> dict[str, float]:
@@ -60,6 +65,9 @@ def initial_values(config: VehicleConfig) -> dict[str, float]:
         "SIM_ADSB_ALT_M": config.hostile_alt_m,
         "SIM_SEED": float(config.seed),
         "SIM_VEL_TC_S": config.velocity_tc_s,
+        "FS_GCS_ENABLE": float(config.gcs_failsafe),
+        "FS_GCS_TIMEOUT": config.gcs_timeout_s,
+        "SYSID_MYGCS": 255.0,
     }
 
 
@@ -88,4 +96,4 @@ class ParamStore:
             return None
         spec = SPECS[i]
         value = min(max(value, spec.min_value), spec.max_value)
-        return float(round(value)) if name in ("SIM_SEED", "ARMING_CHECK") else value
+        return float(round(value)) if name in INTEGER_PARAMS else value

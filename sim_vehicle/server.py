@@ -9,7 +9,13 @@ Two clocks:
   server sends a HEARTBEAT each wall-clock second, and one to each new TCP client at once, so
   clients can find it; it carries no time.
 
-Everything received (valid frames) and sent is written to the tlog when one is given.
+Each link (a TCP client, a UDP socket) is a vehicle channel (:mod:`sim_vehicle.channel`):
+replies go back to the link that asked, stream rates are per link, and each link has its own
+bounded queue (:mod:`sim_vehicle.links`). With a signing key, frames are checked and signed
+here (:mod:`sim_vehicle.signing`) before the vehicle sees them.
+
+Everything received (valid frames, accepted) and sent (on every link) is written to the tlog
+when one is given.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.link.tlog import TlogWriter
 from sim_vehicle.links import Endpoint, Link, TcpListener, new_parser, open_udp
-from sim_vehicle.vehicle import Vehicle
+from sim_vehicle.signing import Signing
+from sim_vehicle.vehicle import DEFAULT_CHANNEL, Vehicle
 
 log = logging.getLogger("sim_vehicle")
 
@@ -34,6 +41,10 @@ PARSE_ERRORS = (mav.MAVError, struct.error, ValueError, TypeError, IndexError, K
 MAX_CATCHUP_S = 0.5
 """Real time: at most this much vehicle time is flown between two socket polls."""
 IDLE_HEARTBEAT_WALL_S = 1.0
+MAX_TCP_CLIENTS = 16
+"""More TCP clients than this at once are refused (each costs a channel's telemetry)."""
+STATS_INTERVAL_WALL_S = 10.0
+"""With ``-v``: link statistics (frames dropped for slow readers, frames refused) this often."""
 
 
 class SimServer:
@@ -46,23 +57,30 @@ class SimServer:
         outs: list[Endpoint],
         speedup: float = 1.0,
         tlog_path: Path | None = None,
+        signing_key: bytes | None = None,
+        udp_in: list[Endpoint] | None = None,
     ) -> None:
         if not speedup > 0:
             raise ConfigError(f"speedup must be > 0, got {speedup}")
         self.vehicle = vehicle
         self.speedup = speedup
         self._tcp_endpoints = tcp
-        self._out_endpoints = outs
+        self._out_endpoints = [*outs, *(udp_in or [])]
         self._tlog_path = tlog_path
         self.listeners: list[TcpListener] = []
         self.links: list[Link] = []
         self.tlog: TlogWriter | None = None
-        self.encoder = mav.MAVLink(None, vehicle.config.system_id, vehicle.config.component_id)
+        self.signing = Signing(signing_key)
         self.stop_event = threading.Event()
         self.frames_in = 0
         self.frames_out = 0
         self.bad_frames = 0
         self.handler_errors = 0
+        self.refused_clients = 0
+        self.dropped_closed = 0
+        """Frames dropped for slow readers on links that have since closed."""
+        self._next_stats_wall = time.monotonic() + STATS_INTERVAL_WALL_S
+        self._stats_logged: tuple[int, ...] = ()
         vehicle.output_hook = self.flush
 
     # ------------------------------------------------------------------------------------
@@ -71,7 +89,8 @@ class SimServer:
             for ep in self._tcp_endpoints:
                 self.listeners.append(TcpListener(ep))
             for ep in self._out_endpoints:
-                self.links.append(open_udp(ep))
+                self._add_link(open_udp(ep))
+            self.vehicle.close_channel(DEFAULT_CHANNEL)  # one channel per link from here on
             if self._tlog_path is not None:
                 self.tlog = TlogWriter(self._tlog_path)
         except Exception:
@@ -82,6 +101,24 @@ class SimServer:
     @property
     def tcp_ports(self) -> list[int]:
         return [lst.port for lst in self.listeners]
+
+    @property
+    def dropped_frames(self) -> int:
+        """Frames dropped for slow readers, on every link so far."""
+        return self.dropped_closed + sum(lk.dropped_frames for lk in self.links)
+
+    def _add_link(self, link: Link) -> None:
+        link.channel = self.vehicle.open_channel()
+        link.encoder = mav.MAVLink(None, self.vehicle.config.system_id, self.vehicle.config.component_id)
+        self.links.append(link)
+
+    def _drop_link(self, link: Link) -> None:
+        self.vehicle.close_channel(link.channel)
+        self.dropped_closed += link.dropped_frames
+        if link.dropped_frames:
+            log.info("%s closed: %d frames dropped (slow reader)", link.name, link.dropped_frames)
+        else:
+            log.info("%s closed", link.name)
 
     def close(self) -> None:
         for lst in self.listeners:
@@ -101,26 +138,33 @@ class SimServer:
         return int((self.vehicle.config.epoch_unix_s + self.vehicle.t_s) * 1e6)
 
     def flush(self) -> None:
-        """Encode and send everything the vehicle queued, to every link."""
-        outbox = self.vehicle.outbox
-        if not outbox:
-            return
+        """Encode what the vehicle queued on each link's channel (signed when signing is on),
+        queue it on that link and send what its socket takes now."""
         stamp = self._unix_us()
-        links = [lk for lk in self.links if not lk.closed]
-        for msg in outbox:
-            try:
-                buf = msg.pack(self.encoder)
-            except PARSE_ERRORS:  # a value out of its wire range: a vehicle bug, logged, never fatal
-                self.handler_errors += 1
-                log.exception("cannot encode %s", msg.get_type())
+        for link in self.links:
+            channel = self.vehicle.channels.get(link.channel)
+            if channel is None or not channel.outbox:
+                if link.queue or link.partial:
+                    link.pump()
                 continue
-            self.encoder.seq = (self.encoder.seq + 1) % 256
-            self.frames_out += 1
-            for link in links:
-                link.write(buf)
-            if self.tlog is not None:
-                self.tlog.write(stamp, buf)
-        outbox.clear()
+            enc = link.encoder
+            self.signing.prepare(enc, link.channel)
+            for msg in channel.outbox:
+                try:
+                    buf = msg.pack(enc)
+                except PARSE_ERRORS:  # a value out of its wire range: a vehicle bug, logged, never fatal
+                    self.handler_errors += 1
+                    log.exception("cannot encode %s", msg.get_type())
+                    continue
+                enc.seq = (enc.seq + 1) % 256
+                self.frames_out += 1
+                if not link.closed:
+                    link.enqueue(buf)
+                if self.tlog is not None:
+                    self.tlog.write(stamp, buf)
+            self.signing.packed(enc)
+            channel.outbox.clear()
+            link.pump()
 
     def _receive(self, link: Link) -> bool:
         """Read and act on what ``link`` has; True if a lockstep step was taken."""
@@ -138,21 +182,41 @@ class SimServer:
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1
                 continue
+            frame = bytes(msg.get_msgbuf())
+            if self.signing.accept(frame, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent()) is not None:
+                continue  # unsigned, wrongly signed or replayed while signing is on: counted, never read
             self.frames_in += 1
             if self.tlog is not None:
-                self.tlog.write(self._unix_us(), bytes(msg.get_msgbuf()))
+                self.tlog.write(self._unix_us(), frame)
+            if msg.get_type() == "SETUP_SIGNING":
+                self._setup_signing(msg)
+                continue
             before = self.vehicle.t_s
             try:
-                self.vehicle.handle(msg)
+                self.vehicle.handle(msg, link.channel)
             except Exception:  # a bad message must not bring the autopilot down; it is counted and logged
                 self.handler_errors += 1
                 log.exception("handling %s from %s", msg.get_type(), link.name)
             stepped |= self.vehicle.t_s != before
-            self.flush()
+        self.flush()
         return stepped
+
+    def _setup_signing(self, msg: mav.MAVLink_message) -> None:
+        """SETUP_SIGNING addressed to us: it got here, so signing is off or it was signed with the key."""
+        config = self.vehicle.config
+        if msg.target_system not in (0, config.system_id) or msg.target_component not in (0, config.component_id):
+            return
+        was_on = self.signing.active
+        self.signing.set_key(bytes(msg.secret_key), int(msg.initial_timestamp))
+        state = "on (new key)" if self.signing.active else "off"
+        log.info("signing %s by SETUP_SIGNING from %d/%d", state, msg.get_srcSystem(), msg.get_srcComponent())
+        if was_on or self.signing.active:
+            self.vehicle.text(mav.MAV_SEVERITY_NOTICE, f"Signing {'on' if self.signing.active else 'off'}")
 
     def _poll(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for sockets; handle what arrived. True if a step was taken."""
+        for link in [lk for lk in self.links if lk.closed]:
+            self._drop_link(link)
         self.links = [lk for lk in self.links if not lk.closed]
         readers: list = [*self.listeners, *self.links]
         try:
@@ -163,18 +227,48 @@ class SimServer:
         for r in ready:
             if isinstance(r, TcpListener):
                 link = r.accept()
-                if link is not None:
-                    self.links.append(link)
-                    log.info("client connected: %s", link.name)
-                    if self.vehicle.lockstep:  # let it find the vehicle now, not at the next idle HEARTBEAT
-                        self.vehicle.send(self.vehicle.heartbeat())
-                        self.flush()
+                if link is None:
+                    continue
+                if sum(isinstance(lk, type(link)) for lk in self.links) >= MAX_TCP_CLIENTS:
+                    self.refused_clients += 1
+                    log.warning("refused %s: %d TCP clients already", link.name, MAX_TCP_CLIENTS)
+                    link.close()
+                    continue
+                self._add_link(link)
+                log.info("client connected: %s", link.name)
+                if self.vehicle.lockstep:  # let it find the vehicle now, not at the next idle HEARTBEAT
+                    self.vehicle.send_to(link.channel, [self.vehicle.heartbeat()])
+                    self.flush()
             else:
                 stepped |= self._receive(r)
         for link in self.links:
-            if link.pending:
-                link.write(b"")
+            if link.queue or link.partial:
+                link.pump()
+        self._log_stats()
         return stepped
+
+    def _log_stats(self) -> None:
+        """With -v: per-link drops and refused frames, every STATS_INTERVAL_WALL_S when they changed."""
+        now = time.monotonic()
+        if now < self._next_stats_wall or not log.isEnabledFor(logging.INFO):
+            return
+        self._next_stats_wall = now + STATS_INTERVAL_WALL_S
+        rejected = self.signing.rejected
+        key = (self.dropped_frames, self.bad_frames, sum(rejected.values()), self.refused_clients)
+        if key == self._stats_logged:
+            return
+        self._stats_logged = key
+        for link in self.links:
+            if link.dropped_frames:
+                log.info("%s: %d frames dropped (slow reader)", link.name, link.dropped_frames)
+        refused = ", ".join(f"{n} {why}" for why, n in sorted(rejected.items())) or "none"
+        log.info(
+            "frames in %d, out %d, bad %d; refused by signing: %s",
+            self.frames_in,
+            self.frames_out,
+            self.bad_frames,
+            refused,
+        )
 
     def serve(self, duration_wall_s: float | None = None) -> None:
         """Run until :meth:`stop` (or ``duration_wall_s`` of wall time)."""

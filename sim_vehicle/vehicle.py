@@ -1,8 +1,11 @@
 """The autopilot: ArduCopter-like modes, arming, commands, guided setpoints, telemetry scheduling.
 
-No sockets and no wall clock: :meth:`Vehicle.handle` takes a decoded pymavlink message,
-:meth:`Vehicle.advance` moves vehicle time, and everything to send is appended to
-:attr:`Vehicle.outbox` (drained by the server). Same seed, same inputs -> same outputs.
+No sockets and no wall clock: :meth:`Vehicle.handle` takes a decoded pymavlink message and
+the channel (link) it came in on, :meth:`Vehicle.advance` moves vehicle time, and everything to
+send is appended to the channels' outboxes (:mod:`sim_vehicle.channel`, drained by the server):
+a reply to the asking channel, an event to all, each channel's streams at its own rates.
+A vehicle driven without a server has one channel, :data:`DEFAULT_CHANNEL`, whose queue is
+:attr:`Vehicle.outbox`. Same seed, same inputs -> same outputs.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from icsrl_mav.geo import NedFrame
 from icsrl_mav.referee import FriendlyFix, Referee
 from sim_vehicle import px4
 from sim_vehicle import telemetry as tm
+from sim_vehicle.channel import Channel
 from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
 from sim_vehicle.params import SPECS, ParamStore, initial_values
@@ -36,11 +40,15 @@ STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
 
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = mav.MAV_SEVERITY_CRITICAL, mav.MAV_SEVERITY_WARNING, mav.MAV_SEVERITY_INFO
 CLIP_REPORT_INTERVAL_S = 5.0
-MAX_INTERVAL_US = 2_000_000_000.0
-"""Longest stream interval (MESSAGE_INTERVAL.interval_us is an int32)."""
 OUTPUT_BATCH = 16
 MAX_STEP_REQUEST_S = 600.0
 """Longest vehicle time one lockstep request may ask for."""
+
+DEFAULT_CHANNEL = 0
+"""The channel a vehicle starts with (its queue is :attr:`Vehicle.outbox`); a server replaces it
+with one channel per link."""
+GCS_FAILSAFE_RTL, GCS_FAILSAFE_LAND = 1, 5
+"""FS_GCS_ENABLE values (ArduCopter's numbering; 2, 3, 4 and 6 act as RTL here)."""
 
 # MAVFTP opcodes and error codes used to refuse file access.
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
@@ -54,7 +62,6 @@ class Vehicle:
         self.lockstep = lockstep
         self.frame = NedFrame(config.home)
         self.params = ParamStore(initial_values(config))
-        self.outbox: list[mav.MAVLink_message] = []
         self.t_s = 0.0
         self._tick_count = 0
         self.state = KinematicState()
@@ -80,11 +87,14 @@ class Vehicle:
         self.output_hook: Callable[[], None] | None = None
         """Called after a physics tick that left ``OUTPUT_BATCH`` or more messages queued (the server
         sends them at once, so a client reads telemetry while a long lockstep step is still flown)."""
-        self._next_stream_due_s = 0.0
-        self.intervals_s: dict[str, float] = {}
-        self.next_due_s: dict[str, float] = {}
-        for name in DEFAULT_RATES_HZ:
-            self._set_rate(name, config.rates_hz.get(name, 0.0))
+        self.channels: dict[int, Channel] = {DEFAULT_CHANNEL: Channel(config.rates_hz, 0.0)}
+        """Per-link stream rates and queues, by channel id."""
+        self._next_channel = DEFAULT_CHANNEL + 1
+        self._reply_channel: int | None = None
+        """The channel of the message being handled (replies go there); None: to every channel."""
+        self.gcs_last_seen_s: float | None = None
+        """Vehicle time of the last HEARTBEAT from the ground station (SYSID_MYGCS); None: never."""
+        self.gcs_failsafe = False
         self._dispatch: dict[str, Callable[[mav.MAVLink_message], None]] = {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
@@ -101,6 +111,7 @@ class Vehicle:
             "MISSION_REQUEST": self._on_mission_request_item,
             "TIMESYNC": self._on_timesync,
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "HEARTBEAT": self._on_heartbeat,
         }
         if config.airborne_alt_m is not None:
             self._start_airborne(config.airborne_alt_m)
@@ -162,14 +173,43 @@ class Vehicle:
     # ------------------------------------------------------------------------------------
     # output helpers
     # ------------------------------------------------------------------------------------
+    @property
+    def outbox(self) -> list[mav.MAVLink_message]:
+        """The queue of :data:`DEFAULT_CHANNEL` (a vehicle driven without a server)."""
+        return self.channels[DEFAULT_CHANNEL].outbox
+
+    def open_channel(self) -> int:
+        """A new channel (a link connected) with the configured stream rates; returns its id."""
+        channel = self._next_channel
+        self._next_channel += 1
+        self.channels[channel] = Channel(self.config.rates_hz, self.t_s)
+        return channel
+
+    def close_channel(self, channel: int) -> None:
+        self.channels.pop(channel, None)
+
     def send(self, msg: mav.MAVLink_message) -> None:
-        self.outbox.append(msg)
+        """Queue ``msg`` on every channel (events, STATUSTEXT, a changed parameter)."""
+        for ch in self.channels.values():
+            ch.outbox.append(msg)
+
+    def send_to(self, channel: int, msgs: list[mav.MAVLink_message]) -> None:
+        ch = self.channels.get(channel)
+        if ch is not None:
+            ch.outbox.extend(msgs)
+
+    def reply(self, msg: mav.MAVLink_message) -> None:
+        """Queue ``msg`` on the channel that asked (every channel outside :meth:`handle`)."""
+        if self._reply_channel is None:
+            self.send(msg)
+        else:
+            self.send_to(self._reply_channel, [msg])
 
     def text(self, severity: int, text: str) -> None:
         self.send(tm.statustext(severity, text))
 
     def ack(self, src: mav.MAVLink_message, command: int, result: int, result_param2: int = 0) -> None:
-        self.send(
+        self.reply(
             mav.MAVLink_command_ack_message(
                 command, result, 0, result_param2, src.get_srcSystem(), src.get_srcComponent()
             )
@@ -195,9 +235,10 @@ class Vehicle:
         self._tick_count += 1
         self.t_s = self._tick_count * dt
         self._update_flight_phase()
+        self._check_gcs_failsafe()
         self._report_to_referee()
         self._stream_telemetry()
-        if len(self.outbox) >= OUTPUT_BATCH and self.output_hook is not None:
+        if self.output_hook is not None and any(len(ch.outbox) >= OUTPUT_BATCH for ch in self.channels.values()):
             self.output_hook()
 
     def _fix(self) -> FriendlyFix:
@@ -379,8 +420,9 @@ class Vehicle:
     # ------------------------------------------------------------------------------------
     # incoming messages
     # ------------------------------------------------------------------------------------
-    def handle(self, msg: mav.MAVLink_message) -> None:
-        """Act on one message from a ground station (anything unknown is ignored)."""
+    def handle(self, msg: mav.MAVLink_message, channel: int = DEFAULT_CHANNEL) -> None:
+        """Act on one message from a ground station on ``channel`` (anything unknown is ignored);
+        replies go to that channel."""
         handler = self._dispatch.get(msg.get_type())
         if handler is None:
             return
@@ -389,7 +431,40 @@ class Vehicle:
             return
         if getattr(msg, "target_component", 0) not in (0, self.config.component_id):
             return
-        handler(msg)
+        self._reply_channel = channel
+        try:
+            handler(msg)
+        finally:
+            self._reply_channel = None
+
+    def _on_heartbeat(self, msg: mav.MAVLink_message) -> None:
+        if msg.get_srcSystem() != round(self.params["SYSID_MYGCS"]):
+            return
+        self.gcs_last_seen_s = self.t_s
+        if self.gcs_failsafe:
+            self.gcs_failsafe = False
+            self.text(SEV_INFO, "GCS Failsafe Cleared")
+
+    def _check_gcs_failsafe(self) -> None:
+        """ArduCopter's GCS failsafe: no ground-station HEARTBEAT for FS_GCS_TIMEOUT while armed
+        (and once one was seen) -> RTL or LAND (FS_GCS_ENABLE); disarm if still on the ground."""
+        action = round(self.params["FS_GCS_ENABLE"])
+        last = self.gcs_last_seen_s
+        if action == 0 or last is None or self.gcs_failsafe or not self.armed:
+            return
+        if self.t_s - last <= self.params["FS_GCS_TIMEOUT"]:
+            return
+        self.gcs_failsafe = True
+        if self.landed:
+            self.text(SEV_CRITICAL, "GCS Failsafe: disarming")
+            self.disarm(force=True)
+            return
+        mode = LAND if action == GCS_FAILSAFE_LAND else RTL
+        if self.mode in (RTL, LAND):
+            self.text(SEV_CRITICAL, f"GCS Failsafe: already in {MODE_NAMES[self.mode]}")
+            return
+        self.set_mode(mode)
+        self.text(SEV_CRITICAL, f"GCS Failsafe: {MODE_NAMES[mode]}")
 
     def _on_local_target(self, msg: mav.MAVLink_message) -> None:
         result = decode_local(msg, self.state, self.limits)
@@ -553,42 +628,36 @@ class Vehicle:
 
     def _send_requested(self, msg_id: int) -> int:
         if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.send(tm.autopilot_version(uid=self.config.system_id))
+            self.reply(tm.autopilot_version(uid=self.config.system_id))
             return mav.MAV_RESULT_ACCEPTED
         name = STREAM_BY_ID.get(msg_id)
         if name is None:
             return mav.MAV_RESULT_DENIED
-        self._emit(name)
+        for m in self._build(name):
+            self.reply(m)
         return mav.MAV_RESULT_ACCEPTED
 
-    def _set_rate(self, name: str, rate_hz: float) -> None:
-        interval = 1.0 / rate_hz if rate_hz > 0 else 0.0
-        self.intervals_s[name] = interval
-        self.next_due_s[name] = self.t_s
-        self._next_stream_due_s = self.t_s
+    def _asking_channel(self) -> Channel | None:
+        channel = DEFAULT_CHANNEL if self._reply_channel is None else self._reply_channel
+        return self.channels.get(channel)
 
     def _cmd_set_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
             return mav.MAV_RESULT_DENIED
         name = STREAM_BY_ID.get(int(p[0]))
-        if name is None:
+        channel = self._asking_channel()
+        if name is None or channel is None:
             return mav.MAV_RESULT_DENIED
-        interval_us = p[1]
-        if interval_us < 0:
-            self._set_rate(name, 0.0)
-        elif interval_us == 0:
-            self._set_rate(name, self.config.rates_hz.get(name, DEFAULT_RATES_HZ[name]))
-        else:
-            interval_us = min(max(interval_us, 1e6 * self.config.physics_dt_s), MAX_INTERVAL_US)
-            self._set_rate(name, 1e6 / interval_us)
+        channel.set_interval_us(name, p[1], self.t_s, self.config.physics_dt_s)  # this link's stream only
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
         name = STREAM_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
-        if name is None:
+        channel = self._asking_channel()
+        if name is None or channel is None:
             return mav.MAV_RESULT_DENIED
-        interval = self.intervals_s[name]
-        self.send(mav.MAVLink_message_interval_message(int(p[0]), int(interval * 1e6) if interval else -1))
+        interval = channel.intervals_s[name]
+        self.reply(mav.MAVLink_message_interval_message(int(p[0]), int(interval * 1e6) if interval else -1))
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_step(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int | None:
@@ -615,41 +684,44 @@ class Vehicle:
 
     def _on_param_request_list(self, msg: mav.MAVLink_message) -> None:
         for spec in SPECS:
-            self.send(self._param_value(spec.name))
+            self.reply(self._param_value(spec.name))
 
     def _on_param_request_read(self, msg: mav.MAVLink_message) -> None:
         name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else _param_name(msg.param_id)
         if name is not None and self.params.index(name) is not None:
-            self.send(self._param_value(name))
+            self.reply(self._param_value(name))
 
     def _on_param_set(self, msg: mav.MAVLink_message) -> None:
         name = _param_name(msg.param_id)
         value = self.params.clipped(name, float(msg.param_value))
         if value is None:
             if self.params.index(name) is not None:
-                self.send(self._param_value(name))  # non-finite value: echo the unchanged one
+                self.reply(self._param_value(name))  # non-finite value: echo the unchanged one
             return
         if name == "SIM_SEED" and value != self.params[name]:
             if self.armed:
                 self.text(SEV_WARNING, "SIM_SEED: disarm first")
-                self.send(self._param_value(name))
+                self.reply(self._param_value(name))
                 return
             self.referee = self._new_referee(int(value))
             self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
+        changed = value != self.params[name]
         self.params.values[name] = value
         self._limits = None
-        self.send(self._param_value(name))
+        # As ArduPilot: a changed value is announced on every link (their parameter lists stay
+        # true), an unchanged one only answers the asking link.
+        (self.send if changed else self.reply)(self._param_value(name))
 
     # --- mission protocol (always empty) ----------------------------------------------------
     def _on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
-        self.send(
+        self.reply(
             mav.MAVLink_mission_count_message(
                 msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
             )
         )
 
     def _mission_ack(self, msg: mav.MAVLink_message, result: int) -> None:
-        self.send(
+        self.reply(
             mav.MAVLink_mission_ack_message(
                 msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0)
             )
@@ -679,29 +751,21 @@ class Vehicle:
             reply[3], reply[4] = FTP_ACK, 0
         else:
             reply[3], reply[4], reply[12] = FTP_NAK, 1, FTP_ERR_FILE_NOT_FOUND
-        self.send(
+        self.reply(
             mav.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply))
         )
 
     def _on_timesync(self, msg: mav.MAVLink_message) -> None:
         if msg.tc1 == 0:
-            self.send(mav.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+            self.reply(mav.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
 
     # ------------------------------------------------------------------------------------
     # telemetry
     # ------------------------------------------------------------------------------------
     def _stream_telemetry(self) -> None:
-        t = self.t_s + 1e-9
-        if t < self._next_stream_due_s:
-            return
-        for name, interval in self.intervals_s.items():
-            if interval <= 0.0 or t < self.next_due_s[name]:
-                continue
-            due = self.next_due_s[name] + interval
-            self.next_due_s[name] = due if due > t else self.t_s + interval
-            self._emit(name)
-        active = [self.next_due_s[n] for n, i in self.intervals_s.items() if i > 0.0]
-        self._next_stream_due_s = min(active) - 1e-6 if active else math.inf
+        for channel in self.channels.values():
+            for name in channel.due(self.t_s):
+                channel.outbox.extend(self._build(name))
 
     def heartbeat(self) -> mav.MAVLink_message:
         guided_like = self.mode in (GUIDED, RTL, LAND)
@@ -710,38 +774,39 @@ class Vehicle:
             return tm.heartbeat(mode, self.armed, guided_like, self.system_status(), mav.MAV_AUTOPILOT_PX4)
         return tm.heartbeat(self.mode, self.armed, guided_like, self.system_status())
 
-    def _emit(self, name: str) -> None:
+    def _build(self, name: str) -> list[mav.MAVLink_message]:
+        """The message(s) of stream ``name`` now (none where it has nothing to say)."""
         s, t_ms = self.state, self.time_boot_ms
         if name == "HEARTBEAT":
-            self.send(self.heartbeat())
-        elif name == "SYS_STATUS":
-            self.send(tm.sys_status(self.ready, max(0, 100 - int(self.referee.episode_time_s / 12))))
-        elif name == "SYSTEM_TIME":
-            self.send(tm.system_time(self.config.epoch_unix_s, self.t_s))
-        elif name == "GPS_RAW_INT":
-            self.send(tm.gps_raw_int(self.frame, s, self.t_s, self.ready))
-        elif name == "GLOBAL_POSITION_INT":
-            self.send(tm.global_position_int(self.frame, s, t_ms))
-        elif name == "LOCAL_POSITION_NED":
-            self.send(tm.local_position_ned(s, t_ms))
-        elif name == "ATTITUDE":
-            self.send(tm.attitude(s, t_ms))
-        elif name == "VFR_HUD":
-            self.send(tm.vfr_hud(self.frame, s, self.armed))
-        elif name == "HOME_POSITION":
-            if self.ready:
-                self.send(tm.home_position(self.frame, self.t_s))
-        elif name == "EXTENDED_SYS_STATE":
-            self.send(tm.extended_sys_state(self.landed_state))
-        elif name == "POSITION_TARGET_LOCAL_NED":
+            return [self.heartbeat()]
+        if name == "SYS_STATUS":
+            return [tm.sys_status(self.ready, max(0, 100 - int(self.referee.episode_time_s / 12)))]
+        if name == "SYSTEM_TIME":
+            return [tm.system_time(self.config.epoch_unix_s, self.t_s)]
+        if name == "GPS_RAW_INT":
+            return [tm.gps_raw_int(self.frame, s, self.t_s, self.ready)]
+        if name == "GLOBAL_POSITION_INT":
+            return [tm.global_position_int(self.frame, s, t_ms)]
+        if name == "LOCAL_POSITION_NED":
+            return [tm.local_position_ned(s, t_ms)]
+        if name == "ATTITUDE":
+            return [tm.attitude(s, t_ms)]
+        if name == "VFR_HUD":
+            return [tm.vfr_hud(self.frame, s, self.armed)]
+        if name == "HOME_POSITION":
+            return [tm.home_position(self.frame, self.t_s)] if self.ready else []
+        if name == "EXTENDED_SYS_STATE":
+            return [tm.extended_sys_state(self.landed_state)]
+        if name == "POSITION_TARGET_LOCAL_NED":
             if self.mode == GUIDED and self.armed:
-                self.send(tm.position_target_local_ned(self._active_setpoint(), t_ms))
-        elif name == "NAMED_VALUE_FLOAT":
-            self.outbox.extend(tm.scenario_values(self.referee, t_ms))
-        elif name == "ADSB_VEHICLE":
+                return [tm.position_target_local_ned(self._active_setpoint(), t_ms)]
+            return []
+        if name == "NAMED_VALUE_FLOAT":
+            return list(tm.scenario_values(self.referee, t_ms))
+        if name == "ADSB_VEHICLE":
             alt = self.params["SIM_ADSB_ALT_M"]
-            for h in self.referee.visible_hostiles():
-                self.send(tm.adsb_vehicle(self.frame, h, alt))
+            return [tm.adsb_vehicle(self.frame, h, alt) for h in self.referee.visible_hostiles()]
+        return []
 
 
 def _param_name(raw: str | bytes) -> str:

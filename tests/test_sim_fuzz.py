@@ -64,6 +64,9 @@ GLOBAL_FRAMES = (
 SYNC_TS1 = 0x5EED_5EED_5EED
 """TIMESYNC ts1 of the marker that ends the fuzzing (the fuzzer's own TIMESYNCs are random)."""
 SYNC_WALL_CAP_S = 30.0
+FUZZED_IDS = [i for i in mav.mavlink_map if i != mav.MAVLINK_MSG_ID_SETUP_SIGNING]
+"""Every message id but SETUP_SIGNING: while signing is off anyone may set a key (as ArduPilot),
+and a random key would rightly lock the fuzzer out (tests/test_sim_signing.py covers it)."""
 ALL_MASK_BITS = 1 << 12  # type_mask values 0 .. 4095 cover every POSITION_TARGET_TYPEMASK combination
 HANDLED = (
     mav.MAVLINK_MSG_ID_COMMAND_LONG,
@@ -89,7 +92,7 @@ def frame(msg_id: int, payload: bytes, seq: int) -> bytes:
 
 
 def random_payload_frame(rng: random.Random, encoder: mav.MAVLink, seq: int) -> bytes:
-    msg_id = rng.choice(HANDLED) if rng.random() < 0.5 else rng.choice(list(mav.mavlink_map))
+    msg_id = rng.choice(HANDLED) if rng.random() < 0.5 else rng.choice(FUZZED_IDS)
     cls = mav.mavlink_map[msg_id]
     size = cls.unpacker.size
     # MAVLink 2 drops trailing zero bytes, so any length up to the full payload is valid on the wire.

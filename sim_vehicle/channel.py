@@ -1,0 +1,66 @@
+"""One link's view of the vehicle, like one of ArduPilot's ``GCS_MAVLINK`` channels.
+
+Each channel has its own telemetry stream rates (SET_MESSAGE_INTERVAL on a link changes that
+link's streams only) and its own queue of messages to send. Replies to a request go to the
+channel it came in on; events (STATUSTEXT, a changed parameter) go to every channel. No
+sockets here: the server drains :attr:`Channel.outbox` onto its link.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_vehicle.config import DEFAULT_RATES_HZ
+
+MAX_INTERVAL_US = 2_000_000_000.0
+"""Longest stream interval (MESSAGE_INTERVAL.interval_us is an int32)."""
+
+
+class Channel:
+    """Stream schedule (vehicle time) and outgoing queue of one link."""
+
+    def __init__(self, rates_hz: dict[str, float], t_s: float) -> None:
+        self.outbox: list[mav.MAVLink_message] = []
+        self.defaults_hz = rates_hz
+        """The configured rates SET_MESSAGE_INTERVAL(id, 0) restores."""
+        self.intervals_s: dict[str, float] = {}
+        """Stream interval by message name (s of vehicle time; 0 = off)."""
+        self.next_due_s: dict[str, float] = {}
+        self._next_any_due_s = t_s
+        for name in DEFAULT_RATES_HZ:
+            self.set_rate(name, rates_hz.get(name, 0.0), t_s)
+
+    def set_rate(self, name: str, rate_hz: float, t_s: float) -> None:
+        """Stream ``name`` at ``rate_hz`` from now on (0 or less: off); the first one is due now."""
+        self.intervals_s[name] = 1.0 / rate_hz if rate_hz > 0 else 0.0
+        self.next_due_s[name] = t_s
+        self._next_any_due_s = t_s
+
+    def set_interval_us(self, name: str, interval_us: float, t_s: float, min_interval_s: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 the default rate, else the interval
+        (clamped to one physics tick and the int32 range)."""
+        if interval_us < 0:
+            self.set_rate(name, 0.0, t_s)
+        elif interval_us == 0:
+            self.set_rate(name, self.defaults_hz.get(name, DEFAULT_RATES_HZ[name]), t_s)
+        else:
+            interval_us = min(max(interval_us, 1e6 * min_interval_s), MAX_INTERVAL_US)
+            self.set_rate(name, 1e6 / interval_us, t_s)
+
+    def due(self, t_s: float) -> list[str]:
+        """Streams due at vehicle time ``t_s`` (each rescheduled one interval on, never in a burst)."""
+        t = t_s + 1e-9
+        if t < self._next_any_due_s:
+            return []
+        names = []
+        for name, interval in self.intervals_s.items():
+            if interval <= 0.0 or t < self.next_due_s[name]:
+                continue
+            next_due = self.next_due_s[name] + interval
+            self.next_due_s[name] = next_due if next_due > t else t_s + interval
+            names.append(name)
+        active = [self.next_due_s[n] for n, i in self.intervals_s.items() if i > 0.0]
+        self._next_any_due_s = min(active) - 1e-6 if active else math.inf
+        return names
