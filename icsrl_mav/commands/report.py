@@ -8,6 +8,7 @@ from pathlib import Path
 from icsrl_mav.commands._common import default
 from icsrl_mav.methods import METHODS
 from icsrl_mav.report.data import ReportConfig
+from icsrl_mav.scale import add_ray_argument
 from icsrl_mav.scenario import SCENARIOS
 
 
@@ -35,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--jobs", type=int, default=d["jobs"], help="worker processes, one (scenario, method) cell each (default: 1)"
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_ray_argument(p, "every cell's batches (instead of --jobs)")
     p.set_defaults(func=run)
 
 
@@ -49,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         scenarios=tuple(args.scenarios),
         progress=not args.no_progress,
         jobs=args.jobs,
+        ray=args.ray,
     )
     report = build_report(config)
     for path in report.files:

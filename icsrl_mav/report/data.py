@@ -31,6 +31,9 @@ class ReportConfig:
     """Show progress bars."""
     jobs: int = 1
     """Worker processes; each runs whole (scenario, method) cells, so results do not depend on it."""
+    ray: str | None = None
+    """Ray address (``local``, ``auto``, ``HOST:PORT``): run every cell's batches as Ray tasks
+    (``icsrl_mav.scale``) instead of ``jobs`` local processes; the results are the same."""
     command: str = ""
     """The command line that reproduces the report, printed under each figure."""
 
@@ -43,6 +46,8 @@ class ReportConfig:
             raise ConfigError("ReportConfig: need at least one scenario")
         if self.jobs < 1:
             raise ConfigError(f"ReportConfig: jobs must be >= 1, got {self.jobs}")
+        if self.ray is not None and self.jobs != 1:
+            raise ConfigError(f"ReportConfig: give jobs ({self.jobs}) or ray ({self.ray!r}), not both")
 
     @property
     def markdown_path(self) -> Path:

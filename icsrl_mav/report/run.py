@@ -90,6 +90,13 @@ def run_cells(
     the run, or the reason the cell could not be run."""
     cells = [(s, m) for s in scenarios for m in methods]
     runs: dict[str, dict[str, MethodRun | str]] = {}
+    if config.ray is not None:
+        from icsrl_mav.scale import RayConfig, run_cells_on_ray
+
+        cluster = RayConfig(config.ray)
+        return run_cells_on_ray(
+            cluster, config.episodes, config.seed, methods, scenarios, on_done, progress=config.progress
+        )
     if config.jobs == 1:
         for scenario, method in cells:
             run = _evaluate_cell(method, scenarios[scenario], config.episodes, config.seed, config.progress)
