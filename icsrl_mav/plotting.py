@@ -144,3 +144,20 @@ def flight_from_records(
         exposed = np.nan_to_num(np.hypot(rel[..., 0], rel[..., 1]), nan=np.inf).min(axis=1) < config.detect_radius_m
     loops = waypoints if waypoints is not None else np.full((k, 4, 2), np.nan)
     return Trajectory(friendly, hostiles, target, loops, outcome), experts, exposed
+
+
+def draw_track(ax: Any, track: list[tuple[float, float, float]], *, title: str | None = None) -> None:
+    """Draw a flight with no scenario (a log without decisions): ``(t_s, north_m, east_m)`` in the
+    log's local NED frame, start and end marked."""
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m, local)")
+    ax.set_ylabel("north (m, local)")
+    if not track:
+        ax.set_title(f"{title + ': ' if title else ''}no position in the log", fontsize=9)
+        return
+    t, north, east = (np.array(v) for v in zip(*track, strict=True))
+    ax.plot(east, north, color="tab:blue", linewidth=1.4, label="vehicle")
+    ax.plot([east[0]], [north[0]], marker="o", color="tab:blue", markersize=5, linestyle="none", label="start")
+    ax.plot([east[-1]], [north[-1]], marker="X", color="black", markersize=8, linestyle="none", label="end")
+    ax.set_title(f"{title + ': ' if title else ''}{t[-1] - t[0]:.0f} s of vehicle time", fontsize=9)
+    ax.legend(loc="lower right", fontsize=7)

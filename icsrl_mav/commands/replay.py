@@ -1,28 +1,62 @@
-"""``icsrl replay``: re-run the decision pipeline on a recorded flight and check every decision."""
+"""``icsrl replay``: re-run the decision pipeline on a recorded flight, report it, publish it."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from icsrl_mav.methods import METHODS
+from icsrl_mav.scenario import SCENARIOS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "replay",
-        help="replay a flight's tlog: rebuild telemetry, re-run the pipeline at the recorded decisions",
-        description="Read a tlog written by icsrl fly / icsrl demo, rebuild the own state and the hostiles over "
-        "time, re-run the pipeline at each recorded decision time (the method, seed and scenario from the log's "
-        "header unless given) and report per decision whether it matches the recorded one (bit-exact on our "
-        "own logs). A truncated log is replayed up to the cut and reported with its byte offset (exit 2).",
+        help="replay a flight log (.tlog or ArduPilot .bin): rebuild telemetry, re-run the decisions, report",
+        description="Read a flight log: a .tlog (ours from icsrl fly / icsrl demo, or any ground station's, e.g. "
+        "MAVProxy's) or an ArduPilot dataflash .bin. Rebuild the own state and the hostiles over time and re-run "
+        "the pipeline at each recorded decision time: decisions recorded in our own tlogs (bit-exact), or given "
+        "with --decisions (the decisions.jsonl of the same flight, for a .bin or another station's tlog). The "
+        "method, seed and scenario come from our log's header unless given. Without decisions it reports the "
+        "flight's metrics. --threats sim:SEED runs the scenario's referee against the logged flight (a log "
+        "that holds no hostiles). --publish re-sends the log's frames to a ground station at --speed times real "
+        "time first. A truncated or corrupt log is replayed up to the damage and reported with its byte offset "
+        "(exit 2). See docs/fly.md.",
     )
-    p.add_argument("file", type=Path, metavar="FILE", help="a .tlog written by icsrl fly or icsrl demo")
+    p.add_argument("file", type=Path, metavar="FILE", help="a .tlog or an ArduPilot dataflash .bin")
     p.add_argument("--method", default=None, choices=list(METHODS), help="method to re-run (default: the log's)")
     p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
-    p.add_argument("--seed", type=int, default=None, help="method seed (default: the log's)")
+    p.add_argument("--seed", type=int, default=None, help="method seed (default: the log's, else 0)")
+    p.add_argument(
+        "--scenario", default=None, choices=list(SCENARIOS), help="scenario (default: the log's, else static)"
+    )
+    p.add_argument(
+        "--scale", type=float, default=None, metavar="K", help="mission scale K (default: the log's, else 1)"
+    )
+    p.add_argument(
+        "--decisions",
+        type=Path,
+        default=None,
+        metavar="JSONL",
+        help="decisions.jsonl of icsrl fly for this flight: re-run the pipeline at its decision times",
+    )
+    p.add_argument(
+        "--threats",
+        default=None,
+        metavar="sim:SEED",
+        help="run the scenario's hostiles and referee against the logged flight from its first decision on "
+        "(default: the hostiles and scenario state in the log)",
+    )
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the report as JSON")
     p.add_argument("--plot", type=Path, default=None, metavar="PNG", help="draw the replayed flight")
+    p.add_argument(
+        "--publish",
+        default=None,
+        metavar="udpout:HOST:PORT",
+        help="first re-send the log's frames there, paced like the flight (pymavlink's mavplayback)",
+    )
+    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="--publish at X times real time (default 1)")
     p.set_defaults(func=run)
 
 
@@ -31,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.commands._common import check_writable, write_json
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.link.replay import read_header, replay_tlog
+    from icsrl_mav.link.replay import load_decisions, publish_log, read_header, replay_log
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 
@@ -39,47 +73,104 @@ def run(args: argparse.Namespace) -> int:
     check_writable(args.plot, "--plot")
     if not args.file.is_file():
         raise ConfigError(f"replay: no such file {args.file}")
+    if args.scale is not None and not args.scale > 0:
+        raise ConfigError(f"--scale must be > 0, got {args.scale}")
+    threats_seed = _parse_threats(args.threats)
+    if args.publish is None and args.speed != 1.0:
+        raise ConfigError("--speed paces --publish: give --publish udpout:HOST:PORT too")
     header = read_header(args.file)
+    decisions, logged_scale = load_decisions(args.decisions) if args.decisions is not None else (None, None)
     method_name = args.method or (header.method if header else None)
-    if method_name is None:
-        raise ConfigError(f"replay: {args.file} has no icsrl fly header: give --method")
+    if method_name is None and decisions is not None:
+        raise ConfigError(f"replay: {args.file} has no icsrl fly header: give --method for the --decisions")
+    if args.method is not None and header is None and decisions is None:
+        raise ConfigError(
+            f"replay: {args.file} records no decisions: give --decisions (the flight's decisions.jsonl) to re-run "
+            f"{args.method}"
+        )
     seed = args.seed if args.seed is not None else (header.seed if header else 0)
-    scenario = header.scenario if header else "static"
-    scale = header.scale if header else 1.0
+    scenario = args.scenario or (header.scenario if header else "static")
+    scale = args.scale or (header.scale if header else None) or logged_scale or 1.0
     config = get_scenario(scenario)
-    spec = get_method(method_name)
-    result = replay_tlog(args.file, lambda: spec.build(config, seed, args.policy), config, scale)
-    summary = {"file": str(args.file), "seed": seed, "scenario": scenario, "scale": scale, **result.summary()}
+
+    if args.publish is not None:
+        print(f"replay: publishing {args.file} to {args.publish} at {args.speed:g}x")
+        sent = publish_log(args.file, args.publish, args.speed, say=print)
+        print(f"replay: published {sent.frames} frames, {sent.log_s:.1f} s of the log in {sent.wall_s:.1f} s wall")
+
+    make = None
+    if method_name is not None:
+        spec = get_method(method_name)
+        make = lambda: spec.build(config, seed, args.policy)  # noqa: E731
+    result = replay_log(args.file, make, config, scale, decisions=decisions, threats_seed=threats_seed)
+    summary: dict[str, Any] = {
+        "file": str(args.file),
+        "seed": seed,
+        "scenario": scenario,
+        "scale": scale,
+        "threats": args.threats or "log",
+        **result.summary(),
+    }
     summary["method"] = method_name
-    n = len(result.decisions)
-    rate = f"{100 * result.matched / n:.1f}%" if n else "-"
-    print(
-        f"replay: {result.frames} frames, {n} decisions, {result.matched} matched ({rate}), "
-        f"outcome {result.outcome} ({method_name}, seed {seed})"
-    )
+    _say(result, method_name, seed)
     if args.json:
         write_json(args.json, summary)
-    if args.plot and result.records:
-        _plot(args.plot, result, config, method_name)
+    if args.plot:
+        _plot(args.plot, result, config, method_name, scale)
     if result.error is not None:
         print(f"icsrl replay: error: {result.error} (replayed the {result.frames} frames before it)", file=sys.stderr)
         return 2
     return 0
 
 
-def _plot(path: Path, result: object, config: object, method: str) -> None:
+def _parse_threats(text: str | None) -> int | None:
+    from icsrl_mav.errors import ConfigError
+
+    if text is None:
+        return None
+    kind, _, seed = text.partition(":")
+    if kind == "sim" and seed.strip().isdigit():
+        return int(seed)
+    raise ConfigError(f"--threats {text!r}: expected sim:SEED (e.g. sim:3); without it the log's hostiles are used")
+
+
+def _say(result: Any, method: str | None, seed: int) -> None:
+    f = result.flight.summary()
+    if f["duration_s"] is not None:
+        print(
+            f"replay: flight {f['duration_s']:.0f} s of vehicle time from t={f['first_t_s']:.1f} s, "
+            f"{f['distance_m']:.0f} m flown, top speed {f['max_speed_m_s']:.1f} m/s, "
+            f"highest {f['max_altitude_m']:.1f} m, modes {f['modes']}"
+        )
+    n = len(result.decisions)
+    if n:
+        error = result.command_error()
+        print(
+            f"replay: {result.frames} frames, {n} decisions, {result.matched} matched bit for bit "
+            f"({100 * result.matched / n:.1f}%), {result.close} close (largest |da| "
+            f"{error['max_abs_a_m_s2']:.3g} m/s2, |dw| {error['max_abs_w_rad_s']:.3g} rad/s), "
+            f"outcome {result.outcome} ({method}, seed {seed})"
+        )
+    else:
+        print(f"replay: {result.frames} frames, no decisions recorded, outcome {result.outcome}")
+
+
+def _plot(path: Path, result: Any, config: Any, method: str | None, scale: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from icsrl_mav.plotting import draw_flight, flight_from_records
+    from icsrl_mav.plotting import draw_flight, draw_track, flight_from_records
     from icsrl_mav.world import OUTCOMES
 
-    outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0  # type: ignore[attr-defined]
-    trajectory, experts, exposed = flight_from_records(result.records, config, outcome)  # type: ignore[attr-defined,arg-type]
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=f"replay ({method})")  # type: ignore[arg-type]
+    if result.records:
+        outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
+        trajectory, experts, exposed = flight_from_records(result.records, config, outcome, result.waypoints)
+        draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=f"replay ({method})")
+    else:
+        draw_track(ax, result.flight.track, title="replay (no decisions)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

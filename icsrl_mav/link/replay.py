@@ -1,34 +1,51 @@
-"""Replay a flight's tlog: rebuild the telemetry, re-run the pipeline at the recorded decisions.
+"""Replay a flight log: rebuild own state and tracks over time, re-run the pipeline at the decisions.
 
-Our own tlogs (``icsrl fly``, ``icsrl demo``) hold every frame received, in the order the live
-loop took them, every frame sent, and two records logged but never sent (source system 255):
+Logs read (:func:`log_records`): a ``.tlog`` (ours, MAVProxy's, QGroundControl's, any ground
+station's) and an ArduPilot dataflash ``.bin`` (:mod:`icsrl_mav.link.dataflash` turns it into
+the frames the vehicle streamed). Our own tlogs (``icsrl fly``, ``icsrl demo``) also hold two
+kinds of records logged but never sent (source system 255):
 
 - a STATUSTEXT ``icsrl fly: METHOD seed S SCENARIO K=SCALE`` at the mission start;
-- one MEMORY_VECT per decision (``runtime.DECISION_RECORD_TYPE``): vehicle time, a, w, expert
-  as float64, right after the decision.
+- one MEMORY_VECT per decision (``DECISION_RECORD_TYPE``): vehicle time, a, w, expert as
+  float64, right after the decision.
 
-:func:`replay_tlog` feeds the frames in log order into a fresh
-:class:`~icsrl_mav.link.telemetry.Telemetry`; at each decision record it asks a fresh
-pipeline (same method, same seed) for the decision at the recorded time, from the state the
-live loop had then, and compares bit for bit. A log cut short ends the replay with
-:class:`~icsrl_mav.link.tlog.TlogTruncated` (its byte offset) in :attr:`ReplayResult.error`.
+:func:`replay_log` feeds the frames in log order into a fresh
+:class:`~icsrl_mav.link.telemetry.Telemetry`. Where the decisions are:
+
+- **recorded in the log** (ours): at each record a fresh pipeline (same method, same seed) decides
+  at the recorded time from the state the live loop had then; bit-exact;
+- **given apart** (``decisions``: a ``decisions.jsonl`` of ``icsrl fly`` next to a ``.bin`` or
+  another station's tlog of the same flight): each is re-run just before the first frame stamped
+  later than its time, which is when a lockstep loop decides; the vehicle's other log quantises
+  and samples its state otherwise, so matches are close rather than guaranteed;
+- **nowhere**: no decisions, the flight's metrics only (:class:`FlightMetrics`).
+
+The hostiles and scenario state come from the log (``sim_vehicle``'s ADSB_VEHICLE and
+NAMED_VALUE_FLOAT, or those ``--threats sim:SEED`` logged), or, with ``threats_seed``, from the
+scenario's referee run here against the log's own state from the first decision on, as
+``icsrl fly --threats sim:SEED`` runs it (an autopilot's own log knows no hostiles). A log cut
+short or corrupt ends the replay with the reader's error (its byte offset) in
+:attr:`ReplayResult.error`, after replaying what was readable.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+import struct
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from icsrl_mav.errors import LinkError
+from icsrl_mav.errors import ConfigError, InputError, LinkError
+from icsrl_mav.link.dataflash import DataflashTruncated, dataflash_frames, is_dataflash
 from icsrl_mav.link.mavlink import GCS_SYSTEM_ID
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
-from icsrl_mav.link.tlog import TlogTruncated, read_tlog_records
+from icsrl_mav.link.tlog import TlogRecord, TlogTruncated, read_tlog_records
 from icsrl_mav.methods import Method
-from icsrl_mav.pipeline import DecisionPipeline, DecisionRecord, PipelineConfig
+from icsrl_mav.pipeline import DecisionPipeline, DecisionRecord, OwnState, PipelineConfig
 from icsrl_mav.scenario import ScenarioConfig
 
 HEADER_PREFIX = "icsrl fly:"
@@ -56,14 +73,57 @@ def parse_header(text: str) -> MissionHeader | None:
         return None
 
 
-def decode_decision(msg: mav.MAVLink_message) -> tuple[float, float, float, int | None] | None:
-    """``(t_s, a, w, expert)`` of one of our decision records, else None."""
-    import struct
+@dataclass(frozen=True)
+class RecordedDecision:
+    """A decision as the live loop made it: vehicle time, command, winning expert."""
 
+    t_s: float
+    a: float
+    w: float
+    expert: int | None
+
+
+def decode_decision(msg: mav.MAVLink_message) -> RecordedDecision | None:
+    """One of our decision records as a :class:`RecordedDecision`, else None."""
     if msg.get_type() != "MEMORY_VECT" or msg.type != DECISION_RECORD_TYPE or msg.ver != DECISION_RECORD_VER:
         return None
     t_s, a, w, expert = struct.unpack("<dddd", struct.pack("<32b", *msg.value))
-    return t_s, a, w, None if expert < 0 else int(expert)
+    return RecordedDecision(t_s, a, w, None if expert < 0 else int(expert))
+
+
+def load_decisions(path: Path | str) -> tuple[list[RecordedDecision], float | None]:
+    """The decisions of an ``icsrl fly`` decision log (``decisions.jsonl``) and its scale K.
+
+    Raises :class:`ConfigError` naming the file and line of anything that is not one.
+    """
+    import json
+
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--decisions {path}: cannot read it: {exc}") from None
+    out, scale = [], None
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            a, w = (float(v) for v in row["command"])
+            expert = row.get("expert")
+            out.append(RecordedDecision(float(row["t_s"]), a, w, None if expert is None else int(expert)))
+            scale = float(row.get("scale", 1.0)) if scale is None else scale
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"--decisions {path}, line {number}: not an icsrl fly decision ({exc!r})") from None
+    if not out:
+        raise ConfigError(f"--decisions {path}: no decisions in it")
+    return out, scale
+
+
+def log_records(path: Path | str) -> Iterator[tuple[int, TlogRecord]]:
+    """``(byte offset, record)`` of every frame of a ``.tlog`` or of a dataflash ``.bin``, then the
+    reader's error for a log cut short or corrupt (its byte offset)."""
+    return dataflash_frames(path) if is_dataflash(path) else read_tlog_records(path)
 
 
 @dataclass
@@ -72,12 +132,75 @@ class ReplayedDecision:
     recorded: tuple[float, float, int | None]
     replayed: tuple[float, float, int | None]
 
+    close: bool = False
+    """Same expert, and a and w each within :data:`CLOSE_FRACTION` of their range (2 a_max, 2 w_max)."""
+
     @property
     def match(self) -> bool:
         return self.recorded == self.replayed
 
     def to_json(self) -> dict[str, Any]:
-        return {"t_s": self.t_s, "match": self.match, "recorded": list(self.recorded), "replayed": list(self.replayed)}
+        return {
+            "t_s": self.t_s,
+            "match": self.match,
+            "close": self.close,
+            "recorded": list(self.recorded),
+            "replayed": list(self.replayed),
+        }
+
+
+CLOSE_FRACTION = 0.01
+"""A replayed command counts as close within 1% of the command's range (the scenario's limits)."""
+
+
+@dataclass
+class FlightMetrics:
+    """What a log says of the flight itself, decisions or not (own state, vehicle time)."""
+
+    first_t_s: float | None = None
+    last_t_s: float | None = None
+    distance_m: float = 0.0
+    """Horizontal path length, local NED."""
+    max_speed_m_s: float = 0.0
+    max_altitude_m: float = 0.0
+    """Highest point above home (the local frame's origin)."""
+    modes: list[int] = field(default_factory=list)
+    """HEARTBEAT custom modes in the order flown (consecutive repeats dropped)."""
+    track: list[tuple[float, float, float]] = field(default_factory=list)
+    """``(t_s, north_m, east_m)`` local NED, at most every :data:`TRACK_EVERY_S`."""
+    _last: OwnState | None = None
+
+    def add(self, own: OwnState, down_m: float) -> None:
+        if self._last is not None and own.t_s <= self._last.t_s:
+            return
+        if self._last is not None:
+            self.distance_m += math.hypot(own.north_m - self._last.north_m, own.east_m - self._last.east_m)
+        if self.first_t_s is None:
+            self.first_t_s = own.t_s
+        if not self.track or own.t_s - self.track[-1][0] >= TRACK_EVERY_S:
+            self.track.append((own.t_s, own.north_m, own.east_m))
+        self.last_t_s = own.t_s
+        self.max_speed_m_s = max(self.max_speed_m_s, own.speed_m_s)
+        self.max_altitude_m = max(self.max_altitude_m, -down_m)
+        self._last = own
+
+    def mode(self, custom_mode: int) -> None:
+        if not self.modes or self.modes[-1] != custom_mode:
+            self.modes.append(custom_mode)
+
+    def summary(self) -> dict[str, Any]:
+        duration = None if self.first_t_s is None or self.last_t_s is None else self.last_t_s - self.first_t_s
+        return {
+            "duration_s": duration,
+            "first_t_s": self.first_t_s,
+            "distance_m": self.distance_m,
+            "max_speed_m_s": self.max_speed_m_s,
+            "max_altitude_m": self.max_altitude_m,
+            "modes": self.modes,
+        }
+
+
+TRACK_EVERY_S = 0.5
 
 
 @dataclass
@@ -86,32 +209,55 @@ class ReplayResult:
     header: MissionHeader | None = None
     decisions: list[ReplayedDecision] = field(default_factory=list)
     records: list[DecisionRecord] = field(default_factory=list)
-    outcome: str = "running"
+    outcome: str | None = None
+    """The scenario's outcome (None: the log has no scenario state and no referee ran)."""
+    flight: FlightMetrics = field(default_factory=FlightMetrics)
     error: LinkError | None = None
     """Why the replay stopped early (a truncated or corrupt log), after replaying what was readable."""
+    exposure_events: int | None = None
+    waypoints: Any = None
+    """The referee's patrol loops ``(K, 4, 2)`` when one ran (``threats_seed``)."""
 
     @property
     def matched(self) -> int:
         return sum(d.match for d in self.decisions)
 
+    @property
+    def close(self) -> int:
+        return sum(d.close for d in self.decisions)
+
+    def command_error(self) -> dict[str, float] | None:
+        """Largest |replayed - recorded| of a and w over the decisions (None without decisions)."""
+        if not self.decisions:
+            return None
+        da = max(abs(d.replayed[0] - d.recorded[0]) for d in self.decisions)
+        dw = max(abs(d.replayed[1] - d.recorded[1]) for d in self.decisions)
+        return {"max_abs_a_m_s2": da, "max_abs_w_rad_s": dw}
+
     def summary(self) -> dict[str, Any]:
         n = len(self.decisions)
-        out: dict[str, Any] = {
+        cut = self.error.offset if isinstance(self.error, TlogTruncated | DataflashTruncated) else None
+        return {
             "decisions": n,
             "matched": self.matched,
             "match_rate": self.matched / n if n else None,
+            "close": self.close,
+            "command_error": self.command_error(),
             "outcome": self.outcome,
+            "exposure_events": self.exposure_events,
             "frames": self.frames,
             "method": None if self.header is None else self.header.method,
+            "flight": self.flight.summary(),
             "error": None if self.error is None else str(self.error),
-            "truncated_at_byte": self.error.offset if isinstance(self.error, TlogTruncated) else None,
+            "truncated_at_byte": cut,
+            "per_decision": [d.to_json() for d in self.decisions],
         }
-        out["per_decision"] = [d.to_json() for d in self.decisions]
-        return out
 
 
 def read_header(path: Path | str) -> MissionHeader | None:
-    """The mission header of one of our tlogs (None if it has none)."""
+    """The mission header of one of our tlogs (None if it has none, or for a dataflash log)."""
+    if is_dataflash(path):
+        return None
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     try:
@@ -131,52 +277,142 @@ def _text(msg: mav.MAVLink_message) -> str:
     return (raw.decode(errors="replace") if isinstance(raw, bytes) else raw).rstrip("\x00")
 
 
-def replay_tlog(
-    path: Path | str, make_method: Callable[[], Method], config: ScenarioConfig, scale: float = 1.0
+def replay_log(
+    path: Path | str,
+    make_method: Callable[[], Method] | None,
+    config: ScenarioConfig,
+    scale: float = 1.0,
+    *,
+    decisions: list[RecordedDecision] | None = None,
+    threats_seed: int | None = None,
 ) -> ReplayResult:
-    """Re-run the pipeline at every decision recorded in ``path``; see the module docstring."""
+    """Replay ``path`` (module docstring). ``make_method`` None: no decisions are re-run."""
     from icsrl_mav.world import OUTCOMES
 
-    result = ResultBuilder(make_method, config, scale)
+    builder = ResultBuilder(make_method, config, scale, decisions, threats_seed)
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     try:
-        for _, record in read_tlog_records(path):
+        for _, record in log_records(path):
             for msg in parser.parse_buffer(record.frame) or []:
                 if msg.get_type() != "BAD_DATA":
-                    result.take(msg)
+                    builder.take(msg)
+        builder.finish()
     except LinkError as exc:
-        result.result.error = exc
-    out = result.result
-    code = int(result.telemetry.scenario.get("outcome", 0))
-    out.outcome = OUTCOMES[code] if 0 <= code < len(OUTCOMES) else str(code)
+        builder.result.error = exc
+    out = builder.result
+    code = builder.outcome_code()
+    if code is not None:
+        out.outcome = OUTCOMES[code] if 0 <= code < len(OUTCOMES) else str(code)
     return out
+
+
+replay_tlog = replay_log
+"""The name of :func:`replay_log` from when it read our tlogs only."""
 
 
 class ResultBuilder:
     """Feeds frames to the telemetry and re-runs decisions (one replay)."""
 
-    def __init__(self, make_method: Callable[[], Method], config: ScenarioConfig, scale: float) -> None:
+    def __init__(
+        self,
+        make_method: Callable[[], Method] | None,
+        config: ScenarioConfig,
+        scale: float,
+        decisions: list[RecordedDecision] | None = None,
+        threats_seed: int | None = None,
+    ) -> None:
         self.make_method, self.config, self.scale = make_method, config, scale
         self.telemetry = Telemetry(scenario_sources=frozenset({GCS_SYSTEM_ID}))
         self.pipeline: DecisionPipeline | None = None
         self.result = ReplayResult()
+        self.pending = list(reversed(decisions)) if decisions is not None else None
+        """Decisions given apart, next one last (None: the log's own records are used)."""
+        self.threats = None
+        if threats_seed is not None:
+            from icsrl_mav.runtime import SimThreats  # the same referee and encoder as icsrl fly
+
+            self.threats = SimThreats(config, threats_seed, scale)
+            self.result.waypoints = self.threats.referee.world.h_waypoints[0]
+            self.encoder = mav.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=0)
+        self._started = False
 
     def take(self, msg: mav.MAVLink_message) -> None:
         self.result.frames += 1
+        tel = self.telemetry
         if msg.get_srcSystem() == GCS_SYSTEM_ID:
             kind = msg.get_type()
             if kind == "STATUSTEXT" and self.result.header is None:
                 self.result.header = parse_header(_text(msg))
-                return
+                if self.result.header is not None:
+                    return
             decision = decode_decision(msg) if kind == "MEMORY_VECT" else None
             if decision is not None:
-                self._decide(*decision)
+                if self.pending is None:
+                    self._decide(decision)
                 return
-        self.telemetry.update(msg)
+            if self.threats is not None and kind in ("ADSB_VEHICLE", "NAMED_VALUE_FLOAT"):
+                return  # a referee runs here: the flight's own logged threats would be a second one
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if self.pending and t_ms is not None and msg.get_srcSystem() != GCS_SYSTEM_ID:
+            while self.pending and t_ms / 1000.0 > self.pending[-1].t_s:
+                self._decide(self.pending.pop())
+        own_before = tel.own
+        tel.update(msg)
+        if _from_vehicle(msg, tel) and msg.get_type() == "HEARTBEAT" and tel.vehicle is not None:
+            self.result.flight.mode(tel.vehicle.custom_mode)
+        if tel.own is not None and tel.own is not own_before:
+            self.result.flight.add(tel.own, tel.down_m)
+            if self._started:
+                self._report(tel.own.t_s)
 
-    def _decide(self, t_s: float, a: float, w: float, expert: int | None) -> None:
+    def finish(self) -> None:
+        """The log ended: decisions left run on the last state (a log that stops at the last one)."""
+        while self.pending:
+            d = self.pending.pop()
+            if self.telemetry.own is None or d.t_s - self.telemetry.own.t_s > 1.0:
+                break
+            self._decide(d)
+
+    def outcome_code(self) -> int | None:
+        if self.threats is not None:
+            return self.threats.referee.outcome_code if self._started else None
+        code = self.telemetry.scenario.get("outcome")
+        return None if code is None else int(code)
+
+    def _report(self, t_s: float) -> None:
+        """Give the referee the own state at ``t_s``; its hostiles and state become telemetry."""
+        from icsrl_mav.geo import NedFrame
+        from icsrl_mav.referee import FriendlyFix
+
+        tel, threats = self.telemetry, self.threats
+        if threats is None or tel.own is None:
+            return
+        own, k = tel.own, 1.0 / self.scale
+        fix = FriendlyFix.from_velocity(
+            t_s, own.north_m * k, own.east_m * k, own.vn_m_s * k, own.ve_m_s * k, own.yaw_rad
+        )
+        try:
+            threats.referee.report(fix)
+        except InputError:
+            return  # an older fix than the last (a log's streams interleaved): skip it, as fly does
+        if threats.referee.steps != threats.last_step or threats.last_step < 0:
+            threats.last_step = threats.referee.steps
+            frame = NedFrame(tel.home) if tel.home is not None else None
+            for msg in threats.frames(frame, tel.time_boot_ms):
+                tel.update(self._decoder.decode(bytearray(msg.pack(self.encoder))))
+        self.result.exposure_events = int(threats.referee.stats().exposure_events[0])
+
+    _decoder = mav.MAVLink(None)
+
+    def _decide(self, recorded: RecordedDecision) -> None:
         tel = self.telemetry
+        t_s = recorded.t_s
+        if self.threats is not None and not self._started:
+            self._started = True
+            self._report(t_s)  # the referee's clock starts with the mission, at its first decision
+        if self.make_method is None:
+            return
         if self.pipeline is None:
             origin = tel.origin_ne_m() or (0.0, 0.0)
             config = PipelineConfig(self.config, origin, scale=self.scale, icao_base=SIM_ICAO_BASE)
@@ -184,8 +420,74 @@ class ResultBuilder:
             self.pipeline.start(t_s)
         mission, own = tel.mission(), tel.own
         if mission is None or own is None:
-            raise LinkError(f"decision at t={t_s} s before any own state or scenario state in the log")
+            what = "own state" if own is None else "scenario state (replay it with --threats sim:SEED)"
+            raise LinkError(f"decision at t={t_s} s before any {what} in the log")
         record = self.pipeline.decide(t_s, own, tel.hostiles_at(t_s), mission)
         self.result.records.append(record)
         ra, rw = record.command
-        self.result.decisions.append(ReplayedDecision(t_s, (a, w, expert), (ra, rw, record.expert)))
+        c = self.config
+        close = (
+            record.expert == recorded.expert
+            and abs(ra - recorded.a) <= CLOSE_FRACTION * 2 * c.a_max_m_s2
+            and abs(rw - recorded.w) <= CLOSE_FRACTION * 2 * c.w_max_rad_s
+        )
+        recorded_cmd = (recorded.a, recorded.w, recorded.expert)
+        self.result.decisions.append(ReplayedDecision(t_s, recorded_cmd, (ra, rw, record.expert), close))
+
+
+def _from_vehicle(msg: mav.MAVLink_message, tel: Telemetry) -> bool:
+    """True for a frame of the vehicle the telemetry follows."""
+    return tel.target_system is not None and msg.get_srcSystem() == tel.target_system
+
+
+@dataclass(frozen=True)
+class PublishResult:
+    frames: int
+    log_s: float
+    """Log time from the first frame to the last."""
+    wall_s: float
+    error: LinkError | None = None
+
+
+def publish_log(
+    path: Path | str, address: str, speed: float = 1.0, *, say: Callable[[str], None] | None = None
+) -> PublishResult:
+    """Re-send every frame of the log to ``address`` (``udpout:HOST:PORT``) at ``speed`` times the
+    pace it was logged at, as pymavlink's ``mavplayback`` does, so a ground station can watch.
+
+    Frames go out as they were logged (ids, sequence numbers and signatures untouched); a frame is
+    sent when ``(its stamp - the first stamp) / speed`` of wall time has passed since the start (a
+    late frame is sent at once, and the schedule does not slip). A log cut short is published up
+    to the cut; the reader's error comes back in :attr:`PublishResult.error`.
+    """
+    import time
+
+    from icsrl_mav.link.mavlink import connect, parse_connection
+
+    if not (math.isfinite(speed) and speed > 0):
+        raise ConfigError(f"--speed must be a positive number, got {speed}")
+    spec = parse_connection(address)
+    if spec.kind != "udpout":
+        raise ConfigError(f"--publish {address}: expected udpout:HOST:PORT (a ground station listening there)")
+    conn = connect(spec, wait_heartbeat_s=None)
+    frames, first_us, last_us, error = 0, None, None, None
+    start = time.monotonic()
+    try:
+        for _, record in log_records(path):
+            if first_us is None:
+                first_us = record.unix_us
+            due = start + (record.unix_us - first_us) / 1e6 / speed
+            wait = due - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            conn.write(record.frame)
+            frames += 1
+            last_us = record.unix_us
+            if say is not None and frames % 5000 == 0:
+                say(f"replay: published {frames} frames ({(last_us - first_us) / 1e6:.0f} s of the log)")
+    except LinkError as exc:
+        error = exc
+    finally:
+        conn.close()
+    log_s = 0.0 if first_us is None or last_us is None else (last_us - first_us) / 1e6
+    return PublishResult(frames, log_s, time.monotonic() - start, error)
