@@ -1,10 +1,17 @@
-"""Helpers shared by the command modules."""
+"""Helpers shared by the command modules (and ``sim_vehicle``'s command line).
+
+The argument validators are argparse ``type=`` functions: a bad value ends the command before
+any work with argparse's one-line error (``error: argument --seed: ...``) and exit code 2.
+"""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
+import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,3 +61,115 @@ def add_method_arguments(parser: Any, default_method: str) -> None:
     parser.add_argument(
         "--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method"
     )
+
+
+# --- argument validators (argparse type=) -------------------------------------------------------
+def _number(text: str, kind: type) -> Any:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+    if kind is float and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def int_in(low: int, high: int) -> Callable[[str], int]:
+    """An integer in ``low..high`` (both included)."""
+
+    def parse(text: str) -> int:
+        value = _number(text, int)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} is outside {low}..{high}")
+        return value
+
+    parse.__name__ = f"integer in {low}..{high}"
+    return parse
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0 (seeds, counts)."""
+    value = _number(text, int)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative (must be >= 0)")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = _number(text, int)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{value} must be > 0")
+    return value
+
+
+def finite_float(text: str) -> float:
+    """Any finite number (no nan, inf)."""
+    return float(_number(text, float))
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    value = _number(text, float)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{value:g} must be > 0")
+    return float(value)
+
+
+def float_in(low: float, high: float, *, low_open: bool = False) -> Callable[[str], float]:
+    """A finite number in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+
+    def parse(text: str) -> float:
+        value = float(_number(text, float))
+        if value > high or value < low or (low_open and value == low):
+            raise argparse.ArgumentTypeError(f"{value:g} is outside {'(' if low_open else '['}{low:g}, {high:g}]")
+        return value
+
+    parse.__name__ = f"number in [{low:g}, {high:g}]"
+    return parse
+
+
+def output_file(text: str) -> Path:
+    """A file to write: not a folder, in an existing folder that we may write to (nothing is
+    created here, so a typo in the folder is an error, not a new folder)."""
+    path = Path(text)
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file")
+    folder = path.parent
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: folder {str(folder)!r} does not exist")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: not writable")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: cannot write in {str(folder)!r}")
+    return path
+
+
+def output_dir(text: str) -> Path:
+    """A folder to write into: an existing writable folder, or a new one in an existing writable folder."""
+    path = Path(text)
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    if path.exists():
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"{text}: cannot write in it")
+        return path
+    parent = path.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: cannot create it in {str(parent)!r}")
+    return path
+
+
+def input_file(text: str) -> Path:
+    """An existing, readable file."""
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    if not os.access(path, os.R_OK):
+        raise argparse.ArgumentTypeError(f"{text}: not readable")
+    return path
