@@ -1,0 +1,582 @@
+"""MQTT: hostile tracks in, decisions and vehicle state out, over a broker (the edge).
+
+Built on aiomqtt (the maintained successor of asyncio-mqtt; asyncio-mqtt 0.16 fails against
+paho-mqtt 2.x: ``'Client' object has no attribute 'message_retry_set'``). The fly loop is
+synchronous, so :class:`MqttLink` runs the client in a background thread with its own asyncio
+loop and hands messages over through thread-safe queues:
+
+- received messages (topic, payload, wall time) wait in a bounded inbox for :meth:`MqttLink.drain`;
+- :meth:`MqttLink.publish` queues a message; QoS 0 streams drop their oldest message when the
+  outbox is full (a broker that is away must not grow our memory);
+- a retained status topic ``PREFIX/status/<client id>`` says ``online`` on every connect; the
+  broker publishes the Last Will, ``offline`` (retained), when we vanish, and :meth:`MqttLink.close`
+  says ``offline`` itself; QoS 1 for it, QoS 0 for tracks, decisions and vehicle state;
+- a lost broker is retried with backoff (0.5 s, doubling up to 8 s) until it is back, the
+  subscriptions renewed; a refused login or subscription is a :class:`LinkError` on the first
+  connect (later ones retry, as the broker's password file or ACL may be fixed meanwhile).
+
+:class:`MqttThreats` is ``icsrl fly --threats mqtt://...``: tracks parsed by
+:mod:`icsrl_mav.link.mqtt_schema` become :class:`~icsrl_mav.pipeline.HostileMeasurement` in the
+vehicle's local frame and time. :class:`MqttPublisher` is ``--publish mqtt://...`` and the
+publishing half of ``icsrl bridge``. See docs/mqtt.md.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import json
+import math
+import os
+import ssl
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+from urllib.parse import parse_qs, unquote, urlsplit
+
+from icsrl_mav.errors import ConfigError, LinkError
+from icsrl_mav.geo import NedFrame
+from icsrl_mav.link.mqtt_schema import (
+    FeedLimits,
+    FeedStats,
+    Rejection,
+    TrackOrder,
+    TrackReport,
+    encode_track,
+    parse_track,
+    track_topic,
+    tracks_filter,
+)
+from icsrl_mav.pipeline import DecisionRecord, HostileMeasurement
+
+QOS_STREAM = 0
+"""Tracks, decisions, vehicle state: a lost message is superseded by the next one."""
+QOS_STATUS = 1
+"""The retained status and its Last Will: must arrive."""
+PASSWORD_ENV = "ICSRL_MQTT_PASSWORD"
+"""Where the password is read from when the URL names a user but no password (keeps it off ``ps``)."""
+AUTH_REFUSED_CODES = frozenset({4, 5, 134, 135})
+"""CONNACK codes of a refused login: MQTT 3.1.1 bad user/password and not authorised, and v5's."""
+CLOCK_TOLERANCE_S = 0.2
+"""A report up to this far after a decision (our clock against the feed's, plus one loop tick) counts
+as measured at the decision time rather than from its future."""
+VEHICLE_PERIOD_S = 0.2
+"""Vehicle state is published at most every 0.2 s (wall time)."""
+
+
+@dataclass(frozen=True)
+class MqttConfig:
+    """One broker connection (``mqtt://[USER[:PASS]@]HOST[:PORT]/PREFIX[?ca=...]`` maps onto it)."""
+
+    host: str
+    port: int = 1883
+    prefix: str = "icsrl"
+    """Topic prefix: ``PREFIX/tracks/<ICAO>``, ``PREFIX/decisions``, ``PREFIX/vehicle``, ``PREFIX/status/<id>``."""
+    username: str | None = None
+    password: str | None = field(default=None, repr=False)
+    tls: bool = False
+    """TLS (``mqtts://``, default port 8883), verified against ``ca_file`` or the system's CAs."""
+    ca_file: str | None = None
+    cert_file: str | None = None
+    """Client certificate (with ``key_file``) for brokers that require one."""
+    key_file: str | None = None
+    tls_insecure: bool = False
+    """Skip the broker's host name check (self-signed test brokers only)."""
+    client_id: str = ""
+    """Empty: ``icsrl-<role>-<random>``."""
+    keepalive_s: int = 10
+    connect_timeout_s: float = 5.0
+    backoff_first_s: float = 0.5
+    backoff_max_s: float = 8.0
+    inbox_size: int = 10_000
+    outbox_size: int = 1_000
+
+    def __post_init__(self) -> None:
+        if not self.host:
+            raise ConfigError("MqttConfig: host is empty")
+        if not 0 < self.port < 65536:
+            raise ConfigError(f"MqttConfig: port must be in 1..65535, got {self.port}")
+        if not self.prefix or any(c in self.prefix for c in "+#") or self.prefix.startswith("/"):
+            raise ConfigError(f"MqttConfig: prefix {self.prefix!r} must be a topic path without + or #")
+        if self.keepalive_s < 1:
+            raise ConfigError(f"MqttConfig: keepalive_s must be >= 1, got {self.keepalive_s}")
+        if not 0 < self.backoff_first_s <= self.backoff_max_s:
+            raise ConfigError(
+                "MqttConfig: need 0 < backoff_first_s <= backoff_max_s, "
+                f"got {self.backoff_first_s}, {self.backoff_max_s}"
+            )
+        if (self.cert_file is None) != (self.key_file is None):
+            raise ConfigError("MqttConfig: cert_file and key_file go together")
+
+    @classmethod
+    def from_url(cls, url: str, **overrides: Any) -> MqttConfig:
+        """Parse ``mqtt://`` or ``mqtts://[USER[:PASS]@]HOST[:PORT]/PREFIX[?ca=F&cert=F&key=F&insecure=1&client_id=X]``.
+
+        A user without a password in the URL takes it from ``$ICSRL_MQTT_PASSWORD``.
+        """
+        parts = urlsplit(url)
+        if parts.scheme not in ("mqtt", "mqtts"):
+            raise ConfigError(f"{url!r}: expected mqtt://[USER:PASS@]HOST:PORT/PREFIX (or mqtts:// for TLS)")
+        try:
+            port = parts.port
+        except ValueError as exc:
+            raise ConfigError(f"{redact(url)}: bad port ({exc})") from None
+        tls = parts.scheme == "mqtts"
+        query = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
+        unknown = set(query) - {"ca", "cert", "key", "insecure", "client_id"}
+        if unknown:
+            raise ConfigError(
+                f"{redact(url)}: unknown option(s) {sorted(unknown)}; known: ca, cert, key, insecure, client_id"
+            )
+        if not tls and query.keys() & {"ca", "cert", "key", "insecure"}:
+            raise ConfigError(f"{redact(url)}: TLS options need mqtts://")
+        username = unquote(parts.username) if parts.username else None
+        password = unquote(parts.password) if parts.password is not None else None
+        if username is not None and password is None:
+            password = os.environ.get(PASSWORD_ENV)
+        values: dict[str, Any] = {
+            "host": parts.hostname or "",
+            "port": port or (8883 if tls else 1883),
+            "prefix": parts.path.strip("/") or "icsrl",
+            "username": username,
+            "password": password,
+            "tls": tls,
+            "ca_file": query.get("ca"),
+            "cert_file": query.get("cert"),
+            "key_file": query.get("key"),
+            "tls_insecure": query.get("insecure", "0") in ("1", "true", "yes"),
+            "client_id": query.get("client_id", ""),
+        }
+        return cls(**(values | overrides))
+
+    @property
+    def address(self) -> str:
+        """``mqtt://USER@HOST:PORT/PREFIX``, never with the password (for messages)."""
+        user = f"{self.username}@" if self.username else ""
+        return f"{'mqtts' if self.tls else 'mqtt'}://{user}{self.host}:{self.port}/{self.prefix}"
+
+    def tls_context(self) -> ssl.SSLContext | None:
+        if not self.tls:
+            return None
+        try:
+            context = ssl.create_default_context(cafile=self.ca_file)
+            if self.cert_file is not None:
+                context.load_cert_chain(self.cert_file, self.key_file)
+        except (OSError, ssl.SSLError) as exc:
+            raise ConfigError(f"{self.address}: TLS files: {exc}") from None
+        if self.tls_insecure:
+            context.check_hostname = False
+        return context
+
+
+def redact(url: str) -> str:
+    """``url`` with any password replaced by ``***``."""
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    netloc = parts.netloc.replace(f":{parts.password}@", ":***@", 1)
+    return parts._replace(netloc=netloc).geturl()
+
+
+def status_payload(state: str, client_id: str, role: str) -> bytes:
+    return json.dumps({"state": state, "client_id": client_id, "role": role, "time_unix_s": time.time()}).encode()
+
+
+class _Refused(Exception):
+    """The broker said no (login or subscription): fatal on the first connect."""
+
+
+@dataclass
+class _Outgoing:
+    topic: str
+    payload: bytes
+    qos: int
+    retain: bool
+
+
+class MqttLink:
+    """An MQTT client in a daemon thread with its own asyncio loop; thread-safe in and out.
+
+    ``subscriptions`` are ``(topic filter, QoS)`` pairs renewed on every connect. Start with
+    :meth:`start` (raises :class:`LinkError` when the broker refuses or cannot be reached),
+    end with :meth:`close`.
+    """
+
+    def __init__(self, config: MqttConfig, subscriptions: Sequence[tuple[str, int]] = (), role: str = "fly") -> None:
+        self.config = config
+        self.role = role
+        self.client_id = config.client_id or f"icsrl-{role}-{uuid.uuid4().hex[:8]}"
+        self.status_topic = f"{config.prefix}/status/{self.client_id}"
+        self.subscriptions = tuple(subscriptions)
+        self.connects = 0
+        """Successful connections so far (1 after :meth:`start`; more after each reconnect)."""
+        self.drops = 0
+        self.dropped_outgoing = 0
+        self.connected = threading.Event()
+        self._inbox: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=config.inbox_size)
+        self._outbox: collections.deque[_Outgoing] = collections.deque()
+        self._events: collections.deque[str] = collections.deque(maxlen=100)
+        self._error: str | None = None
+        self._fatal = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._tls: ssl.SSLContext | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._wake: asyncio.Event | None = None
+        self._stopping: asyncio.Event | None = None
+        self._lost_at: float | None = None
+        self.last_outage_s: float | None = None
+        """How long the last broker outage lasted (wall s, from the loss to the next connect)."""
+
+    # --- the synchronous side -----------------------------------------------------------------
+    def start(self, wait_s: float = 10.0) -> MqttLink:
+        """Connect (in the background thread) and wait for the first connection."""
+        self._tls = self.config.tls_context()  # bad TLS files: a ConfigError here, not in the thread
+        self._thread = threading.Thread(target=self._thread_main, name=f"mqtt-{self.role}", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and not self.connected.is_set() and not self._fatal.is_set():
+            self.connected.wait(0.05)
+        if self._fatal.is_set() or not self.connected.is_set():
+            why = self._error or "no answer"
+            self.close(wait_s=1.0)
+            if not self._fatal.is_set():
+                why = f"not connected within {wait_s:g} s ({why})"
+            raise LinkError(f"MQTT broker {self.config.address}: {why}")
+        return self
+
+    def publish(self, topic: str, payload: bytes, qos: int = QOS_STREAM, retain: bool = False) -> None:
+        """Queue a message (never blocks); the oldest queued QoS 0 message goes when the outbox is full."""
+        if len(self._outbox) >= self.config.outbox_size:
+            for i, item in enumerate(self._outbox):
+                if item.qos == 0:
+                    del self._outbox[i]
+                    self.dropped_outgoing += 1
+                    break
+        self._outbox.append(_Outgoing(topic, payload, qos, retain))
+        self._call(lambda: self._wake.set() if self._wake is not None else None)
+
+    def drain(self) -> list[tuple[str, bytes, float]]:
+        """Every message received since the last call: (topic, payload, wall time of receipt)."""
+        out = []
+        while self._inbox:
+            out.append(self._inbox.popleft())
+        return out
+
+    def events(self) -> list[str]:
+        """What happened to the connection since the last call (connected, lost, back), as text."""
+        out = []
+        while self._events:
+            out.append(self._events.popleft())
+        return out
+
+    def close(self, wait_s: float = 5.0) -> None:
+        """Say ``offline`` (retained), disconnect and end the thread."""
+        self._call(lambda: self._stopping.set() if self._stopping is not None else None)
+        if self._thread is not None:
+            self._thread.join(timeout=wait_s)
+
+    def _call(self, fn: Callable[[], None]) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # the loop closed in between
+                loop.call_soon_threadsafe(fn)
+
+    # --- the asyncio side ---------------------------------------------------------------------
+    def _thread_main(self) -> None:
+        asyncio.run(self._main())
+
+    async def _main(self) -> None:
+        import aiomqtt
+        from aiomqtt.exceptions import MqttConnectError
+
+        self._loop = asyncio.get_running_loop()
+        self._wake, self._stopping = asyncio.Event(), asyncio.Event()
+        if self._outbox:
+            self._wake.set()
+        c = self.config
+        backoff = c.backoff_first_s
+        will = aiomqtt.Will(self.status_topic, status_payload("offline", self.client_id, self.role), QOS_STATUS, True)
+        while not self._stopping.is_set():
+            client = aiomqtt.Client(
+                c.host,
+                c.port,
+                username=c.username,
+                password=c.password,
+                identifier=self.client_id,
+                will=will,
+                keepalive=c.keepalive_s,
+                timeout=c.connect_timeout_s,
+                tls_context=self._tls,
+                tls_insecure=c.tls_insecure if c.tls else None,
+            )
+            try:
+                async with client:
+                    await self._connected(client)
+                    backoff = c.backoff_first_s
+                    if await self._serve(client):
+                        return
+            except aiomqtt.MqttCodeError as exc:
+                refused = isinstance(exc, MqttConnectError) and _code(exc.rc) in AUTH_REFUSED_CODES
+                self._lost(f"login refused for user {c.username!r}: {exc}" if refused else str(exc), fatal=refused)
+            except _Refused as exc:
+                self._lost(str(exc), fatal=True)
+            except aiomqtt.MqttError as exc:
+                self._lost(str(exc) or type(exc).__name__)
+            if self._fatal.is_set():
+                return
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stopping.wait(), timeout=backoff)
+            backoff = min(2.0 * backoff, c.backoff_max_s)
+
+    async def _connected(self, client: Any) -> None:
+        await client.publish(
+            self.status_topic, status_payload("online", self.client_id, self.role), qos=QOS_STATUS, retain=True
+        )
+        for topic, qos in self.subscriptions:
+            granted = await client.subscribe(topic, qos)
+            if any(_code(g) >= 0x80 for g in granted):
+                raise _Refused(f"subscription to {topic!r} refused by the broker (not allowed by its ACL?)")
+        self.connects += 1
+        if self._lost_at is not None:
+            self.last_outage_s = time.monotonic() - self._lost_at
+            self._events.append(f"broker back after {self.last_outage_s:.1f} s (connection {self.connects})")
+            self._lost_at = None
+        else:
+            self._events.append(f"connected to {self.config.address} as {self.client_id}")
+        self.connected.set()
+
+    async def _serve(self, client: Any) -> bool:
+        """Receive and send until the broker goes (MqttError) or :meth:`close` (True)."""
+        assert self._stopping is not None
+        tasks = {
+            asyncio.create_task(self._receive(client)),
+            asyncio.create_task(self._send(client)),
+        }
+        stop = asyncio.create_task(self._stopping.wait())
+        try:
+            done, _ = await asyncio.wait({*tasks, stop}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (*tasks, stop):
+                task.cancel()
+            await asyncio.gather(*tasks, stop, return_exceptions=True)
+        if stop in done:
+            await self._flush(client)
+            await client.publish(
+                self.status_topic, status_payload("offline", self.client_id, self.role), qos=QOS_STATUS, retain=True
+            )
+            return True
+        for task in done & tasks:
+            task.result()  # the MqttError that ended it
+        return False
+
+    async def _receive(self, client: Any) -> None:
+        async for message in client.messages:
+            payload = message.payload if isinstance(message.payload, bytes) else str(message.payload).encode()
+            self._inbox.append((message.topic.value, payload, time.time()))
+
+    async def _send(self, client: Any) -> None:
+        assert self._wake is not None
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            await self._flush(client)
+
+    async def _flush(self, client: Any) -> None:
+        while self._outbox:
+            item = self._outbox[0]
+            await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
+            if self._outbox and self._outbox[0] is item:
+                self._outbox.popleft()
+
+    def _lost(self, why: str, fatal: bool = False) -> None:
+        self.connected.clear()
+        if self.connects == 0:
+            self._error = why
+            if fatal:
+                self._fatal.set()
+            return
+        if self._lost_at is None:
+            self._lost_at = time.monotonic()
+            self.drops += 1
+            self._events.append(f"broker connection lost ({why}); retrying with backoff")
+
+
+def _code(rc: Any) -> int:
+    value = getattr(rc, "value", rc)
+    return int(value) if isinstance(value, int) else -1
+
+
+# --- tracks in ------------------------------------------------------------------------------------
+class MqttThreats:
+    """``--threats mqtt://...``: hostile tracks from the broker; the scenario state from the vehicle.
+
+    :meth:`report` (once per loop tick) drains the link, parses every message, drops duplicates
+    and late ones and places the rest in the vehicle's local NED (lat/lon about its home) and
+    vehicle time: a report measured ``age`` wall seconds ago is stamped ``t - age`` on the
+    vehicle clock (the feed and this machine must share UTC, e.g. by NTP). Rejected messages are
+    counted in :attr:`stats`; the first ones of each kind are said, the loop goes on.
+    """
+
+    SAY_FIRST = 3
+    """Rejections said per kind (all are counted)."""
+
+    def __init__(
+        self, link: MqttLink, limits: FeedLimits | None = None, clock: Callable[[], float] = time.time
+    ) -> None:
+        self.link = link
+        self.limits = limits or FeedLimits()
+        self.clock = clock
+        self.order = TrackOrder()
+        self.stats = FeedStats()
+        self.reports: dict[int, tuple[TrackReport, float]] = {}
+        """icao -> (latest report kept, its vehicle time)."""
+        self.frame: NedFrame | None = None
+
+    @classmethod
+    def open(cls, config: MqttConfig, wait_s: float = 10.0, limits: FeedLimits | None = None) -> MqttThreats:
+        link = MqttLink(config, [(tracks_filter(config.prefix), QOS_STREAM)], role="fly").start(wait_s)
+        return cls(link, limits)
+
+    def report(self, session: Any) -> list[str]:
+        """Take what arrived; the texts to say (connection events, the first rejections)."""
+        tel = session.telemetry
+        if tel.home is not None and (self.frame is None or self.frame.home != tel.home):
+            self.frame = NedFrame(tel.home)
+        texts = [f"mqtt: {e}" for e in self.link.events()]
+        now = self.clock()
+        for topic, payload, _ in self.link.drain():
+            item = parse_track(topic, payload, now, self.limits)
+            if isinstance(item, TrackReport) and item.geodetic and self.frame is None:
+                item = Rejection(topic, "not_placeable", "lat/lon before the vehicle reported its home")
+            if isinstance(item, TrackReport):
+                refused = self.order.admit(topic, item)
+                if refused is None:
+                    self.stats.accepted += 1
+                    self.reports[item.icao] = (item, tel.t_s - (now - item.time_unix_s))
+                    continue
+                item = refused
+            self.stats.reject(item)
+            if self.stats.rejected[item.kind] <= self.SAY_FIRST:
+                texts.append(f"mqtt: rejected {item}")
+        return texts
+
+    def hostiles_at(self, t_s: float) -> list[HostileMeasurement]:
+        """Every track's latest report, in local NED, stamped on the vehicle clock (decision time ``t_s``)."""
+        out = []
+        for report, t_report in self.reports.values():
+            if t_s < t_report <= t_s + CLOCK_TOLERANCE_S:
+                t_report = t_s
+            if report.geodetic:
+                assert self.frame is not None and report.lat_deg is not None and report.lon_deg is not None
+                north, east, _ = self.frame.to_ned(report.lat_deg, report.lon_deg, report.altitude_m)
+            else:
+                assert report.north_m is not None and report.east_m is not None
+                north, east = report.north_m, report.east_m
+            out.append(HostileMeasurement(report.icao, t_report, north, east, report.vn_m_s, report.ve_m_s))
+        return out
+
+    def close(self) -> None:
+        self.link.close()
+
+
+# --- decisions and vehicle state out --------------------------------------------------------------
+def vehicle_state(telemetry: Any, now_unix_s: float) -> dict[str, Any] | None:
+    """The vehicle as JSON (``PREFIX/vehicle``): local NED from home, lat/lon when home is known."""
+    own = telemetry.own
+    if own is None:
+        return None
+    out: dict[str, Any] = {
+        "time_unix_s": now_unix_s,
+        "time_boot_s": own.t_s,
+        "north_m": own.north_m,
+        "east_m": own.east_m,
+        "down_m": telemetry.down_m,
+        "vn_m_s": own.vn_m_s,
+        "ve_m_s": own.ve_m_s,
+        "yaw_deg": math.degrees(own.yaw_rad),
+    }
+    if telemetry.home is not None:
+        lat, lon, alt = NedFrame(telemetry.home).to_geodetic(own.north_m, own.east_m, telemetry.down_m)
+        out |= {"lat_deg": lat, "lon_deg": lon, "altitude_m": alt}
+    v = telemetry.vehicle
+    if v is not None:
+        out |= {"system_id": v.system_id, "armed": v.armed, "custom_mode": v.custom_mode}
+    return out
+
+
+class MqttPublisher:
+    """``--publish mqtt://...``: decisions on ``PREFIX/decisions``, vehicle state on ``PREFIX/vehicle``."""
+
+    def __init__(self, link: MqttLink, clock: Callable[[], float] = time.time) -> None:
+        self.link = link
+        self.clock = clock
+        self.prefix = link.config.prefix
+        self._next_vehicle_s = 0.0
+        self.published = 0
+
+    @classmethod
+    def open(cls, config: MqttConfig, role: str = "fly", wait_s: float = 10.0) -> MqttPublisher:
+        return cls(MqttLink(config, role=role).start(wait_s))
+
+    def decision(self, record: DecisionRecord) -> None:
+        self._send(f"{self.prefix}/decisions", {"time_unix_s": self.clock(), **record.to_json()})
+
+    def vehicle(self, session: Any) -> None:
+        """The vehicle state, at most every :data:`VEHICLE_PERIOD_S` of wall time."""
+        now = self.clock()
+        if now < self._next_vehicle_s:
+            return
+        state = vehicle_state(session.telemetry, now)
+        if state is not None:
+            self._next_vehicle_s = now + VEHICLE_PERIOD_S
+            self._send(f"{self.prefix}/vehicle", state)
+
+    def track(self, report: TrackReport) -> None:
+        self.link.publish(track_topic(self.prefix, report.icao), encode_track(report), QOS_STREAM)
+        self.published += 1
+
+    def _send(self, topic: str, data: dict[str, Any]) -> None:
+        self.link.publish(topic, json.dumps(data).encode(), QOS_STREAM)
+        self.published += 1
+
+    def close(self) -> None:
+        self.link.close()
+
+
+@dataclass
+class AdsbRelay:
+    """ADSB_VEHICLE frames -> track reports (``icsrl bridge``), one ``seq`` counter per ICAO."""
+
+    seq: dict[int, int] = field(default_factory=dict)
+
+    def report(self, msg: Any, now_unix_s: float) -> TrackReport | None:
+        """The track report of one ADSB_VEHICLE, stamped ``now_unix_s`` (ADSB carries no time);
+        None when it has no valid coordinates."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        from icsrl_mav.link.telemetry import ADSB_HEADING_INVALID
+
+        if msg.flags & mav.ADSB_FLAGS_VALID_COORDS == 0:
+            return None
+        icao = int(msg.ICAO_address)
+        seq = self.seq.get(icao, -1) + 1
+        self.seq[icao] = seq
+        speed = msg.hor_velocity / 100.0
+        heading = math.radians(msg.heading / 100.0) if msg.heading != ADSB_HEADING_INVALID else 0.0
+        callsign = msg.callsign.decode(errors="replace") if isinstance(msg.callsign, bytes) else msg.callsign
+        return TrackReport(
+            icao,
+            seq,
+            now_unix_s,
+            msg.altitude / 1000.0,
+            speed * math.cos(heading),
+            speed * math.sin(heading),
+            lat_deg=msg.lat * 1e-7,
+            lon_deg=msg.lon * 1e-7,
+            ver_velocity_m_s=msg.ver_velocity / 100.0,
+            callsign=callsign.rstrip("\x00").strip(),
+        )
