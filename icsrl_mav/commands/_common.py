@@ -173,3 +173,13 @@ def input_file(text: str) -> Path:
     if not os.access(path, os.R_OK):
         raise argparse.ArgumentTypeError(f"{text}: not readable")
     return path
+
+
+def signing_key_file(text: str) -> bytes:
+    """A MAVLink 2 signing key file (32 bytes as 64 hex digits) -> the key."""
+    from icsrl_mav.link.mavlink import read_signing_key
+
+    try:
+        return read_signing_key(input_file(text))
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

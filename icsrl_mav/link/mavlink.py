@@ -17,12 +17,21 @@ MAVProxy's ``--out`` sends: ambiguous), MAVSDK-style URLs (``tcpout://...``), ba
 
 MAVLink 2 with the ``ardupilotmega`` dialect throughout (``MAVLINK20`` is set before pymavlink
 loads, and the dialect is passed to every connection).
+
+Signing (``connect(..., signing_key=KEY)``, ``icsrl fly --signing-key-file``): everything sent
+is signed; received frames must be signed with the key (RADIO_STATUS and RADIO excepted, as the
+spec allows), their signature checked before their timestamp (pymavlink checks the timestamp
+first, so a forged frame could move the replay window: that order is fixed here). A key file
+holds the 32-byte key as 64 hex digits (docs/security.md).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
+import struct
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -31,7 +40,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil picks MAVLink 2 f
 
 from pymavlink import mavutil
 
-from icsrl_mav.errors import LinkError
+from icsrl_mav.errors import ConfigError, LinkError
 
 DIALECT = "ardupilotmega"
 GCS_SYSTEM_ID = 255
@@ -40,6 +49,11 @@ GCS_COMPONENT_ID = mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 """190, the ground-station component id."""
 DEFAULT_SERIAL_BAUD = 115_200
 HEARTBEAT_TIMEOUT_S = 10.0
+SIGNING_KEY_BYTES = 32
+UNSIGNED_ALLOWED = (mavutil.mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavutil.mavlink.MAVLINK_MSG_ID_RADIO)
+"""Messages the signing spec lets through unsigned (radio modems inject them)."""
+NEW_STREAM_WINDOW = 6_000_000
+"""A new signed stream may start at most one minute (10 us units) behind our timestamp."""
 
 Kind = Literal["udpin", "udpout", "tcp", "tcpin", "serial", "tlog"]
 NETWORK_KINDS = ("udpin", "udpout", "tcp", "tcpin")
@@ -123,19 +137,71 @@ def _baud(text: str, baud: str) -> int:
     return value
 
 
+def read_signing_key(path: str | Path) -> bytes:
+    """The 32-byte signing key in ``path`` (64 hex digits; whitespace ignored); ConfigError if not."""
+    try:
+        text = Path(path).read_text(encoding="ascii", errors="replace")
+    except OSError as exc:
+        raise ConfigError(f"signing key file {str(path)!r}: {exc.strerror or exc}") from None
+    digits = "".join(text.split())
+    try:
+        key = bytes.fromhex(digits)
+    except ValueError:
+        raise ConfigError(f"signing key file {str(path)!r}: not hex digits") from None
+    if len(key) != SIGNING_KEY_BYTES:
+        raise ConfigError(
+            f"signing key file {str(path)!r}: {len(key)} bytes, expected {SIGNING_KEY_BYTES} (64 hex digits)"
+        )
+    return key
+
+
+def signing_key_of(conn: mavutil.mavfile) -> bytes | None:
+    """The key ``conn`` signs with (None: unsigned), to reopen a link the same way."""
+    mav_ = getattr(conn, "mav", None)
+    return None if mav_ is None else mav_.signing.secret_key
+
+
+def _check_signature_first(self: mavutil.mavlink.MAVLink, msgbuf: bytearray, src_system: int, src_comp: int) -> bool:
+    """pymavlink's check, in the C library's order: signature first, then the replay window."""
+    key = self.signing.secret_key
+    if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    low, high = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    stamp = low | high << 32
+    stream = (msgbuf[-13], src_system, src_comp)
+    last = self.signing.stream_timestamps.get(stream)
+    if last is not None and stamp <= last:
+        return False
+    if last is None and stamp + NEW_STREAM_WINDOW < self.signing.timestamp:
+        return False
+    self.signing.stream_timestamps[stream] = stamp
+    self.signing.timestamp = max(self.signing.timestamp, stamp)
+    return True
+
+
+def enable_signing(conn: mavutil.mavfile, key: bytes) -> None:
+    """Sign everything ``conn`` sends with ``key`` and accept only frames signed with it."""
+    if len(key) != SIGNING_KEY_BYTES:
+        raise ConfigError(f"signing key: {len(key)} bytes, expected {SIGNING_KEY_BYTES}")
+    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda _mav, msg_id: msg_id in UNSIGNED_ALLOWED)
+    conn.mav.check_signature = types.MethodType(_check_signature_first, conn.mav)
+
+
 def connect(
     address: str | ConnectionSpec,
     *,
     source_system: int = GCS_SYSTEM_ID,
     source_component: int = GCS_COMPONENT_ID,
     wait_heartbeat_s: float | None = HEARTBEAT_TIMEOUT_S,
+    signing_key: bytes | None = None,
 ) -> mavutil.mavfile:
     """Open ``address`` as a ground station; by default return only once a HEARTBEAT arrived.
 
     ``wait_heartbeat_s`` is wall time (nothing tells vehicle time before the first message);
     None returns at once (a listening link whose peer speaks later). A ``.tlog`` is opened
-    read-only and never waits. Raises :class:`LinkError` when the link cannot be opened or no
-    HEARTBEAT came.
+    read-only and never waits. With ``signing_key`` the link signs and checks signatures
+    (unsigned frames from the vehicle are dropped). Raises :class:`LinkError` when the link
+    cannot be opened or no HEARTBEAT came.
     """
     spec = address if isinstance(address, ConnectionSpec) else parse_connection(address)
     if spec.kind == "tlog":
@@ -152,6 +218,8 @@ def connect(
         )
     except (OSError, ValueError) as exc:  # serial.SerialException is an OSError
         raise LinkError(f"cannot open {spec}: {exc}") from exc
+    if signing_key is not None:
+        enable_signing(conn, signing_key)
     if wait_heartbeat_s is not None and conn.wait_heartbeat(timeout=wait_heartbeat_s) is None:
         conn.close()
         raise LinkError(f"no HEARTBEAT on {spec} within {wait_heartbeat_s} s (wall)")
