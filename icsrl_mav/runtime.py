@@ -20,7 +20,8 @@ Threats: ``mavlink`` reads hostiles from ADSB_VEHICLE and the scenario state fro
 (``sim_vehicle``); ``sim:SEED`` runs the scenario's hostiles and the referee in this process
 against the vehicle's reported position (for autopilots that know nothing of hostiles), and
 logs them into the tlog as the ADSB_VEHICLE / NAMED_VALUE_FLOAT frames a vehicle would send
-(source system 255), so replay sees them.
+(source system 255), so replay sees them. ``mqtt://...`` (a :class:`ThreatFeed`, docs/mqtt.md) takes
+the hostiles from an MQTT broker and the scenario state from the vehicle.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -52,6 +53,7 @@ from icsrl_mav.pipeline import (
     CommandIntegrator,
     DecisionPipeline,
     DecisionRecord,
+    HostileMeasurement,
     MissionState,
     PipelineConfig,
     summarise_experts,
@@ -287,6 +289,26 @@ class SimThreats:
         return out
 
 
+class ThreatFeed(Protocol):
+    """Hostiles from outside the MAVLink link (``--threats mqtt://``, :class:`~icsrl_mav.link.mqtt.MqttThreats`)."""
+
+    def report(self, session: Session) -> list[str]:
+        """Take what arrived (once per loop tick); the texts to say."""
+        ...
+
+    def hostiles_at(self, t_s: float) -> list[HostileMeasurement]:
+        """The latest reports, local NED, on the vehicle clock, for a decision at ``t_s``."""
+        ...
+
+
+class MissionPublisher(Protocol):
+    """Decisions and vehicle state also go here (``--publish mqtt://``, link.mqtt.MqttPublisher)."""
+
+    def decision(self, record: DecisionRecord) -> None: ...
+
+    def vehicle(self, session: Session) -> None: ...
+
+
 def fly_mission(
     session: Session,
     method: Method,
@@ -296,10 +318,14 @@ def fly_mission(
     stop: _Stop | None = None,
     say: Callable[[str], None] | None = None,
     header: str = "",
+    feed: ThreatFeed | None = None,
+    publisher: MissionPublisher | None = None,
 ) -> MissionResult:
     """Fly one mission with ``method`` on ``session``; the vehicle is left in ``options.on_exit``.
 
-    ``header`` (``METHOD seed S SCENARIO K=SCALE``) is logged into the tlog at the start, for replay."""
+    ``header`` (``METHOD seed S SCENARIO K=SCALE``) is logged into the tlog at the start, for replay.
+    ``feed`` replaces the vehicle's ADSB_VEHICLE as the source of hostiles (the scenario state still
+    comes from the vehicle); ``publisher`` gets every decision and the vehicle state each tick."""
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     stop = stop or _Stop()
     c = options.scenario
@@ -367,6 +393,11 @@ def fly_mission(
             if threats is not None:
                 for text in threats.report(session):
                     say(f"fly: {text}")
+            if feed is not None:
+                for text in feed.report(session):
+                    say(f"fly: {text}")
+            if publisher is not None:
+                publisher.vehicle(session)
             t = tel.t_s
             if session.stale or session.link_drops != drops_seen:  # a drop, even one already reconnected
                 drops_seen = session.link_drops
@@ -404,16 +435,21 @@ def fly_mission(
             if step is not None and own is not None and t - own.t_s <= OWN_STATE_MAX_AGE_S:
                 mission = tel.mission()
                 assert mission is not None
-                record = pipeline.decide(pipeline.decision_time(step), own, tel.hostiles_at(t), mission)
+                t_decision = pipeline.decision_time(step)
+                hostiles = tel.hostiles_at(t) if feed is None else feed.hostiles_at(t_decision)
+                record = pipeline.decide(t_decision, own, hostiles, mission)
                 a, w = record.command
                 integrator.command(record.t_s, a, w)
                 result.records.append(record)
                 result.track.append((t, own.north_m, own.east_m))
+                reported = {m.icao: m for m in hostiles}
                 for h in record.hostiles:
-                    m = tel.hostiles[h["icao"]]
+                    m = reported[h["icao"]]
                     result.hostile_tracks.setdefault(h["slot"], []).append((t, m.north_m, m.east_m))
                 if decision_log is not None:
                     decision_log.write(json.dumps(record.to_json()) + "\n")
+                if publisher is not None:
+                    publisher.decision(record)
                 session.log_only(_decision_frame(record))
                 if options.progress and record.step % 10 == 0:
                     say(_progress(record, mission))
