@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import atexit
 import hashlib
+import json
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -221,6 +222,18 @@ def _report_batch(method: str, config: Any, episodes: int, seed: int, batch: int
         return f"CheckpointError: {exc}"
 
 
+def _training_run(train: Any) -> dict[str, bytes]:
+    """Train into a scratch folder on the worker; every file it wrote, as bytes."""
+    from icsrl_mav.commands.train import train_run
+
+    scratch = Path(tempfile.mkdtemp(prefix="icsrl-train-"))
+    try:
+        train_run(train, scratch / "out")
+        return pack_folder(scratch / "out")
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 # --- what the commands call --------------------------------------------------------------------------
 
 
@@ -301,3 +314,23 @@ def run_cells_on_ray(
             on_ready=on_ready,
         )  # fmt: skip
     return {s: {m: runs[s][m] for m in methods} for s in scenarios}
+
+
+def train_on_ray(
+    ray_config: RayConfig, runs: Sequence[Any], outs: Sequence[Path], *, progress: bool = True
+) -> list[dict[str, Any]]:
+    """Every :class:`~icsrl_mav.commands.train.TrainRun` as a Ray task; run ``i``'s files are written
+    under ``outs[i]`` as it finishes (the files a local run writes there). Returns the training records."""
+    if len(runs) != len(outs):
+        raise ValueError(f"train_on_ray: {len(runs)} runs but {len(outs)} output folders")
+
+    def write(i: int, files: dict[str, bytes]) -> None:
+        unpack_folder(files, outs[i])
+
+    with ray_session(ray_config) as ray:
+        calls = [(train,) for train in runs]
+        run_tasks(
+            ray, _training_run, calls, max_retries=ray_config.max_retries, progress=progress, desc="runs",
+            on_ready=write,
+        )  # fmt: skip
+    return [json.loads((out / "training_record.json").read_text()) for out in outs]

@@ -17,9 +17,11 @@ import dataclasses
 import json
 import shlex
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from icsrl_mav.scale import add_ray_argument
 from icsrl_mav.scenario import SCENARIOS
 
 LEARNED = ("ddqn", "ca", "ics")
@@ -36,6 +38,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", required=True, choices=LEARNED, help="learned method")
     p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
+    p.add_argument(
+        "--seeds",
+        type=parse_seeds,
+        default=None,
+        metavar="S1,S2,...",
+        help="a sweep: one run per seed, each into OUT/seed_<S> (instead of --seed; with --ray, in parallel)",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="policy folder to write")
     p.add_argument("--preset", default="fast", help="DQNConfig preset: fast, paper, ci (default: %(default)s)")
     p.add_argument(
@@ -59,7 +68,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="TensorBoard log folder (default: OUT/tensorboard when the tensorboard package is installed)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_ray_argument(p, "the training runs (one per seed)")
     p.set_defaults(func=run)
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``: distinct seeds >= 0."""
+    try:
+        seeds = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: need comma-separated integers, e.g. 0,1,2") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: need distinct seeds >= 0, e.g. 0,1,2")
+    return seeds
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
@@ -83,28 +104,78 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class TrainRun:
+    """One training run of ``icsrl train`` (plain values: a Ray task can take it)."""
+
+    method: str
+    scenario: str
+    seed: int
+    preset: str = "fast"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    scheme: str | None = None
+    command: str = ""
+
+
 def run(args: argparse.Namespace) -> int:
     from icsrl_mav.agents.config import get_preset
+    from icsrl_mav.errors import ConfigError
     from icsrl_mav.scenario import get_scenario
 
     overrides = parse_overrides(args.set)
-    config = get_preset(args.preset).replace(seed=args.seed, **overrides)
-    scenario = get_scenario(args.scenario)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    get_preset(args.preset).replace(**overrides)  # both checked before any run starts
+    get_scenario(args.scenario)
     command = shlex.join(["icsrl", *sys.argv[1:]]) if sys.argv[0].endswith("icsrl") else shlex.join(sys.argv)
-    from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
+    seeds = args.seeds or (args.seed,)
+    runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command) for s in seeds]
+    out: Path = args.out
+    outs = [out / f"seed_{s}" for s in seeds] if args.seeds else [out]
+    progress = not args.no_progress
+    if args.ray is not None:
+        if args.tensorboard is not None:
+            raise ConfigError("--tensorboard with --ray: the event files come back in OUT/tensorboard; drop it")
+        from icsrl_mav.scale import RayConfig, train_on_ray
 
+        for run_out in outs:
+            run_out.mkdir(parents=True, exist_ok=True)
+        for record, run_out in zip(train_on_ray(RayConfig(args.ray), runs, outs, progress=progress), outs, strict=True):
+            _print_record(record, run_out)
+        return 0
+    for train, run_out in zip(runs, outs, strict=True):
+        tensorboard = args.tensorboard / f"seed_{train.seed}" if args.tensorboard and args.seeds else args.tensorboard
+        _print_record(train_run(train, run_out, progress=progress, tensorboard_dir=tensorboard), run_out)
+    return 0
+
+
+def _print_record(record: dict[str, Any], out: Path) -> None:
+    print(json.dumps({k: record[k] for k in ("method", "scenario", "seed", "wall_s")} | {"final": record["final"]}))
+    print(f"wrote {out}")
+
+
+def train_run(
+    train: TrainRun, out: Path, *, progress: bool = False, tensorboard_dir: Path | None = None
+) -> dict[str, Any]:
+    """Train ``train`` into ``out`` (policy, logs, ``training_record.json``); returns the record.
+
+    TensorBoard events go to ``tensorboard_dir`` (default: ``out/tensorboard``) when the
+    tensorboard package is installed.
+    """
+    from icsrl_mav.agents.config import get_preset
+    from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.scenario import get_scenario
+
+    config = get_preset(train.preset).replace(seed=train.seed, **train.overrides)
+    scenario = get_scenario(train.scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    command = train.command
     logs = {"log_path": out / "train_log.jsonl", "csv_path": out / "train_log.csv"}
     if tensorboard_available():
-        logs["tensorboard_dir"] = args.tensorboard or out / "tensorboard"
-    elif args.tensorboard is not None:
-        from icsrl_mav.errors import ConfigError
+        logs["tensorboard_dir"] = tensorboard_dir or out / "tensorboard"
+    elif tensorboard_dir is not None:
+        raise ConfigError(f"--tensorboard {tensorboard_dir}: {TENSORBOARD_HINT}")
 
-        raise ConfigError(f"--tensorboard {args.tensorboard}: {TENSORBOARD_HINT}")
-    progress = not args.no_progress
-
-    if args.method == "ddqn":
+    if train.method == "ddqn":
         from icsrl_mav.agents.dqn import train_dqn
         from icsrl_mav.world import RewardWeights
 
@@ -124,13 +195,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         from icsrl_mav.agents.ensemble_train import DEFAULT_SCHEME, train_ensemble
 
-        scheme = args.scheme or DEFAULT_SCHEME
+        scheme = train.scheme or DEFAULT_SCHEME
         result = train_ensemble(
             config,
             scenario,
-            intent=args.method == "ics",
+            intent=train.method == "ics",
             scheme=scheme,
-            method=args.method,
+            method=train.method,
             checkpoint_dir=out,
             command=command,
             progress=progress,
@@ -138,13 +209,13 @@ def run(args: argparse.Namespace) -> int:
         )
         metrics, history = result.metrics, result.history
     record = {
-        "method": args.method,
+        "method": train.method,
         "command": command,
-        "seed": args.seed,
+        "seed": train.seed,
         "scenario": scenario.name,
         "scenario_digest": scenario.digest(),
-        "preset": args.preset,
-        "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in overrides.items()},
+        "preset": train.preset,
+        "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in train.overrides.items()},
         "scheme": scheme,
         "torch_threads": config.torch_threads,
         "wall_s": metrics["wall_s"],
@@ -153,6 +224,4 @@ def run(args: argparse.Namespace) -> int:
         "final": history[-1] if history else {},
     }
     (out / "training_record.json").write_text(json.dumps(record, indent=2) + "\n")
-    print(json.dumps({k: record[k] for k in ("method", "scenario", "seed", "wall_s")} | {"final": record["final"]}))
-    print(f"wrote {out}")
-    return 0
+    return record
