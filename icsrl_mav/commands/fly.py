@@ -33,9 +33,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--threats",
         default="mavlink",
-        metavar="mavlink|sim:SEED",
+        metavar="mavlink|sim:SEED|mqtt://...",
         help="mavlink: hostiles from ADSB_VEHICLE and the scenario from the vehicle (sim_vehicle); "
-        "sim:SEED: run the scenario's hostiles and referee in this process (default: mavlink)",
+        "sim:SEED: run the scenario's hostiles and referee in this process; "
+        "mqtt://[USER[:PASS]@]HOST:PORT/PREFIX (mqtts:// for TLS): hostile tracks from an MQTT broker, the scenario "
+        "from the vehicle, see docs/mqtt.md (default: mavlink)",
+    )
+    p.add_argument(
+        "--publish",
+        default=None,
+        metavar="mqtt://...",
+        help="also publish decisions and vehicle state to this MQTT broker (PREFIX/decisions, PREFIX/vehicle); "
+        "a password may come from $ICSRL_MQTT_PASSWORD",
     )
     p.add_argument(
         "--scenario",
@@ -73,7 +82,7 @@ def parse_threats(text: str) -> int | None:
     kind, _, seed = text.partition(":")
     if kind == "sim" and seed.strip().isdigit():
         return int(seed)
-    raise ConfigError(f"--threats {text!r}: expected mavlink or sim:SEED (e.g. sim:3)")
+    raise ConfigError(f"--threats {text!r}: expected mavlink, sim:SEED (e.g. sim:3) or mqtt://HOST:PORT/PREFIX")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.commands._common import check_writable, write_json
     from icsrl_mav.errors import ConfigError, LinkError
     from icsrl_mav.link.autopilot import CommandRefused, UnsupportedVehicle
+    from icsrl_mav.link.mqtt import is_mqtt_url, open_mqtt
     from icsrl_mav.methods import get_method
     from icsrl_mav.runtime import (
         EXIT_BAD_ARGS,
@@ -95,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.scenario import get_scenario
 
     try:
-        threats_seed = parse_threats(args.threats)
+        threats_seed = None if is_mqtt_url(args.threats) else parse_threats(args.threats)
         if args.scale is not None and not args.scale > 0:
             raise ConfigError(f"--scale must be > 0, got {args.scale}")
         if threats_seed is None and args.scale not in (None, 1.0):
@@ -120,11 +130,21 @@ def run(args: argparse.Namespace) -> int:
     log_dir: Path | None = args.log
     tlog = log_dir / "flight.tlog" if log_dir is not None else None
     try:
-        session = open_session(args.connect, allow_real_vehicle=args.allow_real_vehicle, tlog_path=tlog)
-    except UnsupportedVehicle as exc:
+        mqtt = open_mqtt(args.threats, args.publish)
+    except ConfigError as exc:
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
         return EXIT_BAD_ARGS
     except LinkError as exc:
+        print(f"icsrl fly: error: {exc}", file=sys.stderr)
+        return EXIT_LINK_LOST
+    try:
+        session = open_session(args.connect, allow_real_vehicle=args.allow_real_vehicle, tlog_path=tlog)
+    except UnsupportedVehicle as exc:
+        mqtt.close()
+        print(f"icsrl fly: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    except LinkError as exc:
+        mqtt.close()
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
     if args.scale is None and threats_seed is not None:
@@ -150,7 +170,15 @@ def run(args: argparse.Namespace) -> int:
             try:
                 header = f"{args.method} seed {args.seed} {args.scenario} K={args.scale!r}"
                 result = fly_mission(
-                    session, method, options, decision_log=decision_log, stop=stop, say=print, header=header
+                    session,
+                    method,
+                    options,
+                    decision_log=decision_log,
+                    stop=stop,
+                    say=print,
+                    header=header,
+                    feed=mqtt.feed,
+                    publisher=mqtt.publisher,
                 )
             except LinkError as exc:
                 print(f"icsrl fly: link lost: {exc}", file=sys.stderr)
@@ -162,7 +190,10 @@ def run(args: argparse.Namespace) -> int:
         if decision_log is not None:
             decision_log.close()
         session.close()
+        mqtt.close()
     summary = {"method": args.method, "scenario": args.scenario, "connect": args.connect, **result.summary()}
+    if mqtt.active:
+        summary["mqtt"] = mqtt.summary()
     print(
         f"fly: outcome {result.outcome} after {result.mission_time_s:.0f} s, {result.decisions} decisions, "
         f"{result.setpoints_sent} setpoints, exposures {result.exposure_events}"
