@@ -1,24 +1,73 @@
-"""Command line of the simulated vehicle, shared by ``python -m sim_vehicle`` and ``icsrl sim``."""
+"""Command line of the simulated vehicle, shared by ``python -m sim_vehicle`` and ``icsrl sim``.
+
+Every value is checked by its argparse ``type=`` before anything starts (ranges, finite
+numbers, resolvable addresses, an existing folder for the tlog, a readable key file): a bad
+one ends the command with one line and exit code 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import time
-from pathlib import Path
+from collections.abc import Callable
 
+from icsrl_mav.commands._common import (
+    float_in,
+    int_in,
+    nonnegative_int,
+    output_file,
+    positive_float,
+    signing_key_file,
+)
 from icsrl_mav.errors import ConfigError, IcsrlError
 from icsrl_mav.geo import GeoPoint
 from icsrl_mav.scenario import SCENARIOS, get_scenario
 from sim_vehicle.config import DEFAULT_HOME, VehicleConfig
+from sim_vehicle.links import Endpoint, parse_endpoint
+
+MAX_SEED = 16_777_215
+"""SIM_SEED's range, 0..2^24 - 1 (a REAL32 parameter holds integers exactly up to there)."""
+MAX_EPOCH_UNIX_S = 4_102_444_800.0
+"""2100-01-01 UTC."""
+GCS_FAILSAFE_ACTIONS = {"off": 0, "rtl": 1, "land": 5}
+"""--gcs-failsafe -> FS_GCS_ENABLE (ArduCopter's values)."""
+DEFAULT_TCP = Endpoint("tcpin", "127.0.0.1", 5760)
+
+
+def _endpoint(default_kind: str, kinds: tuple[str, ...]) -> Callable[[str], Endpoint]:
+    """argparse type= for a link: parsed, and its host resolved, before anything starts."""
+
+    def parse(text: str) -> Endpoint:
+        try:
+            return parse_endpoint(text, default_kind, kinds)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse
+
+
+def home_point(text: str) -> GeoPoint:
+    """``LAT,LON,ALT`` (deg, deg, m AMSL) -> GeoPoint."""
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT, got {text!r}") from None
+    if not all(math.isfinite(v) for v in (lat, lon, alt)):
+        raise argparse.ArgumentTypeError(f"{text!r}: not finite numbers")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and -500 <= alt <= 10_000):
+        raise argparse.ArgumentTypeError(f"{text!r}: need -90 <= LAT <= 90, -180 <= LON <= 180, -500 <= ALT <= 10000")
+    return GeoPoint(lat, lon, alt)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--tcp",
         action="append",
+        type=_endpoint("tcpin", ("tcpin",)),
         default=None,
         metavar="HOST:PORT",
         help="serve MAVLink on TCP like ArduPilot SITL (repeatable; default 127.0.0.1:5760; port 0 = free port)",
@@ -26,43 +75,79 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--out",
         action="append",
+        type=_endpoint("udpout", ("udpout",)),
         default=[],
         metavar="udpout:HOST:PORT",
-        help="also send to a ground station over UDP (repeatable), e.g. udpout:127.0.0.1:14550",
+        help="also send to a ground station over UDP (repeatable), e.g. udpout:127.0.0.1:14550; the socket is "
+        "connected to that peer and takes frames from it only",
     )
-    p.add_argument("--speedup", type=float, default=1.0, help="real time x K (default 1)")
+    p.add_argument(
+        "--udp-in",
+        action="append",
+        type=_endpoint("udpin", ("udpin",)),
+        default=[],
+        metavar="HOST:PORT",
+        help="listen for a ground station on UDP (repeatable), e.g. 127.0.0.1:14551; it answers whoever spoke "
+        "last, so bind it to 127.0.0.1 or turn signing on",
+    )
+    p.add_argument(
+        "--signing-key-file",
+        type=signing_key_file,
+        default=None,
+        metavar="PATH",
+        help="MAVLink2 signing on: a file with the 32-byte key as 64 hex digits; unsigned, wrongly signed and "
+        "replayed frames are dropped, everything sent is signed (docs/security.md)",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float_in(0.0, 1000.0, low_open=True),
+        default=1.0,
+        help="real time x K (0 < K <= 1000; default 1)",
+    )
     p.add_argument(
         "--lockstep",
         action="store_true",
         help="vehicle time advances only on step requests (COMMAND_LONG 31010), see docs/sim_vehicle.md",
     )
-    p.add_argument("--tlog", type=Path, default=None, metavar="PATH", help="record all traffic as a .tlog")
+    p.add_argument(
+        "--tlog",
+        type=output_file,
+        default=None,
+        metavar="PATH",
+        help="record all traffic as a .tlog (its folder must exist)",
+    )
     p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
-    p.add_argument("--seed", type=int, default=0, help="scenario seed, the SIM_SEED parameter (default 0)")
+    p.add_argument(
+        "--seed",
+        type=int_in(0, MAX_SEED),
+        default=0,
+        help=f"scenario seed, the SIM_SEED parameter (0..{MAX_SEED}; default 0)",
+    )
     p.add_argument(
         "--home",
-        default=None,
+        type=home_point,
+        default=DEFAULT_HOME,
         metavar="LAT,LON,ALT",
         help=f"home (deg, deg, m); default {DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},{DEFAULT_HOME.alt_m}",
     )
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--sysid", type=int_in(1, 255), default=1, help="MAVLink system id (1..255; default 1)")
     p.add_argument(
         "--setpoint-timeout",
-        type=float,
+        type=float_in(0.1, 30.0),
         default=1.0,
         metavar="S",
-        help="GUID_TIMEOUT: hold position after S s of vehicle time without a setpoint (default 1)",
+        help="GUID_TIMEOUT: hold position after S s of vehicle time without a setpoint (0.1..30; default 1)",
     )
     p.add_argument(
         "--ready-after",
-        type=float,
+        type=float_in(0.0, 3600.0),
         default=1.0,
         metavar="S",
-        help="pre-arm checks pass after S s of vehicle time (default 1)",
+        help="pre-arm checks pass after S s of vehicle time (0..3600; default 1)",
     )
     p.add_argument(
         "--epoch",
-        type=float,
+        type=float_in(0.0, MAX_EPOCH_UNIX_S),
         default=None,
         metavar="UNIX_S",
         help="UTC at vehicle time 0 (default: now; give one for reproducible logs)",
@@ -75,44 +160,53 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--seed-key",
-        type=int,
+        type=nonnegative_int,
         default=None,
         metavar="B",
         help="seed the world with SeedSequence([seed, B]): episode B of an evaluation run one world per batch",
     )
     p.add_argument(
         "--velocity-tc",
-        type=float,
+        type=float_in(0.0, 5.0),
         default=0.5,
         metavar="S",
-        help="SIM_VEL_TC_S: velocity loop time constant (default 0.5; 0 = velocity setpoints flown at once)",
+        help="SIM_VEL_TC_S: velocity loop time constant (0..5; default 0.5; 0 = velocity setpoints flown at once)",
     )
     p.add_argument(
         "--airborne",
-        type=float,
+        type=float_in(0.0, 1000.0, low_open=True),
         default=None,
         metavar="ALT",
         help="start armed in GUIDED at ALT m, at the world's start velocity, episode clock running (evaluation)",
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s of wall time")
-    p.add_argument("-v", "--verbose", action="store_true", help="log connections and handler errors")
-
-
-def parse_home(text: str | None) -> GeoPoint:
-    if text is None:
-        return DEFAULT_HOME
-    try:
-        lat, lon, alt = (float(x) for x in text.split(","))
-    except ValueError:
-        raise ConfigError(f"--home: expected LAT,LON,ALT, got {text!r}") from None
-    return GeoPoint(lat, lon, alt)
+    p.add_argument(
+        "--gcs-failsafe",
+        default="off",
+        choices=list(GCS_FAILSAFE_ACTIONS),
+        help="FS_GCS_ENABLE: RTL or LAND when no ground-station HEARTBEAT came for --gcs-timeout s while armed "
+        "(default off, as ArduCopter)",
+    )
+    p.add_argument(
+        "--gcs-timeout",
+        type=float_in(2.0, 120.0),
+        default=5.0,
+        metavar="S",
+        help="FS_GCS_TIMEOUT, s of vehicle time (2..120; default 5, as ArduCopter)",
+    )
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="stop after S s of wall time")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="log connections, handler errors, frames dropped for slow readers and frames refused by signing",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> VehicleConfig:
     return VehicleConfig(
         scenario=get_scenario(args.scenario),
         seed=args.seed,
-        home=parse_home(args.home),
+        home=args.home,
         system_id=args.sysid,
         setpoint_timeout_s=args.setpoint_timeout,
         ready_after_s=args.ready_after,
@@ -121,27 +215,37 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         autopilot=args.autopilot,
         velocity_tc_s=args.velocity_tc,
         airborne_alt_m=args.airborne,
+        gcs_failsafe=GCS_FAILSAFE_ACTIONS[args.gcs_failsafe],
+        gcs_timeout_s=args.gcs_timeout,
     )
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim_vehicle.links import parse_endpoint
     from sim_vehicle.server import SimServer
     from sim_vehicle.vehicle import Vehicle
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
     config = config_from_args(args)
-    tcp = [parse_endpoint(t, "tcpin") for t in (args.tcp or ["127.0.0.1:5760"])]
-    outs = [parse_endpoint(o, "udpout") for o in args.out]
-    server = SimServer(Vehicle(config, lockstep=args.lockstep), tcp, outs, speedup=args.speedup, tlog_path=args.tlog)
+    server = SimServer(
+        Vehicle(config, lockstep=args.lockstep),
+        args.tcp or [DEFAULT_TCP],
+        args.out,
+        speedup=args.speedup,
+        tlog_path=args.tlog,
+        signing_key=args.signing_key_file,
+        udp_in=args.udp_in,
+    )
     server.open()
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     clock = "lockstep" if args.lockstep else f"real time x{args.speedup:g}"
     for lst in server.listeners:
         print(f"sim_vehicle: listening on tcp:{lst.host}:{lst.port}", flush=True)
     for link in server.links:
-        print(f"sim_vehicle: sending to {link.name}", flush=True)
-    print(f"sim_vehicle: {clock}, scenario {args.scenario}, seed {args.seed}, sysid {args.sysid}", flush=True)
+        print(f"sim_vehicle: UDP link {link.name}", flush=True)
+    signing = "signing on" if server.signing.active else "signing off"
+    print(
+        f"sim_vehicle: {clock}, scenario {args.scenario}, seed {args.seed}, sysid {args.sysid}, {signing}", flush=True
+    )
     try:
         server.serve(args.duration)
     finally:
