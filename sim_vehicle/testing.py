@@ -44,10 +44,18 @@ class SimThread:
         speedup: float = 1.0,
         tlog_path: Path | None = None,
         outs: list[Endpoint] | None = None,
+        signing_key: bytes | None = None,
+        udp_in: list[Endpoint] | None = None,
     ) -> None:
         self.vehicle = Vehicle(config or VehicleConfig(), lockstep=lockstep)
         self.server = SimServer(
-            self.vehicle, [Endpoint("tcpin", HOST, 0)], outs or [], speedup=speedup, tlog_path=tlog_path
+            self.vehicle,
+            [Endpoint("tcpin", HOST, 0)],
+            outs or [],
+            speedup=speedup,
+            tlog_path=tlog_path,
+            signing_key=signing_key,
+            udp_in=udp_in,
         )
         self._thread: threading.Thread | None = None
 
@@ -74,10 +82,13 @@ class SimThread:
 
 
 @contextmanager
-def lockstep_vehicle(config: VehicleConfig | None = None, tlog_path: Path | None = None) -> Iterator[LockstepClient]:
-    """An in-process lockstep vehicle and a connected client; both cleaned up on exit."""
-    with SimThread(config, lockstep=True, tlog_path=tlog_path) as sim:
-        client = LockstepClient(connect(sim.address))
+def lockstep_vehicle(
+    config: VehicleConfig | None = None, tlog_path: Path | None = None, signing_key: bytes | None = None
+) -> Iterator[LockstepClient]:
+    """An in-process lockstep vehicle and a connected client (both signing with ``signing_key``,
+    if given); both cleaned up on exit."""
+    with SimThread(config, lockstep=True, tlog_path=tlog_path, signing_key=signing_key) as sim:
+        client = LockstepClient(connect(sim.address, signing_key=signing_key))
         try:
             yield client
         finally:
