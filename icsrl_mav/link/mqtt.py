@@ -443,26 +443,30 @@ class MqttThreats:
 
     def report(self, session: Any) -> list[str]:
         """Take what arrived; the texts to say (connection events, the first rejections)."""
-        tel = session.telemetry
-        if tel.home is not None and (self.frame is None or self.frame.home != tel.home):
-            self.frame = NedFrame(tel.home)
-        texts = [f"mqtt: {e}" for e in self.link.events()]
+        texts = [f"mqtt: {e}" for e in self.link.events()] if self.link is not None else []
         now = self.clock()
-        for topic, payload, _ in self.link.drain():
-            item = parse_track(topic, payload, now, self.limits)
-            if isinstance(item, TrackReport) and item.geodetic and self.frame is None:
-                item = Rejection(topic, "not_placeable", "lat/lon before the vehicle reported its home")
-            if isinstance(item, TrackReport):
-                refused = self.order.admit(topic, item)
-                if refused is None:
-                    self.stats.accepted += 1
-                    self.reports[item.icao] = (item, tel.t_s - (now - item.time_unix_s))
-                    continue
-                item = refused
-            self.stats.reject(item)
-            if self.stats.rejected[item.kind] <= self.SAY_FIRST:
-                texts.append(f"mqtt: rejected {item}")
+        for topic, payload, _ in self.link.drain() if self.link is not None else []:
+            rejection = self.take(topic, payload, now, session.telemetry)
+            if rejection is not None and self.stats.rejected[rejection.kind] <= self.SAY_FIRST:
+                texts.append(f"mqtt: rejected {rejection}")
         return texts
+
+    def take(self, topic: str, payload: bytes, now_unix_s: float, telemetry: Any) -> Rejection | None:
+        """One message: kept as its track's latest report (None), or counted and returned as rejected."""
+        if telemetry.home is not None and (self.frame is None or self.frame.home != telemetry.home):
+            self.frame = NedFrame(telemetry.home)
+        item = parse_track(topic, payload, now_unix_s, self.limits)
+        if isinstance(item, TrackReport) and item.geodetic and self.frame is None:
+            item = Rejection(topic, "not_placeable", "lat/lon before the vehicle reported its home")
+        if isinstance(item, TrackReport):
+            refused = self.order.admit(topic, item)
+            if refused is None:
+                self.stats.accepted += 1
+                self.reports[item.icao] = (item, telemetry.t_s - (now_unix_s - item.time_unix_s))
+                return None
+            item = refused
+        self.stats.reject(item)
+        return item
 
     def hostiles_at(self, t_s: float) -> list[HostileMeasurement]:
         """Every track's latest report, in local NED, stamped on the vehicle clock (decision time ``t_s``)."""
@@ -480,7 +484,8 @@ class MqttThreats:
         return out
 
     def close(self) -> None:
-        self.link.close()
+        if self.link is not None:
+            self.link.close()
 
 
 # --- decisions and vehicle state out --------------------------------------------------------------
@@ -601,7 +606,7 @@ class FlyMqtt:
     def summary(self) -> dict[str, Any]:
         """For the mission summary (``--json``): the feed's counts, each link's connects and drops."""
         out: dict[str, Any] = {}
-        if self.feed is not None:
+        if self.feed is not None and self.feed.link is not None:
             link = self.feed.link
             out["threats"] = {"broker": link.config.address, "connects": link.connects, **self.feed.stats.summary()}
         if self.publisher is not None:

@@ -1,0 +1,113 @@
+"""``icsrl bridge``: publish a MAVLink link's ADSB_VEHICLE tracks and vehicle state to MQTT."""
+
+from __future__ import annotations
+
+import argparse
+
+EXIT_CODES = "exit codes: 0 ended (--duration, SIGINT/SIGTERM), 2 bad arguments, 3 MAVLink or broker link lost"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bridge",
+        help="publish a MAVLink link's ADSB_VEHICLE tracks and vehicle state to an MQTT broker",
+        description="Listen to a MAVLink link (a vehicle, an ADS-B receiver, sim_vehicle) as a ground station and "
+        "publish every ADSB_VEHICLE report as a track message on PREFIX/tracks/<ICAO hex> (the schema of "
+        "docs/mqtt.md, stamped with this machine's UTC on receipt, a sequence number per track) and the vehicle's "
+        "position on PREFIX/vehicle (at most 5 Hz); a retained PREFIX/status/<client id> says online/offline. "
+        "It sends no commands other than stream-rate requests. "
+        f"{EXIT_CODES}.",
+    )
+    p.add_argument(
+        "--connect", required=True, metavar="STRING", help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial"
+    )
+    p.add_argument(
+        "--broker",
+        required=True,
+        metavar="mqtt://[USER[:PASS]@]HOST:PORT/PREFIX",
+        help="the MQTT broker (mqtts:// for TLS; ?ca=FILE&cert=FILE&key=FILE); a password may come from "
+        "$ICSRL_MQTT_PASSWORD",
+    )
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S wall seconds (default: run)")
+    p.add_argument(
+        "--no-stream-requests",
+        action="store_true",
+        help="do not ask the vehicle for stream rates (a passive tap: take what the link sends)",
+    )
+    p.add_argument("--link-lost", type=float, default=10.0, metavar="S", help="wall s without MAVLink = link lost")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    from icsrl_mav.errors import ConfigError, LinkError
+    from icsrl_mav.link import autopilot
+    from icsrl_mav.link.mavlink import connect
+    from icsrl_mav.link.mqtt import AdsbRelay, MqttConfig, MqttPublisher
+    from icsrl_mav.link.session import RealtimeSession
+    from icsrl_mav.runtime import EXIT_BAD_ARGS, EXIT_LINK_LOST, EXIT_SUCCESS, stop_on_signals
+
+    try:
+        config = MqttConfig.from_url(args.broker)
+        if args.duration is not None and not args.duration > 0:
+            raise ConfigError(f"--duration must be > 0, got {args.duration}")
+        publisher = MqttPublisher.open(config, role="bridge")
+    except ConfigError as exc:
+        print(f"icsrl bridge: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    except LinkError as exc:
+        print(f"icsrl bridge: error: {exc}", file=sys.stderr)
+        return EXIT_LINK_LOST
+    relay = AdsbRelay()
+
+    class TapSession(RealtimeSession):
+        """Every received frame also goes to the relay (ADSB_VEHICLE from any system: a receiver
+        is often a component of its own)."""
+
+        def take(self, msg: object) -> None:
+            super().take(msg)  # type: ignore[arg-type]
+            if msg.get_type() == "ADSB_VEHICLE":  # type: ignore[attr-defined]
+                report = relay.report(msg, time.time())
+                if report is not None:
+                    publisher.track(report)
+
+    try:
+        conn = connect(args.connect)
+    except LinkError as exc:
+        publisher.close()
+        print(f"icsrl bridge: error: {exc}", file=sys.stderr)
+        return EXIT_LINK_LOST
+    session = TapSession(conn, address=args.connect)
+    code = EXIT_SUCCESS
+    try:
+        if not args.no_stream_requests:
+            refused = autopilot.request_streams(session)
+            if refused:
+                print(f"bridge: stream requests refused: {', '.join(refused)}")
+        print(f"bridge: {args.connect} -> {publisher.link.config.address}", flush=True)
+        start = time.monotonic()
+        stale_since: float | None = None
+        with stop_on_signals() as stop:
+            while stop.signal is None:
+                if args.duration is not None and time.monotonic() - start >= args.duration:
+                    break
+                session.advance(0.05)
+                publisher.vehicle(session)
+                for text in publisher.link.events():
+                    print(f"bridge: mqtt: {text}", flush=True)
+                if session.stale:
+                    stale_since = stale_since or time.monotonic()
+                    if time.monotonic() - stale_since > args.link_lost:
+                        print(f"icsrl bridge: no MAVLink for {args.link_lost} s", file=sys.stderr)
+                        code = EXIT_LINK_LOST
+                        break
+                else:
+                    stale_since = None
+    finally:
+        session.close()
+        publisher.close()
+    tracks = sum(relay.seq.values()) + len(relay.seq)
+    print(f"bridge: published {tracks} track reports of {len(relay.seq)} tracks, {publisher.published} messages in all")
+    return code
