@@ -174,7 +174,9 @@ class FlightMetrics:
         if self._last is not None and own.t_s <= self._last.t_s:
             return
         if self._last is not None:
-            self.distance_m += math.hypot(own.north_m - self._last.north_m, own.east_m - self._last.east_m)
+            step_m = math.hypot(own.north_m - self._last.north_m, own.east_m - self._last.east_m)
+            if step_m <= MAX_FLOWN_SPEED_M_S * (own.t_s - self._last.t_s):
+                self.distance_m += step_m  # a faster jump is a change of frame (home arriving after a fix)
         if self.first_t_s is None:
             self.first_t_s = own.t_s
         if not self.track or own.t_s - self.track[-1][0] >= TRACK_EVERY_S:
@@ -201,6 +203,9 @@ class FlightMetrics:
 
 
 TRACK_EVERY_S = 0.5
+MAX_FLOWN_SPEED_M_S = 150.0
+"""A position jump faster than this is not flown (a log that starts mid-flight converts its first
+GLOBAL_POSITION_INT about that fix until HOME_POSITION arrives)."""
 
 
 @dataclass
