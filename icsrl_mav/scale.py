@@ -22,6 +22,7 @@ from __future__ import annotations
 import atexit
 import hashlib
 import json
+import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -85,21 +86,34 @@ def import_ray() -> Any:
     return ray
 
 
+AUTH_HINT = (
+    "a cluster with token authentication (Ray's default) also needs RAY_AUTH_MODE=token here and its "
+    "token in ~/.ray/auth_token or RAY_AUTH_TOKEN"
+)
+
+
 @contextmanager
 def ray_session(config: RayConfig) -> Iterator[Any]:
-    """Connect to (or, for ``local``, start) Ray for the block; disconnect (or stop it) after."""
+    """Connect to (or, for ``local``, start) Ray for the block; disconnect (or stop it) after.
+
+    A process that is already connected (a program that called ``ray.init`` itself) keeps its
+    connection: the tasks run there and it stays open.
+    """
     ray = import_ray()
-    kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": "WARNING"}
+    if ray.is_initialized():
+        yield ray
+        return
+    kwargs: dict[str, Any] = {"logging_level": "WARNING"}
     if config.address == "local":
-        kwargs["num_cpus"] = config.num_cpus
+        kwargs.update(include_dashboard=False, num_cpus=config.num_cpus)
         if config.object_store_mb is not None:
             kwargs["object_store_memory"] = config.object_store_mb * 1024 * 1024
-    else:
-        kwargs.pop("include_dashboard")  # a property of the cluster, not of this driver
     try:
         ray.init(address=config.address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as exc:
-        raise ClusterError(f"--ray {config.address}: cannot connect to Ray ({exc})") from None
+        cause = f": {exc.__cause__}" if exc.__cause__ else ""
+        hint = f"; {AUTH_HINT}" if config.address != "local" and "RAY_AUTH_MODE" not in os.environ else ""
+        raise ClusterError(f"--ray {config.address}: cannot connect to Ray ({exc}{cause}){hint}") from None
     try:
         yield ray
     finally:
