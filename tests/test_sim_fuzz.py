@@ -1,9 +1,18 @@
-"""10^4 random and corrupted frames do not break the vehicle: afterwards it answers and flies.
+"""10^4 random, corrupted and hostile frames, sent while the vehicle flies armed in GUIDED, do not
+break it: it never flies a non-finite or out-of-limit command, and afterwards it answers and flies
+a valid setpoint. The 10^5-frame version is a slow test (``--runslow``).
 
 The mix: random bytes; valid frames with a flipped CRC; truncated frames; frames of every
 message id the dialect knows with random payloads (correct CRC, so they reach the handlers;
-targeted at the vehicle where the message has a target); and the messages the vehicle acts
-on with NaN, inf and huge values in every field.
+targeted at the vehicle where the message has a target); the messages the vehicle acts on with
+NaN, inf and huge values in every field; and legal but hostile ones: PARAM_SET of every
+parameter anywhere in and far outside its range, mode changes, velocity setpoints far above the
+limits. Vehicle time runs during the fuzzing: every :data:`STEP_EVERY` frames the fuzzer puts the
+vehicle back into GUIDED, armed and airborne, and steps it, so most of the fuzzed frames meet a
+vehicle flying in GUIDED (the fuzzed frames also step it, in whatever mode they left). A monitor
+checks every physics tick: the state is finite, and while armed and flying the speeds and yaw
+rate are within the limits in force on that tick (the horizontal acceleration too, on ticks
+whose limits are those of the tick before: a lower speed limit brakes at once).
 """
 
 from __future__ import annotations
@@ -14,7 +23,9 @@ import select
 import socket
 import struct
 import time
+from dataclasses import dataclass, field
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.generator.mavcrc import x25crc
 
@@ -24,10 +35,25 @@ from icsrl_mav.link.setpoint import velocity_target
 from sim_vehicle.config import VehicleConfig
 from sim_vehicle.params import SPECS, initial_values
 from sim_vehicle.testing import SimThread
-from sim_vehicle.vehicle import ARM_FORCE_MAGIC, DISARM_FORCE_MAGIC, STREAM_IDS
+from sim_vehicle.vehicle import (
+    ARM_FORCE_MAGIC,
+    BRAKE,
+    DISARM_FORCE_MAGIC,
+    GUIDED,
+    LAND,
+    LOITER,
+    RTL,
+    STREAM_IDS,
+    Vehicle,
+)
 
 N_FRAMES = 10_000
+SLOW_N_FRAMES = 100_000
 SEED = 1234
+STEP_EVERY = 40
+STEP_S = 0.5
+MODES = (GUIDED, GUIDED, GUIDED, LOITER, BRAKE, RTL, LAND, 0, 99)
+LIMIT_TOL = 1e-6
 BAD_FLOATS = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0)
 REAL32 = mav.MAV_PARAM_TYPE_REAL32
 COMMANDS = (
@@ -142,13 +168,48 @@ def bad_value_messages(rng: random.Random) -> list[mav.MAVLink_message]:
     ]
 
 
+def legal_hostile_messages(rng: random.Random) -> list[mav.MAVLink_message]:
+    """Well-formed messages a careless or hostile ground station may send: they are obeyed, and
+    the vehicle must stay within whatever limits they leave in force."""
+    spec = rng.choice(SPECS)
+    span = spec.max_value - spec.min_value
+    value = rng.uniform(spec.min_value - span, spec.max_value + span)
+    speed = rng.uniform(-100.0, 100.0)
+    return [
+        mav.MAVLink_param_set_message(1, 1, spec.name.encode(), value, REAL32),
+        mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, rng.choice(MODES), 0, 0, 0, 0, 0),
+        velocity_target(speed, rng.uniform(-100.0, 100.0), rng.uniform(-20.0, 20.0), rng.uniform(-10.0, 10.0)),
+    ]
+
+
+def rearm_messages() -> list[mav.MAVLink_message]:
+    """Back to GUIDED, armed (forced), taking off to 10 m: the fuzzing meets a flying vehicle."""
+    cmd = mav.MAVLink_command_long_message
+    return [
+        mav.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 30.0, REAL32),
+        cmd(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, GUIDED, 0, 0, 0, 0, 0),
+        cmd(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, ARM_FORCE_MAGIC, 0, 0, 0, 0, 0),
+        cmd(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 10),
+    ]
+
+
+def step_message() -> mav.MAVLink_message:
+    return mav.MAVLink_command_long_message(1, 1, LOCKSTEP_STEP_CMD, 0, 1, STEP_S, 0, 0, 0, 0, 0)
+
+
 def fuzz_frames(n: int) -> list[bytes]:
+    """``n`` fuzzed frames (plus the steps and re-arms between them) and a final valid HEARTBEAT."""
     rng = random.Random(SEED)
     encoder = mav.MAVLink(None, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     template = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(encoder)
     frames: list[bytes] = []
-    while len(frames) < n:
-        kind = rng.randrange(5)
+    fuzzed = 0
+    while fuzzed < n:
+        if fuzzed % STEP_EVERY == 0:
+            frames.extend(m.pack(encoder) for m in rearm_messages())
+            frames.append(step_message().pack(encoder))
+        before = len(frames)
+        kind = rng.randrange(6)
         if kind == 0:
             frames.append(rng.randbytes(rng.randrange(1, 300)))
         elif kind == 1:
@@ -159,11 +220,59 @@ def fuzz_frames(n: int) -> list[bytes]:
             frames.append(good[: rng.randrange(1, len(good))])
         elif kind == 3:
             frames.append(random_payload_frame(rng, encoder, len(frames)))
+        elif kind == 4:
+            frames.extend(msg.pack(encoder) for msg in bad_value_messages(rng))
         else:
-            for msg in bad_value_messages(rng):
-                frames.append(msg.pack(encoder))
+            frames.extend(msg.pack(encoder) for msg in legal_hostile_messages(rng))
+        fuzzed += len(frames) - before
     frames.append(template)
-    return frames[: n + 1]
+    return frames
+
+
+@dataclass
+class LimitMonitor:
+    """Checks every physics tick of ``vehicle`` (wraps its ``tick``): finite state, and speeds,
+    yaw rate and horizontal acceleration within the limits in force while armed and flying."""
+
+    vehicle: Vehicle
+    violations: list[str] = field(default_factory=list)
+    ticks: int = 0
+    flying_guided: int = 0
+    counting: bool = True
+    """Count ticks (and those flying in GUIDED) while True: the fuzzing phase."""
+    _previous_limits: object = None
+    """The limits of the previous tick: a lower speed limit brakes at once, beyond the acceleration limit."""
+
+    def __post_init__(self) -> None:
+        self._tick = self.vehicle.tick
+        self.vehicle.tick = self.tick  # type: ignore[method-assign]
+
+    def tick(self) -> None:
+        v = self.vehicle
+        was_flying = v.armed and not v.landed
+        self._tick()
+        self.ticks += self.counting
+        s, lim = v.state, v.limits
+        steady = lim == self._previous_limits
+        self._previous_limits = lim
+        values = vars(s).values()
+        if not all(math.isfinite(x) for x in values):
+            self.violations.append(f"t={v.t_s:.2f}: non-finite state {vars(s)}")
+            return
+        if not (v.armed and not v.landed and was_flying):
+            return
+        self.flying_guided += self.counting and v.mode == GUIDED
+        checks = [
+            (s.ground_speed_m_s, lim.speed_xy_max_m_s, "ground speed"),
+            (-s.vd_m_s, lim.speed_up_max_m_s, "climb rate"),
+            (s.vd_m_s, lim.speed_down_max_m_s, "descent rate"),
+            (abs(s.yaw_rate_rad_s), lim.yaw_rate_max_rad_s, "yaw rate"),
+        ]
+        if steady and lim.velocity_tc_s > 0:
+            checks.append((math.hypot(s.an_m_s2, s.ae_m_s2), lim.accel_xy_max_m_s2, "horizontal acceleration"))
+        for value, limit, what in checks:
+            if value > limit * (1 + LIMIT_TOL) + LIMIT_TOL:
+                self.violations.append(f"t={v.t_s:.2f}: {what} {value:.4g} above its limit {limit:.4g}")
 
 
 def drain(sock: socket.socket) -> None:
@@ -171,6 +280,24 @@ def drain(sock: socket.socket) -> None:
     while select.select([sock], [], [], 0.0)[0]:
         if not sock.recv(1 << 20):
             return
+
+
+def send_draining(sock: socket.socket, data: bytes) -> None:
+    """Send ``data`` on the non-blocking socket, discarding what the vehicle sends meanwhile (it
+    reads a bounded amount per poll, so a fast sender waits for it here)."""
+    view = memoryview(data)
+    deadline = time.monotonic() + SYNC_WALL_CAP_S
+    while view:
+        assert time.monotonic() < deadline, f"the vehicle took no data for {SYNC_WALL_CAP_S} s (wall)"
+        readable, writable, _ = select.select([sock], [sock], [], 0.5)
+        if readable:
+            drain(sock)
+        if writable:
+            try:
+                view = view[sock.send(view) :]
+            except BlockingIOError:
+                continue
+    drain(sock)
 
 
 def discard_until_timesync_answer(sock: socket.socket, ts1: int) -> None:
@@ -189,21 +316,32 @@ def discard_until_timesync_answer(sock: socket.socket, ts1: int) -> None:
     raise AssertionError(f"no answer to TIMESYNC {ts1:#x} within {SYNC_WALL_CAP_S} s (wall)")
 
 
-def test_vehicle_survives_ten_thousand_bad_frames_then_answers_and_flies() -> None:
+def test_vehicle_flying_in_guided_survives_ten_thousand_bad_frames_then_answers_and_flies() -> None:
+    fuzz_then_fly(N_FRAMES)
+
+
+@pytest.mark.slow
+def test_vehicle_flying_in_guided_survives_a_hundred_thousand_bad_frames_then_answers_and_flies() -> None:
+    fuzz_then_fly(SLOW_N_FRAMES)
+
+
+def fuzz_then_fly(n_frames: int) -> None:
     with SimThread(VehicleConfig(), lockstep=True) as sim:
+        monitor = LimitMonitor(sim.vehicle)
         fc = LockstepClient(connect(sim.address), timeout_wall_s=30.0)
         sock: socket.socket = fc.conn.port
         try:
-            frames = fuzz_frames(N_FRAMES)
+            fc.step(1, 1.5)  # pre-arm checks pass
+            frames = fuzz_frames(n_frames)
             for i in range(0, len(frames), 50):
-                sock.sendall(b"".join(frames[i : i + 50]))
-                drain(sock)
+                send_draining(sock, b"".join(frames[i : i + 50]))
             # Resynchronise: junk may leave half a frame in the vehicle's parser, and the answers
             # to fuzzed commands must not be mistaken for answers to ours.
             for _ in range(30):  # 30 x 21 bytes > the longest frame a junk header can announce
                 fc.conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             fc.conn.mav.timesync_send(0, SYNC_TS1)
             discard_until_timesync_answer(sock, SYNC_TS1)
+            monitor.counting = False
             fc.conn.mav = mav.MAVLink(fc.conn, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
             fc.step(1, 0.1)
             assert sim.server.handler_errors == 0, f"{sim.server.handler_errors} handler exceptions during fuzzing"
@@ -216,6 +354,10 @@ def test_vehicle_survives_ten_thousand_bad_frames_then_answers_and_flies() -> No
             assert sim.server.handler_errors == 0, f"{sim.server.handler_errors} handler exceptions"
         finally:
             fc.close()
+    assert not monitor.violations, f"{len(monitor.violations)} limit violations, first: {monitor.violations[:3]}"
+    assert monitor.flying_guided > monitor.ticks / 2, (
+        f"{monitor.flying_guided} of {monitor.ticks} fuzzed ticks flying in GUIDED: the fuzzing missed a flying vehicle"
+    )
 
 
 def fly_one_setpoint(fc: LockstepClient) -> None:
@@ -227,6 +369,7 @@ def fly_one_setpoint(fc: LockstepClient) -> None:
         if name != "SIM_SEED":
             fc.conn.mav.param_set_send(1, 1, name.encode(), value, REAL32)
     fc.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, DISARM_FORCE_MAGIC)
+    fc.latest.pop("EXTENDED_SYS_STATE", None)  # one from before the fuzzing must not count
     on_ground = fc.step_until(
         lambda m: m["EXTENDED_SYS_STATE"].landed_state == mav.MAV_LANDED_STATE_ON_GROUND, limit_s=120, step_s=1.0
     )
