@@ -1,12 +1,13 @@
 """An outside reference for our DQN trainer: Stable-Baselines3's DQN on the same env and step budget.
 
 Both learners get the same number of environment steps on the registered gymnasium id
-``icsrl/Infiltration-{scenario}-v0`` (SB3: one ``gymnasium.make`` env, its default DQN settings apart
-from the network, which is set to ours: 256-256, no dueling head in SB3; ours: ``icsrl train
---method ddqn`` = ``train_dqn`` with the ``fast`` preset, ``keep_best`` off so both ship their last
-network). Each trained policy then plays the same greedy evaluation episodes (``icsrl evaluate``'s
-seed and batches), and the table gives SR, AEC, env-steps/s of training and wall time, measured in
-this one run on this machine.
+``icsrl/Infiltration-{scenario}-v0``. SB3: one ``gymnasium.make`` env, its default DQN settings
+apart from the network, set to ours (256-256; SB3 has no dueling head). Ours: ``icsrl train
+--method ddqn`` (``train_dqn``, the ``fast`` preset, 16 worlds per vector step), its epsilon
+decaying over the first half of the budget, ``keep_best`` off so both ship their last network.
+Each trained policy then plays the same greedy evaluation episodes (``icsrl evaluate``'s seed
+and batches); the table gives SR, AEC, training env-steps/s and wall time, measured in this one
+run on this machine.
 
     .venv/bin/python bench/sb3_reference.py [--steps 300000] [--scenario static] [--episodes 1000]
 """
@@ -64,7 +65,14 @@ def main() -> int:
     rows = []
 
     # Ours.
-    config = get_preset("fast").replace(total_env_steps=args.steps, seed=args.seed, keep_best=False, eval_episodes=0)
+    # The fast preset, its epsilon decay fitted to the budget (half of it, as in the seed-band runs).
+    config = get_preset("fast").replace(
+        total_env_steps=args.steps,
+        epsilon_decay_steps=max(1, args.steps // 2),
+        seed=args.seed,
+        keep_best=False,
+        eval_episodes=0,
+    )
     t0 = time.perf_counter()
     ours = train_dqn(config, scenario, RewardWeights())
     ours_wall = time.perf_counter() - t0
