@@ -333,13 +333,13 @@ class MqttLink:
             backoff = min(2.0 * backoff, c.backoff_max_s)
 
     async def _connected(self, client: Any) -> None:
-        await client.publish(
-            self.status_topic, status_payload("online", self.client_id, self.role), qos=QOS_STATUS, retain=True
-        )
-        for topic, qos in self.subscriptions:
+        for topic, qos in self.subscriptions:  # before saying online: online means listening
             granted = await client.subscribe(topic, qos)
             if any(_code(g) >= 0x80 for g in granted):
                 raise _Refused(f"subscription to {topic!r} refused by the broker (not allowed by its ACL?)")
+        await client.publish(
+            self.status_topic, status_payload("online", self.client_id, self.role), qos=QOS_STATUS, retain=True
+        )
         self.connects += 1
         if self._lost_at is not None:
             self.last_outage_s = time.monotonic() - self._lost_at
