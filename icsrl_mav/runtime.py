@@ -88,8 +88,25 @@ class MissionOptions:
     max_mission_s: float | None = None
     """Vehicle-time cap on the mission (default: the scenario's time limit + 60 s)."""
     progress: bool = True
+    target_ne_m: tuple[float, float] | None = None
+    """``--target-ne``: the target at (north_m, east_m) from home, at vehicle scale (``--threats sim:SEED`` only)."""
+    target_latlon: tuple[float, float] | None = None
+    """``--target-latlon``: the target at (lat_deg, lon_deg), placed about the vehicle's HOME_POSITION."""
+    measure_scale: bool = False
+    """Fly a full-speed leg after the take-off and set the scale from the speed reached
+    (:func:`measure_top_speed`; ``--threats sim:SEED`` only)."""
 
     def __post_init__(self) -> None:
+        sim_only = {"target_ne_m": self.target_ne_m, "target_latlon": self.target_latlon}
+        sim_only["measure_scale"] = self.measure_scale or None
+        for name, value in sim_only.items():
+            if value is not None and self.threats_seed is None:
+                raise ConfigError(
+                    f"MissionOptions: {name} needs threats_seed (--threats sim:SEED): sim_vehicle's own scenario "
+                    "has its own target and scale"
+                )
+        if self.target_ne_m is not None and self.target_latlon is not None:
+            raise ConfigError("MissionOptions: give target_ne_m or target_latlon, not both")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 200.0):
             raise ConfigError(f"MissionOptions: rate_hz must be in [1, 200], got {self.rate_hz}")
         if self.on_exit is not None and self.on_exit not in autopilot.EXIT_MODES:
@@ -250,6 +267,23 @@ class SimThreats:
                 tel.update(_DECODER.decode(bytearray(msg.get_msgbuf())))  # as replay will read it: float32
         return [e.text for e in events]
 
+    def set_target(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """Put the target at (north_m, east_m) from home, at vehicle scale (``--target-ne``); returns
+        its area-frame position (full scale). :class:`ConfigError` if that lies outside the area."""
+        import numpy as np
+
+        w, c = self.referee.world, self.referee.config
+        centre = self.referee.origin_ne_m + np.array([north_m, east_m]) / self.scale
+        if not bool(np.all((centre >= 0.0) & (centre <= c.area_m))):
+            raise ConfigError(
+                f"target {north_m:.0f} m north, {east_m:.0f} m east of home is at ({centre[0]:.0f}, {centre[1]:.0f}) m "
+                f"of the area at scale {self.scale:g}, outside its 0..{c.area_m:.0f} m square (home is at "
+                f"({self.referee.origin_ne_m[0]:.0f}, {self.referee.origin_ne_m[1]:.0f}) m)"
+            )
+        w.target[0] = centre
+        w.prev_dist[0] = float(np.linalg.norm(centre - w.pos[0]))
+        return float(centre[0]), float(centre[1])
+
     def frames(self, frame: NedFrame | None, t_ms: int) -> list[mav.MAVLink_message]:
         """The hostiles and scenario state as the frames a vehicle would send."""
         r, s = self.referee, self.scale
@@ -323,7 +357,8 @@ def fly_mission(
 ) -> MissionResult:
     """Fly one mission with ``method`` on ``session``; the vehicle is left in ``options.on_exit``.
 
-    ``header`` (``METHOD seed S SCENARIO K=SCALE``) is logged into the tlog at the start, for replay.
+    ``header`` (``METHOD seed S SCENARIO K=SCALE``) is logged into the tlog at the start, for replay
+    (``K=?`` becomes the scale flown, for a measured one).
     ``feed`` replaces the vehicle's ADSB_VEHICLE as the source of hostiles (the scenario state still
     comes from the vehicle); ``publisher`` gets every decision and the vehicle state each tick."""
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
@@ -332,7 +367,7 @@ def fly_mission(
     tel = session.telemetry
     result = MissionResult(lockstep=session.lockstep, scale=options.scale)
     tick_s = 1.0 / options.rate_hz
-    threats = SimThreats(c, options.threats_seed, options.scale) if options.threats_seed is not None else None
+    threats: SimThreats | None = None
     try:
         if session.lockstep:
             _lockstep_start(session)
@@ -355,7 +390,18 @@ def fly_mission(
             autopilot.enter_offboard(session, send_hold, tick_s)
             if autopilot.is_px4(tel.vehicle):
                 say("fly: PX4 in OFFBOARD after a 1.2 s setpoint stream")
-        if threats is not None:
+        if options.threats_seed is not None:
+            if options.measure_scale:
+                options = _measure_scale(session, options, tick_s, say, result)
+                result.scale = options.scale
+            threats = SimThreats(c, options.threats_seed, options.scale)
+            target = _target_local(session, options, tick_s)
+            if target is not None:
+                area = threats.set_target(*target)
+                say(
+                    f"fly: target {target[0]:.0f} m north, {target[1]:.0f} m east of home "
+                    f"(area frame {area[0]:.0f}, {area[1]:.0f} m at full scale)"
+                )
             threats.report(session)
         origin = tel.origin_ne_m()
         wait_until = tel.t_s + 5.0
@@ -376,7 +422,7 @@ def fly_mission(
         integrator.start(own.speed_m_s / options.scale, own.course_rad)
         start_t = tel.t_s
         pipeline.start(start_t)
-        text = f"{HEADER_PREFIX} {header}".strip()[:50]
+        text = f"{HEADER_PREFIX} {header.replace('K=?', f'K={options.scale!r}')}".strip()[:50]
         session.log_only(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_INFO, text.encode(), 0, 0))
         limit_s = options.max_mission_s if options.max_mission_s is not None else c.time_limit_s + 60.0
         stale_since: float | None = None
@@ -487,6 +533,70 @@ def fly_mission(
                 say(f"fly: vehicle left in {options.on_exit.upper()}")
             except LinkError as exc:
                 say(f"fly: could not set the exit mode: {exc}")
+
+
+MEASURE_LEG_S = 10.0
+"""Vehicle seconds of the full-speed leg that measures a vehicle's top speed."""
+MEASURE_STEADY_S = 2.0
+"""The top speed is the median ground speed over the leg's last this many seconds."""
+
+
+def measure_top_speed(
+    session: Session, speed_m_s: float, bearing_rad: float, tick_s: float, leg_s: float = MEASURE_LEG_S
+) -> tuple[float, int]:
+    """Stream a ``speed_m_s`` velocity setpoint along ``bearing_rad`` for ``leg_s`` of vehicle time;
+    returns (the median ground speed over the last :data:`MEASURE_STEADY_S`, setpoints sent)."""
+    import statistics
+
+    tel = session.telemetry
+    vn, ve = speed_m_s * math.cos(bearing_rad), speed_m_s * math.sin(bearing_rad)
+    start, samples, sent = tel.t_s, [], 0
+    while tel.t_s - start < leg_s:
+        target = session.target
+        session.send(velocity_target(vn, ve, 0.0, 0.0, target_system=target[0], target_component=target[1]))
+        sent += 1
+        session.advance(tick_s)
+        own = tel.own
+        if own is not None and tel.t_s - start >= leg_s - MEASURE_STEADY_S:
+            samples.append(own.speed_m_s)
+    if not samples:
+        raise LinkError(f"no own state during the {leg_s:.0f} s speed-measuring leg")
+    return statistics.median(samples), sent
+
+
+def _measure_scale(
+    session: Session, options: MissionOptions, tick_s: float, say: Callable[[str], None], result: MissionResult
+) -> MissionOptions:
+    """``--scale`` not given and no speed-limit parameter: fly a leg towards the target, K from it."""
+    import dataclasses
+
+    c = options.scenario
+    assert options.threats_seed is not None
+    tn, te = Referee(c, options.threats_seed).target_ne_m  # its bearing is the same at every scale
+    top, sent = measure_top_speed(session, c.v_max_m_s, math.atan2(te, tn), tick_s)
+    result.setpoints_sent += sent
+    scale = float(f"{min(1.0, top / c.v_max_m_s):.3g}")
+    say(
+        f"fly: scale K = {scale:.3g} (measured: {top:.2f} m/s over the last {MEASURE_STEADY_S:g} s of a "
+        f"{MEASURE_LEG_S:g} s leg at {c.v_max_m_s:g} m/s; v_max {c.v_max_m_s:g} m/s)"
+    )
+    return dataclasses.replace(options, scale=scale)
+
+
+def _target_local(session: Session, options: MissionOptions, tick_s: float) -> tuple[float, float] | None:
+    """The target from home (local NED, vehicle scale) from ``--target-ne`` or ``--target-latlon``."""
+    if options.target_ne_m is not None:
+        return options.target_ne_m
+    if options.target_latlon is None:
+        return None
+    tel = session.telemetry
+    until = tel.t_s + 5.0
+    while tel.home is None and tel.t_s < until:
+        session.advance(tick_s)
+    if tel.home is None:
+        raise LinkError("--target-latlon needs the vehicle's HOME_POSITION: none within 5 s (give --target-ne)")
+    north, east, _ = NedFrame(tel.home).to_ned(*options.target_latlon, tel.home.alt_m)
+    return north, east
 
 
 def _progress(record: DecisionRecord, mission: MissionState) -> str:

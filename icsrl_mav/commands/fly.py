@@ -54,11 +54,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--scale",
-        type=float,
         default=None,
-        metavar="K",
+        metavar="K|measure",
         help="fly every distance and speed x K, times unchanged; with --threats sim:SEED only (default: what the "
-        "vehicle can fly, its speed limit parameter over the scenario's v_max, at most 1; 1 with --threats mavlink)",
+        "vehicle can fly, its speed limit parameter over the scenario's v_max, at most 1, or, if it reports none, "
+        "measured on a 10 s full-speed leg towards the target after the take-off; 'measure' always measures; "
+        "1 with --threats mavlink)",
+    )
+    target = p.add_mutually_exclusive_group()
+    target.add_argument(
+        "--target-ne",
+        default=None,
+        metavar="N,E",
+        help="with --threats sim:SEED: the target N m north and E m east of home, as the vehicle flies "
+        "(scaled distances; default: the scenario's; --target-ne=-800,300 for a target south of home)",
+    )
+    target.add_argument(
+        "--target-latlon",
+        default=None,
+        metavar="LAT,LON",
+        help="with --threats sim:SEED: the target at this latitude, longitude (degrees), placed about the "
+        "vehicle's HOME_POSITION (a negative first number needs the = form: --target-latlon=-35.36,149.17)",
+    )
+    p.add_argument(
+        "--set-params",
+        default=None,
+        metavar="NAME=VALUE,...",
+        help="set these vehicle parameters before the flight (e.g. WPNAV_SPEED=1500 on ArduCopter, SIM_SPD_XY_MS=14 "
+        "on sim_vehicle) and restore their old values at the end, also after Ctrl-C or a failure",
     )
     p.add_argument("--rate-hz", type=float, default=20.0, metavar="HZ", help="setpoint stream rate (default 20)")
     p.add_argument("--takeoff-alt", type=float, default=50.0, metavar="M", help="take-off altitude (default 50 m)")
@@ -85,6 +108,85 @@ def parse_threats(text: str) -> int | None:
     raise ConfigError(f"--threats {text!r}: expected mavlink, sim:SEED (e.g. sim:3) or mqtt://HOST:PORT/PREFIX")
 
 
+def parse_pair(text: str, flag: str) -> tuple[float, float]:
+    """``"N,E"`` -> (N, E), finite numbers; :class:`ConfigError` naming the flag otherwise."""
+    import math
+
+    from icsrl_mav.errors import ConfigError
+
+    parts = text.split(",")
+    try:
+        a, b = (float(v) for v in parts)
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r}: expected two numbers separated by a comma, e.g. 1500,-300") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ConfigError(f"{flag} {text!r}: the numbers must be finite")
+    return a, b
+
+
+def parse_params(text: str) -> dict[str, float]:
+    """``"WPNAV_SPEED=1500,GUID_TIMEOUT=3"`` -> ``{name: value}``; :class:`ConfigError` naming the bad item."""
+    import math
+
+    from icsrl_mav.errors import ConfigError
+
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        name, sep, value = item.strip().partition("=")
+        name = name.strip()
+        if not sep or not name or len(name) > 16:
+            raise ConfigError(f"--set-params item {item!r}: expected NAME=VALUE with a name of 1-16 characters")
+        try:
+            number = float(value)
+        except ValueError:
+            raise ConfigError(f"--set-params {name}={value!r}: the value is not a number") from None
+        if not math.isfinite(number):
+            raise ConfigError(f"--set-params {name}={value}: the value must be finite")
+        out[name] = number
+    return out
+
+
+def _set_params(session: object, wanted: dict[str, float]) -> dict[str, float]:
+    """Set ``wanted`` on the vehicle; returns the old values of those set (to restore). Raises
+    :class:`ConfigError` for a parameter the vehicle does not have, after restoring those already set."""
+    from icsrl_mav.errors import ConfigError
+
+    old: dict[str, float] = {}
+    for name, value in wanted.items():
+        before = session.param(name)  # type: ignore[attr-defined]
+        if before is None:
+            _restore_params(session, old)
+            raise ConfigError(f"--set-params {name}: the vehicle has no parameter {name} (or did not answer)")
+        now = session.set_param(name, value)  # type: ignore[attr-defined]
+        if now is None:
+            _restore_params(session, old)
+            raise ConfigError(f"--set-params {name}={value:g}: the vehicle did not confirm the new value")
+        old[name] = before
+        clipped = "" if now == value else f" (the vehicle took {now:g})"
+        print(f"fly: set {name} = {value:g}{clipped}, was {before:g}")
+    return old
+
+
+def _restore_params(session: object, old: dict[str, float]) -> None:
+    """Put back the values :func:`_set_params` replaced; a lost link is said, not raised (it must not
+    hide the mission's outcome or the other parameters)."""
+    import sys
+
+    from icsrl_mav.errors import LinkError
+
+    for name, value in old.items():
+        try:
+            now = session.set_param(name, value)  # type: ignore[attr-defined]
+        except (LinkError, OSError) as exc:
+            now, why = None, f": {exc}"
+        else:
+            why = ""
+        if now is None:
+            print(f"icsrl fly: warning: could not restore {name} = {value:g}{why}", file=sys.stderr)
+        else:
+            print(f"fly: restored {name} = {now:g}")
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
 
@@ -106,8 +208,14 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         threats_seed = None if is_mqtt_url(args.threats) else parse_threats(args.threats)
-        if args.scale is not None and not args.scale > 0:
-            raise ConfigError(f"--scale must be > 0, got {args.scale}")
+        measure = args.scale == "measure"
+        if args.scale is not None and not measure:
+            try:
+                args.scale = float(args.scale)
+            except ValueError:
+                raise ConfigError(f"--scale {args.scale!r}: expected a number K > 0 or 'measure'") from None
+            if not 0 < args.scale < float("inf"):
+                raise ConfigError(f"--scale must be > 0, got {args.scale}")
         if threats_seed is None and args.scale not in (None, 1.0):
             raise ConfigError(
                 "--scale needs --threats sim:SEED: with --threats mavlink the vehicle plays the scenario at full scale"
@@ -117,12 +225,16 @@ def run(args: argparse.Namespace) -> int:
         options = MissionOptions(
             config,
             threats_seed=threats_seed,
-            scale=1.0 if args.scale is None else args.scale,
+            scale=1.0 if args.scale is None or measure else args.scale,
             rate_hz=args.rate_hz,
             on_exit=args.on_exit,
             takeoff_alt_m=args.takeoff_alt,
             link_lost_s=args.link_lost,
+            target_ne_m=None if args.target_ne is None else parse_pair(args.target_ne, "--target-ne"),
+            target_latlon=None if args.target_latlon is None else parse_pair(args.target_latlon, "--target-latlon"),
+            measure_scale=measure,
         )
+        wanted_params = parse_params(args.set_params) if args.set_params else {}
         method = get_method(args.method).build(config, args.seed, args.policy)
     except ConfigError as exc:
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
@@ -147,28 +259,38 @@ def run(args: argparse.Namespace) -> int:
         mqtt.close()
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
-    if args.scale is None and threats_seed is not None:
-        import dataclasses
-
-        from icsrl_mav.link.autopilot import vehicle_top_speed
-
-        top = vehicle_top_speed(session)
-        # 3 significant digits: the value is printed, logged in the tlog header and replayed exactly
-        scale = 1.0 if top is None else float(f"{min(1.0, top[1] / config.v_max_m_s):.3g}")
-        why = "no speed limit reported" if top is None else f"{top[0]} = {top[1]:g} m/s, v_max {config.v_max_m_s:g} m/s"
-        print(f"fly: scale K = {scale:.3g} ({why})")
-        options = dataclasses.replace(options, scale=scale)
-    args.scale = options.scale
-    clock = "lockstep" if session.lockstep else "real time"
-    print(f"fly: {args.method} on {args.connect} ({clock}), scale {args.scale:g}")
+    old_params: dict[str, float] = {}
     decision_log = None
     try:
+        try:
+            old_params = _set_params(session, wanted_params)
+        except ConfigError as exc:
+            print(f"icsrl fly: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_ARGS
+        if args.scale is None and threats_seed is not None:
+            import dataclasses
+
+            from icsrl_mav.link.autopilot import vehicle_top_speed
+
+            top = vehicle_top_speed(session)
+            if top is None:
+                print("fly: no speed limit reported: the scale will be measured after the take-off")
+                options = dataclasses.replace(options, measure_scale=True)
+            else:
+                # 3 significant digits: the value is printed, logged in the tlog header and replayed exactly
+                scale = float(f"{min(1.0, top[1] / config.v_max_m_s):.3g}")
+                print(f"fly: scale K = {scale:.3g} ({top[0]} = {top[1]:g} m/s, v_max {config.v_max_m_s:g} m/s)")
+                options = dataclasses.replace(options, scale=scale)
+        clock = "lockstep" if session.lockstep else "real time"
+        scale_text = "measured after the take-off" if options.measure_scale else f"{options.scale:g}"
+        print(f"fly: {args.method} on {args.connect} ({clock}), scale {scale_text}")
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
             decision_log = (log_dir / "decisions.jsonl").open("w")
         with stop_on_signals() as stop:
             try:
-                header = f"{args.method} seed {args.seed} {args.scenario} K={args.scale!r}"
+                k = "?" if options.measure_scale else repr(options.scale)  # fly_mission fills in a measured K
+                header = f"{args.method} seed {args.seed} {args.scenario} K={k}"
                 result = fly_mission(
                     session,
                     method,
@@ -186,9 +308,13 @@ def run(args: argparse.Namespace) -> int:
             except CommandRefused as exc:
                 print(f"icsrl fly: mission not flown: {exc}", file=sys.stderr)
                 return EXIT_MISSION_FAILED
+            except ConfigError as exc:  # a --target-ne/--target-latlon outside the area (known once flying)
+                print(f"icsrl fly: error: {exc}", file=sys.stderr)
+                return EXIT_BAD_ARGS
     finally:
         if decision_log is not None:
             decision_log.close()
+        _restore_params(session, old_params)
         session.close()
         mqtt.close()
     summary = {"method": args.method, "scenario": args.scenario, "connect": args.connect, **result.summary()}

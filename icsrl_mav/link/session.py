@@ -102,6 +102,17 @@ class Session:
 
     def param(self, name: str) -> float | None:
         """The vehicle's parameter ``name``, or None if it has none by that name."""
+        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+        return self._param_answer(name)
+
+    def set_param(self, name: str, value: float) -> float | None:
+        """PARAM_SET ``name`` to ``value`` (REAL32, as ArduPilot takes every parameter); returns the
+        value the vehicle echoes in PARAM_VALUE (clipped to its range, maybe), None if none came."""
+        self.conn.mav.param_set_send(*self.target, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32)
+        return self._param_answer(name)
+
+    def _param_answer(self, name: str) -> float | None:
+        """The PARAM_VALUE of ``name`` that answers a request just sent (None: no answer)."""
         raise NotImplementedError
 
     def advance(self, duration_s: float) -> None:
@@ -129,8 +140,7 @@ class LockstepSession(Session):
             self.take(msg)
         return result.messages[-1]
 
-    def param(self, name: str) -> float | None:
-        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+    def _param_answer(self, name: str) -> float | None:
         result = self.client.step(1, PARAM_STEP_S)  # the answer precedes the step's ACK
         found = None
         for msg in result.messages:
@@ -266,8 +276,7 @@ class RealtimeSession(Session):
 
     _next_tick_wall = -1e18
 
-    def param(self, name: str) -> float | None:
-        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+    def _param_answer(self, name: str) -> float | None:
         deadline = time.monotonic() + PARAM_TIMEOUT_S
         while time.monotonic() < deadline:
             try:
