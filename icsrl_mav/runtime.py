@@ -156,14 +156,20 @@ class MissionResult:
 
 # --- connecting ---------------------------------------------------------------------------------
 def open_session(
-    address: str, *, allow_real_vehicle: bool = False, tlog_path: Path | None = None, heartbeat_wall_s: float = 10.0
+    address: str,
+    *,
+    allow_real_vehicle: bool = False,
+    tlog_path: Path | None = None,
+    heartbeat_wall_s: float = 10.0,
+    signing_key: bytes | None = None,
 ) -> Session:
     """Connect, check the vehicle and the guard, and return the right session (lockstep or not).
+    With ``signing_key`` the link is MAVLink2-signed both ways (``link.mavlink.enable_signing``).
 
     Raises :class:`~icsrl_mav.link.autopilot.UnsupportedVehicle` (an unsupported autopilot or
     type, or a real vehicle without ``allow_real_vehicle``) and :class:`LinkError`.
     """
-    conn = connect(address, wait_heartbeat_s=heartbeat_wall_s)
+    conn = connect(address, wait_heartbeat_s=heartbeat_wall_s, signing_key=signing_key)
     session: Session = RealtimeSession(conn, tlog_path, address=address)
     try:
         heartbeat = conn.messages.get("HEARTBEAT")

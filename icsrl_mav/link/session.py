@@ -184,13 +184,13 @@ class RealtimeSession(Session):
         """A stale stream link (TCP): reopen it, waiting longer each time (backoff)."""
         if self.address is None or not self.address.startswith(("tcp:", "udpout:")) or now < self._next_reconnect_wall:
             return
-        from icsrl_mav.link.mavlink import connect
+        from icsrl_mav.link.mavlink import connect, signing_key_of
 
         self._next_reconnect_wall = now + self._backoff_s
         wait_s = min(self._backoff_s, RECONNECT_MAX_S)
         self._backoff_s = min(2.0 * self._backoff_s, RECONNECT_MAX_S)
         try:
-            conn = connect(self.address, wait_heartbeat_s=wait_s)
+            conn = connect(self.address, wait_heartbeat_s=wait_s, signing_key=signing_key_of(self.conn))
         except LinkError:
             return
         self.conn.close()
