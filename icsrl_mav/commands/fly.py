@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import add_method_arguments
+from icsrl_mav.commands._common import (
+    add_method_arguments,
+    float_in,
+    nonnegative_int,
+    output_dir,
+    output_file,
+    positive_float,
+    signing_key_file,
+)
 from icsrl_mav.scenario import SCENARIOS
 
 DEFAULT_METHOD = "ics"
@@ -83,16 +91,36 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="set these vehicle parameters before the flight (e.g. WPNAV_SPEED=1500 on ArduCopter, SIM_SPD_XY_MS=14 "
         "on sim_vehicle) and restore their old values at the end, also after Ctrl-C or a failure",
     )
-    p.add_argument("--rate-hz", type=float, default=20.0, metavar="HZ", help="setpoint stream rate (default 20)")
-    p.add_argument("--takeoff-alt", type=float, default=50.0, metavar="M", help="take-off altitude (default 50 m)")
+    p.add_argument(
+        "--rate-hz", type=float_in(0.5, 100.0), default=20.0, metavar="HZ", help="setpoint stream rate (default 20)"
+    )
+    p.add_argument(
+        "--takeoff-alt",
+        type=float_in(0.0, 1000.0, low_open=True),
+        default=50.0,
+        metavar="M",
+        help="take-off altitude (default 50 m)",
+    )
     p.add_argument("--on-exit", default="hold", choices=["hold", "land", "rtl"], help="mode at the end (default: hold)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the method (default 0)")
-    p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write decisions.jsonl and flight.tlog here")
-    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the mission summary as JSON")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the method (default 0)")
+    p.add_argument(
+        "--log", type=output_dir, default=None, metavar="DIR", help="write decisions.jsonl and flight.tlog here"
+    )
+    p.add_argument("--json", type=output_file, default=None, metavar="PATH", help="write the mission summary as JSON")
+    p.add_argument(
+        "--signing-key-file",
+        type=signing_key_file,
+        default=None,
+        metavar="PATH",
+        help="sign the link with MAVLink2 signing (the 32-byte key as 64 hex digits, the vehicle's key); frames "
+        "from the vehicle not signed with it are dropped (docs/security.md)",
+    )
     p.add_argument(
         "--allow-real-vehicle", action="store_true", help="fly a vehicle that has no SIM_* parameters (a real one)"
     )
-    p.add_argument("--link-lost", type=float, default=10.0, metavar="S", help="wall s without telemetry = link lost")
+    p.add_argument(
+        "--link-lost", type=positive_float, default=10.0, metavar="S", help="wall s without telemetry = link lost"
+    )
     p.set_defaults(func=run)
 
 
@@ -250,7 +278,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
     try:
-        session = open_session(args.connect, allow_real_vehicle=args.allow_real_vehicle, tlog_path=tlog)
+        session = open_session(
+            args.connect, allow_real_vehicle=args.allow_real_vehicle, tlog_path=tlog, signing_key=args.signing_key_file
+        )
     except UnsupportedVehicle as exc:
         mqtt.close()
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
