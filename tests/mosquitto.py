@@ -56,7 +56,9 @@ def _free_port() -> int:
 class Mosquitto:
     """One broker process; ``with Mosquitto() as broker:`` starts and stops it."""
 
-    def __init__(self) -> None:
+    def __init__(self, tls: bool = False) -> None:
+        """``tls``: the listener speaks TLS only, with a server certificate for 127.0.0.1 signed by a
+        throw-away CA (:attr:`ca_file`), made with ``openssl``."""
         binary = mosquitto_binary()
         if binary is None or shutil.which("mosquitto_passwd") is None:
             raise FileNotFoundError("mosquitto / mosquitto_passwd not installed")
@@ -65,10 +67,27 @@ class Mosquitto:
         self.port = 0
         self.proc: subprocess.Popen[bytes] | None = None
         self.log_path = self.dir / "mosquitto.log"
+        self.tls = tls
+        self.ca_file = self.dir / "ca.crt"
         self._write_files()
 
     def url(self, user: str = "icsrl", password: str | None = None, prefix: str = "icsrl") -> str:
-        return f"mqtt://{user}:{USERS[user] if password is None else password}@{HOST}:{self.port}/{prefix}"
+        scheme = "mqtts" if self.tls else "mqtt"
+        query = f"?ca={self.ca_file}" if self.tls else ""
+        return f"{scheme}://{user}:{USERS[user] if password is None else password}@{HOST}:{self.port}/{prefix}{query}"
+
+    def _make_certificates(self) -> list[Path]:
+        d = self.dir
+        ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+        run = lambda *args: subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=d)  # noqa: E731
+        run("req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.crt", "-days", "2", "-subj", "/CN=icsrl test CA")
+        run("req", *ec, "-keyout", "server.key", "-out", "server.csr", "-subj", f"/CN={HOST}")
+        (d / "san.ext").write_text(f"subjectAltName=IP:{HOST}\n")
+        run(
+            "x509", "-req", "-in", "server.csr", "-CA", "ca.crt", "-CAkey", "ca.key", "-CAcreateserial",
+            "-out", "server.crt", "-days", "2", "-extfile", "san.ext",
+        )  # fmt: skip
+        return [d / "server.crt", d / "server.key", d / "ca.crt"]
 
     def _write_files(self) -> None:
         passwd, acl = self.dir / "passwd", self.dir / "acl"
@@ -79,6 +98,10 @@ class Mosquitto:
         self.conf = self.dir / "mosquitto.conf"
         acl.chmod(0o600)
         self.files = [passwd, acl]
+        if self.tls:
+            self.files += self._make_certificates()
+            for path in self.files:
+                path.chmod(0o600)
         owner = None
         if os.geteuid() == 0:
             with contextlib.suppress(KeyError):
@@ -92,7 +115,12 @@ class Mosquitto:
         self.conf.write_text(
             f"per_listener_settings false\nallow_anonymous false\npassword_file {self._passwd}\n"
             f"acl_file {self._acl}\npersistence false\nlistener {self.port} {HOST}\n"
-            f"log_dest file {self.log_path}\nlog_type error\nlog_type warning\nlog_type notice\n"
+            + (
+                f"cafile {self.ca_file}\ncertfile {self.dir / 'server.crt'}\nkeyfile {self.dir / 'server.key'}\n"
+                if self.tls
+                else ""
+            )
+            + f"log_dest file {self.log_path}\nlog_type error\nlog_type warning\nlog_type notice\n"
         )
         self.conf.chmod(0o600)
         if os.geteuid() == 0:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -86,6 +87,23 @@ def test_a_wrong_password_is_refused_by_the_broker_and_by_the_commands(broker: M
         timeout=WALL_CAP_S,
     )
     assert bridge.returncode == 3 and "login refused for user 'observer'" in bridge.stderr, bridge.stderr
+
+
+def test_tls_with_the_brokers_ca_connects_and_without_it_is_refused() -> None:
+    if mosquitto_binary() is None or shutil.which("openssl") is None:
+        pytest.skip("mosquitto or openssl is not installed (scripts/setup.sh installs mosquitto as root)")
+    with Mosquitto(tls=True) as tls_broker:
+        listener = link(tls_broker, "icsrl", ("icsrl/#",))
+        try:
+            listener.publish("icsrl/check", b"over TLS")
+            wait_for("a message over TLS", lambda: any(p == b"over TLS" for _, p, _ in listener.drain()))
+        finally:
+            listener.close()
+        no_ca = tls_broker.url().split("?")[0]  # the system's CAs do not know our throw-away CA
+        with pytest.raises(LinkError, match="CERTIFICATE_VERIFY_FAILED"):
+            MqttLink(MqttConfig.from_url(no_ca)).start()
+        with pytest.raises(LinkError, match="a TLS listener needs mqtts://"):
+            MqttLink(MqttConfig.from_url(no_ca.replace("mqtts://", "mqtt://"))).start(wait_s=2.0)
 
 
 def test_topics_outside_the_acl_are_refused(broker: Mosquitto) -> None:

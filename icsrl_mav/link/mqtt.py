@@ -27,6 +27,7 @@ import asyncio
 import collections
 import contextlib
 import json
+import logging
 import math
 import os
 import ssl
@@ -66,6 +67,9 @@ CLOCK_TOLERANCE_S = 0.2
 as measured at the decision time rather than from its future."""
 VEHICLE_PERIOD_S = 0.2
 """Vehicle state is published at most every 0.2 s (wall time)."""
+LOGGER = logging.getLogger(__name__)
+"""paho's and aiomqtt's log (silent unless configured): what matters is said through :meth:`MqttLink.events`."""
+LOGGER.addHandler(logging.NullHandler())
 
 
 @dataclass(frozen=True)
@@ -241,7 +245,7 @@ class MqttLink:
         while time.monotonic() < deadline and not self.connected.is_set() and not self._fatal.is_set():
             self.connected.wait(0.05)
         if self._fatal.is_set() or not self.connected.is_set():
-            why = self._error or "no answer"
+            why = self._error or "no CONNACK from the broker; a TLS listener needs mqtts://"
             self.close(wait_s=1.0)
             if not self._fatal.is_set():
                 why = f"not connected within {wait_s:g} s ({why})"
@@ -307,6 +311,7 @@ class MqttLink:
                 username=c.username,
                 password=c.password,
                 identifier=self.client_id,
+                logger=LOGGER,
                 will=will,
                 keepalive=c.keepalive_s,
                 timeout=c.connect_timeout_s,
@@ -325,7 +330,8 @@ class MqttLink:
             except _Refused as exc:
                 self._lost(str(exc), fatal=True)
             except aiomqtt.MqttError as exc:
-                self._lost(str(exc) or type(exc).__name__)
+                why = str(exc) or type(exc).__name__
+                self._lost(f"TLS: {why}" if why.startswith("[SSL") else why, fatal=why.startswith("[SSL"))
             if self._fatal.is_set():
                 return
             with contextlib.suppress(TimeoutError):
