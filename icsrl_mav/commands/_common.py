@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -139,11 +140,22 @@ def output_file(text: str) -> Path:
     folder = path.parent
     if not folder.is_dir():
         raise argparse.ArgumentTypeError(f"{text}: folder {str(folder)!r} does not exist")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise argparse.ArgumentTypeError(f"{text}: not writable")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"{text}: cannot write in {str(folder)!r}")
+    _probe_writable(path, text)
     return path
+
+
+def _probe_writable(path: Path, text: str) -> None:
+    """Open ``path`` for appending (it exists) or create and remove a scratch file beside it: the
+    only check that also holds for root, read-only mounts and pseudo file systems."""
+    try:
+        if path.exists():
+            with path.open("ab"):
+                pass
+        else:
+            with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".icsrl-probe-"):
+                pass
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{text}: cannot write there ({exc.strerror or exc})") from None
 
 
 def output_dir(text: str) -> Path:
@@ -154,14 +166,12 @@ def output_dir(text: str) -> Path:
     if path.exists():
         if not path.is_dir():
             raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise argparse.ArgumentTypeError(f"{text}: cannot write in it")
+        _probe_writable(path / ".icsrl-probe", text)
         return path
     parent = path.parent
     if not parent.is_dir():
         raise argparse.ArgumentTypeError(f"{text}: folder {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"{text}: cannot create it in {str(parent)!r}")
+    _probe_writable(parent / ".icsrl-probe", text)
     return path
 
 

@@ -46,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=output_file,
         default=None,
         metavar="PATH",
-        help="write the metrics as JSON to PATH (checked first)",
+        help="write the metrics as JSON to PATH",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument(
