@@ -201,15 +201,16 @@ _UNPACKED: dict[str, Path] = {}
 """Per worker process: policy folders already unpacked, by content digest."""
 
 
-def _policy_folder(files: dict[str, bytes] | None) -> Path | None:
-    """The shipped policy folder on this worker (unpacked once per process), None for the default."""
+def _policy_folder(files: dict[str, bytes] | None, name: str) -> Path | None:
+    """The shipped policy folder on this worker (unpacked once per process, under the folder's own
+    name), None for the default."""
     if files is None:
         return None
-    digest = hashlib.sha256(b"".join(name.encode() + b"\0" + data for name, data in files.items())).hexdigest()
+    digest = hashlib.sha256(b"".join(k.encode() + b"\0" + data for k, data in files.items())).hexdigest()
     if digest not in _UNPACKED:
         scratch = Path(tempfile.mkdtemp(prefix="icsrl-policy-"))
         atexit.register(shutil.rmtree, scratch, True)
-        _UNPACKED[digest] = unpack_folder(files, scratch)
+        _UNPACKED[digest] = unpack_folder(files, scratch / (Path(name).name or "policy"))
     return _UNPACKED[digest]
 
 
@@ -217,13 +218,18 @@ def _policy_folder(files: dict[str, bytes] | None) -> Path | None:
 
 
 def _evaluation_batch(
-    method: str, policy: dict[str, bytes] | None, config: Any, episodes: int, seed: int, batch: int
+    method: str, policy: dict[str, bytes] | None, policy_name: str, config: Any, episodes: int, seed: int, batch: int
 ) -> Any:
     from icsrl_mav.evaluate import run_episodes
     from icsrl_mav.methods import get_method
 
-    build = get_method(method).builder(_policy_folder(policy))
-    return run_episodes(build, config, episodes, seed, batches={batch})
+    folder = _policy_folder(policy, policy_name)
+    try:
+        return run_episodes(get_method(method).builder(folder), config, episodes, seed, batches={batch})
+    except IcsrlError as exc:  # name the user's folder, not this worker's copy of it
+        if folder is None or str(folder) not in str(exc):
+            raise
+        raise type(exc)(str(exc).replace(str(folder), policy_name)) from None
 
 
 def _report_batch(method: str, config: Any, episodes: int, seed: int, batch: int) -> Any:
@@ -279,7 +285,7 @@ def evaluate_on_ray(
     get_method(method).builder(policy_dir)  # fail here, before any task, if it cannot be built
     with ray_session(ray_config) as ray:
         policy = ray.put(pack_folder(policy_dir)) if policy_dir is not None else None
-        calls = [(method, policy, config, episodes, seed, b) for b in range(batch_count(episodes))]
+        calls = [(method, policy, str(policy_dir), config, episodes, seed, b) for b in range(batch_count(episodes))]
         parts = run_tasks(
             ray, _evaluation_batch, calls, max_retries=ray_config.max_retries, progress=progress, desc="batches"
         )
