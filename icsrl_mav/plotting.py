@@ -6,6 +6,7 @@ the figure; nothing here selects a backend or writes files.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -86,13 +87,15 @@ def draw_flight(
     experts: np.ndarray | None = None,
     exposed: np.ndarray | None = None,
     title: str | None = None,
+    expert_names: Sequence[str] | None = None,
 ) -> None:
     """Draw a flown mission (``icsrl demo``, ``icsrl replay``) in the style of :func:`draw_trajectory`.
 
     ``trajectory.hostiles`` may hold NaN where a hostile was not seen (its track then has gaps);
     detection and attack circles are drawn around each hostile's last *seen* position.
     ``experts`` ``(T,)`` colours the friendly's track by the expert in control (-1: none);
-    ``exposed`` ``(T,)`` marks the decision points inside some hostile's detection radius.
+    ``exposed`` ``(T,)`` marks the decision points inside some hostile's detection radius;
+    ``expert_names`` labels expert ``e`` (the ensemble's names, :func:`expert_names`; else ``expert e``).
     """
     from matplotlib.patches import Circle
 
@@ -109,7 +112,8 @@ def draw_flight(
         for e in np.unique(experts[experts >= 0]):
             at = experts == e
             colour = EXPERT_COLOURS[int(e) % len(EXPERT_COLOURS)]
-            ax.scatter(f[at, 1], f[at, 0], s=5, color=colour, zorder=4, label=f"expert {int(e)}")
+            label = expert_names[int(e)] if expert_names and int(e) < len(expert_names) else f"expert {int(e)}"
+            ax.scatter(f[at, 1], f[at, 0], s=5, color=colour, zorder=4, label=label)
     if exposed is not None and exposed.any():
         ax.scatter(
             f[exposed, 1],
@@ -123,6 +127,16 @@ def draw_flight(
             label="exposed",
         )
     ax.legend(loc="lower right", fontsize=7)
+
+
+def expert_names(records: list[Any]) -> tuple[str, ...] | None:
+    """The ensemble's expert names from the pipeline's decision records (``Decision.info["experts"]``),
+    None for a method without named experts."""
+    for r in records:
+        names = r.decision.info.get("experts")
+        if names is not None:
+            return tuple(str(n) for n in names)
+    return None
 
 
 def flight_from_records(

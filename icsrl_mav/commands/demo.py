@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.commands._common import write_json
     from icsrl_mav.methods import get_method
-    from icsrl_mav.plotting import draw_flight, flight_from_records
+    from icsrl_mav.plotting import draw_flight, expert_names, flight_from_records
     from icsrl_mav.runtime import MissionOptions, fly_mission, open_session, stop_on_signals
     from icsrl_mav.scenario import get_scenario
     from icsrl_mav.world import OUTCOMES, World
@@ -67,12 +67,14 @@ def run(args: argparse.Namespace) -> int:
     trajectory, experts, exposed = flight_from_records(result.records, config, outcome, waypoints)
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     title = f"{get_method(args.method).label} over MAVLink, seed {args.seed}"
-    draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=title)
+    names = expert_names(result.records)
+    draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=title, expert_names=names)
     fig.tight_layout()
     fig.savefig(out / "demo.png", dpi=120)
     plt.close(fig)
     wall_s = time.monotonic() - start
     summary = {"method": args.method, "seed": args.seed, "scenario": args.scenario, **result.summary()}
+    summary["expert_names"] = None if names is None else list(names)
     summary["wall_s"] = round(wall_s, 2)
     write_json(out / "summary.json", summary)
     print(

@@ -161,14 +161,16 @@ def _plot(path: Path, result: Any, config: Any, method: str | None, scale: float
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from icsrl_mav.plotting import draw_flight, draw_track, flight_from_records
+    from icsrl_mav.plotting import draw_flight, draw_track, expert_names, flight_from_records
     from icsrl_mav.world import OUTCOMES
 
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     if result.records:
         outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
         trajectory, experts, exposed = flight_from_records(result.records, config, outcome, result.waypoints)
-        draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=f"replay ({method})")
+        names = expert_names(result.records)
+        title = f"replay ({method})"
+        draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=title, expert_names=names)
     else:
         draw_track(ax, result.flight.track, title="replay (no decisions)")
     fig.tight_layout()
