@@ -209,3 +209,19 @@ def test_a_bad_key_file_is_refused_before_start(tmp_path: Path, content: str, me
     )
     assert run.returncode == 2, run.stderr
     assert message in run.stderr and "Traceback" not in run.stderr, run.stderr
+
+
+def test_icsrl_fly_flies_a_whole_mission_over_a_signed_link(tmp_path: Path) -> None:
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(KEY.hex())
+    signing = ("--signing-key-file", str(key_file))
+    with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--lockstep", "--seed", "2", *signing) as vehicle:
+        fly = [sys.executable, "-m", "icsrl_mav", "fly", "--connect", vehicle.address, "--method", "straight"]
+        done = subprocess.run(
+            [*fly, *signing, "--json", str(tmp_path / "s.json")],
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert '"outcome": "success"' in (tmp_path / "s.json").read_text()
