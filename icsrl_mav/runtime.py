@@ -340,6 +340,11 @@ class ThreatFeed(Protocol):
         """The latest reports, local NED, on the vehicle clock, for a decision at ``t_s``."""
         ...
 
+    @property
+    def stop_reason(self) -> str | None:
+        """Set when the feed's operator asked to end the mission (it ends as on SIGTERM)."""
+        ...
+
 
 class MissionPublisher(Protocol):
     """Decisions and vehicle state also go here (``--publish mqtt://``, link.mqtt.MqttPublisher)."""
@@ -438,8 +443,10 @@ def fly_mission(
             f"{'lockstep' if session.lockstep else 'real time'}"
         )
         while True:
-            if stop.signal is not None:
-                result.outcome, result.reason = "interrupted", f"signal {stop.signal}"
+            feed_stop = None if feed is None else feed.stop_reason
+            if stop.signal is not None or feed_stop:
+                result.outcome = "interrupted"
+                result.reason = f"signal {stop.signal}" if stop.signal is not None else str(feed_stop)
                 result.exit_code = EXIT_MISSION_FAILED
                 break
             if threats is not None:

@@ -228,3 +228,11 @@ def test_broker_urls_parse_into_a_config_and_bad_ones_say_why(monkeypatch: pytes
             MqttConfig.from_url(url)
     with pytest.raises(ConfigError, match="TLS files"):
         MqttConfig.from_url("mqtts://h/p?ca=/nonexistent/ca.pem").tls_context()
+
+
+def test_a_stop_command_ends_the_mission_and_others_are_refused() -> None:
+    feed = MqttThreats(None)
+    assert "rejected" in feed.command(b'{"command": "land"}') and feed.stop_reason is None
+    assert "rejected" in feed.command(b"stop") and feed.stats.rejected["command"] == 2
+    assert "ending the mission" in feed.command(b'{"command": "stop"}')
+    assert feed.stop_reason == "MQTT command stop on icsrl/command"

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -247,6 +246,7 @@ def test_tracks_in_decisions_out_through_the_broker_restarted_mid_flight(broker:
             fly_id, bridge_id = online("fly"), online("bridge")
             for payload in (b"{oops", json.dumps({"icao_address": 1}).encode()):  # during the flight
                 feeder.publish(JUNK_TOPIC, payload, qos=1)
+            feeder.publish("icsrl/command", b'{"command": "stop"}', qos=1)  # not the feeder's to say: dropped
             wait_for("a hostile track from the bridge", lambda: take() or bool(tracks), WALL_CAP_S)
             feeder.publish(*tracks[0], qos=1)  # the bridge's message again: a duplicate (or a late one)
             wait_for("3 decisions on hostiles from the broker", lambda: with_hostiles() >= 3, WALL_CAP_S)
@@ -259,8 +259,10 @@ def test_tracks_in_decisions_out_through_the_broker_restarted_mid_flight(broker:
                 lambda: with_hostiles(before) >= 3,
                 WALL_CAP_S,
             )
-            fly.send_signal(signal.SIGTERM)
+            operator = link(broker, "icsrl")
+            operator.publish("icsrl/command", b'{"command": "stop"}', qos=1)  # QoS 1: the fly ends its mission
             fly_out, _ = fly.communicate(timeout=60)
+            operator.close()
             bridge.kill()  # no goodbye: the broker publishes its Last Will
             bridge.wait(timeout=10)
         finally:
@@ -269,7 +271,9 @@ def test_tracks_in_decisions_out_through_the_broker_restarted_mid_flight(broker:
             observer.close()
             feeder.close()
     assert fly.returncode == 1 and "outcome interrupted" in fly_out, fly_out
+    assert "mqtt: command stop on icsrl/command" in fly_out and "vehicle left in HOLD" in fly_out, fly_out
     summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["reason"] == "MQTT command stop on icsrl/command", summary
     threats = summary["mqtt"]["threats"]
     assert threats["connects"] == 2 and summary["mqtt"]["publish"]["connects"] == 2, summary["mqtt"]
     kinds = threats["rejected_by_kind"]

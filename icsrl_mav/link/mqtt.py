@@ -57,7 +57,9 @@ from icsrl_mav.pipeline import DecisionRecord, HostileMeasurement
 QOS_STREAM = 0
 """Tracks, decisions, vehicle state: a lost message is superseded by the next one."""
 QOS_STATUS = 1
-"""The retained status and its Last Will: must arrive."""
+"""The retained status and its Last Will, and commands: must arrive."""
+COMMANDS = ("stop",)
+"""What ``PREFIX/command`` may say: ``{"command": "stop"}`` ends the mission as SIGTERM does."""
 PASSWORD_ENV = "ICSRL_MQTT_PASSWORD"
 """Where the password is read from when the URL names a user but no password (keeps it off ``ps``)."""
 AUTH_REFUSED_CODES = frozenset({4, 5, 134, 135})
@@ -441,21 +443,41 @@ class MqttThreats:
         self.reports: dict[int, tuple[TrackReport, float]] = {}
         """icao -> (latest report kept, its vehicle time)."""
         self.frame: NedFrame | None = None
+        self.command_topic = f"{link.config.prefix}/command" if link is not None else "icsrl/command"
+        self.stop_reason: str | None = None
+        """Set by a ``stop`` command: the mission ends (the vehicle left in its exit mode)."""
 
     @classmethod
     def open(cls, config: MqttConfig, wait_s: float = 10.0, limits: FeedLimits | None = None) -> MqttThreats:
-        link = MqttLink(config, [(tracks_filter(config.prefix), QOS_STREAM)], role="fly").start(wait_s)
-        return cls(link, limits)
+        subscriptions = [(tracks_filter(config.prefix), QOS_STREAM), (f"{config.prefix}/command", QOS_STATUS)]
+        return cls(MqttLink(config, subscriptions, role="fly").start(wait_s), limits)
 
     def report(self, session: Any) -> list[str]:
         """Take what arrived; the texts to say (connection events, the first rejections)."""
         texts = [f"mqtt: {e}" for e in self.link.events()] if self.link is not None else []
         now = self.clock()
         for topic, payload, _ in self.link.drain() if self.link is not None else []:
+            if topic == self.command_topic:
+                texts.append(f"mqtt: {self.command(payload)}")
+                continue
             rejection = self.take(topic, payload, now, session.telemetry)
             if rejection is not None and self.stats.rejected[rejection.kind] <= self.SAY_FIRST:
                 texts.append(f"mqtt: rejected {rejection}")
         return texts
+
+    def command(self, payload: bytes) -> str:
+        """A message on ``PREFIX/command``: ``{"command": "stop"}`` sets :attr:`stop_reason`; what it did."""
+        try:
+            data = json.loads(payload)
+            name = data.get("command") if isinstance(data, dict) else None
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            name = None
+        if name not in COMMANDS:
+            rejection = Rejection(self.command_topic, "command", f"unknown command {payload[:80]!r}; known: {COMMANDS}")
+            self.stats.reject(rejection)
+            return f"rejected {rejection}"
+        self.stop_reason = f"MQTT command stop on {self.command_topic}"
+        return f"command stop on {self.command_topic}: ending the mission"
 
     def take(self, topic: str, payload: bytes, now_unix_s: float, telemetry: Any) -> Rejection | None:
         """One message: kept as its track's latest report (None), or counted and returned as rejected."""

@@ -55,6 +55,7 @@ REJECTION_KINDS = (
     "duplicate",
     "out_of_order",
     "not_placeable",
+    "command",
 )
 """Every :attr:`Rejection.kind`, the keys :class:`FeedStats` counts under."""
 
