@@ -33,7 +33,7 @@ MAX_SEED = 16_777_215
 """SIM_SEED's range, 0..2^24 - 1 (a REAL32 parameter holds integers exactly up to there)."""
 MAX_EPOCH_UNIX_S = 4_102_444_800.0
 """2100-01-01 UTC."""
-GCS_FAILSAFE_ACTIONS = {"off": 0, "rtl": 1, "land": 5}
+GCS_FAILSAFE_ACTIONS = {"off": 0, "rtl": 1, "land": 5, "brake": 7}
 """--gcs-failsafe -> FS_GCS_ENABLE (ArduCopter's values)."""
 DEFAULT_TCP = Endpoint("tcpin", "127.0.0.1", 5760)
 
@@ -183,7 +183,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--gcs-failsafe",
         default="off",
         choices=list(GCS_FAILSAFE_ACTIONS),
-        help="FS_GCS_ENABLE: RTL or LAND when no ground-station HEARTBEAT came for --gcs-timeout s while armed "
+        help="FS_GCS_ENABLE: RTL, LAND or BRAKE when no ground-station HEARTBEAT came for --gcs-timeout s while armed "
         "(default off, as ArduCopter)",
     )
     p.add_argument(

@@ -80,7 +80,7 @@ class VehicleConfig:
     """``SIM_VEL_TC_S``: time constant of the horizontal velocity loop; 0 flies a velocity setpoint
     at once, without the acceleration limit (the scenario's point mass, for lockstep evaluation)."""
     gcs_failsafe: int = 0
-    """``FS_GCS_ENABLE``: 0 off (ArduCopter's default), 1 RTL, 5 LAND when no ground-station
+    """``FS_GCS_ENABLE``: 0 off (ArduCopter's default), 1 RTL, 5 LAND, 7 BRAKE when no ground-station
     HEARTBEAT arrived for ``gcs_timeout_s`` while armed (only once one was seen)."""
     gcs_timeout_s: float = 5.0
     """``FS_GCS_TIMEOUT`` (s of vehicle time; ArduCopter's default 5, range 2..120)."""
@@ -106,7 +106,7 @@ class VehicleConfig:
             (self.autopilot in ("ardupilot", "px4"), f"autopilot must be ardupilot or px4, got {self.autopilot}")
         )
         checks.append((0.0 <= self.velocity_tc_s <= 5.0, f"velocity_tc_s must be in [0, 5], got {self.velocity_tc_s}"))
-        checks.append((self.gcs_failsafe in range(7), f"gcs_failsafe must be in 0..6, got {self.gcs_failsafe}"))
+        checks.append((self.gcs_failsafe in range(8), f"gcs_failsafe must be in 0..7, got {self.gcs_failsafe}"))
         checks.append(
             (
                 math.isfinite(self.gcs_timeout_s) and 2.0 <= self.gcs_timeout_s <= 120.0,

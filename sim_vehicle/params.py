@@ -38,7 +38,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SIM_ADSB_ALT_M", 0.0, 5000.0, "m", "altitude above home reported for hostiles"),
     ParamSpec("SIM_SEED", 0.0, 16_777_215.0, "", "scenario seed; setting it while disarmed starts a new episode"),
     ParamSpec("SIM_VEL_TC_S", 0.0, 5.0, "s", "velocity loop time constant; 0: velocity setpoints flown at once"),
-    ParamSpec("FS_GCS_ENABLE", 0.0, 6.0, "", "GCS failsafe: 0 off, 5 LAND, other values RTL (ArduCopter's numbering)"),
+    ParamSpec("FS_GCS_ENABLE", 0.0, 7.0, "", "GCS failsafe: 0 off, 4 and 5 LAND, 7 BRAKE, others RTL (ArduCopter's)"),
     ParamSpec("FS_GCS_TIMEOUT", 2.0, 120.0, "s", "GCS failsafe after this long without a ground-station HEARTBEAT"),
     ParamSpec("SYSID_MYGCS", 1.0, 255.0, "", "system id whose HEARTBEATs count as the ground station's"),
 )

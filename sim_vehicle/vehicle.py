@@ -47,8 +47,9 @@ MAX_STEP_REQUEST_S = 600.0
 DEFAULT_CHANNEL = 0
 """The channel a vehicle starts with (its queue is :attr:`Vehicle.outbox`); a server replaces it
 with one channel per link."""
-GCS_FAILSAFE_RTL, GCS_FAILSAFE_LAND = 1, 5
-"""FS_GCS_ENABLE values (ArduCopter's numbering; 2, 3, 4 and 6 act as RTL here)."""
+GCS_FAILSAFE_MODES = {4: LAND, 5: LAND, 7: BRAKE}
+"""FS_GCS_ENABLE -> mode (ArduCopter's numbering: 4 "SmartRTL or LAND" and 5 LAND land, 7 "BRAKE or
+LAND" brakes; 1, 2, 3 and 6, RTL and its SmartRTL / mission variants, are RTL here)."""
 
 # MAVFTP opcodes and error codes used to refuse file access.
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
@@ -447,7 +448,7 @@ class Vehicle:
 
     def _check_gcs_failsafe(self) -> None:
         """ArduCopter's GCS failsafe: no ground-station HEARTBEAT for FS_GCS_TIMEOUT while armed
-        (and once one was seen) -> RTL or LAND (FS_GCS_ENABLE); disarm if still on the ground."""
+        (and once one was seen) -> RTL, LAND or BRAKE (FS_GCS_ENABLE); disarm if still on the ground."""
         action = round(self.params["FS_GCS_ENABLE"])
         last = self.gcs_last_seen_s
         if action == 0 or last is None or self.gcs_failsafe or not self.armed:
@@ -459,8 +460,8 @@ class Vehicle:
             self.text(SEV_CRITICAL, "GCS Failsafe: disarming")
             self.disarm(force=True)
             return
-        mode = LAND if action == GCS_FAILSAFE_LAND else RTL
-        if self.mode in (RTL, LAND):
+        mode = GCS_FAILSAFE_MODES.get(action, RTL)
+        if self.mode in (RTL, LAND) or self.mode == mode:
             self.text(SEV_CRITICAL, f"GCS Failsafe: already in {MODE_NAMES[self.mode]}")
             return
         self.set_mode(mode)

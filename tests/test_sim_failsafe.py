@@ -1,6 +1,6 @@
 """ArduCopter's GCS failsafe (FS_GCS_ENABLE / FS_GCS_TIMEOUT), off by default as in ArduCopter:
 once a ground station's HEARTBEAT was seen, losing it for longer than the timeout while armed
-switches to RTL or LAND; a HEARTBEAT clears it. Driven message by message, in vehicle time."""
+switches to RTL, LAND or BRAKE; a HEARTBEAT clears it. Driven message by message, in vehicle time."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_vehicle.config import VehicleConfig
-from sim_vehicle.vehicle import GUIDED, LAND, RTL, Vehicle
+from sim_vehicle.vehicle import BRAKE, GUIDED, LAND, RTL, Vehicle
 
 TIMEOUT_S = 3.0
 
@@ -51,7 +51,7 @@ class Gcs:
         assert self.v.armed and self.v.mode == GUIDED and -self.v.state.down_m > 9.0, "takeoff failed"
 
 
-@pytest.mark.parametrize(("action", "mode"), [(1, RTL), (5, LAND)])
+@pytest.mark.parametrize(("action", "mode"), [(1, RTL), (3, RTL), (4, LAND), (5, LAND), (7, BRAKE)])
 def test_losing_the_ground_station_heartbeat_while_flying_switches_to_rtl_or_land(action: int, mode: int) -> None:
     g = Gcs(VehicleConfig(gcs_failsafe=action, gcs_timeout_s=TIMEOUT_S))
     g.airborne()
