@@ -136,8 +136,6 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--tensorboard with --ray: the event files come back in OUT/tensorboard; drop it")
         from icsrl_mav.scale import RayConfig, train_on_ray
 
-        for run_out in outs:
-            run_out.mkdir(parents=True, exist_ok=True)
         for record, run_out in zip(train_on_ray(RayConfig(args.ray), runs, outs, progress=progress), outs, strict=True):
             _print_record(record, run_out)
         return 0
