@@ -19,7 +19,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.link.lockstep import LockstepClient
-from icsrl_mav.link.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, connect, read_signing_key
+from icsrl_mav.link.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, connect
+from icsrl_mav.link.signing_key import read_signing_key
 from sim_vehicle.config import VehicleConfig
 from sim_vehicle.params import initial_values
 from sim_vehicle.signing import BAD_SIGNATURE, REPLAY, UNSIGNED, Signing

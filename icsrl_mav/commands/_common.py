@@ -187,7 +187,7 @@ def input_file(text: str) -> Path:
 
 def signing_key_file(text: str) -> bytes:
     """A MAVLink 2 signing key file (32 bytes as 64 hex digits) -> the key."""
-    from icsrl_mav.link.mavlink import read_signing_key
+    from icsrl_mav.link.signing_key import read_signing_key
 
     try:
         return read_signing_key(input_file(text))

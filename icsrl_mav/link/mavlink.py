@@ -22,7 +22,7 @@ Signing (``connect(..., signing_key=KEY)``, ``icsrl fly --signing-key-file``): e
 is signed; received frames must be signed with the key (RADIO_STATUS and RADIO excepted, as the
 spec allows), their signature checked before their timestamp (pymavlink checks the timestamp
 first, so a forged frame could move the replay window: that order is fixed here). A key file
-holds the 32-byte key as 64 hex digits (docs/security.md).
+holds the 32-byte key as 64 hex digits (``link/signing_key.py``, docs/security.md).
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil picks MAVLink 2 f
 from pymavlink import mavutil
 
 from icsrl_mav.errors import ConfigError, LinkError
+from icsrl_mav.link.signing_key import SIGNING_KEY_BYTES
 
 DIALECT = "ardupilotmega"
 GCS_SYSTEM_ID = 255
@@ -49,7 +50,6 @@ GCS_COMPONENT_ID = mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 """190, the ground-station component id."""
 DEFAULT_SERIAL_BAUD = 115_200
 HEARTBEAT_TIMEOUT_S = 10.0
-SIGNING_KEY_BYTES = 32
 UNSIGNED_ALLOWED = (mavutil.mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavutil.mavlink.MAVLINK_MSG_ID_RADIO)
 """Messages the signing spec lets through unsigned (radio modems inject them)."""
 NEW_STREAM_WINDOW = 6_000_000
@@ -135,24 +135,6 @@ def _baud(text: str, baud: str) -> int:
     if value <= 0:
         raise LinkError(f"connection {text!r}: baud rate {value} must be positive")
     return value
-
-
-def read_signing_key(path: str | Path) -> bytes:
-    """The 32-byte signing key in ``path`` (64 hex digits; whitespace ignored); ConfigError if not."""
-    try:
-        text = Path(path).read_text(encoding="ascii", errors="replace")
-    except OSError as exc:
-        raise ConfigError(f"signing key file {str(path)!r}: {exc.strerror or exc}") from None
-    digits = "".join(text.split())
-    try:
-        key = bytes.fromhex(digits)
-    except ValueError:
-        raise ConfigError(f"signing key file {str(path)!r}: not hex digits") from None
-    if len(key) != SIGNING_KEY_BYTES:
-        raise ConfigError(
-            f"signing key file {str(path)!r}: {len(key)} bytes, expected {SIGNING_KEY_BYTES} (64 hex digits)"
-        )
-    return key
 
 
 def signing_key_of(conn: mavutil.mavfile) -> bytes | None:
