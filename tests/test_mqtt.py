@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -236,3 +237,12 @@ def test_a_stop_command_ends_the_mission_and_others_are_refused() -> None:
     assert "rejected" in feed.command(b"stop") and feed.stats.rejected["command"] == 2
     assert "ending the mission" in feed.command(b'{"command": "stop"}')
     assert feed.stop_reason == "MQTT command stop on icsrl/command"
+
+
+def test_the_example_message_of_docs_mqtt_md_parses() -> None:
+    text = (Path(__file__).resolve().parents[1] / "docs" / "mqtt.md").read_text()
+    example = text.split("```json\n", 1)[1].split("```", 1)[0]
+    data = json.loads(example)
+    r = parse_track("icsrl/tracks/C1C500", example.encode(), data["time_unix_s"] + 0.1)
+    assert isinstance(r, TrackReport), r
+    assert r.icao == 0xC1C500 and r.callsign == "HOST0" and r.vn_m_s > 0 > r.ve_m_s  # heading 271.5: west, a bit north

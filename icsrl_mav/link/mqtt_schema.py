@@ -10,7 +10,7 @@ exception: the feed keeps running.
 A track message (topic ``PREFIX/tracks/<ICAO as 6 hex digits>``), modelled on MAVLink's
 ADSB_VEHICLE, in SI units (ADSB_VEHICLE's degE7, mm, cm/s and cdeg are refused with a hint)::
 
-    {"icao_address": 12699904, "seq": 17, "time_unix_s": 1765801234.25,
+    {"icao_address": 12698880, "seq": 17, "time_unix_s": 1765801234.25,
      "lat_deg": 47.3977, "lon_deg": 8.5456, "altitude_m": 588.0,
      "heading_deg": 271.5, "hor_velocity_m_s": 18.0, "callsign": "HOST0"}
 
