@@ -42,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
     from icsrl_mav.errors import ConfigError, LinkError
     from icsrl_mav.link import autopilot
     from icsrl_mav.link.mavlink import connect
@@ -66,9 +68,9 @@ def run(args: argparse.Namespace) -> int:
         """Every received frame also goes to the relay (ADSB_VEHICLE from any system: a receiver
         is often a component of its own)."""
 
-        def take(self, msg: object) -> None:
-            super().take(msg)  # type: ignore[arg-type]
-            if msg.get_type() == "ADSB_VEHICLE":  # type: ignore[attr-defined]
+        def take(self, msg: mav.MAVLink_message) -> None:
+            super().take(msg)
+            if msg.get_type() == "ADSB_VEHICLE":
                 report = relay.report(msg, time.time())
                 if report is not None:
                     publisher.track(report)
