@@ -186,6 +186,9 @@ def test_a_signed_vehicle_process_talks_to_a_signed_ground_station_only(tmp_path
     key_file.write_text(KEY.hex() + "\n")
     assert read_signing_key(key_file) == KEY
     with VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--lockstep", "--signing-key-file", str(key_file)) as v:
+        deadline = time.monotonic() + WALL_CAP_S  # the line after the port is read by a drain thread
+        while not any("signing on" in line for line in v.output) and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert any("signing on" in line for line in v.output), v.output
         fc = LockstepClient(connect(v.address, signing_key=KEY))
         try:
