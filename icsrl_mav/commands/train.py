@@ -8,6 +8,10 @@ TensorBoard event files in ``tensorboard/`` (when the ``tensorboard`` package is
 ``tensorboard --logdir OUT/tensorboard``) and ``training_record.json`` (command, seed, preset and
 overrides, wall time, final metrics, which monitoring evaluation's networks were kept, scenario
 digest).
+
+``--seeds S1,S2,...`` trains one run per seed, each into ``OUT/seed_<S>``; with ``--ray`` the runs
+are Ray tasks whose files come back as bytes into those same folders (``icsrl_mav.scale``,
+docs/scale.md).
 """
 
 from __future__ import annotations
