@@ -29,14 +29,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import platform
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from _timing import busy_wait, lap, percentiles, write_json
 
 from icsrl_mav.intent.history import HistoryRing
 from icsrl_mav.intent.predictor import IntentPredictor
@@ -65,16 +62,6 @@ def record_inputs(n: int, steps: int, seed: int) -> list[DecisionInput]:
     return out
 
 
-def percentiles(samples_s: list[float]) -> dict[str, float]:
-    us = np.asarray(samples_s) * 1e6
-    return {
-        "p50_us": float(np.percentile(us, 50)),
-        "p99_us": float(np.percentile(us, 99)),
-        "mean_us": float(us.mean()),
-        "n": int(us.size),
-    }
-
-
 def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], decisions: int) -> dict[str, dict]:
     """Section 1: IntentStage N = 1 whole, then its tracker and inference parts, each in its own loop."""
     window = predictor.layout.window_steps
@@ -83,13 +70,13 @@ def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], d
     while len(total) < decisions:
         stage = IntentStage.for_scenario(config, predictor, 1)
         for step, x in enumerate(inputs):
-            t0 = time.perf_counter()
-            stage(x)
-            elapsed = time.perf_counter() - t0
+            laps: list[float] = []
+            with lap(laps):
+                stage(x)
             if step >= window - 1:
                 if not stage.ready.all():
                     raise RuntimeError(f"expected 5 full windows at step {step}, got {stage.ready.sum()}")
-                total.append(elapsed)
+                total.extend(laps)
             if len(total) >= decisions:
                 break
     tracker: list[float] = []
@@ -99,21 +86,20 @@ def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], d
         ring = HistoryRing(1, 5, window, predictor.layout.dt_s)
         for step, x in enumerate(inputs):
             own = np.concatenate([x.pos_m, x.vel_m_s], 1)
-            t0 = time.perf_counter()
-            scan = parts.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid)
-            ring.push(x.t_s, scan.state, scan.live, scan.born, own)
-            elapsed = time.perf_counter() - t0
+            laps = []
+            with lap(laps):
+                scan = parts.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid)
+                ring.push(x.t_s, scan.state, scan.live, scan.born, own)
             if step >= window - 1:
-                tracker.append(elapsed)
+                tracker.extend(laps)
                 if len(windows) < decisions:
                     windows.append(ring.windows(*np.nonzero(ring.ready)))
             if len(tracker) >= decisions:
                 break
-    intent = []
+    intent: list[float] = []
     for track, own in windows:
-        t0 = time.perf_counter()
-        predictor.positions(track, own)
-        intent.append(time.perf_counter() - t0)
+        with lap(intent):
+            predictor.positions(track, own)
     return {
         "tracker_update": percentiles(tracker),
         "intent_inference": percentiles(intent),
@@ -131,27 +117,10 @@ def time_track_manager(inputs: list[DecisionInput], decisions: int) -> dict[str,
     while len(samples) < decisions:
         manager = TrackManager(TrackerConfig())
         for x, scan in zip(inputs, scans, strict=True):
-            t0 = time.perf_counter()
-            manager.step(float(x.t_s[0]), scan)
-            samples.append(time.perf_counter() - t0)
+            with lap(samples):
+                manager.step(float(x.t_s[0]), scan)
             if len(samples) >= decisions:
                 break
-    return percentiles(samples)
-
-
-def time_busy_wait(duration_s: float, repeats: int) -> dict[str, float]:
-    """Calibration: a pure busy-wait as long as the median decision, timed the same way.
-
-    On a shared machine its p99 is the scheduler's, not the code's: whatever exceeds it in the
-    decision's p99 is the code's own variation.
-    """
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        end = t0 + duration_s
-        while time.perf_counter() < end:
-            pass
-        samples.append(time.perf_counter() - t0)
     return percentiles(samples)
 
 
@@ -161,15 +130,14 @@ def time_crowded_scan(repeats: int) -> dict[str, float]:
     side = 100
     truth = np.stack(np.divmod(np.arange(side * side), side), axis=1) * 1_000.0  # 1 km apart
     config = TrackerConfig(use_velocity=False, max_detections_per_scan=side * side, max_tracks=side * side)
-    samples = []
+    samples: list[float] = []
     for _ in range(repeats):
         manager = TrackManager(config)
         manager.step(0.0, [Detection(*p) for p in truth.tolist()])
         noisy = truth[rng.permutation(truth.shape[0])] + rng.normal(0, 10.0, truth.shape)
         scan = [Detection(*p) for p in noisy.tolist()]
-        t0 = time.perf_counter()
-        result = manager.step(1.0, scan)
-        samples.append(time.perf_counter() - t0)
+        with lap(samples):
+            result = manager.step(1.0, scan)
         if result.born or result.rejections:
             raise RuntimeError("the crowded scan should associate every detection")
     return percentiles(samples)
@@ -180,15 +148,15 @@ def time_many_worlds(predictor: IntentPredictor, inputs: list[DecisionInput], ca
     window = predictor.layout.window_steps
     n = inputs[0].n
     stage = IntentStage.for_scenario(get_scenario("static"), predictor, n)
-    samples = []
+    samples: list[float] = []
     for step, x in enumerate(inputs):
-        t0 = time.perf_counter()
-        stage(x)
-        elapsed = time.perf_counter() - t0
+        laps: list[float] = []
+        with lap(laps):
+            stage(x)
         if step >= window - 1:
             if not stage.ready.all():
                 raise RuntimeError(f"expected every window full at step {step}")
-            samples.append(elapsed)
+            samples.extend(laps)
         if len(samples) >= calls:
             break
     return percentiles(samples)
@@ -214,7 +182,7 @@ def main() -> None:
     many = record_inputs(args.worlds, window - 1 + calls, args.seed)
 
     sections = time_single_world(predictor, single, decisions)
-    busy = time_busy_wait(sections["total"]["p50_us"] * 1e-6, decisions)
+    busy = percentiles(busy_wait(sections["total"]["p50_us"] * 1e-6, decisions))
     manager = time_track_manager(single, decisions)
     s_aug = time_many_worlds(predictor, many, calls)
     crowded = time_crowded_scan(3)
@@ -234,9 +202,6 @@ def main() -> None:
         "crowded_scan_10000": crowded,
         "torch": torch.__version__,
         "numpy": np.__version__,
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "cpu_count": os.cpu_count(),
         "command": "python bench/decision_latency.py" + (" --quick" if args.quick else ""),
     }
     print(f"decision latency, torch threads {args.threads}")
@@ -253,9 +218,7 @@ def main() -> None:
     for key, label in rows:
         r = result[key]
         print(f"{label:<44}{r['p50_us']:>10.0f}{r['p99_us']:>10.0f}{r['mean_us']:>11.0f}{r['n']:>7}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    write_json(args.out, result)
 
 
 if __name__ == "__main__":

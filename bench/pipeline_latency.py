@@ -13,13 +13,10 @@ Usage: ``python bench/pipeline_latency.py [--methods straight,pso,gt,ddqn] [--st
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import time
 from pathlib import Path
 
 import numpy as np
+from _timing import lap, write_json
 
 from icsrl_mav.methods import METHODS, make_method
 from icsrl_mav.pipeline import DecisionPipeline, HostileMeasurement, MissionState, OwnState, PipelineConfig
@@ -62,9 +59,8 @@ def measure(method: str, steps: int, seed: int) -> dict[str, float]:
         step = 0
         while not world.done[0] and len(times) < steps:
             own, hostiles, mission = reports(world, origin, float(step))
-            t0 = time.perf_counter()
-            record = pipeline.decide(float(step), own, hostiles, mission)
-            times.append(time.perf_counter() - t0)
+            with lap(times):
+                record = pipeline.decide(float(step), own, hostiles, mission)
             hostile_steps += bool(hostiles)
             world.step(record.decision.command)
             step += 1
@@ -97,11 +93,7 @@ def main() -> None:
             f"{name:9s} p50 {r['p50_ms']:8.3f} ms  p99 {r['p99_ms']:8.3f} ms  max {r['max_ms']:8.3f} ms  "
             f"({r['decisions']} decisions, {r['with_hostiles']} with hostiles)"
         )
-    if args.json:
-        out = {"methods": rows, "load_average": os.getloadavg(), "python": platform.python_version()}
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    write_json(args.json, {"methods": rows})
 
 
 if __name__ == "__main__":

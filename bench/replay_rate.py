@@ -19,15 +19,10 @@ Usage: ``python bench/replay_rate.py [--method straight] [--repeat 3] [--json be
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import statistics
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
+from _timing import best_of, write_json
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.link.mavlink import open_tlog
@@ -80,15 +75,6 @@ def decode(path: Path) -> int:
     return n
 
 
-def timed(fn: Callable[[], int], repeat: int) -> tuple[int, float, float]:
-    times, frames = [], 0
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        frames = fn()
-        times.append(time.perf_counter() - t0)
-    return frames, min(times), statistics.median(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--method", default="straight")
@@ -108,7 +94,7 @@ def main() -> None:
 
         rows = {}
         for name, fn in (("bare", lambda: bare(path)), ("decode", lambda: decode(path)), ("replay", run_replay)):
-            frames, best, median = timed(fn, args.repeat)
+            frames, best, median = best_of(fn, args.repeat)
             rows[name] = {
                 "frames": frames,
                 "best_s": round(best, 4),
@@ -121,20 +107,8 @@ def main() -> None:
         size = path.stat().st_size
     ratio = rows["replay"]["frames_per_s"] / rows["bare"]["frames_per_s"]
     print(f"replay / bare pymavlink = {ratio:.2f}x (target >= 0.5x); {decisions} decisions, {size} bytes")
-    if args.json:
-        out = {
-            "method": args.method,
-            "seed": args.seed,
-            "decisions": decisions,
-            "tlog_bytes": size,
-            **rows,
-            "replay_over_bare": round(ratio, 3),
-            "load_average": os.getloadavg(),
-            "python": platform.python_version(),
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    out = {"method": args.method, "seed": args.seed, "decisions": decisions, "tlog_bytes": size, **rows}
+    write_json(args.json, {**out, "replay_over_bare": round(ratio, 3)})
 
 
 if __name__ == "__main__":

@@ -6,65 +6,93 @@ velocity + yaw-rate setpoint, then ``Session.advance(1 / rate)`` reading telemet
 next tick of the fixed-rate schedule. The send times are taken in the ground station's send
 callback; jitter = |interval - 1 / rate|. Target of the issue: p99 <= 2 ms.
 
-Usage: ``python bench/setpoint_jitter.py [--seconds 20] [--rate-hz 20] [--json bench/results/setpoint_jitter.json]``.
+``--compare`` alternates, every 20 ticks of one stream, between ``advance`` as shipped (it
+sleeps in ``select`` until ``SPIN_BEFORE_TICK_S`` before the tick, then spins) and a plain
+``select`` until the tick (``SPIN_BEFORE_TICK_S = 0``), so both see the same machine load. The
+garbage collector's pauses are counted too (``gc.callbacks``).
+
+Usage: ``python bench/setpoint_jitter.py [--seconds 20] [--rate-hz 20] [--compare]
+[--json bench/results/setpoint_jitter.json]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import gc
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+from _timing import percentiles, write_json
 
+from icsrl_mav.link import session as session_module
 from icsrl_mav.link.setpoint import velocity_target
 from icsrl_mav.runtime import open_session
 from sim_vehicle.testing import VehicleProcess
+
+SWITCH_EVERY = 20
+
+
+class GcPauses:
+    """Every garbage collection during the run: (generation, seconds)."""
+
+    def __init__(self) -> None:
+        self.pauses: list[tuple[int, float]] = []
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.pauses.append((int(info["generation"]), time.perf_counter() - self._t0))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--rate-hz", type=float, default=20.0)
+    ap.add_argument("--compare", action="store_true", help="alternate shipped (spin) and plain select waits")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     tick = 1.0 / args.rate_hz
+    spin_s = session_module.SPIN_BEFORE_TICK_S
+    jitter: dict[str, list[float]] = {"shipped": [], "plain": []}
+    gc_pauses = GcPauses()
+    gc.callbacks.append(gc_pauses)
     with VehicleProcess([sys.executable, "-m", "sim_vehicle"]) as sim:
         session = open_session(sim.address)
-        sent: list[float] = []
+        last, mode = None, "shipped"
         try:
-            for _ in range(round(args.seconds * args.rate_hz)):
+            for i in range(round(args.seconds * args.rate_hz)):
                 session.send(velocity_target(5.0, 0.0, yaw_rate_rad_s=0.0))
-                sent.append(time.perf_counter())
+                now = time.perf_counter()
+                if args.compare and i % SWITCH_EVERY == 0:
+                    mode = "plain" if mode == "shipped" else "shipped"
+                    session_module.SPIN_BEFORE_TICK_S = spin_s if mode == "shipped" else 0.0
+                elif last is not None:
+                    jitter[mode].append(abs(now - last - tick))
+                last = now
                 session.advance(tick)
         finally:
+            session_module.SPIN_BEFORE_TICK_S = spin_s
             session.close()
-    intervals = np.diff(np.array(sent))
-    jitter_ms = np.abs(intervals - tick) * 1e3
-    p50, p99, worst = (float(np.percentile(jitter_ms, q)) for q in (50, 99, 100))
-    mean_rate = 1.0 / float(intervals.mean())
-    print(
-        f"{len(sent)} setpoints at {args.rate_hz:g} Hz: mean rate {mean_rate:.3f} Hz, jitter p50 {p50:.3f} ms, "
-        f"p99 {p99:.3f} ms, max {worst:.3f} ms (target p99 <= 2 ms); load {os.getloadavg()[0]:.2f}"
-    )
-    if args.json:
-        out = {
-            "rate_hz": args.rate_hz,
-            "setpoints": len(sent),
-            "mean_rate_hz": round(mean_rate, 4),
-            "jitter_ms_p50": round(p50, 4),
-            "jitter_ms_p99": round(p99, 4),
-            "jitter_ms_max": round(worst, 4),
-            "load_average": os.getloadavg(),
-            "python": platform.python_version(),
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    gc.callbacks.remove(gc_pauses)
+    out: dict = {"rate_hz": args.rate_hz, "seconds": args.seconds, "spin_before_tick_s": spin_s}
+    load = os.getloadavg()[0]
+    for mode, samples in jitter.items():
+        if not samples:
+            continue
+        stats = percentiles(samples, "ms")
+        out[f"jitter_{mode}"] = stats
+        print(
+            f"{mode:8s} {stats['n']:5d} intervals at {args.rate_hz:g} Hz: jitter p50 {stats['p50_ms']:.3f} ms, "
+            f"p99 {stats['p99_ms']:.3f} ms, max {stats['max_ms']:.3f} ms (target p99 <= 2 ms); load {load:.2f}"
+        )
+    worst_gc = max((s for _, s in gc_pauses.pauses), default=0.0)
+    out["gc"] = {"collections": len(gc_pauses.pauses), "max_pause_ms": worst_gc * 1e3}
+    print(f"gc: {len(gc_pauses.pauses)} collections, longest {worst_gc * 1e3:.3f} ms")
+    write_json(args.json, out)
 
 
 if __name__ == "__main__":

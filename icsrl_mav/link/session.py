@@ -38,6 +38,10 @@ RECONNECT_MAX_S = 4.0
 """A stale link is reopened after 0.5 s, then 1, 2, 4, 4, ... s (each try waits that long for a HEARTBEAT)."""
 PARAM_STEP_S = 0.05
 """Vehicle time a lockstep parameter read takes (one physics tick)."""
+SPIN_BEFORE_TICK_S = 0.001
+"""A real-time ``advance`` sleeps (``select``) until this long before its tick, then spins: on a busy
+machine a process woken at the tick first waits for a core (milliseconds at a load of 6 on 2
+cores), one already running sends on time (bench/setpoint_jitter.py --compare)."""
 
 
 def _param_id(msg: mav.MAVLink_message) -> str:
@@ -272,7 +276,9 @@ class RealtimeSession(Session):
         if not now - duration_s <= deadline - duration_s <= now + duration_s:
             deadline = now + duration_s
         self._next_tick_wall = deadline
-        self._read(deadline)
+        self._read(deadline - SPIN_BEFORE_TICK_S)
+        while time.monotonic() < deadline:
+            pass
 
     _next_tick_wall = -1e18
 
