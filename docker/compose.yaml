@@ -52,8 +52,7 @@ services:
         condition: service_healthy
       broker:
         condition: service_healthy
-    # Decisions to the broker: add "--publish", "mqtt://broker:1883/icsrl" once `icsrl fly --help`
-    # lists --publish (icsrl_mav/link/mqtt.py, docs/mqtt.md).
+    # Decisions on icsrl/decisions and vehicle state on icsrl/vehicle at the broker (docs/mqtt.md).
     command:
       - fly
       - --connect
@@ -68,6 +67,8 @@ services:
       - /out
       - --json
       - /out/summary.json
+      - --publish
+      - mqtt://broker:1883/icsrl?client_id=icsrl-policy
     volumes:
       - ${ICSRL_OUT:-flight}:/out
 

@@ -5,22 +5,32 @@
 # Offline (scripts/containers.sh): --build-arg BASE_IMAGE=icsrl-mav/base:bookworm
 #   --build-arg PIP_SOURCE="--no-index --find-links /wheels", with the wheelhouse in docker/wheels/.
 ARG BASE_IMAGE=python:3.11-slim
-FROM ${BASE_IMAGE}
+# Stage 1 lists the dependencies from pyproject.toml; stage 2 installs them into /opt/venv only
+# when that list changes (COPY --from is cached by content); the image keeps the venv, not the wheels.
+FROM ${BASE_IMAGE} AS requirements
+COPY pyproject.toml docker/requirements.py /src/
+RUN python3 /src/requirements.py /src/pyproject.toml > /requirements.txt
+
+FROM ${BASE_IMAGE} AS dependencies
 ARG PIP_SOURCE="--extra-index-url https://download.pytorch.org/whl/cpu"
-ENV PATH=/opt/venv/bin:$PATH PYTHONUNBUFFERED=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
-    OMP_NUM_THREADS=1 MPLBACKEND=Agg
+ENV PATH=/opt/venv/bin:$PATH PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
 RUN python3 -m venv /opt/venv
 COPY docker/wheels/ /wheels/
-COPY pyproject.toml docker/requirements.py /app/
-RUN python /app/requirements.py /app/pyproject.toml > /tmp/requirements.txt \
-    && pip install ${PIP_SOURCE} -r /tmp/requirements.txt "setuptools>=68" \
-    && rm -rf /wheels /tmp/requirements.txt
-COPY README.md /app/
+COPY --from=requirements /requirements.txt /requirements.txt
+RUN pip install ${PIP_SOURCE} -r /requirements.txt "setuptools>=68" && rm -rf /wheels
+
+FROM ${BASE_IMAGE}
+ENV PATH=/opt/venv/bin:$PATH PYTHONUNBUFFERED=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
+    OMP_NUM_THREADS=1 MPLBACKEND=Agg
+COPY --from=dependencies /opt/venv /opt/venv
+COPY pyproject.toml README.md /app/
 COPY icsrl_mav /app/icsrl_mav
 COPY sim_vehicle /app/sim_vehicle
 COPY policies /app/policies
-# Editable, so the shipped policies/ are found beside the package (methods.REPO_ROOT = /app).
+# Editable, so the shipped policies/ are found beside the package (methods.REPO_ROOT = /app);
+# readable by the image's user whatever modes the checkout gave the files.
 RUN pip install --no-index --no-deps --no-build-isolation -e /app \
+    && chmod -R a+rX /app \
     && useradd --system --uid 10002 --create-home --home-dir /home/pilot pilot \
     && mkdir /out && chown pilot /out
 USER pilot

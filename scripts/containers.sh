@@ -118,9 +118,9 @@ step_base() {
       as_root rm -rf "$root"
       fail "base: debootstrap failed: $(tail -n 2 "$STATE/debootstrap.log" | tr '\n' ' ')" || return 1
     fi
-    # What an image needs no copy of: the downloaded packages, docs, man pages, translations.
+    # What an image needs no copy of: the downloaded packages, package lists, docs, man pages, translations.
     as_root rm -rf "$root"/var/cache/apt/archives/*.deb "$root"/usr/share/doc/* "$root"/usr/share/man/* \
-      "$root"/usr/share/locale/*
+      "$root"/usr/share/locale/* "$root"/var/lib/apt/lists/*
     mkdir -p "$CACHE"
     if ! as_root tar -C "$root" -czf "$BASE_TARBALL.part" .; then
       as_root rm -rf "$root" "$BASE_TARBALL.part"

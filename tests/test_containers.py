@@ -132,8 +132,9 @@ def test_compose_stack_flies_a_whole_mission_and_the_policy_exits_0(stack: Stack
         subprocess.run([*compose, "down", "--volumes", "--timeout", "5"], capture_output=True, env=env, timeout=120)
     _seconds["compose mission"] = time.monotonic() - start
     _assert_mission_succeeded(out, done.returncode, done.stdout + done.stderr)
-    # the policy started only once both health checks passed, and then flew to the outcome
-    assert "fly: " in done.stdout + done.stderr
+    # the policy streamed its decisions to the stack's broker (--publish mqtt://broker:1883/icsrl)
+    publish = json.loads((out / "summary.json").read_text())["mqtt"]["publish"]
+    assert publish["connects"] >= 1 and publish["published"] > 100, publish
 
 
 def test_policy_container_flies_a_vehicle_outside_compose(stack: Stack, tmp_path: Path) -> None:
