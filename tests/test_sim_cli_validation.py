@@ -48,7 +48,8 @@ ICSRL_CASES = [
     (["fly", "--connect", "tcp:127.0.0.1:1", "--seed", "-1"], "--seed: -1 is negative"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--rate-hz", "inf"], "--rate-hz: 'inf' is not a finite number"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--json", "/nonexistent/dir/s.json"], "does not exist"),
-    (["fly", "--connect", "tcp:127.0.0.1:1", "--log", "/nonexistent/dir/log"], "does not exist"),
+    (["fly", "--connect", "tcp:127.0.0.1:1", "--log", "/etc/hostname/log"], "exists and is not a folder"),
+    (["fly", "--connect", "tcp:127.0.0.1:1", "--log", "/proc/icsrl-log"], "cannot write there"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--signing-key-file", "/nonexistent/key"], "no such file"),
 ]
 

@@ -159,19 +159,15 @@ def _probe_writable(path: Path, text: str) -> None:
 
 
 def output_dir(text: str) -> Path:
-    """A folder to write into: an existing writable folder, or a new one in an existing writable folder."""
+    """A folder to write into: an existing writable folder, or a new one (parents included) under
+    the nearest existing folder, which must be writable."""
     path = Path(text)
     if not text.strip():
         raise argparse.ArgumentTypeError("empty path")
-    if path.exists():
-        if not path.is_dir():
-            raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
-        _probe_writable(path / ".icsrl-probe", text)
-        return path
-    parent = path.parent
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: folder {str(parent)!r} does not exist")
-    _probe_writable(parent / ".icsrl-probe", text)
+    existing = next(p for p in [path, *path.parents] if p.exists() or p == Path(p.anchor or "."))
+    if not existing.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: {str(existing)!r} exists and is not a folder")
+    _probe_writable(existing / ".icsrl-probe", text)
     return path
 
 
