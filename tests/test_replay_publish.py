@@ -55,3 +55,16 @@ def test_published_frames_arrive_all_in_order_and_paced_by_the_log(tmp_path: Pat
     due_half_s = (records[half].unix_us - records[0].unix_us) / 1e6 / SPEED
     assert received[half][0] - received[0][0] >= 0.8 * due_half_s, "frames were sent ahead of the log's pace"
     assert f"published {len(records)} frames" in printed, printed
+
+
+def test_publish_refuses_a_listening_address_and_a_bad_speed_before_sending() -> None:
+    log = str(DATA / "arducopter_pso.bin")
+    for args, expected in (
+        (("--publish", "udpin:127.0.0.1:0"), "expected udpout:HOST:PORT"),
+        (("--publish", "127.0.0.1:14550"), "a bare HOST:PORT"),
+        (("--publish", "udpout:127.0.0.1:14550", "--speed", "0"), "--speed must be a positive number"),
+        (("--speed", "4"), "give --publish udpout:HOST:PORT too"),
+    ):
+        done = subprocess.run([*ICSRL, "replay", log, *args], capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and expected in done.stderr, (args, done.stderr)
+        assert "publishing" not in done.stdout and "Traceback" not in done.stderr

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.commands._common import check_writable, write_json
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.link.replay import load_decisions, publish_log, read_header, replay_log
+    from icsrl_mav.link.replay import check_publish, load_decisions, publish_log, read_header, replay_log
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 
@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     threats_seed = _parse_threats(args.threats)
     if args.publish is None and args.speed != 1.0:
         raise ConfigError("--speed paces --publish: give --publish udpout:HOST:PORT too")
+    if args.publish is not None:
+        check_publish(args.publish, args.speed)
     header = read_header(args.file)
     decisions, logged_scale = load_decisions(args.decisions) if args.decisions is not None else (None, None)
     method_name = args.method or (header.method if header else None)

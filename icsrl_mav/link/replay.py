@@ -41,7 +41,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError, InputError, LinkError
 from icsrl_mav.link.dataflash import DataflashTruncated, dataflash_frames, is_dataflash
-from icsrl_mav.link.mavlink import GCS_SYSTEM_ID
+from icsrl_mav.link.mavlink import GCS_SYSTEM_ID, ConnectionSpec
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
 from icsrl_mav.link.tlog import TlogRecord, TlogTruncated, read_tlog_records
 from icsrl_mav.methods import Method
@@ -454,6 +454,21 @@ class PublishResult:
     error: LinkError | None = None
 
 
+def check_publish(address: str, speed: float) -> ConnectionSpec:
+    """The parsed ``--publish`` address; :class:`ConfigError` for anything but ``udpout:`` or a bad speed."""
+    from icsrl_mav.link.mavlink import parse_connection
+
+    if not (math.isfinite(speed) and speed > 0):
+        raise ConfigError(f"--speed must be a positive number, got {speed}")
+    try:
+        spec = parse_connection(address)
+    except LinkError as exc:
+        raise ConfigError(f"--publish: {exc}") from None
+    if spec.kind != "udpout":
+        raise ConfigError(f"--publish {address}: expected udpout:HOST:PORT (a ground station listening there)")
+    return spec
+
+
 def publish_log(
     path: Path | str, address: str, speed: float = 1.0, *, say: Callable[[str], None] | None = None
 ) -> PublishResult:
@@ -467,14 +482,9 @@ def publish_log(
     """
     import time
 
-    from icsrl_mav.link.mavlink import connect, parse_connection
+    from icsrl_mav.link.mavlink import connect
 
-    if not (math.isfinite(speed) and speed > 0):
-        raise ConfigError(f"--speed must be a positive number, got {speed}")
-    spec = parse_connection(address)
-    if spec.kind != "udpout":
-        raise ConfigError(f"--publish {address}: expected udpout:HOST:PORT (a ground station listening there)")
-    conn = connect(spec, wait_heartbeat_s=None)
+    conn = connect(check_publish(address, speed), wait_heartbeat_s=None)
     frames, first_us, last_us, error = 0, None, None, None
     start = time.monotonic()
     try:
