@@ -29,6 +29,7 @@ WALL_CAP_S = 180.0
 
 def fly(sim: SimThread, tmp_path: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], dict, list[dict]]:
     log = tmp_path / "log"
+    tmp_path.mkdir(parents=True, exist_ok=True)  # --json needs an existing folder (issue 13)
     done = subprocess.run(
         [*ICSRL, "--connect", sim.address, *COMMON, "--log", str(log), "--json", str(tmp_path / "s.json"), *args],
         capture_output=True,
