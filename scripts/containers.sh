@@ -16,7 +16,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 CACHE=${ICSRL_CACHE:-$HOME/.cache/icsrl-mav}
-STATE=build/containers
+STATE=${ICSRL_CONTAINERS_STATE:-build/containers}
 SUITE=bookworm
 MIRROR=${DEBIAN_MIRROR:-http://deb.debian.org/debian}
 BASE_IMAGE=icsrl-mav/base:$SUITE
@@ -135,15 +135,24 @@ step_base() {
 }
 
 step_wheels() {
-  local pip=.venv/bin/pip
+  local pip=.venv/bin/pip requirements stamp=docker/wheels/.requirements
   [ -x "$pip" ] || fail "wheels: no $pip (run scripts/setup.sh)" || return 1
+  requirements=$("$PYTHON" docker/requirements.py pyproject.toml) || fail "wheels: cannot read pyproject.toml" || return 1
+  requirements+=$'\nsetuptools>=68'
+  # The wheelhouse of the same requirement list is reused (delete docker/wheels/*.whl to refresh it).
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$requirements" ]; then
+    say "wheels: docker/wheels/ holds this requirement list ($(find docker/wheels -name '*.whl' | wc -l) wheels)"
+    return 0
+  fi
   say "wheels: pip wheel the runtime requirements into docker/wheels/"
+  rm -f "$stamp"
   # torch comes from this machine's pip config (a local CPU wheel), pinned in pyproject.toml.
-  if ! "$pip" wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels \
-    -r <("$PYTHON" docker/requirements.py pyproject.toml) "setuptools>=68" >"$STATE/wheels.log" 2>&1; then
+  if ! "$pip" wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels -r <(echo "$requirements") \
+    >"$STATE/wheels.log" 2>&1; then
     fail "wheels: pip wheel failed: $(grep -v "^WARNING: Location 'file://" "$STATE/wheels.log" | tail -n 2 | tr '\n' ' ')" ||
       return 1
   fi
+  echo "$requirements" >"$stamp"
   say "wheels: $(find docker/wheels -name '*.whl' | wc -l) wheels, $(du -sh docker/wheels | cut -f1)"
 }
 

@@ -26,7 +26,8 @@ from icsrl_mav.scenario import get_scenario
 from sim_vehicle.testing import VehicleProcess
 
 ROOT = Path(__file__).resolve().parents[1]
-STATE = ROOT / "build" / "containers"
+STATE = Path(os.environ.get("ICSRL_CONTAINERS_STATE", ROOT / "build" / "containers"))
+"""Where ``scripts/containers.sh prepare`` writes ``prepare.json`` (the same variable moves both)."""
 COMPOSE_FILE = ROOT / "docker" / "compose.yaml"
 PREPARE_WALL_S = 1800
 MISSION_WALL_S = 900
@@ -58,6 +59,16 @@ def _compose_command() -> list[str]:
     pytest.fail("container set-up passed but neither `docker compose` nor `docker-compose` runs")
 
 
+def _stack_from_status(status: dict) -> Stack:
+    """The images, or a skip (docker cannot start here) or a failure (a later set-up step failed)."""
+    if not status["available"]:
+        pytest.skip(f"docker cannot run here: {status['reason']}")
+    if status["failed_step"]:
+        pytest.fail(f"container set-up step {status['failed_step']!r} failed: {status['reason']}")
+    images = status["images"]
+    return Stack(images["vehicle"], images["policy"], images["broker"], _compose_command())
+
+
 @pytest.fixture(scope="session")
 def stack() -> Iterator[Stack]:
     start = time.monotonic()
@@ -70,14 +81,9 @@ def stack() -> Iterator[Stack]:
         )
         if not (STATE / "prepare.json").exists():
             pytest.fail(f"scripts/containers.sh prepare wrote no status (exit {done.returncode}): {done.stderr}")
-    status = json.loads((STATE / "prepare.json").read_text())
-    if not status["available"]:
-        pytest.skip(f"docker cannot run here: {status['reason']}")
-    if status["failed_step"]:
-        pytest.fail(f"container set-up step {status['failed_step']!r} failed: {status['reason']}")
-    images = status["images"]
+    built = _stack_from_status(json.loads((STATE / "prepare.json").read_text()))
     _seconds["fixture"] = time.monotonic() - start
-    yield Stack(images["vehicle"], images["policy"], images["broker"], _compose_command())
+    yield built
     STATE.mkdir(parents=True, exist_ok=True)
     (STATE / "tests.json").write_text(json.dumps({"seconds": {k: round(v, 1) for k, v in _seconds.items()}}))
 
@@ -181,6 +187,22 @@ def test_vehicle_image_holds_no_torch(stack: Stack) -> None:
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["True", "True"], done.stdout
+
+
+def test_set_up_reports_a_daemon_it_cannot_reach_as_the_reason_to_skip(tmp_path: Path) -> None:
+    if subprocess.run(["pgrep", "-x", "dockerd"], capture_output=True).returncode != 0:
+        pytest.skip("no dockerd runs here to be unreachable (the set-up would start one)")
+    env = {**os.environ, "ICSRL_CONTAINERS_STATE": str(tmp_path), "DOCKER_HOST": f"unix://{tmp_path}/none.sock"}
+    script = ["bash", str(ROOT / "scripts" / "containers.sh"), "prepare"]
+    done = subprocess.run(script, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr  # the test run goes on; the container tests skip
+    status = json.loads((tmp_path / "prepare.json").read_text())
+    assert status["available"] is False and status["failed_step"] == "daemon", status
+    assert "does not answer" in status["reason"] and "none.sock" in status["reason"], status
+    with pytest.raises(pytest.skip.Exception, match="docker cannot run here: daemon: a dockerd runs"):
+        _stack_from_status(status)
+    with pytest.raises(pytest.fail.Exception, match="step 'images' failed: images: docker build"):
+        _stack_from_status({**status, "available": True, "failed_step": "images", "reason": "images: docker build"})
 
 
 # --- the image helpers on the host (no docker needed) ------------------------------------------
