@@ -1,6 +1,7 @@
 """Bad command-line input (issue 13) ends both command lines before any work, with one line and
 exit code 2: ``python -m sim_vehicle`` and ``icsrl sim`` share the vehicle's options; ``icsrl
-evaluate`` and ``icsrl fly`` check theirs the same way. Parsing runs in-process (each case is
+fly`` checks its own the same way (argparse ``type=``), ``icsrl evaluate`` through
+``EvaluationConfig`` and ``check_writable`` before it runs anything. Parsing runs in-process (each case is
 the real argparse parser of that command); a subprocess per command line shows there is no
 traceback and that nothing was created."""
 
@@ -41,8 +42,8 @@ VEHICLE_CASES = [
     (["--signing-key-file", "/nonexistent/key"], "/nonexistent/key: no such file"),
 ]
 ICSRL_CASES = [
-    (["evaluate", "--seed", "-1"], "--seed: -1 is negative"),
-    (["evaluate", "--episodes", "0"], "--episodes: 0 must be > 0"),
+    (["evaluate", "--seed", "-1"], "seed must lie in [0, 2**63), got -1"),
+    (["evaluate", "--episodes", "0"], "episodes must be >= 1, got 0"),
     (["evaluate", "--json", "/proc/icsrl-x.json"], "cannot write there"),
     (["evaluate", "--json", "/nonexistent/dir/x.json"], "folder '/nonexistent/dir' does not exist"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--seed", "-1"], "--seed: -1 is negative"),
@@ -55,10 +56,14 @@ ICSRL_CASES = [
 
 
 def parse_error(main: Callable[[list[str]], int], argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
-    with pytest.raises(SystemExit) as exited:
-        main(argv)
+    """Run ``main(argv)``; the one error line. A value refused by its argparse ``type=`` exits
+    (SystemExit 2); one refused by the command's configuration (``EvaluationConfig``) returns 2."""
+    try:
+        code = main(argv)
+    except SystemExit as exited:
+        code = exited.code
     err = capsys.readouterr().err
-    assert exited.value.code == 2, f"{argv}: exit code {exited.value.code}, expected 2; stderr: {err}"
+    assert code == 2, f"{argv}: exit code {code}, expected 2; stderr: {err}"
     errors = [line for line in err.splitlines() if "error:" in line]
     assert len(errors) == 1, f"{argv}: expected one error line, got {err!r}"
     return errors[0]

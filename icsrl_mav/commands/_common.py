@@ -38,15 +38,22 @@ def default(cls: type, name: str) -> Any:
 
 
 def check_writable(path: Path | None, flag: str) -> None:
-    """Fail before any work if ``path`` (an output file) cannot be written."""
+    """Fail before any work if ``path`` (an output file) cannot be written: its folder must exist
+    (a typo is an error, not a new folder), and a probe file is created and removed there (the
+    only check that holds for root, read-only mounts and pseudo file systems such as /proc)."""
     if path is None:
         return
     folder = path.parent if str(path.parent) else Path(".")
-    existing = next((p for p in [folder, *folder.parents] if p.exists()), Path("."))
     if path.is_dir():
         raise ConfigError(f"{flag} {path}: is a directory")
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
-        raise ConfigError(f"{flag} {path}: cannot write under {existing}")
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{flag} {path}: cannot write under {folder} (not a folder)")
+    if not folder.is_dir():
+        raise ConfigError(f"{flag} {path}: folder {str(folder)!r} does not exist (it is not created)")
+    try:
+        _probe_writable(path, str(path))
+    except argparse.ArgumentTypeError as exc:
+        raise ConfigError(f"{flag} {exc}") from None
 
 
 def add_method_arguments(parser: Any, default_method: str) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import default, nonnegative_int, output_file, positive_int
+from icsrl_mav.commands._common import default
 from icsrl_mav.evaluate import EvaluationConfig
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scale import add_ray_argument
@@ -25,12 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method", default=d["method"], choices=list(METHODS), help="decision method (default: %(default)s)"
     )
     p.add_argument("--scenario", default=d["scenario"], choices=list(SCENARIOS), help="scenario (default: %(default)s)")
-    p.add_argument(
-        "--episodes", type=positive_int, default=d["episodes"], help="number of episodes (default: %(default)s)"
-    )
+    p.add_argument("--episodes", type=int, default=d["episodes"], help="number of episodes (default: %(default)s)")
     p.add_argument(
         "--seed",
-        type=nonnegative_int,
+        type=int,
         default=d["seed"],
         help="seed of the episode layouts and of the method (default: %(default)s)",
     )
@@ -41,13 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="checkpoint folder of a learned method (default: its shipped policy under policies/)",
     )
-    p.add_argument(
-        "--json",
-        type=output_file,
-        default=None,
-        metavar="PATH",
-        help="write the metrics as JSON to PATH",
-    )
+    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the metrics as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument(
         "--via-mavlink",
