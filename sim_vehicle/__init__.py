@@ -4,7 +4,9 @@ Run it with ``python -m sim_vehicle`` or ``icsrl sim``; see ``docs/sim_vehicle.m
 
 Layers, outermost first:
 
-- ``server``: sockets, the real-time / lockstep clock, the tlog (the only I/O).
+- ``server``, ``links``, ``signing``: sockets (one bounded queue per link), MAVLink2 signing,
+  the real-time / lockstep clock, the tlog (the only I/O).
+- ``channel``: one link's view of the vehicle (its stream rates, its queue of replies).
 - ``vehicle``: the autopilot: decodes nothing itself, takes pymavlink messages and vehicle
   time, keeps modes/arming/setpoints, emits messages. Deterministic for a seed.
 - ``dynamics``: multicopter point-mass model tracking position/velocity/acceleration setpoints
@@ -15,7 +17,8 @@ The scenario world comes from :class:`icsrl_mav.referee.Referee` (home = the wor
 position; it steps the hostiles, reports scenario events and the hostiles the sensor sees), the
 tlog format from :mod:`icsrl_mav.link.tlog`. ``testing`` runs the vehicle for tests and
 benchmarks (in a thread or a subprocess); the ground-station side is :mod:`icsrl_mav.link`.
-The vehicle imports no policy (agents, intent, tracking) and no ground-station code.
+The vehicle imports no policy (agents, intent, tracking) and no ground-station code. Security
+(signing, per-link routing, failsafes): ``docs/security.md``.
 """
 
 from __future__ import annotations
