@@ -31,6 +31,9 @@ services:
       args:
         BASE_IMAGE: ${BROKER_BASE_IMAGE:-debian:bookworm-slim}
     init: true
+    volumes:
+      # where the official image (ICSRL_BROKER_IMAGE=eclipse-mosquitto:2) reads its config; ours has it built in
+      - ./mosquitto.conf:/mosquitto/config/mosquitto.conf:ro
     healthcheck:
       # the broker's port answers MQTT: a retained $SYS topic arrives
       test: ["CMD", "mosquitto_sub", "-h", "127.0.0.1", "-p", "1883", "-t", "$$SYS/broker/version", "-C", "1", "-W", "4"]
