@@ -1,6 +1,6 @@
 # The whole stack: sim_vehicle (lockstep) serving MAVLink, a Mosquitto broker, and the policy
 # (`icsrl fly`, the shipped ICS-RL ensemble) flying one seeded mission. From the repo root:
-#   docker compose -f docker/compose.yaml up --build --exit-code-from policy
+#   docker compose -f docker/compose.yaml -p icsrl-mav up --build --exit-code-from policy
 # The policy container exits 0 when the mission succeeds (icsrl fly's exit codes, docs/fly.md) and
 # --exit-code-from hands that code to the shell. Logs: the `flight` volume, or a host folder
 # (ICSRL_OUT=/abs/path, writable by the container's uid 10002). Offline builds and the variables:
