@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -103,6 +104,8 @@ def ray_session(config: RayConfig) -> Iterator[Any]:
     if ray.is_initialized():
         yield ray
         return
+    if config.address != "local":
+        _check_reachable(config.address)
     kwargs: dict[str, Any] = {"logging_level": "WARNING"}
     if config.address == "local":
         kwargs.update(include_dashboard=False, num_cpus=config.num_cpus)
@@ -118,6 +121,28 @@ def ray_session(config: RayConfig) -> Iterator[Any]:
         yield ray
     finally:
         ray.shutdown()
+
+
+def _check_reachable(address: str) -> None:
+    """Fail at once, not after Ray's minutes of retries, where nothing listens at the cluster address."""
+    target = address.removeprefix("ray://")
+    if address == "auto":  # where Ray would look: RAY_ADDRESS, else the last cluster started here
+        try:
+            from ray._private.services import canonicalize_bootstrap_address
+
+            target = canonicalize_bootstrap_address("auto") or ""
+        except Exception:  # a private helper: if it moved or fails, let ray.init report
+            return
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return  # not HOST:PORT; ray.init says what is wrong with it
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
+    except OSError as exc:
+        raise ClusterError(
+            f"--ray {address}: nothing answers at {host}:{port} ({exc}); start the cluster "
+            "(`ray start --head`) or check the address"
+        ) from None
 
 
 def run_tasks(

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 import textwrap
@@ -88,3 +89,14 @@ def test_ray_and_mavlink_or_jobs_do_not_combine(tmp_path: Path, capsys) -> None:
     out = str(tmp_path / "r")
     assert main(["report", "--episodes", "1", "--jobs", "2", "--ray", "local", "--out", out]) == 2
     assert "not both" in capsys.readouterr().err
+
+
+def test_a_cluster_address_where_nothing_listens_fails_at_once(capsys) -> None:
+    pytest.importorskip("ray")
+    with socket.socket() as probe:  # a port that was free a moment ago: nothing listens there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    assert main(["evaluate", "--episodes", "1", "--no-progress", "--ray", f"127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    # Our probe's message, not Ray's (which comes after minutes of retries).
+    assert f"nothing answers at 127.0.0.1:{port}" in err and "Traceback" not in err
