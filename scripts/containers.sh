@@ -188,6 +188,9 @@ EOF
 
 prepare() {
   local step start seconds="" total_start=$SECONDS available=0
+  # One set-up at a time (two test runs at once share the wheelhouse, the tags and the status).
+  exec 9>"$STATE/prepare.lock"
+  flock -w 3600 9 || fail "prepare: another set-up holds $STATE/prepare.lock" || return 1
   rm -f "$STATE/prepare.json" "$STATE/reason"
   for step in install daemon base wheels images; do
     start=$(date +%s.%N)

@@ -30,6 +30,8 @@ STATE = Path(os.environ.get("ICSRL_CONTAINERS_STATE", ROOT / "build" / "containe
 """Where ``scripts/containers.sh prepare`` writes ``prepare.json`` (the same variable moves both)."""
 COMPOSE_FILE = ROOT / "docker" / "compose.yaml"
 PREPARE_WALL_S = 1800
+SET_UP_TIMEOUT = pytest.mark.timeout(PREPARE_WALL_S + 900)
+"""The first test that uses ``stack`` may run a cold set-up (about 9 min here) inside its timeout."""
 MISSION_WALL_S = 900
 """Wall caps, generous: the mission runs in lockstep, its wall time follows the machine's load."""
 SEED = 4
@@ -113,6 +115,7 @@ def _assert_mission_succeeded(out: Path, returncode: int, output: str) -> None:
     assert (out / "flight.tlog").stat().st_size > 0
 
 
+@SET_UP_TIMEOUT
 def test_compose_stack_flies_a_whole_mission_and_the_policy_exits_0(stack: Stack, tmp_path: Path) -> None:
     out = _log_folder(tmp_path)
     project = f"icsrl-test-{os.getpid()}"
@@ -143,6 +146,7 @@ def test_compose_stack_flies_a_whole_mission_and_the_policy_exits_0(stack: Stack
     assert publish["connects"] >= 1 and publish["published"] > 100, publish
 
 
+@SET_UP_TIMEOUT
 def test_policy_container_flies_a_vehicle_outside_compose(stack: Stack, tmp_path: Path) -> None:
     out = _log_folder(tmp_path)
     argv = [sys.executable, "-m", "sim_vehicle"]
@@ -161,6 +165,7 @@ def test_policy_container_flies_a_vehicle_outside_compose(stack: Stack, tmp_path
     _assert_mission_succeeded(out, done.returncode, done.stdout + done.stderr + "".join(vehicle.output))
 
 
+@SET_UP_TIMEOUT
 def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
     script = (
         "import importlib.util as u, torch; "
@@ -177,6 +182,7 @@ def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
     assert done.stdout.split() == ["2.13.0+cpu", "False", "[]"], done.stdout
 
 
+@SET_UP_TIMEOUT
 def test_vehicle_image_holds_no_torch(stack: Stack) -> None:
     script = "import importlib.util as u; print(u.find_spec('torch') is None, u.find_spec('pymavlink') is not None)"
     done = subprocess.run(
