@@ -65,7 +65,7 @@ step_install() {
 start_dockerd() {
   local log=$STATE/dockerd.log
   echo "--- dockerd $* ($(date -u +%FT%TZ))" >>"$log"
-  setsid dockerd "$@" >>"$log" 2>&1 </dev/null &
+  setsid dockerd "$@" >>"$log" 2>&1 </dev/null 9>&- & # 9>&-: not holding prepare's lock
   local pid=$!
   echo "$pid" >"$STATE/dockerd.pid"
   for _ in $(seq $((DAEMON_WAIT_S * 2))); do
