@@ -110,6 +110,8 @@ step_base() {
   fi
   if [ ! -s "$BASE_TARBALL" ]; then
     command -v debootstrap >/dev/null || fail "base: no debootstrap (install it)" || return 1
+    as_root true || fail "base: debootstrap needs root or passwordless sudo (or docker import a Debian" \
+      "rootfs with python3 and python3-venv as $BASE_IMAGE yourself)" || return 1
     local root
     root=$(mktemp -d "${TMPDIR:-/tmp}/icsrl-base.XXXXXX")
     say "base: debootstrap --variant=minbase $SUITE (python3, python3-venv) from $MIRROR"
@@ -191,7 +193,7 @@ prepare() {
   # One set-up at a time (two test runs at once share the wheelhouse, the tags and the status).
   exec 9>"$STATE/prepare.lock"
   flock -w 3600 9 || fail "prepare: another set-up holds $STATE/prepare.lock" || return 1
-  rm -f "$STATE/prepare.json" "$STATE/reason"
+  rm -f "$STATE/prepare.json" "$STATE/reason" "$STATE/tests.json"
   for step in install daemon base wheels images; do
     start=$(date +%s.%N)
     if ! "step_$step"; then
