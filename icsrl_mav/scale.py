@@ -54,6 +54,9 @@ class RayConfig:
     """``local`` only: worker slots (None: every core); one task takes one."""
     object_store_mb: int | None = None
     """``local`` only: object store size in MiB (None: Ray's default)."""
+    cpus_per_task: float = 1.0
+    """CPUs each task reserves: more than 1 runs fewer at once (training with ``torch_threads`` > 1,
+    memory-heavy methods), so on a node of C CPUs at most C / cpus_per_task tasks run together."""
 
     def __post_init__(self) -> None:
         if not self.address.strip():
@@ -62,6 +65,8 @@ class RayConfig:
             raise ConfigError(f"RayConfig: max_retries must be >= 0, got {self.max_retries}")
         if self.num_cpus is not None and self.num_cpus < 1:
             raise ConfigError(f"RayConfig: num_cpus must be >= 1, got {self.num_cpus}")
+        if self.cpus_per_task <= 0:
+            raise ConfigError(f"RayConfig: cpus_per_task must be > 0, got {self.cpus_per_task}")
         if self.address != "local" and (self.num_cpus is not None or self.object_store_mb is not None):
             raise ConfigError(f"RayConfig: num_cpus and object_store_mb apply to local only, not {self.address!r}")
 
@@ -149,13 +154,13 @@ def run_tasks(
     ray: Any,
     function: Callable[..., Any],
     calls: Sequence[tuple[Any, ...]],
+    config: RayConfig,
     *,
-    max_retries: int,
     progress: bool,
     desc: str,
     on_ready: Callable[[int, Any], None] | None = None,
 ) -> list[Any]:
-    """``function(*call)`` for every call as Ray tasks; the results in call order.
+    """``function(*call)`` for every call as Ray tasks (``config``: CPUs and retries); the results in call order.
 
     A bar counts finished tasks; ``on_ready(i, result)`` is called in call order, as soon as call
     ``i`` and every call before it have finished. An :class:`IcsrlError` raised by a task is raised
@@ -163,7 +168,8 @@ def run_tasks(
     """
     from tqdm import tqdm
 
-    remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(function)
+    options = {"num_cpus": config.cpus_per_task, "max_retries": config.max_retries, "retry_exceptions": False}
+    remote = ray.remote(**options)(function)
     refs = [remote.remote(*call) for call in calls]
     index = {ref: i for i, ref in enumerate(refs)}
     results: dict[int, Any] = {}
@@ -311,9 +317,7 @@ def evaluate_on_ray(
     with ray_session(ray_config) as ray:
         policy = ray.put(pack_folder(policy_dir)) if policy_dir is not None else None
         calls = [(method, policy, str(policy_dir), config, episodes, seed, b) for b in range(batch_count(episodes))]
-        parts = run_tasks(
-            ray, _evaluation_batch, calls, max_retries=ray_config.max_retries, progress=progress, desc="batches"
-        )
+        parts = run_tasks(ray, _evaluation_batch, calls, ray_config, progress=progress, desc="batches")
     return merge_results(parts)
 
 
@@ -354,10 +358,7 @@ def run_cells_on_ray(
         on_done(scenario, method, run)
 
     with ray_session(ray_config) as ray:
-        run_tasks(
-            ray, _report_batch, calls, max_retries=ray_config.max_retries, progress=progress, desc="ray tasks",
-            on_ready=on_ready,
-        )  # fmt: skip
+        run_tasks(ray, _report_batch, calls, ray_config, progress=progress, desc="ray tasks", on_ready=on_ready)
     return {s: {m: runs[s][m] for m in methods} for s in scenarios}
 
 
@@ -374,8 +375,5 @@ def train_on_ray(
 
     with ray_session(ray_config) as ray:
         calls = [(train,) for train in runs]
-        run_tasks(
-            ray, _training_run, calls, max_retries=ray_config.max_retries, progress=progress, desc="runs",
-            on_ready=write,
-        )  # fmt: skip
+        run_tasks(ray, _training_run, calls, ray_config, progress=progress, desc="runs", on_ready=write)
     return [json.loads((out / "training_record.json").read_text()) for out in outs]
