@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.scenario import get_scenario
 
     overrides = parse_overrides(args.set)
-    get_preset(args.preset).replace(**overrides)  # both checked before any run starts
+    threads = get_preset(args.preset).replace(**overrides).torch_threads  # both checked before any run starts
     get_scenario(args.scenario)
     command = shlex.join(["icsrl", *sys.argv[1:]]) if sys.argv[0].endswith("icsrl") else shlex.join(sys.argv)
     seeds = args.seeds or (args.seed,)
@@ -140,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--tensorboard with --ray: the event files come back in OUT/tensorboard; drop it")
         from icsrl_mav.scale import RayConfig, train_on_ray
 
-        for record, run_out in zip(train_on_ray(RayConfig(args.ray), runs, outs, progress=progress), outs, strict=True):
+        cluster = RayConfig(args.ray, cpus_per_task=threads)  # a run reserves the CPUs its torch threads use
+        for record, run_out in zip(train_on_ray(cluster, runs, outs, progress=progress), outs, strict=True):
             _print_record(record, run_out)
         return 0
     for train, run_out in zip(runs, outs, strict=True):
