@@ -165,6 +165,37 @@ def test_policy_container_flies_a_vehicle_outside_compose(stack: Stack, tmp_path
     _assert_mission_succeeded(out, done.returncode, done.stdout + done.stderr + "".join(vehicle.output))
 
 
+def _wait_healthy(container: str, wall_s: float = 120.0) -> str:
+    """The container's health status once it is no longer ``starting`` (or at the wall cap)."""
+    deadline = time.monotonic() + wall_s
+    status = "starting"
+    while time.monotonic() < deadline:
+        inspect = ["docker", "inspect", "--format", "{{.State.Health.Status}}", container]
+        status = subprocess.run(inspect, capture_output=True, text=True).stdout.strip()
+        if status not in ("starting", ""):
+            return status
+        time.sleep(0.5)
+    return status
+
+
+@SET_UP_TIMEOUT
+def test_vehicle_and_broker_images_report_healthy_by_their_own_health_checks(stack: Stack) -> None:
+    started: list[str] = []
+    try:
+        for image in (stack.vehicle, stack.broker):
+            run = subprocess.run(["docker", "run", "-d", "--rm", image], capture_output=True, text=True, timeout=120)
+            assert run.returncode == 0, run.stderr
+            started.append(run.stdout.strip())
+        for container, image in zip(started, (stack.vehicle, stack.broker), strict=True):
+            status = _wait_healthy(container)
+            logs = subprocess.run(["docker", "logs", container], capture_output=True, text=True)
+            logs = logs.stdout + logs.stderr
+            assert status == "healthy", f"{image}: health {status!r}; its log: {logs[-2000:]}"
+    finally:
+        for container in started:
+            subprocess.run(["docker", "rm", "-f", container], capture_output=True, timeout=120)
+
+
 @SET_UP_TIMEOUT
 def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
     script = (
