@@ -188,9 +188,8 @@ def test_vehicle_and_broker_images_report_healthy_by_their_own_health_checks(sta
             started.append(run.stdout.strip())
         for container, image in zip(started, (stack.vehicle, stack.broker), strict=True):
             status = _wait_healthy(container)
-            logs = subprocess.run(["docker", "logs", container], capture_output=True, text=True)
-            logs = logs.stdout + logs.stderr
-            assert status == "healthy", f"{image}: health {status!r}; its log: {logs[-2000:]}"
+            log = subprocess.run(["docker", "logs", container], capture_output=True, text=True)
+            assert status == "healthy", f"{image}: health {status!r}; its log: {(log.stdout + log.stderr)[-2000:]}"
     finally:
         for container in started:
             subprocess.run(["docker", "rm", "-f", container], capture_output=True, timeout=120)
