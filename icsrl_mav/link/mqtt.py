@@ -228,6 +228,7 @@ class MqttLink:
         self._events: collections.deque[str] = collections.deque(maxlen=100)
         self._error: str | None = None
         self._fatal = threading.Event()
+        self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._tls: ssl.SSLContext | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -281,6 +282,7 @@ class MqttLink:
 
     def close(self, wait_s: float = 5.0) -> None:
         """Say ``offline`` (retained), disconnect and end the thread."""
+        self._closing.set()  # seen by the thread even before its loop runs
         self._call(lambda: self._stopping.set() if self._stopping is not None else None)
         if self._thread is not None:
             self._thread.join(timeout=wait_s)
@@ -306,7 +308,7 @@ class MqttLink:
         c = self.config
         backoff = c.backoff_first_s
         will = aiomqtt.Will(self.status_topic, status_payload("offline", self.client_id, self.role), QOS_STATUS, True)
-        while not self._stopping.is_set():
+        while not (self._stopping.is_set() or self._closing.is_set()):
             client = aiomqtt.Client(
                 c.host,
                 c.port,
@@ -334,7 +336,7 @@ class MqttLink:
             except aiomqtt.MqttError as exc:
                 why = str(exc) or type(exc).__name__
                 self._lost(f"TLS: {why}" if why.startswith("[SSL") else why, fatal=why.startswith("[SSL"))
-            if self._fatal.is_set():
+            if self._fatal.is_set() or self._closing.is_set():
                 return
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stopping.wait(), timeout=backoff)
