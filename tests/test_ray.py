@@ -93,6 +93,8 @@ def test_report_on_ray_writes_the_files_of_a_local_run(tmp_path: Path, monkeypat
     assert data["command"].endswith("--scenarios static dynamic")  # --ray is not part of the result
     assert all(len(run["returns"]) == 150 for runs in data["scenarios"].values() for run in runs.values())
     assert _table_without_timing(on_ray / "results.md") == _table_without_timing(local / "results.md")
+    for figure in ("returns_boxplot.png", "trajectory_gallery.png"):  # drawn from the same numbers: the same bytes
+        assert (on_ray / "results" / figure).read_bytes() == (local / "results" / figure).read_bytes(), figure
 
 
 def _table_without_timing(path: Path) -> list[str]:
