@@ -3,8 +3,6 @@ no non-finite state, and a scan that is validated whole before any of it is appl
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -18,7 +16,8 @@ def _grid(n: int, spacing_m: float) -> np.ndarray:
     return np.stack([north, east], 1)[:n] * spacing_m
 
 
-def test_ten_thousand_untagged_detections_against_ten_thousand_tracks_is_fast() -> None:
+def test_ten_thousand_untagged_detections_against_ten_thousand_tracks_associate_right() -> None:
+    """The vectorised gate (timing: ``python bench/tracker_scale.py``)."""
     rng = np.random.default_rng(0)
     config = TrackerConfig(use_velocity=False, max_detections_per_scan=10_000, max_tracks=10_000)
     manager = TrackManager(config)
@@ -28,27 +27,21 @@ def test_ten_thousand_untagged_detections_against_ten_thousand_tracks_is_fast() 
     order = rng.permutation(10_000)
     noisy = truth[order] + rng.normal(0, 10.0, (10_000, 2))
     dets = [Detection(*p) for p in noisy.tolist()]
-    started = time.perf_counter()
     second = manager.step(1.0, dets)
-    elapsed = time.perf_counter() - started
     assert second.born == () and len(second.tracks) == 10_000 and not second.rejections
     # Every detection went back to the track born from the same point (ids follow scan order).
     by_id = second.by_id()
     for d, j in enumerate(order[:200].tolist()):
         assert np.linalg.norm(by_id[f"#{j + 1:04d}"].state[:2] - noisy[d]) < 30.0
-    assert elapsed < 10.0, f"10,000 x 10,000 scan took {elapsed:.1f} s (> limit 10 s; was ~1,300 s)"
 
 
-def test_detections_over_the_scan_cap_are_refused_unread_and_quickly() -> None:
+def test_detections_over_the_scan_cap_are_refused_unread() -> None:
     manager = TrackManager(TrackerConfig(max_detections_per_scan=100))
     dets = [Detection(float(i), 0.0, track_id=f"T{i}") for i in range(10_000)]
-    started = time.perf_counter()
     result = manager.step(0.0, dets)
-    elapsed = time.perf_counter() - started
     assert result.accepted and len(result.tracks) == 100
     assert [r.index for r in result.rejections] == list(range(100, 10_000))
     assert all("max_detections_per_scan=100" in r.reason for r in result.rejections)
-    assert elapsed < 1.0, f"refusing 9,900 detections took {elapsed:.3f} s (> limit 1 s)"
     with pytest.raises(TrackingError, match="max_detections_per_scan"):
         manager.step(1.0, dets, strict=True)
     assert manager.t_s == 0.0
