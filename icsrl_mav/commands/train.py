@@ -129,7 +129,11 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.set)
     threads = get_preset(args.preset).replace(**overrides).torch_threads  # both checked before any run starts
     get_scenario(args.scenario)
-    command = shlex.join(["icsrl", *sys.argv[1:]]) if sys.argv[0].endswith("icsrl") else shlex.join(sys.argv)
+    command = (
+        shlex.join(["icsrl", *sys.argv[1:]])
+        if Path(sys.argv[0]).name in ("icsrl", "__main__.py")
+        else shlex.join(sys.argv)
+    )
     seeds = args.seeds or (args.seed,)
     runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command) for s in seeds]
     out: Path = args.out
