@@ -93,3 +93,17 @@ def test_a_truncated_tlog_is_replayed_up_to_the_cut_and_names_its_byte_offset(
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["truncated_at_byte"] == cut_record
     assert 0 < report["decisions"] == report["matched"], report["decisions"]
+
+
+def test_the_referee_rerun_in_the_replay_reproduces_the_flights_own(flights: dict[str, Path], tmp_path: Path) -> None:
+    """``--threats sim:SEED`` ignores the hostiles fly logged and runs the referee again on the logged
+    own state, given once per loop tick (our setpoints mark the ticks), as fly gave it: same world."""
+    folder = flights["sim"]
+    done = icsrl("replay", str(folder / "flight.tlog"), "--threats", "sim:1", "--json", str(tmp_path / "r.json"))
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    flown = json.loads((folder / "s.json").read_text())
+    assert report["matched"] == report["decisions"] == flown["decisions"], report["match_rate"]
+    assert report["outcome"] == flown["outcome"] and report["exposure_events"] == flown["exposure_events"]
+    other = icsrl("replay", str(folder / "flight.tlog"), "--threats", "sim:7", "--json", str(tmp_path / "o.json"))
+    assert json.loads((tmp_path / "o.json").read_text())["match_rate"] < 1.0, other.stdout  # another world

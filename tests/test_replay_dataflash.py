@@ -79,7 +79,7 @@ def test_replay_of_the_arducopter_bin_reruns_its_decisions_against_the_referee(t
     assert report["decisions"] == 187 and report["scale"] == 0.286
     assert report["outcome"] == "success" and report["exposure_events"] == 1  # as flown: success, 1 exposure
     # the EKF log samples the state otherwise than the 10 Hz telemetry the flight decided on: commands
-    # agree closely until pso replans on a slightly different state (96 of 187 when measured)
+    # agree closely until pso replans on a slightly different state (104 of 187 when measured)
     assert report["close"] >= 80, report["close"]
     first = report["per_decision"][0]
     assert first["close"] and abs(first["replayed"][1] - first["recorded"][1]) < 1e-5

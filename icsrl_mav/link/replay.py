@@ -341,12 +341,20 @@ class ResultBuilder:
             self.result.waypoints = self.threats.referee.world.h_waypoints[0]
             self.encoder = mav.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=0)
         self._started = False
+        self._ticks = False
+        """True once the log shows fly's loop ticks (our setpoints, records): the referee is then
+        given the own state once a tick, where fly gave it; else at every own-state update."""
+        self._reported: OwnState | None = None
 
     def take(self, msg: mav.MAVLink_message) -> None:
         self.result.frames += 1
         tel = self.telemetry
         if msg.get_srcSystem() == GCS_SYSTEM_ID:
             kind = msg.get_type()
+            if kind in TICK_FRAMES:
+                self._ticks = True
+                if self._started and tel.own is not None and tel.own is not self._reported:
+                    self._report(tel.own.t_s)  # fly reported to its referee first thing in a tick
             if kind == "STATUSTEXT" and self.result.header is None:
                 self.result.header = parse_header(_text(msg))
                 if self.result.header is not None:
@@ -368,7 +376,7 @@ class ResultBuilder:
             self.result.flight.mode(tel.vehicle.custom_mode)
         if tel.own is not None and tel.own is not own_before:
             self.result.flight.add(tel.own, tel.down_m)
-            if self._started:
+            if self._started and not self._ticks:
                 self._report(tel.own.t_s)
 
     def finish(self) -> None:
@@ -394,6 +402,7 @@ class ResultBuilder:
         if threats is None or tel.own is None:
             return
         own, k = tel.own, 1.0 / self.scale
+        self._reported = own
         fix = FriendlyFix.from_velocity(
             t_s, own.north_m * k, own.east_m * k, own.vn_m_s * k, own.ve_m_s * k, own.yaw_rad
         )
@@ -415,7 +424,8 @@ class ResultBuilder:
         t_s = recorded.t_s
         if self.threats is not None and not self._started:
             self._started = True
-            self._report(t_s)  # the referee's clock starts with the mission, at its first decision
+            # the referee's clock starts with the mission, as in fly: at the own state the first decision sees
+            self._report(tel.own.t_s if tel.own is not None else t_s)
         if self.make_method is None:
             return
         if self.pipeline is None:
@@ -438,6 +448,11 @@ class ResultBuilder:
         )
         recorded_cmd = (recorded.a, recorded.w, recorded.expert)
         self.result.decisions.append(ReplayedDecision(t_s, recorded_cmd, (ra, rw, record.expert), close))
+
+
+TICK_FRAMES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "MEMORY_VECT", "NAMED_VALUE_FLOAT", "ADSB_VEHICLE"})
+"""What our loop logs or sends in each tick, after reporting to its referee (not HEARTBEAT: it is
+sent while reading)."""
 
 
 def _from_vehicle(msg: mav.MAVLink_message, tel: Telemetry) -> bool:
