@@ -616,7 +616,8 @@ def _progress(record: DecisionRecord, mission: MissionState) -> str:
     x = record.x
     to_t = x.target_m[0] - x.pos_m[0]
     a, w = record.command
-    expert = "" if record.expert is None else f" expert {record.expert}"
+    names = record.decision.info.get("experts")
+    expert = "" if record.expert is None else f" expert {names[record.expert] if names else record.expert}"
     return (
         f"fly: t={mission.episode_t_s:5.0f} s  target {math.hypot(*to_t):6.0f} m  speed {x.speed_m_s[0]:4.1f} m/s  "
         f"hostiles {int(x.hostile_valid.sum())}  attack {mission.attack_time_s:4.1f} s  a={a:+.2f} w={w:+.3f}{expert}"
