@@ -37,7 +37,7 @@ def main() -> None:
     p.add_argument("--method", default="gt", help="method to evaluate (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=200, help="episodes (100 per task; default: %(default)s)")
     p.add_argument("--seeds", type=int, default=2, help="training runs in the sweep (default: %(default)s)")
-    p.add_argument("--steps", type=int, default=2000, help="env steps per training run (default: %(default)s)")
+    p.add_argument("--steps", type=int, default=8000, help="env steps per training run (default: %(default)s)")
     p.add_argument("--repeats", type=int, default=3, help="rounds over the rows of a job (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="straight line, 1000-step runs, one round: a smoke test")
     p.add_argument("--out", type=Path, default=RESULTS, help="results file (default: %(default)s)")
