@@ -84,6 +84,14 @@ def test_target_ne_puts_the_target_there_and_target_latlon_the_same_place(tmp_pa
     assert abs(to_target[0] - north / 0.5) < 2.0 and abs(to_target[1] - east / 0.5) < 2.0, to_target  # from home
     assert abs(records2[0]["target"][0] - first[0]) < 0.01 and abs(records2[0]["target"][1] - first[1]) < 0.01
     assert f"target {north:.0f} m north, {east:.0f} m east of home" in done2.stdout, done2.stdout
+    # replay with the referee re-run needs the same target to meet the same world
+    tlog, report = tmp_path / "ne" / "log" / "flight.tlog", tmp_path / "replay.json"
+    replay = [sys.executable, "-m", "icsrl_mav", "replay", str(tlog), "--threats", "sim:2", "--json", str(report)]
+    done3 = subprocess.run([*replay, f"--target-ne={north:g},{east:g}"], capture_output=True, text=True, timeout=120)
+    assert done3.returncode == 0, done3.stdout + done3.stderr
+    assert json.loads(report.read_text())["match_rate"] == 1.0
+    subprocess.run(replay, capture_output=True, text=True, timeout=120)
+    assert json.loads(report.read_text())["match_rate"] < 1.0  # the scenario's own target: another mission
 
 
 def test_a_target_outside_the_area_is_refused_and_the_params_are_restored(tmp_path: Path) -> None:

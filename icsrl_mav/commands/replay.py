@@ -48,6 +48,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run the scenario's hostiles and referee against the logged flight from its first decision on "
         "(default: the hostiles and scenario state in the log)",
     )
+    target = p.add_mutually_exclusive_group()
+    target.add_argument(
+        "--target-ne",
+        default=None,
+        metavar="N,E",
+        help="with --threats: the target as fly --target-ne placed it (N m north, E m east of home, vehicle scale)",
+    )
+    target.add_argument(
+        "--target-latlon", default=None, metavar="LAT,LON", help="with --threats: as fly --target-latlon placed it"
+    )
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the report as JSON")
     p.add_argument("--plot", type=Path, default=None, metavar="PNG", help="draw the replayed flight")
     p.add_argument(
@@ -76,6 +86,15 @@ def run(args: argparse.Namespace) -> int:
     if args.scale is not None and not args.scale > 0:
         raise ConfigError(f"--scale must be > 0, got {args.scale}")
     threats_seed = _parse_threats(args.threats)
+    from icsrl_mav.commands.fly import parse_pair
+
+    target = None
+    if args.target_ne is not None:
+        target = ("ne", parse_pair(args.target_ne, "--target-ne"))
+    elif args.target_latlon is not None:
+        target = ("latlon", parse_pair(args.target_latlon, "--target-latlon"))
+    if target is not None and threats_seed is None:
+        raise ConfigError("--target-ne/--target-latlon move the referee's target: give --threats sim:SEED too")
     if args.publish is None and args.speed != 1.0:
         raise ConfigError("--speed paces --publish: give --publish udpout:HOST:PORT too")
     if args.publish is not None:
@@ -104,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     if method_name is not None:
         spec = get_method(method_name)
         make = lambda: spec.build(config, seed, args.policy)  # noqa: E731
-    result = replay_log(args.file, make, config, scale, decisions=decisions, threats_seed=threats_seed)
+    result = replay_log(args.file, make, config, scale, decisions=decisions, threats_seed=threats_seed, target=target)
     summary: dict[str, Any] = {
         "file": str(args.file),
         "seed": seed,

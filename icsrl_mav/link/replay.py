@@ -290,11 +290,15 @@ def replay_log(
     *,
     decisions: list[RecordedDecision] | None = None,
     threats_seed: int | None = None,
+    target: tuple[str, tuple[float, float]] | None = None,
 ) -> ReplayResult:
-    """Replay ``path`` (module docstring). ``make_method`` None: no decisions are re-run."""
+    """Replay ``path`` (module docstring). ``make_method`` None: no decisions are re-run.
+
+    ``target`` (``("ne", (north_m, east_m))`` or ``("latlon", (lat_deg, lon_deg))``) moves the
+    referee's target as ``fly --target-ne`` / ``--target-latlon`` did (with ``threats_seed``)."""
     from icsrl_mav.world import OUTCOMES
 
-    builder = ResultBuilder(make_method, config, scale, decisions, threats_seed)
+    builder = ResultBuilder(make_method, config, scale, decisions, threats_seed, target)
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     try:
@@ -326,7 +330,13 @@ class ResultBuilder:
         scale: float,
         decisions: list[RecordedDecision] | None = None,
         threats_seed: int | None = None,
+        target: tuple[str, tuple[float, float]] | None = None,
     ) -> None:
+        if target is not None and threats_seed is None:
+            raise ConfigError(
+                "a replay target (--target-ne, --target-latlon) moves the referee's: give --threats sim:SEED"
+            )
+        self.target = target
         self.make_method, self.config, self.scale = make_method, config, scale
         self.telemetry = Telemetry(scenario_sources=frozenset({GCS_SYSTEM_ID}))
         self.pipeline: DecisionPipeline | None = None
@@ -419,12 +429,31 @@ class ResultBuilder:
 
     _decoder = mav.MAVLink(None)
 
+    def _place_target(self) -> None:
+        from icsrl_mav.geo import NedFrame
+
+        if self.target is None or self.threats is None:
+            return
+        kind, (a, b) = self.target
+        if kind == "latlon":
+            home = self.telemetry.home
+            if home is None:
+                raise LinkError(
+                    "--target-latlon needs the vehicle's home: no HOME_POSITION (or ORGN) before the mission"
+                )
+            a, b, _ = NedFrame(home).to_ned(a, b, home.alt_m)
+        try:
+            self.threats.set_target(a, b)
+        except ConfigError as exc:
+            raise LinkError(str(exc)) from None
+
     def _decide(self, recorded: RecordedDecision) -> None:
         tel = self.telemetry
         t_s = recorded.t_s
         if self.threats is not None and not self._started:
             self._started = True
             # the referee's clock starts with the mission, as in fly: at the own state the first decision sees
+            self._place_target()
             self._report(tel.own.t_s if tel.own is not None else t_s)
         if self.make_method is None:
             return
