@@ -96,7 +96,7 @@ class TrackSnapshot:
         return self.state[2:]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Rejection:
     """Input the tracker refused, and why. ``index`` is the detection's position in the scan
     (``None`` when the whole scan was refused)."""
@@ -188,7 +188,7 @@ class TrackManager:
                 raise TrackingError(scan_problem)
             return ScanResult(t_s=float(t_s), tracks=self.tracks(), rejections=(Rejection(float(t_s), scan_problem),))
         t_s = float(t_s)
-        accepted, rejections = self._validate(t_s, detections, strict)
+        accepted, rejections, over_cap = self._validate(t_s, detections, strict)
         c = self.config
 
         # Delete tracks past the timeout, then predict the rest (new arrays; committed below).
@@ -260,6 +260,7 @@ class TrackManager:
             self._born_s = np.concatenate([self._born_s, np.full(m, t_s)])
         self._ids, self._x, self._p, self._t_s = ids, x, p, t_s
         rejections.sort(key=lambda r: -1 if r.index is None else r.index)
+        rejections += over_cap  # indices >= cap: after every other rejection, in order already
         return ScanResult(
             t_s=t_s, tracks=self.tracks(), rejections=tuple(rejections), born=tuple(born_ids), deleted=tuple(deleted)
         )
@@ -315,13 +316,17 @@ class TrackManager:
             )
         return None
 
-    def _validate(self, t_s: float, detections: Sequence[Detection], strict: bool) -> tuple[_Accepted, list[Rejection]]:
-        """Check every detection before anything is applied; the excess over the cap is refused unread."""
+    def _validate(
+        self, t_s: float, detections: Sequence[Detection], strict: bool
+    ) -> tuple[_Accepted, list[Rejection], list[Rejection]]:
+        """Check every detection before anything is applied: (accepted, rejections, the excess over
+        the cap, refused unread)."""
         cap = self.config.max_detections_per_scan
         if not isinstance(detections, Sequence):
             detections = list(detections)
         n_total = len(detections)
         rejections: list[Rejection] = []
+        over_cap: list[Rejection] = []
         accepted = _Accepted([], [], np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=bool))
         rows: list[tuple[float, float, float, float, bool]] = []
         seen_ids: set[str] = set()
@@ -344,11 +349,11 @@ class TrackManager:
             reason = f"scan has {n_total} detections; max_detections_per_scan={cap}"
             if strict:
                 raise TrackingError(f"scan at t={t_s} s: {reason}")
-            rejections.extend(Rejection(t_s, reason, i) for i in range(cap, n_total))
+            over_cap = [Rejection(t_s, reason, i) for i in range(cap, n_total)]
         if rows:
             table = np.array(rows, dtype=float)
             accepted.pos, accepted.vel, accepted.has_vel = table[:, :2], table[:, 2:4], table[:, 4] > 0
-        return accepted, rejections
+        return accepted, rejections, over_cap
 
     def _check_detection(self, det: Detection, seen_ids: set[str]) -> str | None:
         if not isinstance(det, Detection):
