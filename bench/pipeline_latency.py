@@ -6,7 +6,9 @@ hostiles by ICAO, mission state); the time of ``decide`` (building the DecisionI
 ``Method.decide``, the record) is measured. The issue's target for the whole pipeline is
 p99 <= 0.5 ms; pso and gt plan by search and are far slower by design.
 
-Usage: ``python bench/pipeline_latency.py [--methods straight,pso,gt,ddqn] [--steps 200]
+Torch runs on one thread (``--torch-threads``, as every ``icsrl`` command does by default).
+
+Usage: ``python bench/pipeline_latency.py [--methods straight,pso,gt,ddqn,ics] [--steps 200]
 [--json bench/results/pipeline_latency.json]``.
 """
 
@@ -16,6 +18,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import torch
 from _timing import lap, write_json
 
 from icsrl_mav.methods import METHODS, make_method
@@ -77,11 +80,13 @@ def measure(method: str, steps: int, seed: int) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--methods", default="straight,pso,gt,ddqn")
+    ap.add_argument("--methods", default="straight,pso,gt,ddqn,ics")
+    ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    torch.set_num_threads(args.torch_threads)
     rows = {}
     for name in args.methods.split(","):
         if METHODS[name].unavailable() is not None:
@@ -93,7 +98,7 @@ def main() -> None:
             f"{name:9s} p50 {r['p50_ms']:8.3f} ms  p99 {r['p99_ms']:8.3f} ms  max {r['max_ms']:8.3f} ms  "
             f"({r['decisions']} decisions, {r['with_hostiles']} with hostiles)"
         )
-    write_json(args.json, {"methods": rows})
+    write_json(args.json, {"methods": rows, "torch_threads": args.torch_threads})
 
 
 if __name__ == "__main__":
