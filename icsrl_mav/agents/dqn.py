@@ -30,7 +30,7 @@ from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.policy import greedy_actions
 from icsrl_mav.agents.replay import ReplayBatch, ReplayBuffer
 from icsrl_mav.agents.store import save_q_network
-from icsrl_mav.agents.trainlog import BestSnapshot, TrainLog, postfix
+from icsrl_mav.agents.trainlog import postfix, run_logs
 from icsrl_mav.env import InfiltrationVectorEnv
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
 from icsrl_mav.world import OUTCOMES, SUCCESS, RewardWeights
@@ -198,14 +198,8 @@ def train_dqn(
     recent_success: deque[bool] = deque(maxlen=RECENT_EPISODES)
     losses: list[float] = []
     q_means: list[float] = []
-    best = BestSnapshot(config.keep_best and config.eval_episodes > 0)
-    log = TrainLog(
-        jsonl=log_path,
-        csv_path=csv_path,
-        tensorboard=tensorboard_dir,
-        progress=progress,
-        total_steps=config.total_env_steps,
-        desc="train-dqn",
+    best, log = run_logs(
+        config, "train-dqn", jsonl=log_path, csv_path=csv_path, tensorboard=tensorboard_dir, progress=progress
     )
 
     def log_entry() -> dict[str, Any]:

@@ -54,7 +54,7 @@ from icsrl_mav.agents.experts import get_expert
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.replay import ReplayBatch
 from icsrl_mav.agents.store import save_q_network
-from icsrl_mav.agents.trainlog import BestSnapshot, TrainLog, postfix
+from icsrl_mav.agents.trainlog import postfix, run_logs
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.observation import DecisionInput, ObservationLayout, action_grid
@@ -202,14 +202,8 @@ def train_ensemble(
     steps_since_log = 0
     env_steps = episodes = updates = 0
     pools: list[np.ndarray] = [np.zeros(0, np.int64) for _ in team]
-    best = BestSnapshot(config.keep_best and config.eval_episodes > 0)
-    log = TrainLog(
-        jsonl=log_path,
-        csv_path=csv_path,
-        tensorboard=tensorboard_dir,
-        progress=progress,
-        total_steps=config.total_env_steps,
-        desc=f"train-{method}",
+    best, log = run_logs(
+        config, f"train-{method}", jsonl=log_path, csv_path=csv_path, tensorboard=tensorboard_dir, progress=progress
     )
 
     def evaluate() -> dict[str, Any]:

@@ -158,3 +158,25 @@ class BestSnapshot:
                 k: v for k, v in last.items() if k.startswith("eval") and not isinstance(v, dict)
             }
         return record
+
+
+def run_logs(
+    config: Any,
+    desc: str,
+    *,
+    jsonl: str | Path | None,
+    csv_path: str | Path | None,
+    tensorboard: str | Path | None,
+    progress: bool,
+) -> tuple[BestSnapshot, TrainLog]:
+    """A run's best snapshot (``config.keep_best``, needs monitoring episodes) and its log."""
+    best = BestSnapshot(config.keep_best and config.eval_episodes > 0)
+    log = TrainLog(
+        jsonl=jsonl,
+        csv_path=csv_path,
+        tensorboard=tensorboard,
+        progress=progress,
+        total_steps=config.total_env_steps,
+        desc=desc,
+    )
+    return best, log
