@@ -77,10 +77,27 @@ start_dockerd() {
   return 1
 }
 
+# A daemon that has a default bridge network but no docker0 interface (seen here after another
+# dockerd came and went) answers, yet cannot start a container on that network.
+bridge_gone() {
+  command -v ip >/dev/null && docker network inspect bridge >/dev/null 2>&1 && ! ip link show docker0 >/dev/null 2>&1
+}
+
 step_daemon() {
-  if docker_up; then
+  if docker_up && ! bridge_gone; then
     say "daemon: dockerd answers ($(docker info --format '{{.ServerVersion}}, storage {{.Driver}}'))"
     return 0
+  fi
+  if docker_up; then
+    [ "$(id -u)" -eq 0 ] || fail "daemon: dockerd's bridge docker0 is gone and only root may restart it" || return 1
+    say "daemon: dockerd answers but its bridge docker0 is gone; restarting dockerd"
+    pkill -x dockerd || true
+    for _ in $(seq $((DAEMON_WAIT_S * 2))); do
+      pgrep -x dockerd >/dev/null || break
+      sleep 0.5
+    done
+    pgrep -x dockerd >/dev/null && { fail "daemon: dockerd did not stop" || return 1; }
+    rm -f /var/run/docker.pid
   fi
   command -v dockerd >/dev/null || fail "daemon: no dockerd here (install docker.io)" || return 1
   if [ -S /var/run/docker.sock ] && pgrep -x dockerd >/dev/null; then
@@ -162,7 +179,8 @@ build() {
   local name=$1 dockerfile=$2 tag=$3
   shift 3
   # The classic builder: Debian's dockerd 20.10 with a newer client has no buildx here.
-  if ! DOCKER_BUILDKIT=0 docker build -f "$dockerfile" -t "$tag" --build-arg BASE_IMAGE="$BASE_IMAGE" "$@" . \
+  # Host networking: a build step needs no bridge (and the broker's apt reaches the mirror).
+  if ! DOCKER_BUILDKIT=0 docker build --network host -f "$dockerfile" -t "$tag" --build-arg BASE_IMAGE="$BASE_IMAGE" "$@" . \
     >"$STATE/build-$name.log" 2>&1; then
     fail "images: docker build $dockerfile failed: $(tail -n 3 "$STATE/build-$name.log" | tr '\n' ' ')" || return 1
   fi
