@@ -45,6 +45,16 @@ def read_param(fc: LockstepClient, name: bytes = PARAM) -> float:
     raise AssertionError(f"no PARAM_VALUE {name.decode()} within {WALL_CAP_S} s (wall)")
 
 
+def wait_param(fc: LockstepClient, value: float) -> float:
+    """Read the parameter until it is ``value`` (wall cap): a frame sent on another link may be read
+    by the vehicle after this link's request. Returns the last value read."""
+    deadline = time.monotonic() + WALL_CAP_S
+    got = read_param(fc)
+    while got != value and time.monotonic() < deadline:
+        got = read_param(fc)
+    return got
+
+
 def param_set_frame(encoder: mav.MAVLink, value: float) -> bytes:
     return mav.MAVLink_param_set_message(1, 1, PARAM, value, REAL32).pack(encoder)
 
@@ -115,7 +125,8 @@ def test_a_replayed_signed_frame_is_dropped_and_counted() -> None:
         try:
             recorded = param_set_frame(signed_encoder(KEY), 7.0)
             eavesdropper.sendall(recorded)
-            assert read_param(fc) == 7.0, "the original signed frame was not applied"
+            rejected = sim.server.signing.rejected
+            assert wait_param(fc, 7.0) == 7.0, f"the original signed frame was not applied ({dict(rejected)})"
             fc.conn.mav.param_set_send(1, 1, PARAM, 20.0, REAL32)
             assert read_param(fc) == 20.0
             eavesdropper.sendall(recorded)  # the same bytes again: same stream, same timestamp
