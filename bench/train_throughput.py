@@ -58,8 +58,10 @@ def main() -> int:
     p.add_argument("--scenario", default="contested")
     p.add_argument("--json", default=None)
     args = p.parse_args()
+    # Learning from the first full batch on, so that the timed run is (almost) all steady-state
+    # training: collection + S_aug + replay + updates, against the updates alone.
     config = get_preset("fast").replace(
-        total_env_steps=args.env_steps, learning_starts=16_000, eval_episodes=0, eval_interval=10**9
+        total_env_steps=args.env_steps, learning_starts=1_024, eval_episodes=0, eval_interval=10**9
     )
     scenario = get_scenario(args.scenario)
     plain = ObservationLayout.for_scenario(scenario).size
