@@ -389,14 +389,7 @@ class Vehicle:
             return mav.MAV_RESULT_FAILED
         self.set_mode(GUIDED)
         self.px4_takeoff = True
-        s = self.state
-        self.takeoff_alt_m = alt
-        self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
-        self.setpoint = hold_at((s.north_m, s.east_m, -alt))
-        self.setpoint_time_s = self.t_s
-        self.timed_out = False
-        self.text(SEV_INFO, f"Takeoff to {alt:.1f} m")
-        return mav.MAV_RESULT_ACCEPTED
+        return self._begin_takeoff(alt)
 
     def accept_setpoint(self, decoded: Decoded) -> None:
         if self.px4 and decoded is not self._pending_setpoint and not self._px4_stream(decoded):
@@ -583,6 +576,10 @@ class Vehicle:
             return mav.MAV_RESULT_DENIED
         if not self.landed:
             return mav.MAV_RESULT_FAILED  # ArduCopter refuses a takeoff when already flying
+        return self._begin_takeoff(alt)
+
+    def _begin_takeoff(self, alt: float) -> int:
+        """Climb to ``alt`` m above home from where the vehicle stands (both autopilots' take-off)."""
         s = self.state
         self.takeoff_alt_m = alt
         self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
