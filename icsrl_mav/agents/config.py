@@ -56,6 +56,10 @@ class DQNConfig:
     # --- optimisation -------------------------------------------------------------------------
     lr: float = 2.5e-4
     """Adam learning rate (CleanRL's DQN default). The paper's 1e-5 needs its 40,000 episodes."""
+    lr_end_fraction: float = 1.0
+    """Learning rate at the end of the run as a fraction of ``lr``, reached linearly over
+    ``total_env_steps`` (ours; 1.0 = constant). Below 1 for a polishing run (``icsrl train
+    --init``): late updates then move the networks less, where full-rate runs can collapse."""
     gamma: float = 0.99
     """Discount (paper). Horizon ~100 steps = 2.5 km of flight at cruise; the dense progress
     reward carries the rest of the way to a target ~6 km off."""
@@ -119,6 +123,7 @@ class DQNConfig:
             (self.learning_starts >= 0, "learning_starts must be >= 0"),
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (self.lr > 0, "lr must be > 0"),
+            (0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction must be in (0, 1]"),
             (0.0 <= self.gamma <= 1.0, "gamma must be in [0, 1]"),
             (self.reward_scale > 0, "reward_scale must be > 0"),
             (self.huber_delta > 0, "huber_delta must be > 0"),
@@ -140,6 +145,12 @@ class DQNConfig:
         """Exploration rate after ``env_step`` env steps (linear decay, then constant)."""
         frac = min(1.0, env_step / self.epsilon_decay_steps)
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    def learning_rate(self, env_step: int) -> float:
+        """Adam's learning rate after ``env_step`` env steps (linear from ``lr`` to
+        ``lr * lr_end_fraction`` over ``total_env_steps``)."""
+        frac = min(1.0, env_step / self.total_env_steps)
+        return self.lr * (1.0 + frac * (self.lr_end_fraction - 1.0))
 
     def replace(self, **changes: Any) -> DQNConfig:
         """A copy with some fields changed (validated again)."""

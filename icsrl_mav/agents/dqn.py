@@ -71,6 +71,13 @@ def td_loss(
     return F.huber_loss(q_taken, td_target, delta=config.huber_delta), q_taken
 
 
+def set_learning_rate(optimizers: list[torch.optim.Optimizer], lr: float) -> None:
+    """Every parameter group of ``optimizers`` at learning rate ``lr``."""
+    for optimizer in optimizers:
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+
+
 def update_target(online: torch.nn.Module, target: torch.nn.Module, tau: float) -> None:
     """``target <- tau * online + (1 - tau) * target`` (a hard copy for tau = 1)."""
     with torch.no_grad():
@@ -126,6 +133,8 @@ class TrainRecord:
     final_eval: dict[str, Any] = field(default_factory=dict)
     selected: dict[str, Any] | None = None
     """Which monitoring evaluation's network was kept (``keep_best``), with the last one's numbers."""
+    init_from: dict[str, Any] | None = None
+    """The policy the run started from (``init_from``: folder and its command), else None."""
 
     def metrics(self) -> dict[str, Any]:
         """The summary stored in a checkpoint's ``metrics``."""
@@ -137,6 +146,7 @@ class TrainRecord:
             "env_steps_per_s": round(self.env_steps / max(self.wall_s, 1e-9), 1),
             "final_eval": self.final_eval,
             "selected": self.selected,
+            "init_from": self.init_from,
         }
 
 
@@ -161,12 +171,14 @@ def train_dqn(
     extra: dict[str, Any] | None = None,
     progress: bool = False,
     on_log: Callable[[dict[str, Any]], None] | None = None,
+    init_from: str | Path | None = None,
 ) -> TrainResult:
     """Train one Dueling Double DQN on ``scenario`` with reward ``weights`` (default: the paper's).
 
     ``log_path`` / ``csv_path`` / ``tensorboard_dir``: the training log (one entry per
     evaluation) as JSON lines, CSV and TensorBoard scalars. ``checkpoint_dir``: where to save the
-    network and its record. ``torch.set_num_threads`` is set process-wide.
+    network and its record. ``init_from``: a ``ddqn`` policy folder whose network the run starts
+    from. ``torch.set_num_threads`` is set process-wide.
     """
     scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
     weights = weights or RewardWeights()
@@ -185,15 +197,19 @@ def train_dqn(
     obs_size = int(env.single_observation_space.shape[0])
     n_actions = int(env.single_action_space.n)
 
+    record = TrainRecord()
     q_network = DuelingQNetwork(obs_size, n_actions, config.hidden_sizes).to(device)
     target_network = DuelingQNetwork(obs_size, n_actions, config.hidden_sizes).to(device)
+    if init_from is not None:
+        from icsrl_mav.agents.ensemble import warm_start
+
+        record.init_from = warm_start(init_from, scenario, {".": q_network}, {".": layout})
     target_network.load_state_dict(q_network.state_dict())
     # foreach: one fused kernel per step over all parameters (about 1.3x faster updates of small
     # networks on CPU, where torch otherwise loops over the tensors one by one).
     optimizer = torch.optim.Adam(q_network.parameters(), lr=config.lr, foreach=True)
     rb = ReplayBuffer(config.buffer_size, obs_size, seed=replay_seed, device=config.device)
 
-    record = TrainRecord()
     recent_return: deque[float] = deque(maxlen=RECENT_EPISODES)
     recent_success: deque[bool] = deque(maxlen=RECENT_EPISODES)
     losses: list[float] = []
@@ -251,6 +267,7 @@ def train_dqn(
 
             # 3. Double-DQN updates, gradient clipping, target updates.
             if record.env_steps >= config.learning_starts and iteration % config.train_frequency == 0:
+                set_learning_rate([optimizer], config.learning_rate(record.env_steps))
                 for _ in range(config.gradient_steps):
                     batch = rb.sample(config.batch_size)
                     loss, q_taken = td_loss(q_network, target_network, batch, config)

@@ -309,6 +309,36 @@ def load_ensemble(
     return EnsemblePolicy(experts, config, rule or manifest.get("rule", "max_advantage"), intent_stage_factory)
 
 
+def warm_start(
+    directory: str | Path,
+    config: ScenarioConfig,
+    networks: dict[str, DuelingQNetwork],
+    layouts: dict[str, ObservationLayout],
+) -> dict[str, Any]:
+    """Copy the weights of the policy in ``directory`` (resolved for ``config``) into ``networks``.
+
+    ``networks`` / ``layouts`` are keyed by expert name (``"."`` for a one-network policy such as
+    ``ddqn``). The stored experts, observation layouts and architectures must equal the run's;
+    each difference is named. Returns what the training record notes: the folder and the
+    command that trained it.
+    """
+    folder = resolve_policy(directory, config)
+    manifest = read_manifest(folder)
+    stored = list(manifest["experts"])
+    if stored != list(networks):
+        raise ConfigError(f"--init {folder}: its experts {stored} are not this run's {list(networks)}")
+    command = manifest.get("command", "")
+    for name, network in networks.items():
+        source, meta = load_q_network(folder / name, layout=layouts[name], scenario=None)
+        theirs, ours = source.config_dict(), network.config_dict()
+        differ = [f"{k}: stored {theirs.get(k)!r}, this run {ours.get(k)!r}" for k in ours if theirs.get(k) != ours[k]]
+        if differ:
+            raise ConfigError(f"--init {folder / name}: architecture differs ({'; '.join(differ)})")
+        network.load_state_dict(source.state_dict())
+        command = command or meta.command
+    return {"folder": str(folder), "command": command}
+
+
 def _factory(method: str) -> Any:
     def build(config: ScenarioConfig, seed: int | None = None, policy_dir: str | Path | None = None) -> EnsemblePolicy:
         from icsrl_mav.methods import REPO_ROOT

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from icsrl_mav.agents.config import DQNConfig
-from icsrl_mav.agents.dqn import td_loss, update_target
+from icsrl_mav.agents.dqn import set_learning_rate, td_loss, update_target
 from icsrl_mav.agents.ensemble import (
     INTENT_LEADS,
     EnsemblePolicy,
@@ -48,6 +48,7 @@ from icsrl_mav.agents.ensemble import (
     expert_outputs,
     load_intent_stage_factory,
     switch,
+    warm_start,
     write_manifest,
 )
 from icsrl_mav.agents.experts import get_expert
@@ -147,8 +148,12 @@ def train_ensemble(
     checkpoint_dir: str | Path | None = None,
     command: str = "",
     progress: bool = False,
+    init_from: str | Path | None = None,
 ) -> EnsembleTrainResult:
-    """Train the experts ``experts`` together (``intent``: those whose profile uses it read S_aug)."""
+    """Train the experts ``experts`` together (``intent``: those whose profile uses it read S_aug).
+
+    ``init_from``: a policy folder of the same method whose networks the run starts from (a
+    polishing run, e.g. with a low ``epsilon_start`` and ``lr_end_fraction`` < 1)."""
     if scheme not in SCHEMES:
         raise ConfigError(f"unknown training scheme {scheme!r}; choose one of {SCHEMES}")
     scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
@@ -175,6 +180,12 @@ def train_ensemble(
 
     online = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
     target = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
+    names = [p.name for p in profiles]
+    initial = (
+        warm_start(init_from, scenario, dict(zip(names, online, strict=True)), dict(zip(names, layouts, strict=True)))
+        if init_from is not None
+        else None
+    )
     for o, t in zip(online, target, strict=True):
         t.load_state_dict(o.state_dict())
     optimizers = [torch.optim.Adam(o.parameters(), lr=config.lr, foreach=True) for o in online]
@@ -297,6 +308,7 @@ def train_ensemble(
 
             # 3. Each expert: double-DQN updates on its own reward, batch by the scheme.
             if env_steps >= config.learning_starts and iteration % config.train_frequency == 0:
+                set_learning_rate(optimizers, config.learning_rate(env_steps))
                 for _ in range(config.gradient_steps):
                     for k, expert in enumerate(team):
                         idx = sample(k)
@@ -335,6 +347,7 @@ def train_ensemble(
         "env_steps_per_s": round(env_steps / max(wall_s, 1e-9), 1),
         "final_eval": {k: v for k, v in kept.items() if k.startswith("eval")},
         "selected": selected,
+        "init_from": initial,
     }
     result = EnsembleTrainResult(experts=team, history=history, metrics=metrics)
     if checkpoint_dir is not None:

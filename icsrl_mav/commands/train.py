@@ -71,6 +71,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="TensorBoard log folder (default: OUT/tensorboard when the tensorboard package is installed)",
     )
+    p.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="start from the networks of this policy folder (same method, layouts and sizes; a polishing run, "
+        "e.g. --set epsilon_start=0.05 --set lr_end_fraction=0.1)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_ray_argument(p, "the training runs (one per seed)")
     p.set_defaults(func=run)
@@ -119,6 +127,7 @@ class TrainRun:
     overrides: dict[str, Any] = field(default_factory=dict)
     scheme: str | None = None
     command: str = ""
+    init_from: str | None = None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -135,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
         else shlex.join(sys.argv)
     )
     seeds = args.seeds or (args.seed,)
-    runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command) for s in seeds]
+    init = str(args.init) if args.init is not None else None
+    runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command, init) for s in seeds]
     out: Path = args.out
     outs = [out / f"seed_{s}" for s in seeds] if args.seeds else [out]
     progress = not args.no_progress
@@ -194,6 +204,7 @@ def train_run(
             command=command,
             extra={"method": "ddqn"},
             progress=progress,
+            init_from=train.init_from,
             **logs,
         )
         history = [{k: v for k, v in h.items() if k != "eval"} for h in trained.record.history]
@@ -212,6 +223,7 @@ def train_run(
             checkpoint_dir=out,
             command=command,
             progress=progress,
+            init_from=train.init_from,
             **logs,
         )
         metrics, history = result.metrics, result.history
@@ -228,6 +240,7 @@ def train_run(
         "wall_s": metrics["wall_s"],
         "metrics": metrics,
         "selected": metrics.get("selected"),
+        "init_from": metrics.get("init_from"),
         "final": history[-1] if history else {},
     }
     (out / "training_record.json").write_text(json.dumps(record, indent=2) + "\n")
