@@ -37,3 +37,49 @@ def test_train_writes_policy_logs_and_record_that_evaluate_flies(method: str, tm
     assert main([*evaluate, "--json", str(summary)]) == 0
     result = json.loads(summary.read_text())
     assert result["episodes"] == 3 and len(result["expert_usage"]) >= 1
+
+
+def test_learning_rate_decays_linearly_to_its_end_fraction() -> None:
+    from icsrl_mav.agents.config import DQNConfig
+
+    config = DQNConfig(lr=1e-3, lr_end_fraction=0.1, total_env_steps=1000)
+    assert [config.learning_rate(s) for s in (0, 500, 1000, 5000)] == pytest.approx([1e-3, 5.5e-4, 1e-4, 1e-4])
+    assert DQNConfig(lr=1e-3).learning_rate(10**9) == 1e-3  # constant by default
+    with pytest.raises(ConfigError, match="lr_end_fraction"):
+        DQNConfig(lr_end_fraction=0.0)
+
+
+def _tensors(folder: Path) -> dict:
+    from safetensors.numpy import load_file
+
+    (path,) = folder.glob("*.safetensors")
+    return load_file(path)
+
+
+@pytest.mark.parametrize("method", ["ddqn", "ics"])
+def test_init_starts_from_the_stored_networks_and_records_where_from(method: str, tmp_path: Path, capsys) -> None:
+    base = ["train", "--method", method, "--scenario", "static", "--preset", "ci", "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--seed", "1", "--set", "total_env_steps=400"]) == 0
+    # No update happens in the second run (learning never starts): its networks are the first run's.
+    frozen = ["--set", "total_env_steps=400", "--set", "learning_starts=100000", "--seed", "2"]
+    assert main([*base, "--out", str(tmp_path / "b"), "--init", str(tmp_path / "a"), *frozen]) == 0
+    assert main([*base, "--out", str(tmp_path / "c"), *frozen]) == 0  # same run without --init
+    for sub in ["."] if method == "ddqn" else ["nav", "main", "eva"]:
+        a, b, c = (_tensors(tmp_path / run / sub) for run in "abc")
+        assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)
+        assert any((a[k] != c[k]).any() for k in a)  # a fresh start is not the stored one
+    record = json.loads((tmp_path / "b" / "training_record.json").read_text())
+    first = json.loads((tmp_path / "a" / "training_record.json").read_text())
+    assert record["init_from"] == {"folder": str(tmp_path / "a"), "command": first["command"]}
+    assert json.loads((tmp_path / "c" / "training_record.json").read_text())["init_from"] is None
+
+
+def test_init_names_what_does_not_match(tmp_path: Path, capsys) -> None:
+    base = ["train", "--scenario", "static", "--preset", "ci", "--no-progress", "--set", "total_env_steps=200"]
+    assert main([*base, "--method", "ca", "--out", str(tmp_path / "ca")]) == 0
+    capsys.readouterr()
+    assert main([*base, "--method", "ddqn", "--out", str(tmp_path / "x"), "--init", str(tmp_path / "ca")]) == 2
+    assert "experts ['nav', 'main', 'eva'] are not this run's ['.']" in capsys.readouterr().err
+    wider = ["--set", "hidden_sizes=16,16", "--init", str(tmp_path / "ca")]
+    assert main([*base, "--method", "ca", "--out", str(tmp_path / "y"), *wider]) == 2
+    assert "hidden_sizes: stored [32, 32], this run [16, 16]" in capsys.readouterr().err
