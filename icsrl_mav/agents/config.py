@@ -56,6 +56,12 @@ class DQNConfig:
     # --- optimisation -------------------------------------------------------------------------
     lr: float = 2.5e-4
     """Adam learning rate (CleanRL's DQN default). The paper's 1e-5 needs its 40,000 episodes."""
+    timeout_penalty: float = 0.0
+    """Reward (before ``reward_scale``) on the step a world reaches the scenario's time limit,
+    which then counts as terminal (ours; 0 = the gymnasium contract: truncation bootstraps).
+    Legitimate because the elapsed time is part of the observation, so the limit is part of the
+    state (Pardo et al. 2018, "Time Limits in Reinforcement Learning"). Without it circling out
+    of reach of a guarded target costs nothing, and timeouts are most of the static failures."""
     lr_end_fraction: float = 1.0
     """Learning rate at the end of the run as a fraction of ``lr``, reached linearly over
     ``total_env_steps`` (ours; 1.0 = constant). Below 1 for a polishing run (``icsrl train
@@ -126,6 +132,7 @@ class DQNConfig:
             (0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction must be in (0, 1]"),
             (0.0 <= self.gamma <= 1.0, "gamma must be in [0, 1]"),
             (self.reward_scale > 0, "reward_scale must be > 0"),
+            (self.timeout_penalty <= 0, "timeout_penalty must be <= 0 (a penalty)"),
             (self.huber_delta > 0, "huber_delta must be > 0"),
             (self.max_grad_norm > 0, "max_grad_norm must be > 0"),
             (self.train_frequency >= 1 and self.gradient_steps >= 1, "train_frequency, gradient_steps must be >= 1"),

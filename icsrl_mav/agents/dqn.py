@@ -253,8 +253,12 @@ def train_dqn(
             explore = rng.random(config.num_envs) < epsilon
             random_actions = rng.integers(0, n_actions, size=config.num_envs)
             actions = np.where(explore, random_actions, greedy_actions(q_network, obs))
-            # Truncation (the time limit) is not terminal: only `terminated` becomes `done`.
-            next_obs, rewards, terminated, _truncated, infos = env.step(actions)
+            # Truncation (the time limit) is not terminal: only `terminated` becomes `done`, unless
+            # the config makes the time limit a penalised end (`timeout_penalty`).
+            next_obs, rewards, terminated, truncated, infos = env.step(actions)
+            if config.timeout_penalty:
+                rewards = rewards + config.timeout_penalty * truncated
+                terminated = terminated | truncated
             rb.add_vector_step(obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
             obs = next_obs
             iteration += 1

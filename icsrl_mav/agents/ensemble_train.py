@@ -286,7 +286,11 @@ def train_ensemble(
             steps_since_log += n
             outcome = world.outcome
             terminated = (outcome == SUCCESS) | (outcome == SHOT_DOWN) | (outcome == OUT_OF_AREA)
-            done = terminated | (outcome == TIMEOUT)
+            timed_out = outcome == TIMEOUT
+            done = terminated | timed_out
+            if config.timeout_penalty:
+                rewards[timed_out] += config.timeout_penalty * config.reward_scale
+                terminated = done
             next_obs = observe(world.decision_input())
             rb.add(obs, actions, rewards, next_obs, terminated.astype(np.float32), winner)
             np.add.at(wins, winner, 1)
