@@ -23,6 +23,7 @@ expert where it has several, and an ``info`` mapping of per-row diagnostics.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -203,12 +204,12 @@ class ObservationLayout:
     def n_own(self) -> int:
         return len(OWN_FEATURES)
 
-    @property
+    @functools.cached_property
     def slot_features(self) -> tuple[str, ...]:
         pred = tuple(f"pred{lead}_{axis}" for lead in self.intent_leads for axis in ("north", "east"))
         return HOSTILE_FEATURES + pred
 
-    @property
+    @functools.cached_property
     def size(self) -> int:
         return self.n_own + self.n_hostiles * len(self.slot_features)
 
@@ -265,17 +266,22 @@ class ObservationLayout:
         wi, ki, rel, rng_m = wi[order], ki[order], rel[order], rng_m[order]
         slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r = 1.0 / self.sensor_range_m
+        # The slot rows in float64, as computed, rounded to float32 once when stored.
+        rows = np.empty((wi.size, len(self.slot_features)))
+        rows[:, 0] = 1.0
+        rows[:, 1:3] = rel * inv_r
         # Velocities are scaled in float32, as the world stores them (bit-identical to its sensor).
-        vel = x.hostile_vel_m_s[wi, ki].astype(f32) * f32(1.0 / self.hostile_speed_m_s)
-        cols = [np.ones_like(rng_m), rel[:, 0] * inv_r, rel[:, 1] * inv_r, vel[:, 0], vel[:, 1], rng_m * inv_r]
+        rows[:, 3:5] = x.hostile_vel_m_s[wi, ki].astype(f32) * f32(1.0 / self.hostile_speed_m_s)
+        rows[:, 5] = rng_m * inv_r
         if self.intent_leads:
             if x.predicted_m is None or x.lead_s is None:
                 raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
-            for lead in self.intent_leads:
-                h = np.flatnonzero(np.isclose(x.lead_s, lead * self.dt_s))
+            lead_s = np.asarray(x.lead_s, dtype=float)
+            for j, lead in enumerate(self.intent_leads):
+                want_s = lead * self.dt_s
+                h = np.flatnonzero(np.abs(lead_s - want_s) <= 1e-8 + 1e-5 * abs(want_s))  # np.isclose's rule
                 if h.size != 1:
                     raise InputError(f"ObservationLayout.encode: no prediction at lead {lead} (have {x.lead_s})")
-                pred_rel = x.predicted_m[wi, ki, int(h[0])] - pos[wi]
-                cols += [pred_rel[:, 0] * inv_r, pred_rel[:, 1] * inv_r]
-        hostile[wi, slot] = np.stack(cols, axis=-1)
+                rows[:, 6 + 2 * j : 8 + 2 * j] = (x.predicted_m[wi, ki, int(h[0])] - pos[wi]) * inv_r
+        hostile[wi, slot] = rows
         return obs

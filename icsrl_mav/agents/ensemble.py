@@ -29,8 +29,7 @@ gives.
 from __future__ import annotations
 
 import json
-from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from icsrl_mav.agents.network import DuelingQNetwork
+from icsrl_mav.agents.network import DuelingQNetwork, acting_forward
 from icsrl_mav.agents.store import load_q_network
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
@@ -109,6 +108,23 @@ def expert_outputs(experts: Sequence[Expert], obs: Sequence[np.ndarray]) -> tupl
     return np.stack(qs, axis=1), np.stack(vs, axis=1)
 
 
+def acting_outputs(
+    forwards: Sequence[Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]], obs: Sequence[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`expert_outputs` through each expert's :func:`~icsrl_mav.agents.network.acting_forward`
+    (NumPy, float32: equal to the torch modules to about 1e-6); an observation array given to
+    several experts is clipped once."""
+    qs, vs = [], []
+    clipped: dict[int, np.ndarray] = {}
+    for forward, o in zip(forwards, obs, strict=True):
+        if id(o) not in clipped:
+            clipped[id(o)] = np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32, copy=False)
+        q, value = forward(clipped[id(o)])
+        qs.append(q)
+        vs.append(value)
+    return np.stack(qs, axis=1), np.stack(vs, axis=1)
+
+
 def load_intent_stage_factory(config: ScenarioConfig, model_dir: str | Path | None = None) -> Any:
     """``n -> IntentStage`` for ``config`` with the shipped intent model (or ``model_dir``)."""
     from icsrl_mav.intent.predictor import IntentPredictor
@@ -126,6 +142,10 @@ class EnsemblePolicy:
     :class:`IntentStage`'s tracked hostiles with predictions) for those with; combines them by
     ``rule``; reports ``Decision.expert`` and ``info["advantages"]`` ``(N, E, A)`` (centred),
     ``info["q"]`` ``(N, E, A)``.
+
+    The experts act through :func:`~icsrl_mav.agents.network.acting_forward` (NumPy, float32, each
+    row on its own: a row's Q-values do not depend on the batch), with the networks' weights as
+    they were when the policy was built: build a new policy after training them further.
     """
 
     def __init__(
@@ -147,13 +167,14 @@ class EnsemblePolicy:
             if e.layout.size != e.network.obs_size or e.network.n_actions != len(self.grid):
                 raise ConfigError(f"EnsemblePolicy: expert {e.name} does not fit the layout or the action grid")
         self.uses_intent = any(e.uses_intent for e in self.experts)
+        self._forwards = [acting_forward(e.network) for e in self.experts]
         if self.uses_intent and intent_stage_factory is None:
             intent_stage_factory = load_intent_stage_factory(config)
         self._stage_factory = intent_stage_factory
         self.stage: Any = None
         self.last_input: DecisionInput | None = None
         """S_aug of the last decision (for intent metrics), None without intent."""
-        self._past: deque[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=PA_LEAD_STEPS)
+        self._past: _PastPredictions | None = None
         self._age: np.ndarray | None = None
         self._errors: list[np.ndarray] = []
         self._final_errors: list[np.ndarray] = []
@@ -164,7 +185,7 @@ class EnsemblePolicy:
             return
         if mask is None:
             self.stage = None  # rebuilt at the next decision, for that batch size
-            self._past.clear()
+            self._past = None
         else:
             self.stage.reset(mask)
             if self._age is not None:
@@ -179,31 +200,39 @@ class EnsemblePolicy:
             aug = self.stage(x)
             self.last_input = aug
             self._score_past_predictions(x, aug)
-        return [e.layout.encode(aug if e.uses_intent else x) for e in self.experts]
+        # Experts that read the same layout of the same input share one encoding (nav and eva).
+        encoded: dict[tuple[ObservationLayout, bool], np.ndarray] = {}
+        for e in self.experts:
+            if (e.layout, e.uses_intent) not in encoded:
+                encoded[e.layout, e.uses_intent] = e.layout.encode(aug if e.uses_intent else x)
+        return [encoded[e.layout, e.uses_intent] for e in self.experts]
 
     def _score_past_predictions(self, x: DecisionInput, aug: DecisionInput) -> None:
         """Compare the predictions made L = 1..PA_LEAD_STEPS decisions ago (lead L) with the hostiles
         measured now (same id, row not reset since, time advanced by exactly L steps)."""
-        if self._age is None or self._age.shape[0] != x.n or not self._past:
+        if self._age is None or self._age.shape[0] != x.n or self._past is None:
             self._age = np.zeros(x.n, dtype=np.int64)
-            self._past.clear()
-        dt = self.config.dt_s
-        for back, (t_s, ids, live, predicted) in enumerate(reversed(self._past), start=1):
-            if back > predicted.shape[2]:
-                break
+            self._past = _PastPredictions(PA_LEAD_STEPS, aug)
+        past = self._past
+        backs = min(past.count, past.predicted.shape[3])  # lead L = back L must be predicted
+        if backs:
+            # All leads at once, back-major (the order in which they used to be scored one by one).
+            b = past.back[:backs]
             ok = (
-                live
+                past.live[:backs]
                 & x.hostile_valid
-                & (ids == x.hostile_id)
-                & (self._age >= back)[:, None]
-                & (np.abs(x.t_s - t_s - back * dt) < 1e-6)[:, None]
+                & (past.ids[:backs] == x.hostile_id)
+                & (self._age >= b[:, None])[:, :, None]
+                & (np.abs(x.t_s - past.t_s[:backs] - b[:, None] * self.config.dt_s) < 1e-6)[:, :, None]
             )
             if ok.any():
-                err = np.linalg.norm(predicted[:, :, back - 1][ok] - x.hostile_pos_m[ok], axis=1)
+                bi, wi, ki = np.nonzero(ok)
+                err = np.linalg.norm(past.predicted[bi, wi, ki, bi] - x.hostile_pos_m[wi, ki], axis=1)
                 self._errors.append(err)
-                if back == PA_LEAD_STEPS:
-                    self._final_errors.append(err)
-        self._past.append((x.t_s.copy(), aug.hostile_id.copy(), aug.hostile_valid.copy(), aug.predicted_m))
+                final = bi == PA_LEAD_STEPS - 1
+                if final.any():
+                    self._final_errors.append(err[final])
+        past.push(x.t_s, aug)
         self._age += 1
 
     def intent_metrics(self) -> dict[str, Any]:
@@ -225,7 +254,7 @@ class EnsemblePolicy:
         }
 
     def decide(self, x: DecisionInput) -> Decision:
-        q, value = expert_outputs(self.experts, self.observations(x))
+        q, value = acting_outputs(self._forwards, self.observations(x))
         chosen = switch(q, value, self.rule, self.names)
         return Decision(
             command=self.grid[chosen.action],
@@ -233,6 +262,28 @@ class EnsemblePolicy:
             expert=chosen.expert,
             info={"advantages": q - value[:, :, None], "q": q, "experts": self.names},
         )
+
+
+class _PastPredictions:
+    """The last ``depth`` decisions' S_aug (time, slot ids, live slots, predictions), newest first:
+    entry ``j`` was made ``j + 1`` decisions ago; ``count`` entries are filled."""
+
+    def __init__(self, depth: int, like: DecisionInput) -> None:
+        self.count = 0
+        self.back = np.arange(1, depth + 1)
+        self.t_s = np.zeros((depth, *like.t_s.shape))
+        self.ids = np.zeros((depth, *like.hostile_id.shape), dtype=like.hostile_id.dtype)
+        self.live = np.zeros((depth, *like.hostile_valid.shape), dtype=bool)
+        self.predicted = np.zeros((depth, *np.shape(like.predicted_m)))
+
+    def push(self, t_s: np.ndarray, aug: DecisionInput) -> None:
+        """Make the decision at ``t_s`` with S_aug ``aug`` the newest entry (the oldest drops out)."""
+        for ring, value in ((self.t_s, t_s), (self.ids, aug.hostile_id), (self.live, aug.hostile_valid)):
+            ring[1:] = ring[:-1]
+            ring[0] = value
+        self.predicted[1:] = self.predicted[:-1]
+        self.predicted[0] = aug.predicted_m
+        self.count = min(self.count + 1, self.back.size)
 
 
 # --------------------------------------------------------------------------------------------

@@ -2,17 +2,23 @@
 
 ``Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a')`` (paper Eq. for Q_{k*}). The forward pass returns
 all three, because the ensemble switch compares advantages across experts.
+
+:class:`DuelingForward` is the acting path (every decision of a learned method, in evaluation
+and in flight): the same network in NumPy, its weights exported once. Training keeps the torch
+module (gradients); acting needs none, and at batch 1 torch's per-operation cost is most of the
+time a forward pass takes.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from torch import nn
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, InputError
 
 
 class DuelingOutput(NamedTuple):
@@ -68,3 +74,65 @@ class DuelingQNetwork(nn.Module):
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> DuelingQNetwork:
         return cls(int(config["obs_size"]), int(config["n_actions"]), [int(h) for h in config["hidden_sizes"]])
+
+
+class DuelingForward:
+    """The acting forward pass of a :class:`DuelingQNetwork` in NumPy, float32, weights exported once.
+
+    ``obs (B, obs_size) -> (q (B, A), value (B,))``: ReLU trunk, one matrix for both heads, the
+    dueling sum as in :meth:`DuelingQNetwork.forward`. It agrees with ``forward`` to float32
+    rounding (about 1e-6; tests/test_agents_inference.py checks 1e-5 on the shipped policies).
+
+    Each row is multiplied on its own (a ``(B, 1, n) @ (n, m)`` stack: one single-threaded BLAS
+    vector-matrix product per row), so a row's result does not depend on the batch it came in:
+    a decision in live flight (``B = 1``) equals the same decision inside a 100-world evaluation
+    bit for bit, and BLAS never starts threads (on a shared machine a threaded BLAS product of
+    100 rows cost milliseconds). The weights are copied at construction: a network trained
+    further needs a new ``DuelingForward``.
+    """
+
+    def __init__(self, network: DuelingQNetwork) -> None:
+        if type(network).forward is not DuelingQNetwork.forward:
+            raise ConfigError(f"DuelingForward: {type(network).__name__} has a forward of its own; run it instead")
+        with torch.no_grad():
+            linears = [m for m in network.trunk if isinstance(m, nn.Linear)]
+            self.trunk = [(_exported(m.weight.t()), _exported(m.bias)) for m in linears]
+            heads = torch.cat([network.value_head.weight, network.advantage_head.weight])  # (1 + A, width)
+            self.head_weight = _exported(heads.t())
+            self.head_bias = _exported(torch.cat([network.value_head.bias, network.advantage_head.bias]))
+        self.obs_size = network.obs_size
+
+    def __call__(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q, value)`` float32 of observations ``(B, obs_size)`` (cast to float32 if they are not)."""
+        x = np.asarray(obs, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != self.obs_size:
+            raise InputError(f"DuelingForward: need observations (B, {self.obs_size}), got {x.shape}")
+        x = x[:, None, :]  # (B, 1, n): row by row
+        for weight, bias in self.trunk:
+            x = x @ weight
+            x += bias
+            np.maximum(x, 0.0, out=x)
+        out = (x @ self.head_weight)[:, 0]
+        out += self.head_bias
+        value, advantage = out[:, :1], out[:, 1:]
+        q = value + advantage - advantage.mean(axis=1, keepdims=True)
+        return q, value[:, 0]
+
+
+def acting_forward(network: DuelingQNetwork) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """``obs -> (q, value)`` for acting with ``network``: its :class:`DuelingForward`, or, for a
+    subclass that defines its own ``forward`` (a test double), that ``forward`` under ``torch.no_grad``."""
+    if type(network).forward is DuelingQNetwork.forward:
+        return DuelingForward(network)
+
+    def run_module(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            out = network(torch.from_numpy(np.asarray(obs, dtype=np.float32)))
+        return out.q.numpy(), out.value[:, 0].numpy()
+
+    return run_module
+
+
+def _exported(tensor: torch.Tensor) -> np.ndarray:
+    """A C-contiguous float32 NumPy copy of ``tensor``."""
+    return np.array(tensor.detach().cpu().numpy(), dtype=np.float32, order="C")
