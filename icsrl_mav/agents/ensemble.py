@@ -215,7 +215,7 @@ class EnsemblePolicy:
             self._past = _PastPredictions(PA_LEAD_STEPS, aug)
         past = self._past
         backs = min(past.count, past.predicted.shape[3])  # lead L = back L must be predicted
-        if backs:
+        if backs and past.live[:backs].any():  # some hostile was tracked in the last decisions
             # All leads at once, back-major (the order in which they used to be scored one by one).
             b = past.back[:backs]
             ok = (

@@ -44,6 +44,8 @@ class HistoryRing:
         """Steps in each slot's window (0..L)."""
         self._live = np.zeros((n, k), dtype=bool)
         self._rows = np.arange(n)
+        self._window_offsets = np.arange(1 - window_steps, 1)[None, :]
+        """Ring offsets of a window's steps from its head, oldest first ``(1, L)``."""
 
     @property
     def ready(self) -> np.ndarray:
@@ -122,7 +124,7 @@ class HistoryRing:
         Entries before a slot's window began (``count < L``) hold whatever the ring had there.
         """
         big_l = self.window_steps
-        ring_idx = (self.head[world][:, None] + np.arange(1 - big_l, 1)[None, :]) % big_l  # (B, L)
+        ring_idx = (self.head[world][:, None] + self._window_offsets) % big_l  # (B, L)
         return self.track[world[:, None], slot[:, None], ring_idx], self.own[world[:, None], ring_idx]
 
 

@@ -65,6 +65,7 @@ class IntentPredictor:
         # The inference path (:meth:`positions`): the model's tensors, detached (shared storage, no
         # autograd), looked up once; the initial state kept for the last batch size.
         self._weights = [w.detach() for w in model.lstm_weights()]
+        self._head = (model.head.bias.detach(), model.head.weight.detach().t())
         self._zeros = torch.zeros((model.config.num_layers, 0, model.config.hidden_size))
         self._lead_s = layout.lead_s
 
@@ -147,5 +148,5 @@ class IntentPredictor:
             self._zeros = torch.zeros((self._zeros.shape[0], batch, self._zeros.shape[2]))
         time_major = torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))
         with torch.inference_mode():  # also selects the oneDNN kernel (about twice as fast at large batches)
-            out = self.model.infer(time_major, self._weights, self._zeros).numpy()
+            out = self.model.infer(time_major, self._weights, self._zeros, self._head).numpy()
         return decode_anchor(out, track[:, -1], c, s, self._lead_s)

@@ -104,12 +104,13 @@ class IntentStage:
             if off_grid.any():
                 positions += (off_grid[:, None] * state[wi, ki, 2:])[:, None, :]
             predicted[wi, ki] = positions
+        tracked = np.where(live[..., None], state, 0.0)
         return dataclasses.replace(
             x,
             hostile_id=np.where(live, self.slot_id, x.hostile_id),
             hostile_valid=live,
-            hostile_pos_m=np.where(live[..., None], state[..., :2], 0.0),
-            hostile_vel_m_s=np.where(live[..., None], state[..., 2:], 0.0),
+            hostile_pos_m=tracked[..., :2],
+            hostile_vel_m_s=tracked[..., 2:],
             predicted_m=predicted,
             lead_s=self.lead_s.copy(),
         )

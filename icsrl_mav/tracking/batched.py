@@ -48,7 +48,7 @@ def predict(x: np.ndarray, p: np.ndarray, dt_s: np.ndarray | float, q_m2_s3: flo
     dt = np.asarray(dt_s, dtype=float)
     f = _EYE4 + dt[..., None, None] * _E_VEL
     coef = noise_terms(dt, q_m2_s3)  # (..., 3)
-    q = (coef[..., None] * _Q_BASIS).sum(axis=-2).reshape(*coef.shape[:-1], 4, 4)  # no BLAS: no threads
+    q = np.add.reduce(coef[..., None] * _Q_BASIS, axis=-2).reshape(*coef.shape[:-1], 4, 4)  # no BLAS: no threads
     return (f @ x[..., None])[..., 0], f @ p @ f.mT + q
 
 
@@ -76,9 +76,13 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[
     """
     h = _H[z.shape[-1]]
     y, s = innovation(x, p, z, r)
-    gain = p @ h.T @ np.linalg.inv(s)  # (..., 4, m)
+    if h is H_POSITION_VELOCITY:  # H = I: P H' = P and K H = K exactly, two products saved
+        gain = p @ np.linalg.inv(s)
+        i_kh = _EYE4 - gain
+    else:
+        gain = p @ h.T @ np.linalg.inv(s)  # (..., 4, m)
+        i_kh = _EYE4 - gain @ h
     x_new = x + (gain @ y[..., None])[..., 0]
-    i_kh = _EYE4 - gain @ h
     p_new = i_kh @ p @ i_kh.mT + gain @ r @ gain.mT
     return x_new, p_new
 
