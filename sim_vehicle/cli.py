@@ -136,7 +136,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float_in(0.1, 30.0),
         default=1.0,
         metavar="S",
-        help="GUID_TIMEOUT: hold position after S s of vehicle time without a setpoint (0.1..30; default 1)",
+        help="GUID_TIMEOUT (PX4 personality: COM_OF_LOSS_T): hold position after S s of vehicle time "
+        "without a setpoint (0.1..30; default 1)",
     )
     p.add_argument(
         "--ready-after",

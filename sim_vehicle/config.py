@@ -53,7 +53,8 @@ class VehicleConfig:
     ready_after_s: float = 1.0
     """Pre-arm checks (GPS/EKF) pass after this much vehicle time."""
     setpoint_timeout_s: float = 1.0
-    """``GUID_TIMEOUT``: a velocity/acceleration setpoint older than this means hold position."""
+    """``GUID_TIMEOUT``: a velocity/acceleration setpoint older than this means hold position (the PX4
+    personality's ``COM_OF_LOSS_T``: offboard loss, then ``COM_OBL_RC_ACT``)."""
     speed_xy_max_m_s: float | None = None
     """Horizontal speed limit; None = the scenario's ``v_max_m_s``."""
     accel_xy_max_m_s2: float | None = None

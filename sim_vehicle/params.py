@@ -1,15 +1,20 @@
 """The vehicle's parameter set: a few real parameters that take effect when set.
 
-Parameters are MAVLink REAL32 values. Each has a range; PARAM_SET outside it is clipped to
-the range (and the clipped value is echoed in PARAM_VALUE, as ArduPilot does for bounded
-parameters). The vehicle reads its limits from here on every physics tick, so a change acts
-at once.
+Each personality has its own set (:func:`specs_for`): the ArduPilot one (:data:`SPECS`, every
+value a MAVLink REAL32, as ArduPilot reports them) and the PX4 one (:data:`PX4_SPECS`: the same
+but GUID_TIMEOUT, plus PX4's own offboard-loss pair ``COM_OF_LOSS_T`` (FLOAT) and
+``COM_OBL_RC_ACT`` (INT32, sent byte-wise: ``sim_vehicle/px4.py``)). Each parameter has a range;
+PARAM_SET outside it is clipped to the range (and the clipped value is echoed in PARAM_VALUE, as
+ArduPilot does for bounded parameters). The vehicle reads its limits from here on every physics
+tick, so a change acts at once.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_vehicle.config import VehicleConfig
 
@@ -23,6 +28,8 @@ class ParamSpec:
     max_value: float
     unit: str
     doc: str
+    param_type: int = mav.MAV_PARAM_TYPE_REAL32
+    """MAV_PARAM_TYPE the vehicle reports (and, as PX4, requires in a PARAM_SET)."""
 
 
 SPECS: tuple[ParamSpec, ...] = (
@@ -42,11 +49,30 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("FS_GCS_TIMEOUT", 2.0, 120.0, "s", "GCS failsafe after this long without a ground-station HEARTBEAT"),
     ParamSpec("SYSID_MYGCS", 1.0, 255.0, "", "system id whose HEARTBEATs count as the ground station's"),
 )
-"""The parameter set, in PARAM_VALUE index order."""
+"""The ArduPilot personality's parameter set, in PARAM_VALUE index order."""
 
-_BY_NAME = {s.name: i for i, s in enumerate(SPECS)}
-INTEGER_PARAMS = frozenset({"SIM_SEED", "ARMING_CHECK", "FS_GCS_ENABLE", "SYSID_MYGCS"})
+PX4_SPECS: tuple[ParamSpec, ...] = (
+    *(spec for spec in SPECS if spec.name != "GUID_TIMEOUT"),
+    ParamSpec("COM_OF_LOSS_T", 0.0, 60.0, "s", "OFFBOARD this long without a setpoint: run COM_OBL_RC_ACT"),
+    ParamSpec(
+        "COM_OBL_RC_ACT",
+        0.0,
+        5.0,
+        "",
+        "offboard loss action: 0 Position, 1 Altitude, 2 Stabilized (all three hold here: no sticks), "
+        "3 Return, 4 Land, 5 Hold (PX4's 6 Terminate and 7 Disarm are not simulated)",
+        mav.MAV_PARAM_TYPE_INT32,
+    ),
+)
+"""The PX4 personality's parameter set: PX4's offboard-loss pair instead of ArduPilot's GUID_TIMEOUT."""
+
+INTEGER_PARAMS = frozenset({"SIM_SEED", "ARMING_CHECK", "FS_GCS_ENABLE", "SYSID_MYGCS", "COM_OBL_RC_ACT"})
 """Parameters whose values are rounded to whole numbers when set."""
+
+
+def specs_for(autopilot: str) -> tuple[ParamSpec, ...]:
+    """The parameter set of a personality (``VehicleConfig.autopilot``)."""
+    return PX4_SPECS if autopilot == "px4" else SPECS
 
 
 def initial_values(config: VehicleConfig) -> dict[str, float]:
@@ -68,32 +94,40 @@ def initial_values(config: VehicleConfig) -> dict[str, float]:
         "FS_GCS_ENABLE": float(config.gcs_failsafe),
         "FS_GCS_TIMEOUT": config.gcs_timeout_s,
         "SYSID_MYGCS": 255.0,
+        "COM_OF_LOSS_T": config.setpoint_timeout_s,
+        "COM_OBL_RC_ACT": 0.0,
     }
 
 
 class ParamStore:
-    """Current parameter values, by name; values are floats (MAVLink REAL32)."""
+    """Current parameter values of one personality's set, by name; values are floats (whole numbers
+    for the integer parameters)."""
 
-    def __init__(self, values: dict[str, float]) -> None:
-        self.values = {s.name: float(values[s.name]) for s in SPECS}
+    def __init__(self, values: dict[str, float], specs: tuple[ParamSpec, ...] = SPECS) -> None:
+        self.specs = specs
+        self.values = {s.name: float(values[s.name]) for s in specs}
+        self._by_name = {s.name: i for i, s in enumerate(specs)}
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
 
     def __len__(self) -> int:
-        return len(SPECS)
+        return len(self.specs)
 
     def index(self, name: str) -> int | None:
-        return _BY_NAME.get(name)
+        return self._by_name.get(name)
+
+    def spec(self, name: str) -> ParamSpec | None:
+        i = self._by_name.get(name)
+        return None if i is None else self.specs[i]
 
     def name_at(self, index: int) -> str | None:
-        return SPECS[index].name if 0 <= index < len(SPECS) else None
+        return self.specs[index].name if 0 <= index < len(self.specs) else None
 
     def clipped(self, name: str, value: float) -> float | None:
         """``value`` clipped to the parameter's range; None if ``name`` is unknown or ``value`` not finite."""
-        i = _BY_NAME.get(name)
-        if i is None or not math.isfinite(value):
+        spec = self.spec(name)
+        if spec is None or not math.isfinite(value):
             return None
-        spec = SPECS[i]
         value = min(max(value, spec.min_value), spec.max_value)
         return float(round(value)) if name in INTEGER_PARAMS else value

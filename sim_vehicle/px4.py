@@ -15,9 +15,18 @@ The vehicle keeps flying its ArduCopter-like internal modes; this module maps th
 
 OFFBOARD is refused unless setpoints have been streaming above 2 Hz for at least 1 s
 (``OFFBOARD_STREAM_S``), as PX4 requires; setpoints outside OFFBOARD only feed that stream.
+In OFFBOARD, no setpoint for ``COM_OF_LOSS_T`` is PX4's offboard loss: the vehicle switches to
+the mode ``COM_OBL_RC_ACT`` names (:data:`OBL_RC_ACT_MODES`).
+
+Parameters as PX4's MAVLink parameter server has them (``mavlink_parameters.cpp``): an INT32
+parameter travels *byte-wise*, its four bytes copied into the float ``param_value`` field
+(:func:`int32_to_field`, :func:`field_to_int32`), and a PARAM_SET whose ``param_type`` is not the
+parameter's own is refused with ``[pm] param types mismatch param: NAME`` and no PARAM_VALUE.
 """
 
 from __future__ import annotations
+
+import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -54,3 +63,24 @@ def encode(main: int, sub: int) -> int:
 def decode(custom_mode: int) -> tuple[int, int]:
     """(main, sub) of a PX4 ``custom_mode``."""
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+OBL_RC_ACT_MODES = {
+    0: (POSCTL, SUB_NONE),  # Position mode
+    1: (POSCTL, SUB_NONE),  # Altitude mode: without sticks, this vehicle holds where it stops
+    2: (POSCTL, SUB_NONE),  # Stabilized: likewise
+    3: (AUTO, SUB_RTL),
+    4: (AUTO, SUB_LAND),
+    5: (AUTO, SUB_LOITER),  # Hold
+}
+"""The mode each COM_OBL_RC_ACT value switches to on offboard loss."""
+
+
+def int32_to_field(value: int) -> float:
+    """The float ``param_value`` whose four bytes are the int32 ``value`` (PX4's byte-wise encoding)."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def field_to_int32(field: float) -> int:
+    """The int32 whose bytes a byte-wise ``param_value`` carries."""
+    return struct.unpack("<i", struct.pack("<f", field))[0]

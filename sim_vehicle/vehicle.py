@@ -23,7 +23,7 @@ from sim_vehicle import telemetry as tm
 from sim_vehicle.channel import Channel
 from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
-from sim_vehicle.params import SPECS, ParamStore, initial_values
+from sim_vehicle.params import ParamStore, initial_values, specs_for
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
 
 # ArduCopter custom modes we fly.
@@ -62,7 +62,7 @@ class Vehicle:
         self.config = config
         self.lockstep = lockstep
         self.frame = NedFrame(config.home)
-        self.params = ParamStore(initial_values(config))
+        self.params = ParamStore(initial_values(config), specs_for(config.autopilot))
         self.t_s = 0.0
         self._tick_count = 0
         self.state = KinematicState()
@@ -272,14 +272,18 @@ class Vehicle:
 
     def _active_setpoint(self) -> Setpoint:
         if self.mode == GUIDED:
+            timeout_s = self.params["COM_OF_LOSS_T" if self.px4 else "GUID_TIMEOUT"]
             if (
                 not self.timed_out
                 and self.setpoint.uses_velocity_or_accel
-                and self.t_s - self.setpoint_time_s > self.params["GUID_TIMEOUT"]
+                and self.t_s - self.setpoint_time_s > timeout_s
             ):
                 self.timed_out = True
                 self.setpoint = self._stopping_point()
-                self.text(SEV_WARNING, "Guided: setpoint timeout, holding position")
+                if self.px4 and not self.px4_takeoff:
+                    self._px4_offboard_loss()
+                else:
+                    self.text(SEV_WARNING, "Guided: setpoint timeout, holding position")
             return self.setpoint
         if self.mode == LAND:
             n, e, _ = self.setpoint.hold_ned_m
@@ -365,6 +369,13 @@ class Vehicle:
         self._last_setpoint_rx_s = self.t_s
         self._pending_setpoint = decoded
         return self.mode == GUIDED and not self.px4_takeoff
+
+    def _px4_offboard_loss(self) -> None:
+        """PX4's offboard loss: leave OFFBOARD for the mode COM_OBL_RC_ACT names."""
+        action = int(self.params["COM_OBL_RC_ACT"])
+        main, sub = px4.OBL_RC_ACT_MODES[action]
+        self.text(SEV_WARNING, f"Failsafe: offboard lost, {px4.NAMES[(main, sub)]}")  # 50 characters at most
+        self.set_mode(px4.TO_INTERNAL[(main, sub)])
 
     def _px4_set_mode(self, main: int, sub: int) -> int:
         internal = px4.TO_INTERNAL.get((main, sub))
@@ -675,13 +686,17 @@ class Vehicle:
 
     # --- parameters -----------------------------------------------------------------------
     def _param_value(self, name: str) -> mav.MAVLink_message:
-        index = self.params.index(name)
+        index, spec = self.params.index(name), self.params.spec(name)
+        param_type = mav.MAV_PARAM_TYPE_REAL32 if spec is None else spec.param_type
+        field = self.params[name]
+        if self.px4 and param_type == mav.MAV_PARAM_TYPE_INT32:
+            field = px4.int32_to_field(int(field))  # PX4: the int's bytes in the float field
         return mav.MAVLink_param_value_message(
-            name.encode(), self.params[name], mav.MAV_PARAM_TYPE_REAL32, len(SPECS), -1 if index is None else index
+            name.encode(), field, param_type, len(self.params), -1 if index is None else index
         )
 
     def _on_param_request_list(self, msg: mav.MAVLink_message) -> None:
-        for spec in SPECS:
+        for spec in self.params.specs:
             self.reply(self._param_value(spec.name))
 
     def _on_param_request_read(self, msg: mav.MAVLink_message) -> None:
@@ -691,7 +706,15 @@ class Vehicle:
 
     def _on_param_set(self, msg: mav.MAVLink_message) -> None:
         name = _param_name(msg.param_id)
-        value = self.params.clipped(name, float(msg.param_value))
+        spec = self.params.spec(name)
+        wanted = float(msg.param_value)
+        if self.px4 and spec is not None:
+            if msg.param_type != spec.param_type:  # PX4 answers a mismatch with a text, no PARAM_VALUE
+                self.text(SEV_INFO, f"[pm] param types mismatch param: {name}")
+                return
+            if spec.param_type == mav.MAV_PARAM_TYPE_INT32:
+                wanted = float(px4.field_to_int32(msg.param_value))
+        value = self.params.clipped(name, wanted)
         if value is None:
             if self.params.index(name) is not None:
                 self.reply(self._param_value(name))  # non-finite value: echo the unchanged one

@@ -175,9 +175,12 @@ def parse_params(text: str) -> dict[str, float]:
 
 
 def _set_params(session: object, wanted: dict[str, float]) -> dict[str, float]:
-    """Set ``wanted`` on the vehicle; returns the old values of those set (to restore). Raises
-    :class:`ConfigError` for a parameter the vehicle does not have, after restoring those already set."""
+    """Set ``wanted`` on the vehicle, each with the type and encoding the vehicle reports it in
+    (``Session.set_param``); returns the old values of those set (to restore). Raises
+    :class:`ConfigError` for a parameter the vehicle does not have or a value its type cannot
+    hold, after restoring those already set."""
     from icsrl_mav.errors import ConfigError
+    from icsrl_mav.link.params import REAL32, type_name
 
     old: dict[str, float] = {}
     for name, value in wanted.items():
@@ -185,13 +188,19 @@ def _set_params(session: object, wanted: dict[str, float]) -> dict[str, float]:
         if before is None:
             _restore_params(session, old)
             raise ConfigError(f"--set-params {name}: the vehicle has no parameter {name} (or did not answer)")
-        now = session.set_param(name, value)  # type: ignore[attr-defined]
+        try:
+            now = session.set_param(name, value)  # type: ignore[attr-defined]
+        except ConfigError as exc:
+            _restore_params(session, old)
+            raise ConfigError(f"--set-params {exc}") from None
         if now is None:
             _restore_params(session, old)
             raise ConfigError(f"--set-params {name}={value:g}: the vehicle did not confirm the new value")
         old[name] = before
         clipped = "" if now == value else f" (the vehicle took {now:g})"
-        print(f"fly: set {name} = {value:g}{clipped}, was {before:g}")
+        param_type = session.param_types.get(name, REAL32)  # type: ignore[attr-defined]
+        kind = "" if param_type == REAL32 else f" ({type_name(param_type)})"
+        print(f"fly: set {name} = {value:g}{kind}{clipped}, was {before:g}")
     return old
 
 

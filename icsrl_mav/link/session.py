@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import LinkError
 from icsrl_mav.link.lockstep import LockstepClient
 from icsrl_mav.link.mavlink import mavutil
+from icsrl_mav.link.params import decode_value, encode_value, uses_bytewise
 from icsrl_mav.link.telemetry import Telemetry
 from icsrl_mav.link.tlog import TlogWriter
 
@@ -63,6 +64,8 @@ class Session:
         self.received = 0
         self.stale = False
         self.link_drops = 0
+        self.param_types: dict[str, int] = {}
+        """MAV_PARAM_TYPE of each parameter the vehicle has reported, by name."""
         self._next_heartbeat_s = 0.0
         conn.mav.set_send_callback(self._on_send)
 
@@ -104,18 +107,44 @@ class Session:
         """COMMAND_LONG to the vehicle and its COMMAND_ACK."""
         raise NotImplementedError
 
+    @property
+    def bytewise_params(self) -> bool:
+        """Integer parameters travel byte-wise (PX4), not cast to float (ArduPilot): :mod:`.params`."""
+        v = self.telemetry.vehicle
+        return v is not None and uses_bytewise(v.autopilot)
+
     def param(self, name: str) -> float | None:
-        """The vehicle's parameter ``name``, or None if it has none by that name."""
+        """The vehicle's parameter ``name`` (decoded by its reported type), or None if it has none by
+        that name. Its type is remembered in :attr:`param_types` for :meth:`set_param`."""
         self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
-        return self._param_answer(name)
+        return self._decoded(self._param_answer(name))
 
     def set_param(self, name: str, value: float) -> float | None:
-        """PARAM_SET ``name`` to ``value`` (REAL32, as ArduPilot takes every parameter); returns the
-        value the vehicle echoes in PARAM_VALUE (clipped to its range, maybe), None if none came."""
-        self.conn.mav.param_set_send(*self.target, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32)
-        return self._param_answer(name)
+        """PARAM_SET ``name`` to ``value``; returns the value the vehicle echoes in PARAM_VALUE
+        (clipped to its range, maybe), None if none came.
 
-    def _param_answer(self, name: str) -> float | None:
+        ArduPilot takes every parameter as a REAL32 number. PX4 wants the parameter's own type, an
+        integer's bytes in the float field: the type comes from the vehicle (read first if this
+        session has not seen it). Raises :class:`~icsrl_mav.errors.ConfigError` for a value the
+        type cannot hold.
+        """
+        param_type = mav.MAV_PARAM_TYPE_REAL32
+        if self.bytewise_params:
+            if name not in self.param_types and self.param(name) is None:
+                return None
+            param_type = self.param_types[name]
+        field = encode_value(name, value, param_type, self.bytewise_params)
+        self.conn.mav.param_set_send(*self.target, name.encode(), field, param_type)
+        return self._decoded(self._param_answer(name))
+
+    def _decoded(self, msg: mav.MAVLink_message | None) -> float | None:
+        """The value a PARAM_VALUE carries, by its type and the vehicle's encoding; its type remembered."""
+        if msg is None:
+            return None
+        self.param_types[_param_id(msg)] = int(msg.param_type)
+        return decode_value(msg.param_value, int(msg.param_type), self.bytewise_params)
+
+    def _param_answer(self, name: str) -> mav.MAVLink_message | None:
         """The PARAM_VALUE of ``name`` that answers a request just sent (None: no answer)."""
         raise NotImplementedError
 
@@ -144,13 +173,13 @@ class LockstepSession(Session):
             self.take(msg)
         return result.messages[-1]
 
-    def _param_answer(self, name: str) -> float | None:
+    def _param_answer(self, name: str) -> mav.MAVLink_message | None:
         result = self.client.step(1, PARAM_STEP_S)  # the answer precedes the step's ACK
         found = None
         for msg in result.messages:
             self.take(msg)
             if msg.get_type() == "PARAM_VALUE" and _param_id(msg) == name:
-                found = float(msg.param_value)
+                found = msg
         return found
 
     def advance(self, duration_s: float) -> None:
@@ -282,7 +311,7 @@ class RealtimeSession(Session):
 
     _next_tick_wall = -1e18
 
-    def _param_answer(self, name: str) -> float | None:
+    def _param_answer(self, name: str) -> mav.MAVLink_message | None:
         deadline = time.monotonic() + PARAM_TIMEOUT_S
         while time.monotonic() < deadline:
             try:
@@ -292,7 +321,7 @@ class RealtimeSession(Session):
             if msg is not None:
                 self.take(msg)
                 if _param_id(msg) == name:
-                    return float(msg.param_value)
+                    return msg
         return None
 
     def command(self, command: int, *params: float) -> mav.MAVLink_message:
