@@ -23,12 +23,14 @@ inputs are realistic. Prints a table and writes ``bench/results/decision_latency
 
     python bench/decision_latency.py                 # 3000 timed decisions, 200 S_aug calls
     python bench/decision_latency.py --quick         # 300 and 20, for a smoke test
+    python bench/decision_latency.py --json PATH     # the result elsewhere (--out is the same)
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -171,8 +173,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the recorded world")
     parser.add_argument("--quick", action="store_true", help="300 decisions and 20 S_aug calls (smoke test)")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "decision_latency.json")
+    parser.add_argument(
+        "--json",
+        "--out",
+        dest="out",
+        type=Path,
+        default=Path(__file__).parent / "results" / "decision_latency.json",
+        help="result file (default: bench/results/decision_latency.json)",
+    )
     args = parser.parse_args()
+    load_before = [round(v, 2) for v in os.getloadavg()]
     decisions, calls = (300, 20) if args.quick else (args.decisions, args.calls)
 
     torch.set_num_threads(args.threads)
@@ -203,8 +213,9 @@ def main() -> None:
         "torch": torch.__version__,
         "numpy": np.__version__,
         "command": "python bench/decision_latency.py" + (" --quick" if args.quick else ""),
+        "note": "IntentStage alone (tracker, history ring, LSTM); the whole decision is bench/pipeline_latency.py",
     }
-    print(f"decision latency, torch threads {args.threads}")
+    print(f"decision latency (wall time per call), torch threads {args.threads}, load average {load_before}")
     print(f"{'stage':<44}{'p50 (us)':>10}{'p99 (us)':>10}{'mean (us)':>11}{'n':>7}")
     rows = [
         ("tracker_update", "tracker + history ring (N=1, 5 tracks)"),
@@ -218,7 +229,11 @@ def main() -> None:
     for key, label in rows:
         r = result[key]
         print(f"{label:<44}{r['p50_us']:>10.0f}{r['p99_us']:>10.0f}{r['mean_us']:>11.0f}{r['n']:>7}")
-    write_json(args.out, result)
+    print(
+        f"load average after: {[round(v, 2) for v in os.getloadavg()]}; the busy-wait row is what the machine "
+        "alone adds to a call that long (its p99 above its p50 is scheduler noise, not code)"
+    )
+    write_json(args.out, {**result, "load_average_before": load_before})
 
 
 if __name__ == "__main__":

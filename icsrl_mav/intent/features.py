@@ -128,36 +128,29 @@ def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.n
 def anchor_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`build_features` with the anchor frame as the cosine and sine ``(B,)`` of its x axis.
 
-    Written out per component (no einsum, no matrix product: the same rounding at any batch
-    size), the four rotated vectors at once: the intent stage calls it every decision step.
+    Written out per component (no einsum): the intent stage calls it every decision step.
     """
     track = np.asarray(track, dtype=float)
     own = np.asarray(own, dtype=float)
     if track.ndim != 3 or track.shape[-1] != 4 or own.shape != track.shape:
         raise InputError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
     c, s = _anchor_axes(track[:, -1])
+    c2, s2 = c[:, None], s[:, None]
+    feats = np.empty((*track.shape[:2], len(FEATURE_NAMES)), dtype=np.float32)
+
+    def put(col: int, vn: np.ndarray, ve: np.ndarray, scale: float) -> None:  # north-east -> anchor frame
+        feats[..., col] = (c2 * vn + s2 * ve) * scale
+        feats[..., col + 1] = (c2 * ve - s2 * vn) * scale
+
+    put(0, track[..., 0] - track[:, -1:, 0], track[..., 1] - track[:, -1:, 1], 1.0 / POS_SCALE_M)
+    put(2, track[..., 2], track[..., 3], 1.0 / VEL_SCALE_M_S)
     to_n, to_e = own[..., 0] - track[..., 0], own[..., 1] - track[..., 1]
     dist = np.hypot(to_n, to_e)
     inv_dist = 1.0 / np.maximum(dist, 1e-6)
-    # North and east components of the rotated vectors (_ROTATED order), (B, L, 4) each.
-    north = np.empty((*track.shape[:2], 4))
-    east = np.empty_like(north)
-    north[..., 0], east[..., 0] = track[..., 0] - track[:, -1:, 0], track[..., 1] - track[:, -1:, 1]
-    north[..., 1], east[..., 1] = track[..., 2], track[..., 3]
-    north[..., 2], east[..., 2] = to_n * inv_dist, to_e * inv_dist
-    north[..., 3], east[..., 3] = own[..., 2], own[..., 3]
-    c3, s3 = c[:, None, None], s[:, None, None]
-    feats = np.empty((*track.shape[:2], len(FEATURE_NAMES)), dtype=np.float32)
-    feats[..., _ROTATED_X] = (c3 * north + s3 * east) * _ROTATED_SCALE  # north-east -> anchor frame
-    feats[..., _ROTATED_X + 1] = (c3 * east - s3 * north) * _ROTATED_SCALE
+    put(4, to_n * inv_dist, to_e * inv_dist, 1.0)
     feats[..., 6] = np.minimum(dist / RANGE_SCALE_M, RANGE_CLIP)
+    put(7, own[..., 2], own[..., 3], 1.0 / OWN_VEL_SCALE_M_S)
     return feats, c, s
-
-
-_ROTATED_X = np.array([0, 2, 4, 7])
-"""Feature columns of the x components of the rotated vectors: track offset, track velocity,
-unit vector to the friendly, friendly velocity (the y component follows each)."""
-_ROTATED_SCALE = np.array([1.0 / POS_SCALE_M, 1.0 / VEL_SCALE_M_S, 1.0, 1.0 / OWN_VEL_SCALE_M_S])
 
 
 def cv_positions(track_last: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
