@@ -57,7 +57,7 @@ def plot_curves(groups: dict[str, list[str]], out: str | Path, title: str = "") 
             got = _series(group, f"eval_share_{name}")
             if got is not None:
                 axes[2].plot(got[0] / 1e6, np.nanmean(got[1], axis=0), label=f"{label}: {name}")
-    axes[0].set(xlabel="env steps (M)", ylabel="greedy SR (100 fixed episodes)", ylim=(0, 1.02))
+    axes[0].set(xlabel="env steps (M)", ylabel="greedy SR (fixed monitoring episodes)", ylim=(0, 1.02))
     axes[1].set(xlabel="env steps (M)", ylabel="greedy AEC (exposure events / episode)")
     axes[2].set(xlabel="env steps (M)", ylabel="share of decisions won (greedy eval)", ylim=(0, 1.02))
     for ax in axes:
