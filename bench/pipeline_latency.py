@@ -26,8 +26,11 @@ decision (each wrapped in a ``thread_time`` lap; the laps add about 1 us each):
 
 Torch runs on one thread (``--torch-threads``, as every ``icsrl`` command does by default).
 
+``--best-of R`` flies the same episodes R times and adds each decision's least CPU time over them
+(p50 / p99 of those): on a machine shared with other jobs that is the figure to compare code by.
+
 Usage: ``python bench/pipeline_latency.py [--methods straight,pso,gt,ddqn,ics] [--steps 600]
-[--json bench/results/pipeline_latency.json]``.
+[--best-of 5] [--json bench/results/pipeline_latency.json]``.
 """
 
 from __future__ import annotations
@@ -105,8 +108,11 @@ def summary(samples_s: list[float]) -> dict[str, float]:
     }
 
 
-def measure(method: str, steps: int, seed: int) -> dict[str, Any]:
-    """Wall and CPU time of each ``decide``."""
+def measure(method: str, steps: int, seed: int, best_of: int = 1) -> dict[str, Any]:
+    """Wall and CPU time of each ``decide``; with ``best_of`` R > 1 the same episodes are flown R
+    times more (the inputs and decisions are deterministic) and ``cpu_best_of`` summarises each
+    decision's smallest CPU time over them: the code's cost with the shared machine's noise
+    mostly removed."""
     wall: list[float] = []
     cpu: list[float] = []
 
@@ -118,7 +124,22 @@ def measure(method: str, steps: int, seed: int) -> dict[str, Any]:
         return out
 
     hostile_steps = fly(method, steps, seed, timed)
-    return {"decisions": len(wall) - WARM_UP, "with_hostiles": hostile_steps, **summary(wall), "cpu": summary(cpu)}
+    out = {"decisions": len(wall) - WARM_UP, "with_hostiles": hostile_steps, **summary(wall), "cpu": summary(cpu)}
+    if best_of > 1:
+        runs = [cpu]
+        for _ in range(best_of - 1):
+            again: list[float] = []
+
+            def timed_again(call: Callable[[], Any], _into: list[float] = again) -> Any:
+                c0 = time.thread_time()
+                result = call()
+                _into.append(time.thread_time() - c0)
+                return result
+
+            fly(method, steps, seed, timed_again)
+            runs.append(again)
+        out["cpu_best_of"] = {"runs": best_of, **summary(list(np.min(np.array(runs), axis=0)))}
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,6 +229,13 @@ def main() -> None:
     ap.add_argument("--methods", default="straight,pso,gt,ddqn,ics")
     ap.add_argument("--torch-threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=600, help="timed decisions per method (default 600)")
+    ap.add_argument(
+        "--best-of",
+        type=int,
+        default=1,
+        metavar="R",
+        help="also fly the same episodes R - 1 times more and report each decision's least CPU time (default 1)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-stages", action="store_true", help="skip the instrumented pass of the learned methods")
     ap.add_argument("--json", type=Path, default=None)
@@ -215,17 +243,20 @@ def main() -> None:
     torch.set_num_threads(args.torch_threads)
     load_before = [round(v, 2) for v in os.getloadavg()]
     print(f"DecisionPipeline.decide, N = 1, torch threads {args.torch_threads}; load average {load_before}")
-    print(f"{'method':9s} {'wall p50':>9s} {'p99':>8s} {'max':>8s}   {'cpu p50':>8s} {'p99':>8s}   (ms)")
+    best = f"   {'best-of-' + str(args.best_of) + ' cpu p50':>17s} {'p99':>8s}" if args.best_of > 1 else ""
+    print(f"{'method':9s} {'wall p50':>9s} {'p99':>8s} {'max':>8s}   {'cpu p50':>8s} {'p99':>8s}{best}   (ms)")
     rows: dict[str, Any] = {}
     stages: dict[str, Any] = {}
     for name in args.methods.split(","):
         if METHODS[name].unavailable() is not None:
             print(f"{name:9s} skipped: {METHODS[name].unavailable()}")
             continue
-        rows[name] = r = measure(name, args.steps, args.seed)
+        rows[name] = r = measure(name, args.steps, args.seed, args.best_of)
+        b = r.get("cpu_best_of")
+        best_cols = f"   {b['p50_ms']:17.3f} {b['p99_ms']:8.3f}" if b else ""
         print(
             f"{name:9s} {r['p50_ms']:9.3f} {r['p99_ms']:8.3f} {r['max_ms']:8.3f}   "
-            f"{r['cpu']['p50_ms']:8.3f} {r['cpu']['p99_ms']:8.3f}   "
+            f"{r['cpu']['p50_ms']:8.3f} {r['cpu']['p99_ms']:8.3f}{best_cols}   "
             f"({r['decisions']} decisions, {r['with_hostiles']} with hostiles)"
         )
     for name in rows:
@@ -245,7 +276,8 @@ def main() -> None:
             "stages_cpu_us": stages,
             "torch_threads": args.torch_threads,
             "load_average_before": load_before,
-            "command": f"python bench/pipeline_latency.py --methods {args.methods} --steps {args.steps}",
+            "command": f"python bench/pipeline_latency.py --methods {args.methods} --steps {args.steps}"
+            + (f" --best-of {args.best_of}" if args.best_of > 1 else ""),
         },
     )
 
