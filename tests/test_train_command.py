@@ -29,6 +29,7 @@ def test_train_writes_policy_logs_and_record_that_evaluate_flies(method: str, tm
     record = json.loads((out / "training_record.json").read_text())
     assert record["seed"] == 3 and record["overrides"] == {"total_env_steps": 1000, "eval_episodes": 2}
     assert record["scenario"] == "static" and len(record["scenario_digest"]) >= 8 and record["wall_s"] > 0
+    assert record["scheme"] == {"ddqn": None, "ca": "shared"}[method]  # each method's better scheme by default
     rows = list(csv.DictReader((out / "train_log.csv").open()))
     assert rows and int(rows[-1]["env_steps"]) == 1000 and "eval_sr" in rows[-1]
     capsys.readouterr()

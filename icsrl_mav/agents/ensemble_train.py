@@ -65,8 +65,9 @@ from icsrl_mav.world import OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT, RewardWeig
 
 SCHEMES = ("winner", "shared")
 """How experts pick their training transitions (see the module docstring)."""
-DEFAULT_SCHEME = "winner"
-"""The scheme ``icsrl train`` uses unless told (see ``docs/training.md`` for the comparison)."""
+DEFAULT_SCHEMES = {"ics": "winner", "ca": "shared"}
+"""The scheme ``icsrl train`` uses per method unless told: the one that trained it best on the same
+budget (``docs/training.md``, "Comparison": ``winner`` for ``ics``, ``shared`` for ``ca``)."""
 RECENT_EPISODES = 100
 POOL_REFRESH_UPDATES = 200
 """``winner`` scheme: updates between rebuilds of each expert's index pool (stale entries that the

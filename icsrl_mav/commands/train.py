@@ -62,7 +62,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--scheme",
         default=None,
         choices=("winner", "shared"),
-        help="ensemble training scheme (ca, ics; default: the documented default)",
+        help="ensemble training scheme (ca, ics; default: winner for ics, shared for ca, the better of the two "
+        "for each in docs/training.md)",
     )
     p.add_argument(
         "--tensorboard",
@@ -211,9 +212,9 @@ def train_run(
         metrics = trained.record.metrics()
         scheme = None
     else:
-        from icsrl_mav.agents.ensemble_train import DEFAULT_SCHEME, train_ensemble
+        from icsrl_mav.agents.ensemble_train import DEFAULT_SCHEMES, train_ensemble
 
-        scheme = train.scheme or DEFAULT_SCHEME
+        scheme = train.scheme or DEFAULT_SCHEMES[train.method]
         result = train_ensemble(
             config,
             scenario,
