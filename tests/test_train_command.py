@@ -72,7 +72,14 @@ def test_init_starts_from_the_stored_networks_and_records_where_from(method: str
     record = json.loads((tmp_path / "b" / "training_record.json").read_text())
     first = json.loads((tmp_path / "a" / "training_record.json").read_text())
     assert record["init_from"] == {"folder": str(tmp_path / "a"), "command": first["command"]}
-    assert json.loads((tmp_path / "c" / "training_record.json").read_text())["init_from"] is None
+    # The chain: the source run as stage 1, this run as stage 2, and the totals.
+    assert [st["seed"] for st in record["stages"]] == [1, 2]
+    assert record["stages"][0]["command"] == first["command"]
+    assert record["stages"][1]["init_from"] == record["init_from"]
+    assert record["total_env_steps"] == 800
+    assert record["total_wall_s"] == pytest.approx(first["wall_s"] + record["wall_s"], abs=0.11)
+    fresh = json.loads((tmp_path / "c" / "training_record.json").read_text())
+    assert fresh["init_from"] is None and "stages" not in fresh
 
 
 def test_init_names_what_does_not_match(tmp_path: Path, capsys) -> None:

@@ -244,5 +244,30 @@ def train_run(
         "init_from": metrics.get("init_from"),
         "final": history[-1] if history else {},
     }
+    if record["init_from"] is not None:
+        record |= _stages(Path(record["init_from"]["folder"]), record)
     (out / "training_record.json").write_text(json.dumps(record, indent=2) + "\n")
     return record
+
+
+STAGE_FIELDS = ("command", "seed", "scheme", "overrides", "wall_s", "selected", "init_from")
+
+
+def _stages(source: Path, record: dict[str, Any]) -> dict[str, Any]:
+    """The chain of runs behind a policy trained with ``--init``: the source's stages (or the source
+    itself as the first one, when its folder has a training record) then this run, and the totals."""
+    path = source / "training_record.json"
+    before: list[dict[str, Any]] = []
+    if path.is_file():
+        previous = json.loads(path.read_text())
+        before = previous.get("stages") or [_stage(previous)]
+    stages = [*before, _stage(record)]
+    return {
+        "stages": stages,
+        "total_wall_s": round(sum(st["wall_s"] for st in stages), 1),
+        "total_env_steps": sum(st["env_steps"] for st in stages),
+    }
+
+
+def _stage(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: record.get(k) for k in STAGE_FIELDS} | {"env_steps": record["metrics"]["env_steps"]}
