@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from _timing import write_json
+from _timing import percentiles, write_json
 
 from icsrl_mav.methods import METHODS, make_method
 from icsrl_mav.pipeline import DecisionPipeline, HostileMeasurement, MissionState, OwnState, PipelineConfig
@@ -100,12 +100,8 @@ def fly(method: str, steps: int, seed: int, each: Callable[[Callable[[], Any]], 
 
 
 def summary(samples_s: list[float]) -> dict[str, float]:
-    ms = np.asarray(samples_s[WARM_UP:]) * 1e3
-    return {
-        "p50_ms": round(float(np.percentile(ms, 50)), 4),
-        "p99_ms": round(float(np.percentile(ms, 99)), 4),
-        "max_ms": round(float(ms.max()), 4),
-    }
+    stats = percentiles(samples_s[WARM_UP:], "ms")
+    return {key: round(stats[key], 4) for key in ("p50_ms", "p99_ms", "max_ms")}
 
 
 def measure(method: str, steps: int, seed: int, best_of: int = 1) -> dict[str, Any]:
@@ -214,13 +210,10 @@ def measure_stages(method: str, steps: int, seed: int) -> dict[str, dict[str, fl
     names = ["build_input", "tracker", "history", "lstm", "encode", "experts", "switch", "rest", "total"]
     out = {}
     for name in names:
-        us = np.array([r[name] for r in rows if name in r]) * 1e6
-        if us.size:
-            out[name] = {
-                "p50_us": round(float(np.percentile(us, 50)), 1),
-                "p99_us": round(float(np.percentile(us, 99)), 1),
-                "n": int(us.size),
-            }
+        samples_s = [r[name] for r in rows if name in r]
+        if samples_s:
+            stats = percentiles(samples_s, "us")
+            out[name] = {"p50_us": round(stats["p50_us"], 1), "p99_us": round(stats["p99_us"], 1), "n": stats["n"]}
     return out
 
 
