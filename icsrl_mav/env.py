@@ -37,11 +37,19 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from icsrl_mav.errors import ConfigError, InputError
-from icsrl_mav.observation import ACCEL_LEVELS, TURN_LEVELS, action_grid
-from icsrl_mav.scenario import SCENARIOS, ScenarioConfig, get_scenario
+from icsrl_mav.observation import ACCEL_LEVELS, TURN_LEVELS, ObservationLayout, action_grid
+from icsrl_mav.scenario import SCENARIOS, ScenarioConfig, ScenarioMix, get_scenario
 from icsrl_mav.world import OUT_OF_AREA, OUTCOMES, RUNNING, SHOT_DOWN, SUCCESS, TIMEOUT, RewardWeights, World
 
-__all__ = ["ACCEL_LEVELS", "OBS_BOUND", "TURN_LEVELS", "InfiltrationEnv", "InfiltrationVectorEnv", "action_grid"]
+__all__ = [
+    "ACCEL_LEVELS",
+    "OBS_BOUND",
+    "TURN_LEVELS",
+    "InfiltrationEnv",
+    "InfiltrationVectorEnv",
+    "MixedVectorEnv",
+    "action_grid",
+]
 
 OBS_BOUND = 5.0
 """Observations are clipped to [-OBS_BOUND, OBS_BOUND]; normalised features stay well inside."""
@@ -141,7 +149,11 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
 
     def __init__(
-        self, num_envs: int = 1, scenario: str | ScenarioConfig = "static", weights: RewardWeights | None = None
+        self,
+        num_envs: int = 1,
+        scenario: str | ScenarioConfig = "static",
+        weights: RewardWeights | None = None,
+        layout: ObservationLayout | None = None,
     ) -> None:
         if num_envs < 1:
             raise ConfigError(f"InfiltrationVectorEnv: num_envs must be >= 1, got {num_envs}")
@@ -149,7 +161,10 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         self.weights = weights or RewardWeights()
         self.num_envs = num_envs
         self.grid = action_grid(self.config)
-        size = World.obs_size(self.config)
+        self.layout = layout or ObservationLayout.for_scenario(self.config)
+        """The observation's layout: the scenario's own unless one is given (a shared one, see
+        :class:`MixedVectorEnv`)."""
+        size = self.layout.size
         self.single_observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(size,), dtype=np.float32)
         self.single_action_space = spaces.Discrete(len(self.grid))
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
@@ -164,7 +179,7 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
             raise ConfigError("InfiltrationVectorEnv.reset: pass one int seed (worlds share one generator)")
         super().reset(seed=seed)
         world_seed = int(self.np_random.integers(2**63 - 1))
-        self._world = World(self.config, self.num_envs, seed=world_seed)
+        self._world = World(self.config, self.num_envs, seed=world_seed, layout=self.layout)
         self._returns[:] = 0.0
         return self._observe(), {}
 
@@ -200,6 +215,91 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
             world.reset(done)
             self._returns[done] = 0.0
             obs[rows] = self._observe(rows)
+        return obs, rewards, terminated, truncated, infos
+
+
+class MixedVectorEnv(VectorEnv):
+    """``num_envs`` worlds split evenly among the scenarios of a :class:`ScenarioMix` (SAME_STEP autoreset).
+
+    Rows ``[0, n_0)`` fly the first member, the next ``n_1`` the second, and so on (``n_i`` differ by
+    at most one). Every member is observed through one shared layout
+    (:meth:`ObservationLayout.shared`: the scale of hostile positions is the largest sensor range
+    among them), so one network reads them all. Steps, rewards, flags and ``infos`` are those of
+    :class:`InfiltrationVectorEnv`, concatenated; ``infos["episode"]["scenario"]`` holds each
+    row's member index. Members must share the action grid.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}  # noqa: RUF012
+
+    def __init__(self, num_envs: int, mix: ScenarioMix, weights: RewardWeights | None = None) -> None:
+        members = mix.members
+        if num_envs < len(members):
+            raise ConfigError(
+                f"MixedVectorEnv: {num_envs} envs cannot cover the {len(members)} scenarios of {mix.name!r}"
+            )
+        self.mix = mix
+        self.layout = ObservationLayout.shared(members)
+        grids = [action_grid(c) for c in members]
+        for config, grid in zip(members, grids, strict=True):
+            if not np.array_equal(grid, grids[0]):
+                raise ConfigError(f"MixedVectorEnv: {config.name!r} has another action grid than {members[0].name!r}")
+        self.num_envs = num_envs
+        counts = [len(rows) for rows in np.array_split(np.arange(num_envs), len(members))]
+        self.envs = [
+            InfiltrationVectorEnv(n, config, weights, self.layout) for n, config in zip(counts, members, strict=True)
+        ]
+        self._bounds = np.cumsum([0, *counts])
+        self.scenario_index = np.repeat(np.arange(len(members)), counts)
+        """``(num_envs,)``: the member each row flies."""
+        self.grid = grids[0]
+        self.single_observation_space = self.envs[0].single_observation_space
+        self.single_action_space = self.envs[0].single_action_space
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        if isinstance(seed, list):
+            raise ConfigError("MixedVectorEnv.reset: pass one int seed")
+        seeds: list[int | None] = [None] * len(self.envs)
+        if seed is not None:
+            seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(len(self.envs))]
+        return np.concatenate([e.reset(seed=s)[0] for e, s in zip(self.envs, seeds, strict=True)]), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,):
+            raise InputError(f"MixedVectorEnv.step: need {self.num_envs} actions, got shape {actions.shape}")
+        parts = [e.step(actions[a:b]) for e, a, b in zip(self.envs, self._bounds[:-1], self._bounds[1:], strict=True)]
+        obs, rewards, terminated, truncated = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        infos_each = [p[4] for p in parts]
+        terms = [i["reward_terms"] for i in infos_each]
+        infos: dict[str, Any] = {
+            "reward_terms": type(terms[0])(
+                **{f: np.concatenate([getattr(t, f) for t in terms]) for f in vars(terms[0])}
+            )
+        }
+        ended = [i for i in infos_each if "_episode" in i]
+        if ended:
+            done = terminated | truncated
+            infos["final_obs"] = np.concatenate(
+                [i.get("final_obs", p[0]) for i, p in zip(infos_each, parts, strict=True)]
+            )
+            infos["_final_obs"] = done.copy()
+            # Members without an ending this step contribute zero rows (masked out by `_episode`).
+            template = ended[0]["episode"]
+            infos["episode"] = {
+                k: np.concatenate(
+                    [
+                        i["episode"][k] if "_episode" in i else np.zeros(e.num_envs, np.asarray(v).dtype)
+                        for i, e in zip(infos_each, self.envs, strict=True)
+                    ]
+                )
+                for k, v in template.items()
+            }
+            infos["episode"]["scenario"] = self.scenario_index.copy()
+            infos["_episode"] = done.copy()
         return obs, rewards, terminated, truncated, infos
 
 

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from icsrl_mav.errors import InputError
+from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.scenario import ScenarioConfig
 
 OWN_FEATURES = (
@@ -179,6 +179,8 @@ class ObservationLayout:
     area_m: float = 10_000.0
     v_max_m_s: float = 35.0
     sensor_range_m: float = 2_000.0
+    """Scale of hostile positions and ranges: the scenario's sensor range, or for a layout shared by
+    several scenarios (:meth:`shared`) the largest of theirs."""
     hostile_speed_m_s: float = 15.0
     t_safe_s: float = 20.0
     time_limit_s: float = 600.0
@@ -187,18 +189,42 @@ class ObservationLayout:
     """Decision-step leads of the intent model's predictions appended to each slot (S_aug)."""
 
     @classmethod
-    def for_scenario(cls, config: ScenarioConfig, intent_leads: tuple[int, ...] = ()) -> ObservationLayout:
+    def for_scenario(
+        cls, config: ScenarioConfig, intent_leads: tuple[int, ...] = (), range_scale_m: float | None = None
+    ) -> ObservationLayout:
+        """The layout of ``config``; ``range_scale_m`` replaces its sensor range as the scale of
+        hostile positions and ranges (a layout shared by scenarios of different sensor ranges)."""
         return cls(
             n_hostiles=config.n_hostiles,
             area_m=config.area_m,
             v_max_m_s=config.v_max_m_s,
-            sensor_range_m=config.sensor_range_m,
+            sensor_range_m=config.sensor_range_m if range_scale_m is None else float(range_scale_m),
             hostile_speed_m_s=config.hostile_speed_m_s,
             t_safe_s=config.t_safe_s,
             time_limit_s=config.time_limit_s,
             dt_s=config.dt_s,
             intent_leads=tuple(int(lead) for lead in intent_leads),
         )
+
+    @classmethod
+    def shared(cls, configs: Sequence[ScenarioConfig], intent_leads: tuple[int, ...] = ()) -> ObservationLayout:
+        """One layout for several scenarios: their own, scaled by the largest sensor range among them.
+
+        They must agree on everything else the layout holds (hostile count, area, speeds, times);
+        :class:`~icsrl_mav.errors.ConfigError` names the first field that differs.
+        """
+        scale = max(c.sensor_range_m for c in configs)
+        layouts = [cls.for_scenario(c, intent_leads, range_scale_m=scale) for c in configs]
+        for config, layout in zip(configs, layouts, strict=True):
+            if layout != layouts[0]:
+                field_name = next(
+                    f.name for f in dataclasses.fields(cls) if getattr(layout, f.name) != getattr(layouts[0], f.name)
+                )
+                raise ConfigError(
+                    f"scenarios {configs[0].name!r} and {config.name!r} differ in {field_name} "
+                    "(one observation layout cannot serve both)"
+                )
+        return layouts[0]
 
     @property
     def n_own(self) -> int:

@@ -165,3 +165,42 @@ def get_scenario(name: str) -> ScenarioConfig:
         return SCENARIOS[name]
     except KeyError:
         raise ConfigError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}") from None
+
+
+@dataclass(frozen=True)
+class ScenarioMix:
+    """Several scenarios trained as one (ours): a policy that serves all of them.
+
+    Training splits its worlds evenly among ``members`` (:class:`~icsrl_mav.env.MixedVectorEnv`);
+    the observation layout is the members' own with one fixed range scale, the largest sensor
+    range among them (:meth:`~icsrl_mav.observation.ObservationLayout.shared`).
+    """
+
+    name: str
+    members: tuple[ScenarioConfig, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.members) < 2:
+            raise ConfigError(f"ScenarioMix {self.name!r}: needs at least two scenarios")
+
+    @property
+    def member_names(self) -> list[str]:
+        return [m.name for m in self.members]
+
+    def digest(self) -> str:
+        """Short stable hash of the members' digests, in order."""
+        return hashlib.sha256(",".join(m.digest() for m in self.members).encode()).hexdigest()[:16]
+
+
+MIXES: dict[str, tuple[str, ...]] = {"all": SCENARIO_NAMES}
+"""Named scenario mixes for training (``icsrl train --scenario all``)."""
+
+
+def get_training_scenario(name: str) -> ScenarioConfig | ScenarioMix:
+    """A scenario by name, or a mix of them (``all``: static, dynamic and contested)."""
+    if name in MIXES:
+        return ScenarioMix(name, tuple(get_scenario(m) for m in MIXES[name]))
+    try:
+        return get_scenario(name)
+    except ConfigError:
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS) + sorted(MIXES)}") from None

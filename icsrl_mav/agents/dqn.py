@@ -31,8 +31,9 @@ from icsrl_mav.agents.policy import greedy_actions
 from icsrl_mav.agents.replay import ReplayBatch, ReplayBuffer
 from icsrl_mav.agents.store import save_q_network
 from icsrl_mav.agents.trainlog import postfix, run_logs
-from icsrl_mav.env import InfiltrationVectorEnv
-from icsrl_mav.scenario import ScenarioConfig, get_scenario
+from icsrl_mav.env import InfiltrationVectorEnv, MixedVectorEnv
+from icsrl_mav.observation import ObservationLayout
+from icsrl_mav.scenario import ScenarioConfig, ScenarioMix, get_training_scenario
 from icsrl_mav.world import OUTCOMES, SUCCESS, RewardWeights
 
 RECENT_EPISODES = 100
@@ -87,17 +88,28 @@ def update_target(online: torch.nn.Module, target: torch.nn.Module, tau: float) 
 
 def evaluate_greedy(
     network: DuelingQNetwork,
-    scenario: ScenarioConfig,
+    scenario: ScenarioConfig | ScenarioMix,
     weights: RewardWeights,
     episodes: int,
     seed: int,
+    layout: ObservationLayout | None = None,
 ) -> dict[str, Any]:
     """Greedy play on ``episodes`` seeded episodes (one per row of a vector env reset with ``seed``).
 
     Returns SR (outcome ``success``), mean return (under ``weights``), mean exposure events and
-    episode length, and the count of each outcome.
+    episode length, and the count of each outcome. ``layout``: the observation layout (default: the
+    scenario's own). A :class:`ScenarioMix` plays ``episodes`` on each member through the shared
+    layout; the means are over members (each weighted alike), ``per_scenario`` holds each result.
     """
-    env = InfiltrationVectorEnv(episodes, scenario, weights)
+    if isinstance(scenario, ScenarioMix):
+        shared = ObservationLayout.shared(scenario.members)
+        each = {m.name: evaluate_greedy(network, m, weights, episodes, seed, shared) for m in scenario.members}
+        means = {key: float(np.mean([ev[key] for ev in each.values()])) for key in MEAN_KEYS}
+        outcomes = {
+            name: sum(ev["outcomes"][name] for ev in each.values()) for name in next(iter(each.values()))["outcomes"]
+        }
+        return {"episodes": episodes * len(each), "seed": seed, **means, "outcomes": outcomes, "per_scenario": each}
+    env = InfiltrationVectorEnv(episodes, scenario, weights, layout)
     obs, _ = env.reset(seed=seed)
     finished = np.zeros(episodes, dtype=bool)
     outcome = np.zeros(episodes, dtype=np.int64)
@@ -119,6 +131,10 @@ def evaluate_greedy(
         "length_mean": float(length.mean()),
         "outcomes": {name: int(np.sum(outcome == code)) for code, name in enumerate(OUTCOMES) if code},
     }
+
+
+MEAN_KEYS = ("sr", "return_mean", "exposure_events_mean", "length_mean")
+"""The keys of :func:`evaluate_greedy` that a mix averages over its members."""
 
 
 @dataclass
@@ -160,7 +176,7 @@ class TrainResult:
 
 def train_dqn(
     config: DQNConfig,
-    scenario: ScenarioConfig | str = "static",
+    scenario: ScenarioConfig | ScenarioMix | str = "static",
     weights: RewardWeights | None = None,
     *,
     log_path: str | Path | None = None,
@@ -178,9 +194,11 @@ def train_dqn(
     ``log_path`` / ``csv_path`` / ``tensorboard_dir``: the training log (one entry per
     evaluation) as JSON lines, CSV and TensorBoard scalars. ``checkpoint_dir``: where to save the
     network and its record. ``init_from``: a ``ddqn`` policy folder whose network the run starts
-    from. ``torch.set_num_threads`` is set process-wide.
+    from. ``scenario`` may be a :class:`ScenarioMix` (or its name, ``all``): the worlds are split
+    among its members (:class:`~icsrl_mav.env.MixedVectorEnv`), the monitor plays
+    ``eval_episodes`` on each and keeps the best mean. ``torch.set_num_threads`` is set process-wide.
     """
-    scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
     weights = weights or RewardWeights()
     start = time.perf_counter()
 
@@ -191,9 +209,13 @@ def train_dqn(
     rng = np.random.default_rng(explore_seed)
     device = torch.device(config.device)
 
-    env = InfiltrationVectorEnv(config.num_envs, scenario, weights)
+    env: InfiltrationVectorEnv | MixedVectorEnv
+    if isinstance(scenario, ScenarioMix):
+        env = MixedVectorEnv(config.num_envs, scenario, weights)
+    else:
+        env = InfiltrationVectorEnv(config.num_envs, scenario, weights)
     obs, _ = env.reset(seed=config.seed)
-    layout = env.world.layout
+    layout = env.layout
     obs_size = int(env.single_observation_space.shape[0])
     n_actions = int(env.single_action_space.n)
 
@@ -230,13 +252,15 @@ def train_dqn(
             "q_mean": float(np.mean(q_means)) if q_means else None,
         }
         if config.eval_episodes:
-            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
+            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed, layout)
             entry |= {
                 "eval_sr": ev["sr"],
                 "eval_aec": ev["exposure_events_mean"],
                 "eval_return_mean": ev["return_mean"],
-                "eval": ev,
             }
+            for name, each in ev.get("per_scenario", {}).items():  # a mix: each member's too
+                entry |= {f"eval_sr_{name}": each["sr"], f"eval_aec_{name}": each["exposure_events_mean"]}
+            entry["eval"] = ev
         entry["wall_s"] = round(time.perf_counter() - start, 2)
         losses.clear()
         q_means.clear()
@@ -304,7 +328,7 @@ def train_dqn(
         last = record.history[-1] if record.history else None
         if last is None or last["env_steps"] != record.env_steps:
             last = {"env_steps": record.env_steps}
-            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed)
+            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed, layout)
             last |= {"eval_sr": ev["sr"], "eval_aec": ev["exposure_events_mean"], "eval": ev}
             best.offer(last, [q_network])
         record.selected = best.restore([q_network], last)

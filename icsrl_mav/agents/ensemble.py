@@ -42,7 +42,7 @@ from icsrl_mav.agents.store import load_q_network
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
-from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
 
 SWITCH_RULES = ("max_advantage", "max_q", "mean_q")
 """Combination rules over all experts; an expert's name is also a rule (that expert alone)."""
@@ -311,19 +311,48 @@ def _stored_layout(directory: Path) -> dict[str, Any]:
     return dict(read_meta(directory).observation_layout)
 
 
-def _fits(directory: Path, config: ScenarioConfig) -> bool:
+def _served(directory: Path, manifest: dict[str, Any]) -> list[str]:
+    """The scenarios a policy trained across several of them serves (recorded at training), else []."""
+    from icsrl_mav.checkpoint import read_meta
+
+    if "scenarios" in manifest:
+        return list(manifest["scenarios"])
+    return list(read_meta(directory / manifest["experts"][0]).extra.get("scenarios", []))
+
+
+def _layout_for(stored: dict[str, Any], config: ScenarioConfig, served: Sequence[str]) -> ObservationLayout | None:
+    """The layout an expert stored as ``stored`` reads in ``config``: the scenario's own, or for a
+    policy that serves ``config`` among several scenarios, theirs shared (a fixed range scale); None
+    if neither equals the stored one."""
+    leads = tuple(int(v) for v in stored.get("intent_leads", ()))
+    own = ObservationLayout.for_scenario(config, intent_leads=leads)
+    if own.to_dict() == stored:
+        return own
+    if config.name in served:
+        shared = ObservationLayout.for_scenario(config, leads, range_scale_m=float(stored.get("sensor_range_m", 0.0)))
+        if shared.to_dict() == stored:
+            return shared
+    return None
+
+
+def _layouts(directory: Path, config: ScenarioConfig) -> dict[str, ObservationLayout] | None:
+    """Each expert's layout in ``config`` (see :func:`_layout_for`), or None if one does not fit."""
     manifest = read_manifest(directory)
+    served = _served(directory, manifest)
+    layouts = {}
     for name in manifest["experts"]:
-        stored = _stored_layout(directory / name)
-        leads = tuple(int(v) for v in stored.get("intent_leads", ()))
-        if ObservationLayout.for_scenario(config, intent_leads=leads).to_dict() != stored:
-            return False
-    return True
+        layout = _layout_for(_stored_layout(directory / name), config, served)
+        if layout is None:
+            return None
+        layouts[name] = layout
+    return layouts
 
 
 def resolve_policy(root: str | Path, config: ScenarioConfig) -> Path:
     """The policy folder under ``root`` (``root`` itself or one of its sub-folders) whose observation
-    layouts equal the ones ``config`` gives; :class:`CheckpointError` if none does."""
+    layouts equal the ones ``config`` gives, or that was trained across scenarios including
+    ``config`` (a shared layout); :class:`CheckpointError` if none does. Sub-folders are tried in
+    name order."""
     root = Path(root)
     candidates = [root] if (root / MANIFEST).is_file() or (root / "checkpoint.json").is_file() else []
     if not candidates:
@@ -332,7 +361,7 @@ def resolve_policy(root: str | Path, config: ScenarioConfig) -> Path:
         )
     for folder in candidates:
         try:
-            if _fits(folder, config):
+            if _layouts(folder, config) is not None:
                 return folder
         except CheckpointError:
             continue
@@ -348,12 +377,10 @@ def load_ensemble(
     """The ensemble policy in ``directory`` (resolved for ``config``, see :func:`resolve_policy`)."""
     folder = resolve_policy(directory, config)
     manifest = read_manifest(folder)
+    layouts = _layouts(folder, config) or {}
     experts = []
     for name in manifest["experts"]:
-        stored = _stored_layout(folder / name)
-        layout = ObservationLayout.for_scenario(
-            config, intent_leads=tuple(int(v) for v in stored.get("intent_leads", ()))
-        )
+        layout = layouts[name]
         network, meta = load_q_network(folder / name, layout=layout)
         label = name if name != "." else str(meta.extra.get("expert", meta.extra.get("method", "dqn")))
         experts.append(Expert(label, network, layout))
@@ -362,7 +389,7 @@ def load_ensemble(
 
 def warm_start(
     directory: str | Path,
-    config: ScenarioConfig,
+    config: ScenarioConfig | ScenarioMix,
     networks: dict[str, DuelingQNetwork],
     layouts: dict[str, ObservationLayout],
 ) -> dict[str, Any]:
@@ -373,7 +400,13 @@ def warm_start(
     each difference is named. Returns what the training record notes: the folder and the
     command that trained it.
     """
-    folder = resolve_policy(directory, config)
+    if isinstance(config, ScenarioMix):  # a policy that serves every member
+        folders = {m.name: resolve_policy(directory, m) for m in config.members}
+        folder = folders[config.members[0].name]
+        if any(f != folder for f in folders.values()):
+            raise ConfigError(f"--init {directory}: no one policy there serves {config.member_names} ({folders})")
+    else:
+        folder = resolve_policy(directory, config)
     manifest = read_manifest(folder)
     stored = list(manifest["experts"])
     if stored != list(networks):

@@ -18,7 +18,7 @@ from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, save_checkpoint
 from icsrl_mav.errors import CheckpointError
 from icsrl_mav.observation import ObservationLayout
-from icsrl_mav.scenario import ScenarioConfig
+from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
 from icsrl_mav.world import RewardWeights
 
 MODEL_CLASS = f"{DuelingQNetwork.__module__}.{DuelingQNetwork.__qualname__}"
@@ -28,7 +28,7 @@ def save_q_network(
     directory: str | Path,
     network: DuelingQNetwork,
     *,
-    scenario: ScenarioConfig,
+    scenario: ScenarioConfig | ScenarioMix,
     layout: ObservationLayout,
     config: DQNConfig,
     weights: RewardWeights,
@@ -47,6 +47,8 @@ def save_q_network(
         metrics=dict(metrics or {}),
         extra={
             "scenario": scenario.name,
+            # A policy trained across scenarios serves each of them (ensemble.resolve_policy).
+            **({"scenarios": scenario.member_names} if isinstance(scenario, ScenarioMix) else {}),
             "dqn_config": config.to_dict(),
             "reward_weights": dataclasses.asdict(weights),
             **dict(extra or {}),

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from icsrl_mav.scale import add_ray_argument
-from icsrl_mav.scenario import SCENARIOS
+from icsrl_mav.scenario import MIXES, SCENARIOS
 
 LEARNED = ("ddqn", "ca", "ics")
 
@@ -40,7 +40,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "model). Hyper-parameters: a DQNConfig preset, fields overridden with --set FIELD=VALUE.",
     )
     p.add_argument("--method", required=True, choices=LEARNED, help="learned method")
-    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument(
+        "--scenario",
+        default="static",
+        choices=[*SCENARIOS, *MIXES],
+        help="scenario (default: %(default)s); 'all' (ddqn only) trains one policy across static, dynamic and "
+        "contested, the worlds split evenly among them, observed with one shared range scale",
+    )
     p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
     p.add_argument(
         "--seeds",
@@ -134,11 +140,11 @@ class TrainRun:
 def run(args: argparse.Namespace) -> int:
     from icsrl_mav.agents.config import get_preset
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.scenario import get_scenario
 
     overrides = parse_overrides(args.set)
     threads = get_preset(args.preset).replace(**overrides).torch_threads  # both checked before any run starts
-    get_scenario(args.scenario)
+    if args.scenario in MIXES and args.method != "ddqn":
+        raise ConfigError(f"--scenario {args.scenario}: only ddqn trains across scenarios so far, not {args.method}")
     command = (
         shlex.join(["icsrl", *sys.argv[1:]])
         if Path(sys.argv[0]).name in ("icsrl", "__main__.py")
@@ -181,10 +187,12 @@ def train_run(
     from icsrl_mav.agents.config import get_preset
     from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.scenario import get_scenario
+    from icsrl_mav.scenario import ScenarioMix, get_training_scenario
 
     config = get_preset(train.preset).replace(seed=train.seed, **train.overrides)
-    scenario = get_scenario(train.scenario)
+    scenario = get_training_scenario(train.scenario)
+    if isinstance(scenario, ScenarioMix) and train.method != "ddqn":
+        raise ConfigError(f"scenario {scenario.name!r}: only ddqn trains across scenarios so far, not {train.method}")
     out.mkdir(parents=True, exist_ok=True)
     command = train.command
     logs = {"log_path": out / "train_log.jsonl", "csv_path": out / "train_log.csv"}
@@ -234,6 +242,7 @@ def train_run(
         "seed": train.seed,
         "scenario": scenario.name,
         "scenario_digest": scenario.digest(),
+        **({"scenarios": scenario.member_names} if isinstance(scenario, ScenarioMix) else {}),
         "preset": train.preset,
         "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in train.overrides.items()},
         "scheme": scheme,

@@ -63,13 +63,17 @@ class World:
         seed: int | np.random.SeedSequence | None = None,
         *,
         measure_all: bool = False,
+        layout: ObservationLayout | None = None,
     ) -> None:
         if n < 1:
             raise ConfigError(f"World: n must be >= 1, got {n}")
+        if layout is not None and layout.n_hostiles != config.n_hostiles:
+            raise ConfigError(f"World: layout has {layout.n_hostiles} hostile slots, scenario {config.n_hostiles}")
         self.config = config
         self.n = n
         self.k = config.n_hostiles
-        self.layout = ObservationLayout.for_scenario(config)
+        self.layout = layout or ObservationLayout.for_scenario(config)
+        """What :meth:`observe` encodes with: the scenario's own layout unless one is given."""
         self.rng = np.random.default_rng(seed)
         self.measure_all = measure_all
         self._hostiles = Hostiles(config, n)
