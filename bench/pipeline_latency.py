@@ -29,8 +29,14 @@ Torch runs on one thread (``--torch-threads``, as every ``icsrl`` command does b
 ``--best-of R`` flies the same episodes R times and adds each decision's least CPU time over them
 (p50 / p99 of those): on a machine shared with other jobs that is the figure to compare code by.
 
+``--intent-model DIR`` (repeatable) builds the methods that use intent (ics) with that intent
+model instead of the shipped ``policies/intent`` (the experts stay the shipped ones); with several,
+each gets its own row (``ics@DIR``), measured one after the other in the same run. A model's window
+L sets when its LSTM starts to run (after L steps of a track), so the instrumented pass also splits
+the best-of CPU times into the decisions that ran the LSTM and those that did not.
+
 Usage: ``python bench/pipeline_latency.py [--methods straight,pso,gt,ddqn,ics] [--steps 600]
-[--best-of 5] [--json bench/results/pipeline_latency.json]``.
+[--best-of 5] [--intent-model DIR ...] [--json bench/results/pipeline_latency.json]``.
 """
 
 from __future__ import annotations
@@ -49,10 +55,12 @@ from _timing import percentiles, write_json
 
 from icsrl_mav.methods import METHODS, make_method
 from icsrl_mav.pipeline import DecisionPipeline, HostileMeasurement, MissionState, OwnState, PipelineConfig
-from icsrl_mav.scenario import get_scenario
+from icsrl_mav.scenario import ScenarioConfig, get_scenario
 from icsrl_mav.world import World
 
 ICAO_BASE = 0xC1C500
+INTENT_METHODS = ("ics",)
+"""The methods whose policy runs the intent stage (``--intent-model`` applies to them)."""
 WARM_UP = 5
 """The first decisions warm caches (torch, numpy) and are not counted."""
 
@@ -74,7 +82,21 @@ def reports(world: World, origin: np.ndarray, t_s: float) -> tuple[OwnState, lis
     return own, hostiles, MissionState(float(tgt[0]), float(tgt[1]), float(x.t_s[0]), float(x.attack_time_s[0]))
 
 
-def fly(method: str, steps: int, seed: int, each: Callable[[Callable[[], Any]], Any]) -> int:
+def build_method(method: str, config: ScenarioConfig, seed: int, intent_model: Path | None = None) -> Any:
+    """``make_method(method, config, seed)``; with ``intent_model``, a learned ensemble that uses
+    intent is built from its shipped policy with that intent model's stage instead."""
+    if intent_model is None:
+        return make_method(method, config, seed=seed)
+    from icsrl_mav.agents.ensemble import load_ensemble, load_intent_stage_factory
+    from icsrl_mav.methods import REPO_ROOT
+
+    factory = load_intent_stage_factory(config, intent_model)
+    return load_ensemble(REPO_ROOT / "policies" / method, config, intent_stage_factory=factory)
+
+
+def fly(
+    method: str, steps: int, seed: int, each: Callable[[Callable[[], Any]], Any], intent_model: Path | None = None
+) -> int:
     """Fly episodes of ``method`` through a fresh pipeline until ``steps`` decisions; ``each(call)``
     runs (and times) one ``decide``. Returns the decisions that had hostile reports."""
     config = get_scenario("static")
@@ -84,7 +106,7 @@ def fly(method: str, steps: int, seed: int, each: Callable[[Callable[[], Any]], 
         origin = world.pos[0].copy()
         pipeline = DecisionPipeline(
             PipelineConfig(config, (float(origin[0]), float(origin[1])), icao_base=ICAO_BASE),
-            make_method(method, config, seed=seed + episode),
+            build_method(method, config, seed + episode, intent_model),
         )
         pipeline.start(0.0)
         step = 0
@@ -104,11 +126,13 @@ def summary(samples_s: list[float]) -> dict[str, float]:
     return {key: round(stats[key], 4) for key in ("p50_ms", "p99_ms", "max_ms")}
 
 
-def measure(method: str, steps: int, seed: int, best_of: int = 1) -> dict[str, Any]:
+def measure(
+    method: str, steps: int, seed: int, best_of: int = 1, intent_model: Path | None = None
+) -> tuple[dict[str, Any], np.ndarray]:
     """Wall and CPU time of each ``decide``; with ``best_of`` R > 1 the same episodes are flown R
     times more (the inputs and decisions are deterministic) and ``cpu_best_of`` summarises each
     decision's smallest CPU time over them: the code's cost with the shared machine's noise
-    mostly removed."""
+    mostly removed. Also returns each decision's (least, with ``best_of``) CPU time in seconds."""
     wall: list[float] = []
     cpu: list[float] = []
 
@@ -119,7 +143,7 @@ def measure(method: str, steps: int, seed: int, best_of: int = 1) -> dict[str, A
         wall.append(time.perf_counter() - w0)
         return out
 
-    hostile_steps = fly(method, steps, seed, timed)
+    hostile_steps = fly(method, steps, seed, timed, intent_model)
     out = {"decisions": len(wall) - WARM_UP, "with_hostiles": hostile_steps, **summary(wall), "cpu": summary(cpu)}
     if best_of > 1:
         runs = [cpu]
@@ -132,10 +156,12 @@ def measure(method: str, steps: int, seed: int, best_of: int = 1) -> dict[str, A
                 _into.append(time.thread_time() - c0)
                 return result
 
-            fly(method, steps, seed, timed_again)
+            fly(method, steps, seed, timed_again, intent_model)
             runs.append(again)
-        out["cpu_best_of"] = {"runs": best_of, **summary(list(np.min(np.array(runs), axis=0)))}
-    return out
+        least = np.min(np.array(runs), axis=0)
+        out["cpu_best_of"] = {"runs": best_of, **summary(list(least))}
+        return out, least
+    return out, np.array(cpu)
 
 
 # --------------------------------------------------------------------------------------------
@@ -188,8 +214,11 @@ def stage_laps(current: list[dict[str, float]]) -> Iterator[None]:
             setattr(owner, name, original)
 
 
-def measure_stages(method: str, steps: int, seed: int) -> dict[str, dict[str, float]]:
-    """Per stage: p50 / p99 of its CPU time per decision (over decisions that ran it), and ``n``."""
+def measure_stages(
+    method: str, steps: int, seed: int, intent_model: Path | None = None
+) -> tuple[dict[str, dict[str, float]], np.ndarray]:
+    """Per stage: p50 / p99 of its CPU time per decision (over decisions that ran it), and ``n``;
+    and, per decision (warm-up included), whether it ran the LSTM."""
     per_decision: list[dict[str, float]] = []
     current: list[dict[str, float]] = [{}]
 
@@ -205,7 +234,7 @@ def measure_stages(method: str, steps: int, seed: int) -> dict[str, dict[str, fl
         return out
 
     with stage_laps(current):
-        fly(method, steps, seed, timed)
+        fly(method, steps, seed, timed, intent_model)
     rows = per_decision[WARM_UP:]
     names = ["build_input", "tracker", "history", "lstm", "encode", "experts", "switch", "rest", "total"]
     out = {}
@@ -214,6 +243,19 @@ def measure_stages(method: str, steps: int, seed: int) -> dict[str, dict[str, fl
         if samples_s:
             stats = percentiles(samples_s, "us")
             out[name] = {"p50_us": round(stats["p50_us"], 1), "p99_us": round(stats["p99_us"], 1), "n": stats["n"]}
+    return out, np.array(["lstm" in r for r in per_decision])
+
+
+def split_by_lstm(cpu_s: np.ndarray, ran_lstm: np.ndarray) -> dict[str, Any]:
+    """p50 / p99 / max (ms) and count of the timed decisions that ran the LSTM and of those that did not."""
+    cpu_s, ran_lstm = cpu_s[WARM_UP:], ran_lstm[WARM_UP:]
+    out = {}
+    for key, mask in (("with_lstm", ran_lstm), ("without_lstm", ~ran_lstm)):
+        if mask.any():
+            stats = percentiles(list(cpu_s[mask]), "ms")
+            out[key] = {"n": int(mask.sum()), **{k: round(stats[k], 4) for k in ("p50_ms", "p99_ms", "max_ms")}}
+        else:
+            out[key] = {"n": 0}
     return out
 
 
@@ -230,6 +272,15 @@ def main() -> None:
         help="also fly the same episodes R - 1 times more and report each decision's least CPU time (default 1)",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--intent-model",
+        type=Path,
+        action="append",
+        default=None,
+        metavar="DIR",
+        help="intent model for the methods that use intent (default: the shipped policies/intent); repeat to "
+        "measure several, one row each",
+    )
     ap.add_argument("--no-stages", action="store_true", help="skip the instrumented pass of the learned methods")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -240,26 +291,47 @@ def main() -> None:
     print(f"{'method':9s} {'wall p50':>9s} {'p99':>8s} {'max':>8s}   {'cpu p50':>8s} {'p99':>8s}{best}   (ms)")
     rows: dict[str, Any] = {}
     stages: dict[str, Any] = {}
+    runs: dict[str, tuple[str, Path | None]] = {}  # row -> (method, intent model)
     for name in args.methods.split(","):
         if METHODS[name].unavailable() is not None:
             print(f"{name:9s} skipped: {METHODS[name].unavailable()}")
             continue
-        rows[name] = r = measure(name, args.steps, args.seed, args.best_of)
+        if name in INTENT_METHODS and args.intent_model:
+            many = len(args.intent_model) > 1
+            runs.update({(f"{name}@{model}" if many else name): (name, model) for model in args.intent_model})
+        else:
+            runs[name] = (name, None)
+    cpu_of: dict[str, np.ndarray] = {}
+    for row, (name, model) in runs.items():
+        r, cpu_of[row] = measure(name, args.steps, args.seed, args.best_of, model)
+        if model is not None:
+            r["intent_model"] = str(model)
+        rows[row] = r
         b = r.get("cpu_best_of")
         best_cols = f"   {b['p50_ms']:17.3f} {b['p99_ms']:8.3f}" if b else ""
         print(
-            f"{name:9s} {r['p50_ms']:9.3f} {r['p99_ms']:8.3f} {r['max_ms']:8.3f}   "
+            f"{row:9s} {r['p50_ms']:9.3f} {r['p99_ms']:8.3f} {r['max_ms']:8.3f}   "
             f"{r['cpu']['p50_ms']:8.3f} {r['cpu']['p99_ms']:8.3f}{best_cols}   "
             f"({r['decisions']} decisions, {r['with_hostiles']} with hostiles)"
         )
-    for name in rows:
+    for row, (name, model) in runs.items():
         if name in ("ddqn", "ca", "ics") and not args.no_stages:
-            stages[name] = measure_stages(name, args.steps, args.seed)
-    for name, table in stages.items():
-        print(f"\n{name}: CPU time per decision by stage (instrumented pass, same inputs)")
+            stages[row], ran_lstm = measure_stages(name, args.steps, args.seed, model)
+            if name in INTENT_METHODS and len(ran_lstm) == len(cpu_of[row]):
+                key = "cpu_best_of_by_lstm" if args.best_of > 1 else "cpu_by_lstm"
+                rows[row][key] = split_by_lstm(cpu_of[row], ran_lstm)
+    for row, table in stages.items():
+        print(f"\n{row}: CPU time per decision by stage (instrumented pass, same inputs)")
         print(f"  {'stage':12s} {'p50 (us)':>9s} {'p99 (us)':>9s} {'decisions':>10s}")
         for stage, s in table.items():
             print(f"  {stage:12s} {s['p50_us']:9.1f} {s['p99_us']:9.1f} {s['n']:10d}")
+        split = rows[row].get("cpu_best_of_by_lstm") or rows[row].get("cpu_by_lstm")
+        if split:
+            label = "best-of CPU" if "cpu_best_of_by_lstm" in rows[row] else "CPU"
+            for key, s in split.items():
+                if s["n"]:
+                    what = f"{label} {key.replace('_', ' '):13s}"
+                    print(f"  {what} p50 {s['p50_ms']:.3f} p99 {s['p99_ms']:.3f} ms ({s['n']} decisions)")
     load_after = [round(v, 2) for v in os.getloadavg()]
     print(f"\nload average after: {load_after} (target: whole pipeline wall p99 <= 0.5 ms on an idle core)")
     write_json(
@@ -270,7 +342,8 @@ def main() -> None:
             "torch_threads": args.torch_threads,
             "load_average_before": load_before,
             "command": f"python bench/pipeline_latency.py --methods {args.methods} --steps {args.steps}"
-            + (f" --best-of {args.best_of}" if args.best_of > 1 else ""),
+            + (f" --best-of {args.best_of}" if args.best_of > 1 else "")
+            + "".join(f" --intent-model {model}" for model in args.intent_model or ()),
         },
     )
 
