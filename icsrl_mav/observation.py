@@ -117,6 +117,17 @@ class DecisionInput:
         }
         return dataclasses.replace(self, **changes)
 
+    @classmethod
+    def concat(cls, parts: Sequence[DecisionInput]) -> DecisionInput:
+        """The rows of ``parts`` one after another (``lead_s``, not per row, from the first)."""
+        first = parts[0]
+        changes = {
+            f.name: np.concatenate([getattr(p, f.name) for p in parts])
+            for f in dataclasses.fields(cls)
+            if f.name != "lead_s" and getattr(first, f.name) is not None
+        }
+        return dataclasses.replace(first, **changes)
+
     def validate(self, where: str = "DecisionInput") -> DecisionInput:
         """Check shapes and finiteness; raise :class:`InputError` naming the field. Returns self."""
         n, k = self.n, self.hostile_valid.shape[1] if self.hostile_valid.ndim == 2 else -1

@@ -1,6 +1,7 @@
-"""One policy across scenarios: the shared observation layout, :class:`MixedVectorEnv`, and a ``ddqn``
-trained with ``--scenario all`` that ``resolve_policy`` then picks for static, dynamic and contested
-(and that a per-scenario folder is still refused where its layout does not fit)."""
+"""One policy across scenarios: the shared observation layout, :class:`MixedVectorEnv`,
+:class:`MixedWorld` / :class:`MixedStage`, and ``ddqn`` and ``ics`` trained with ``--scenario all``
+that ``resolve_policy`` then picks for static, dynamic and contested (while a per-scenario folder
+is still refused where its layout does not fit)."""
 
 from __future__ import annotations
 
@@ -131,7 +132,60 @@ def test_ddqn_trained_across_scenarios_serves_each_and_warm_starts(tmp_path: Pat
     assert "no policy for scenario 'contested'" in capsys.readouterr().err
 
 
-def test_only_ddqn_trains_across_scenarios(tmp_path: Path, capsys) -> None:
-    args = ["train", "--method", "ics", "--scenario", "all", "--out", str(tmp_path / "x"), "--preset", "ci"]
-    assert main(args) == 2
-    assert "only ddqn trains across scenarios" in capsys.readouterr().err
+def test_mixed_world_and_stage_are_their_members_side_by_side() -> None:
+    """MixedWorld rows equal each member's own World (given the seeds it spawns), through resets;
+    MixedStage gives each member's rows what that member's own intent stage gives."""
+    from icsrl_mav.agents.ensemble import load_intent_stage_factory
+    from icsrl_mav.world import World
+    from icsrl_mav.world.mixed import MixedStage, MixedWorld
+
+    mix = ScenarioMix("pair", (STATIC, CONTESTED))
+    mixed = MixedWorld(mix, 5, seed=np.random.SeedSequence(11))
+    alone = [
+        World(c, n, seed=s) for c, n, s in zip(mix.members, (3, 2), np.random.SeedSequence(11).spawn(2), strict=True)
+    ]
+    factories = [load_intent_stage_factory(c) for c in mix.members]
+    stage = MixedStage(mixed.split, factories)
+    stages = [f(n) for f, n in zip(factories, (3, 2), strict=True)]
+    rng = np.random.default_rng(1)
+    grid = np.array([[0.0, 0.0], [1.0, 0.1], [-1.0, -0.1]])
+    for _ in range(250):
+        x = mixed.decision_input()
+        parts = [w.decision_input() for w in alone]
+        np.testing.assert_array_equal(x.pos_m, np.concatenate([p.pos_m for p in parts]))
+        np.testing.assert_array_equal(x.hostile_valid, np.concatenate([p.hostile_valid for p in parts]))
+        aug = stage(x)
+        own = [st(p) for st, p in zip(stages, parts, strict=True)]
+        np.testing.assert_array_equal(aug.predicted_m, np.concatenate([o.predicted_m for o in own]))
+        cmd = grid[rng.integers(0, 3, size=5)]
+        terms = mixed.step(cmd)
+        each = [alone[0].step(cmd[:3]), alone[1].step(cmd[3:])]
+        np.testing.assert_array_equal(terms.threat, np.concatenate([t.threat for t in each]))
+        np.testing.assert_array_equal(mixed.outcome, np.concatenate([w.outcome for w in alone]))
+        done = mixed.outcome != 0
+        if done.any():
+            rows = np.flatnonzero(done)
+            first = mixed.decision_input(rows)
+            mixed.reset(done)
+            stage.reset(done)
+            for w, st, sl in zip(alone, stages, mixed.split.slices(), strict=True):
+                w.reset(done[sl])
+                st.reset(done[sl])
+            assert first.n == rows.size
+
+
+def test_ensemble_trained_across_scenarios_serves_each(tmp_path: Path, capsys) -> None:
+    from icsrl_mav.agents.ensemble import load_ensemble
+
+    out = tmp_path / "ics_all"
+    args = ["train", "--method", "ics", "--scenario", "all", "--out", str(out), "--preset", "ci", "--no-progress"]
+    assert main([*args, "--set", "total_env_steps=600", "--set", "eval_interval=300", "--set", "eval_episodes=2"]) == 0
+    manifest = json.loads((out / "ensemble.json").read_text())
+    assert manifest["scenarios"] == ["static", "dynamic", "contested"]
+    last = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()][-1]
+    per = [last[f"eval_sr_{s}"] for s in ("static", "dynamic", "contested")]
+    assert last["eval_sr"] == pytest.approx(np.mean(per))
+    for name in ("static", "contested"):
+        policy = load_ensemble(out, get_scenario(name))
+        assert [e.layout.sensor_range_m for e in policy.experts] == [2000.0] * 3
+        assert [bool(e.layout.intent_leads) for e in policy.experts] == [False, True, False]

@@ -59,9 +59,10 @@ from icsrl_mav.agents.trainlog import postfix, run_logs
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.observation import DecisionInput, ObservationLayout, action_grid
-from icsrl_mav.scenario import ScenarioConfig, get_scenario
+from icsrl_mav.scenario import ScenarioConfig, ScenarioMix, get_training_scenario
 from icsrl_mav.tracking import cv_extrapolate
 from icsrl_mav.world import OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT, RewardWeights, World
+from icsrl_mav.world.mixed import MixedStage, MixedWorld
 
 SCHEMES = ("winner", "shared")
 """How experts pick their training transitions (see the module docstring)."""
@@ -137,7 +138,7 @@ def _clip(obs: np.ndarray) -> np.ndarray:
 
 def train_ensemble(
     config: DQNConfig,
-    scenario: ScenarioConfig | str = "static",
+    scenario: ScenarioConfig | ScenarioMix | str = "static",
     experts: Sequence[str] = ("nav", "main", "eva"),
     *,
     intent: bool = True,
@@ -154,10 +155,16 @@ def train_ensemble(
     """Train the experts ``experts`` together (``intent``: those whose profile uses it read S_aug).
 
     ``init_from``: a policy folder of the same method whose networks the run starts from (a
-    polishing run, e.g. with a low ``epsilon_start`` and ``lr_end_fraction`` < 1)."""
+    polishing run, e.g. with a low ``epsilon_start`` and ``lr_end_fraction`` < 1). ``scenario`` may
+    be a :class:`ScenarioMix` (or its name, ``all``): the rows are split among its members
+    (:class:`~icsrl_mav.world.mixed.MixedWorld`, an intent stage each), observed in their shared
+    layout, and the monitor plays ``eval_episodes`` of each member (the log holds the means and
+    each member's SR / AEC)."""
     if scheme not in SCHEMES:
         raise ConfigError(f"unknown training scheme {scheme!r}; choose one of {SCHEMES}")
-    scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
+    mix = scenario if isinstance(scenario, ScenarioMix) else None
+    members = list(mix.members) if mix is not None else [scenario]
     profiles = [get_expert(name) for name in experts]
     start = time.perf_counter()
 
@@ -167,16 +174,19 @@ def train_ensemble(
     explore_seed, replay_seed, world_seed = np.random.SeedSequence(config.seed).spawn(3)
     rng = np.random.default_rng(explore_seed)
     n = config.num_envs
-    world = World(scenario, n, seed=world_seed)
-    grid = action_grid(scenario)
+    # A mix: one World and one intent stage per member, side by side, observed in a shared layout.
+    world: World | MixedWorld = World(scenario, n, seed=world_seed) if mix is None else MixedWorld(mix, n, world_seed)
+    grid = action_grid(members[0])
     n_actions = len(grid)
-    plain = ObservationLayout.for_scenario(scenario)
-    aug = ObservationLayout.for_scenario(scenario, intent_leads=INTENT_LEADS)
+    plain = ObservationLayout.shared(members)
+    aug = ObservationLayout.shared(members, intent_leads=INTENT_LEADS)
     reads_aug = [intent and p.uses_intent for p in profiles]
     layouts = [aug if r else plain for r in reads_aug]
     keys = ["aug" if r else "plain" for r in reads_aug]
-    stage_factory = load_intent_stage_factory(scenario) if any(reads_aug) else None
-    stage = stage_factory(n) if stage_factory else None
+    stage_factories = [load_intent_stage_factory(m) for m in members] if any(reads_aug) else None
+    stage: Any = None
+    if stage_factories is not None:
+        stage = stage_factories[0](n) if mix is None else MixedStage(world.split, stage_factories)
     lead_s = stage.lead_s if stage is not None else None
 
     online = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
@@ -218,16 +228,25 @@ def train_ensemble(
         config, f"train-{method}", jsonl=log_path, csv_path=csv_path, tensorboard=tensorboard_dir, progress=progress
     )
 
-    def evaluate() -> dict[str, Any]:
+    def evaluate() -> dict[str, dict[str, Any]]:
+        """The greedy ensemble on ``eval_episodes`` of each member scenario, by name."""
         from icsrl_mav.evaluate import run_episodes
 
         for o in online:
             o.eval()
-        policy = EnsemblePolicy(team, scenario, "max_advantage", stage_factory)
-        result = run_episodes(lambda c, s: policy, scenario, config.eval_episodes, config.eval_seed)
+        out = {}
+        for i, member in enumerate(members):
+            factory = stage_factories[i] if stage_factories is not None else None
+            policy = EnsemblePolicy(team, member, "max_advantage", factory)
+            out[member.name] = run_episodes(
+                lambda c, s: policy,  # noqa: B023 - called inside this iteration
+                member,
+                config.eval_episodes,
+                config.eval_seed,
+            ).summary()
         for o in online:
             o.train()
-        return result.summary()
+        return out
 
     def log_entry() -> dict[str, Any]:
         nonlocal positive_steps, steps_since_log
@@ -249,11 +268,18 @@ def train_ensemble(
         wins[:] = 0
         positive_steps = steps_since_log = 0
         if config.eval_episodes:
-            ev = evaluate()
-            entry |= {"eval_sr": ev["success_rate"], "eval_aec": ev["aec"]}
-            share = list(ev.get("expert_usage", [])) + [0.0] * len(team)
-            for e, s in zip(team, share, strict=False):
-                entry[f"eval_share_{e.name}"] = s
+            each = evaluate()
+            # A mix: the means over its members (each weighted alike), and each member's SR / AEC.
+            entry |= {
+                "eval_sr": float(np.mean([ev["success_rate"] for ev in each.values()])),
+                "eval_aec": float(np.mean([ev["aec"] for ev in each.values()])),
+            }
+            usage = np.mean([list(ev.get("expert_usage", [])) + [0.0] * len(team) for ev in each.values()], axis=0)
+            for e, s in zip(team, usage, strict=False):
+                entry[f"eval_share_{e.name}"] = round(float(s), 4)
+            if mix is not None:
+                for name, ev in each.items():
+                    entry |= {f"eval_sr_{name}": ev["success_rate"], f"eval_aec_{name}": ev["aec"]}
         entry["wall_s"] = round(time.perf_counter() - start, 2)
         return entry
 
@@ -377,6 +403,7 @@ def train_ensemble(
             scheme=scheme,
             scenario=scenario.name,
             scenario_digest=scenario.digest(),
+            **({"scenarios": mix.member_names} if mix is not None else {}),
             command=command,
             seed=config.seed,
             metrics=metrics,

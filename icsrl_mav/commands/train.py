@@ -44,8 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--scenario",
         default="static",
         choices=[*SCENARIOS, *MIXES],
-        help="scenario (default: %(default)s); 'all' (ddqn only) trains one policy across static, dynamic and "
-        "contested, the worlds split evenly among them, observed with one shared range scale",
+        help="scenario (default: %(default)s); 'all' trains one policy across static, dynamic and contested: the "
+        "worlds split evenly among them, observed with one shared range scale, monitored on each",
     )
     p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
     p.add_argument(
@@ -143,8 +143,6 @@ def run(args: argparse.Namespace) -> int:
 
     overrides = parse_overrides(args.set)
     threads = get_preset(args.preset).replace(**overrides).torch_threads  # both checked before any run starts
-    if args.scenario in MIXES and args.method != "ddqn":
-        raise ConfigError(f"--scenario {args.scenario}: only ddqn trains across scenarios so far, not {args.method}")
     command = (
         shlex.join(["icsrl", *sys.argv[1:]])
         if Path(sys.argv[0]).name in ("icsrl", "__main__.py")
@@ -191,8 +189,6 @@ def train_run(
 
     config = get_preset(train.preset).replace(seed=train.seed, **train.overrides)
     scenario = get_training_scenario(train.scenario)
-    if isinstance(scenario, ScenarioMix) and train.method != "ddqn":
-        raise ConfigError(f"scenario {scenario.name!r}: only ddqn trains across scenarios so far, not {train.method}")
     out.mkdir(parents=True, exist_ok=True)
     command = train.command
     logs = {"log_path": out / "train_log.jsonl", "csv_path": out / "train_log.csv"}
