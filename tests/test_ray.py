@@ -61,7 +61,7 @@ def evaluate_json(path: Path, *args: str) -> dict[str, Any]:
 
 @pytest.mark.parametrize(
     ("method", "policy", "episodes"),
-    [("random", None, 250), ("ddqn", REPO_ROOT / "policies" / "ddqn" / "static", 40)],
+    [("random", None, 250), ("ddqn", REPO_ROOT / "policies" / "ddqn" / "all", 40)],
     ids=["random-3-batches", "ddqn-policy-shipped-as-bytes"],
 )
 def test_evaluate_on_ray_writes_the_json_of_a_local_run(
