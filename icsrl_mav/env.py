@@ -39,7 +39,18 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.observation import ACCEL_LEVELS, TURN_LEVELS, ObservationLayout, action_grid
 from icsrl_mav.scenario import SCENARIOS, ScenarioConfig, ScenarioMix, get_scenario
-from icsrl_mav.world import OUT_OF_AREA, OUTCOMES, RUNNING, SHOT_DOWN, SUCCESS, TIMEOUT, RewardWeights, World
+from icsrl_mav.world import (
+    OUT_OF_AREA,
+    OUTCOMES,
+    RUNNING,
+    SHOT_DOWN,
+    SUCCESS,
+    TIMEOUT,
+    RewardTerms,
+    RewardWeights,
+    World,
+)
+from icsrl_mav.world.mixed import RowSplit
 
 __all__ = [
     "ACCEL_LEVELS",
@@ -233,10 +244,6 @@ class MixedVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int, mix: ScenarioMix, weights: RewardWeights | None = None) -> None:
         members = mix.members
-        if num_envs < len(members):
-            raise ConfigError(
-                f"MixedVectorEnv: {num_envs} envs cannot cover the {len(members)} scenarios of {mix.name!r}"
-            )
         self.mix = mix
         self.layout = ObservationLayout.shared(members)
         grids = [action_grid(c) for c in members]
@@ -244,12 +251,12 @@ class MixedVectorEnv(VectorEnv):
             if not np.array_equal(grid, grids[0]):
                 raise ConfigError(f"MixedVectorEnv: {config.name!r} has another action grid than {members[0].name!r}")
         self.num_envs = num_envs
-        counts = [len(rows) for rows in np.array_split(np.arange(num_envs), len(members))]
+        self.split = RowSplit(num_envs, len(members))
         self.envs = [
-            InfiltrationVectorEnv(n, config, weights, self.layout) for n, config in zip(counts, members, strict=True)
+            InfiltrationVectorEnv(n, config, weights, self.layout)
+            for n, config in zip(self.split.counts, members, strict=True)
         ]
-        self._bounds = np.cumsum([0, *counts])
-        self.scenario_index = np.repeat(np.arange(len(members)), counts)
+        self.scenario_index = self.split.member
         """``(num_envs,)``: the member each row flies."""
         self.grid = grids[0]
         self.single_observation_space = self.envs[0].single_observation_space
@@ -271,15 +278,10 @@ class MixedVectorEnv(VectorEnv):
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,):
             raise InputError(f"MixedVectorEnv.step: need {self.num_envs} actions, got shape {actions.shape}")
-        parts = [e.step(actions[a:b]) for e, a, b in zip(self.envs, self._bounds[:-1], self._bounds[1:], strict=True)]
+        parts = [e.step(actions[sl]) for e, sl in zip(self.envs, self.split.slices(), strict=True)]
         obs, rewards, terminated, truncated = (np.concatenate([p[i] for p in parts]) for i in range(4))
         infos_each = [p[4] for p in parts]
-        terms = [i["reward_terms"] for i in infos_each]
-        infos: dict[str, Any] = {
-            "reward_terms": type(terms[0])(
-                **{f: np.concatenate([getattr(t, f) for t in terms]) for f in vars(terms[0])}
-            )
-        }
+        infos: dict[str, Any] = {"reward_terms": RewardTerms.concat([i["reward_terms"] for i in infos_each])}
         ended = [i for i in infos_each if "_episode" in i]
         if ended:
             done = terminated | truncated

@@ -110,6 +110,9 @@ def test_ddqn_trained_across_scenarios_serves_each_and_warm_starts(tmp_path: Pat
         assert resolve_policy(tmp_path / "all", config) == tmp_path / "all"
         (expert,) = load_ensemble(tmp_path / "all", config).experts
         assert expert.layout.sensor_range_m == 2000.0 and expert.layout.n_hostiles == config.n_hostiles
+    from icsrl_mav.agents.policy import DQNPolicy
+
+    assert DQNPolicy.from_checkpoint(tmp_path / "all", CONTESTED).layout.sensor_range_m == 2000.0
     capsys.readouterr()
     summary = tmp_path / "contested.json"
     evaluate = ["evaluate", "--method", "ddqn", "--policy", str(tmp_path / "all"), "--scenario", "contested"]
@@ -126,6 +129,8 @@ def test_ddqn_trained_across_scenarios_serves_each_and_warm_starts(tmp_path: Pat
     _train(tmp_path / "static", "static")
     with pytest.raises(CheckpointError, match="no policy for scenario 'contested'"):
         resolve_policy(tmp_path / "static", CONTESTED)
+    with pytest.raises(CheckpointError, match="sensor_range_m"):  # each differing field named
+        DQNPolicy.from_checkpoint(tmp_path / "static", CONTESTED)
     capsys.readouterr()
     args = ["train", "--method", "ddqn", "--scenario", "all", "--out", str(tmp_path / "bad"), "--preset", "ci"]
     assert main([*args, "--init", str(tmp_path / "static"), "--no-progress"]) == 2

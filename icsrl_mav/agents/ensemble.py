@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from icsrl_mav.agents.network import DuelingQNetwork, acting_forward
-from icsrl_mav.agents.store import load_q_network
+from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
@@ -320,28 +320,14 @@ def _served(directory: Path, manifest: dict[str, Any]) -> list[str]:
     return list(read_meta(directory / manifest["experts"][0]).extra.get("scenarios", []))
 
 
-def _layout_for(stored: dict[str, Any], config: ScenarioConfig, served: Sequence[str]) -> ObservationLayout | None:
-    """The layout an expert stored as ``stored`` reads in ``config``: the scenario's own, or for a
-    policy that serves ``config`` among several scenarios, theirs shared (a fixed range scale); None
-    if neither equals the stored one."""
-    leads = tuple(int(v) for v in stored.get("intent_leads", ()))
-    own = ObservationLayout.for_scenario(config, intent_leads=leads)
-    if own.to_dict() == stored:
-        return own
-    if config.name in served:
-        shared = ObservationLayout.for_scenario(config, leads, range_scale_m=float(stored.get("sensor_range_m", 0.0)))
-        if shared.to_dict() == stored:
-            return shared
-    return None
-
-
 def _layouts(directory: Path, config: ScenarioConfig) -> dict[str, ObservationLayout] | None:
-    """Each expert's layout in ``config`` (see :func:`_layout_for`), or None if one does not fit."""
+    """Each expert's layout in ``config`` (see :func:`~icsrl_mav.agents.store.layout_for`), or None if
+    one does not fit."""
     manifest = read_manifest(directory)
     served = _served(directory, manifest)
     layouts = {}
     for name in manifest["experts"]:
-        layout = _layout_for(_stored_layout(directory / name), config, served)
+        layout = layout_for(_stored_layout(directory / name), config, served)
         if layout is None:
             return None
         layouts[name] = layout

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from icsrl_mav.agents.network import DuelingQNetwork
-from icsrl_mav.agents.store import load_q_network
+from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
@@ -48,11 +48,17 @@ class DQNPolicy:
         cls, directory: str | Path, config: ScenarioConfig, *, same_scenario: bool = False
     ) -> DQNPolicy:
         """Load a checkpoint for ``config``. The stored observation layout must equal the one this
-        scenario gives (with the stored intent leads); ``same_scenario`` also requires the digest."""
+        scenario gives (with the stored intent leads), or be the shared layout of the scenarios it
+        was trained across, ``config`` among them (:func:`~icsrl_mav.agents.store.layout_for`);
+        ``same_scenario`` also requires the digest."""
         from icsrl_mav.checkpoint import read_meta
 
-        leads = tuple(int(v) for v in read_meta(directory).observation_layout.get("intent_leads", ()))
-        layout = ObservationLayout.for_scenario(config, intent_leads=leads)
+        meta = read_meta(directory)
+        leads = tuple(int(v) for v in meta.observation_layout.get("intent_leads", ()))
+        # No fit: the scenario's own layout, so that loading names every field that differs.
+        layout = layout_for(meta.observation_layout, config, meta.extra.get("scenarios", ())) or (
+            ObservationLayout.for_scenario(config, intent_leads=leads)
+        )
         network, _ = load_q_network(directory, layout=layout, scenario=config if same_scenario else None)
         return cls(network, config, layout)
 

@@ -9,7 +9,7 @@ weights it was trained on.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -79,3 +79,20 @@ def load_q_network(
     )
     ckpt.load_into(network, "model")
     return network.eval(), ckpt.meta
+
+
+def layout_for(
+    stored: Mapping[str, Any], config: ScenarioConfig, served: Sequence[str] = ()
+) -> ObservationLayout | None:
+    """The layout a network stored with layout ``stored`` reads in ``config``: the scenario's own, or,
+    for a network trained across the scenarios ``served`` (its checkpoint's ``scenarios``) that
+    include ``config``, their shared one (a fixed range scale); None if neither equals ``stored``."""
+    leads = tuple(int(v) for v in stored.get("intent_leads", ()))
+    own = ObservationLayout.for_scenario(config, intent_leads=leads)
+    if own.to_dict() == dict(stored):
+        return own
+    if config.name in served:
+        shared = ObservationLayout.for_scenario(config, leads, range_scale_m=float(stored.get("sensor_range_m", 0.0)))
+        if shared.to_dict() == dict(stored):
+            return shared
+    return None

@@ -58,8 +58,9 @@ class MixedWorld:
         self.n = n
 
     def step(self, commands: np.ndarray) -> RewardTerms:
-        terms = [w.step(commands[sl]) for w, sl in zip(self.worlds, self.split.slices(), strict=True)]
-        return RewardTerms(**{f: np.concatenate([getattr(t, f) for t in terms]) for f in vars(terms[0])})
+        return RewardTerms.concat(
+            [w.step(commands[sl]) for w, sl in zip(self.worlds, self.split.slices(), strict=True)]
+        )
 
     @property
     def outcome(self) -> np.ndarray:

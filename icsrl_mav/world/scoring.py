@@ -16,6 +16,8 @@ each expert can weight the same terms differently (the paper's R_nav, R_threat, 
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +45,11 @@ class RewardTerms:
     threat: np.ndarray
     out: np.ndarray
     fail: np.ndarray
+
+    @classmethod
+    def concat(cls, parts: Sequence[RewardTerms]) -> RewardTerms:
+        """The rows of ``parts`` one after another (worlds stepped side by side)."""
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)})
 
 
 @dataclass(frozen=True)
