@@ -339,6 +339,11 @@ def resolve_policy(root: str | Path, config: ScenarioConfig) -> Path:
     layouts equal the ones ``config`` gives, or that was trained across scenarios including
     ``config`` (a shared layout); :class:`CheckpointError` if none does. Sub-folders are tried in
     name order."""
+    return _resolve(root, config)[0]
+
+
+def _resolve(root: str | Path, config: ScenarioConfig) -> tuple[Path, dict[str, ObservationLayout]]:
+    """:func:`resolve_policy`'s folder and each of its experts' layouts in ``config``."""
     root = Path(root)
     candidates = [root] if (root / MANIFEST).is_file() or (root / "checkpoint.json").is_file() else []
     if not candidates:
@@ -347,10 +352,11 @@ def resolve_policy(root: str | Path, config: ScenarioConfig) -> Path:
         )
     for folder in candidates:
         try:
-            if _layouts(folder, config) is not None:
-                return folder
+            layouts = _layouts(folder, config)
         except CheckpointError:
             continue
+        if layouts is not None:
+            return folder, layouts
     raise CheckpointError(
         f"{root}: no policy for scenario {config.name!r} (its observation layout, sensor range "
         f"{config.sensor_range_m:.0f} m, matches none of {[p.name for p in candidates]})"
@@ -361,9 +367,8 @@ def load_ensemble(
     directory: str | Path, config: ScenarioConfig, rule: str | None = None, intent_stage_factory: Any = None
 ) -> EnsemblePolicy:
     """The ensemble policy in ``directory`` (resolved for ``config``, see :func:`resolve_policy`)."""
-    folder = resolve_policy(directory, config)
+    folder, layouts = _resolve(directory, config)
     manifest = read_manifest(folder)
-    layouts = _layouts(folder, config) or {}
     experts = []
     for name in manifest["experts"]:
         layout = layouts[name]
