@@ -125,10 +125,14 @@ def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.n
     return feats, np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)
 
 
-def anchor_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def anchor_features(
+    track: np.ndarray, own: np.ndarray, time_major: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`build_features` with the anchor frame as the cosine and sine ``(B,)`` of its x axis.
 
-    Written out per component (no einsum): the intent stage calls it every decision step.
+    Written out per component (no einsum): the intent stage calls it every decision step. With
+    ``time_major`` the ``(B, L, F)`` features are a view of a C-contiguous ``(L, B, F)`` array
+    (``feats.swapaxes(0, 1)``), what the network reads, so no copy is needed.
     """
     track = np.asarray(track, dtype=float)
     own = np.asarray(own, dtype=float)
@@ -136,7 +140,11 @@ def anchor_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.
         raise InputError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
     c, s = _anchor_axes(track[:, -1])
     c2, s2 = c[:, None], s[:, None]
-    feats = np.empty((*track.shape[:2], len(FEATURE_NAMES)), dtype=np.float32)
+    batch, window = track.shape[:2]
+    if time_major:
+        feats = np.empty((window, batch, len(FEATURE_NAMES)), dtype=np.float32).swapaxes(0, 1)
+    else:
+        feats = np.empty((batch, window, len(FEATURE_NAMES)), dtype=np.float32)
 
     def put(col: int, vn: np.ndarray, ve: np.ndarray, scale: float) -> None:  # north-east -> anchor frame
         feats[..., col] = (c2 * vn + s2 * ve) * scale

@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from icsrl_mav.checkpoint import CheckpointMeta, load_checkpoint, read_meta, save_checkpoint
 from icsrl_mav.errors import CheckpointError, ConfigError, InputError
 from icsrl_mav.intent.features import IntentLayout, anchor_features, decode_anchor
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
+from icsrl_mav.intent.onnx_graph import OnnxIntentNetwork
 
 MODEL_CLASS = f"{IntentLSTM.__module__}.{IntentLSTM.__qualname__}"
 
@@ -62,11 +62,8 @@ class IntentPredictor:
         self.model = model.eval()
         self.layout = layout
         self.meta = meta
-        # The inference path (:meth:`positions`): the model's tensors, detached (shared storage, no
-        # autograd), looked up once; the initial state kept for the last batch size.
-        self._weights = [w.detach() for w in model.lstm_weights()]
-        self._head = (model.head.bias.detach(), model.head.weight.detach().t())
-        self._zeros = torch.zeros((model.config.num_layers, 0, model.config.hidden_size))
+        # The inference path (:meth:`positions`): the module's weights in an ONNX Runtime session.
+        self._network = OnnxIntentNetwork(self.model)
         self._lead_s = layout.lead_s
 
     @classmethod
@@ -137,16 +134,11 @@ class IntentPredictor:
         """Predicted positions ``(B, K, 2)`` from float64 histories ``(B, L, 4)`` the caller has checked
         (finite, window-long): :meth:`predict` without the checks, for the intent stage.
 
-        The network runs through :meth:`IntentLSTM.infer` (the ATen kernels ``nn.LSTM`` and
-        ``nn.Linear`` call, time-major, on the module's own weights), which equals the module's
-        ``forward`` (tests/test_intent_stage.py). Torch, not numpy, does the matrix products:
-        numpy's BLAS would start threads of its own on large batches.
+        The network runs in ONNX Runtime (:class:`~icsrl_mav.intent.onnx_graph.OnnxIntentNetwork`,
+        built from the module's weights when the predictor was made), which agrees with the
+        module's ``forward`` to float32 rounding (tests/test_agents_inference.py: 1e-5) and gives a
+        window the same result whatever else is in its batch.
         """
-        feats, c, s = anchor_features(track, own)
-        batch = feats.shape[0]
-        if self._zeros.shape[1] != batch:
-            self._zeros = torch.zeros((self._zeros.shape[0], batch, self._zeros.shape[2]))
-        time_major = torch.from_numpy(np.ascontiguousarray(feats.swapaxes(0, 1)))
-        with torch.inference_mode():  # also selects the oneDNN kernel (about twice as fast at large batches)
-            out = self.model.infer(time_major, self._weights, self._zeros, self._head).numpy()
+        feats, c, s = anchor_features(track, own, time_major=True)
+        out = self._network(feats.swapaxes(0, 1))  # the time-major buffer the features were written into
         return decode_anchor(out, track[:, -1], c, s, self._lead_s)

@@ -1,0 +1,110 @@
+"""The intent network as an ONNX graph, run by ONNX Runtime: the inference path of :class:`IntentPredictor`.
+
+Why not torch: at the live pipeline's batch of 1 or 2 windows, ``torch.lstm`` (oneDNN) costs about
+90 us with its caches warm and 200-470 us inside a decision, where the rest of the decision has
+evicted them; ONNX Runtime's LSTM kernel costs about 30 us warm and 40 us after a sleep
+(``docs/fly.md``, "Decision latency"), and 10-25% more than torch at the evaluation's batches of
+hundreds of windows. Its rows do not depend on the batch (a window gives the same bits alone and
+among 500), so a decision in live flight equals the same decision inside a batched evaluation.
+Training stays in torch (``IntentLSTM.forward``); this graph is built from the module's weights
+when the predictor is made, so the two agree to float32 rounding (tests: 1e-5).
+
+The graph: one ONNX ``LSTM`` node per layer (gates reordered from torch's i, f, g, o to ONNX's
+i, o, f, c; the two biases side by side, as ONNX wants), the last layer's final hidden state,
+then the head as one ``Gemm``. Input ``features`` ``(L, B, F)`` float32, time-major; output
+``corrections`` ``(B, 2 K)`` float32.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from icsrl_mav.intent.model import IntentLSTM
+
+OPSET = 17
+INPUT, OUTPUT = "features", "corrections"
+
+
+def _onnx_gates(weight: np.ndarray) -> np.ndarray:
+    """torch's gate blocks (i, f, g, o along axis 0) in ONNX's order (i, o, f, c)."""
+    i, f, g, o = np.split(weight, 4, axis=0)
+    return np.concatenate([i, o, f, g], axis=0)
+
+
+def intent_graph(model: IntentLSTM) -> bytes:
+    """The serialised ONNX model of ``model``'s :meth:`~IntentLSTM.forward` on time-major input."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    config = model.config
+    hidden = config.hidden_size
+
+    def array(name: str, value: torch.Tensor | np.ndarray) -> onnx.TensorProto:
+        data = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value
+        return numpy_helper.from_array(np.ascontiguousarray(data, dtype=np.float32), name)
+
+    nodes, weights = [], []
+    layer_input = INPUT
+    for layer in range(config.num_layers):
+        w_ih, w_hh, b_ih, b_hh = (getattr(model.lstm, f"{kind}_l{layer}").detach().numpy() for kind in _TORCH_WEIGHTS)
+        names = [f"W{layer}", f"R{layer}", f"B{layer}"]
+        weights += [
+            array(names[0], _onnx_gates(w_ih)[None]),
+            array(names[1], _onnx_gates(w_hh)[None]),
+            array(names[2], np.concatenate([_onnx_gates(b_ih), _onnx_gates(b_hh)])[None]),
+        ]
+        seq, last = f"y{layer}", f"h{layer}"  # (L, 1, B, H) and (1, B, H)
+        nodes.append(helper.make_node("LSTM", [layer_input, *names], [seq, last], hidden_size=hidden))
+        if layer + 1 < config.num_layers:
+            nodes.append(helper.make_node("Squeeze", [seq, "axis1"], [f"x{layer + 1}"]))
+            layer_input = f"x{layer + 1}"
+    weights += [
+        numpy_helper.from_array(np.array([0], dtype=np.int64), "axis0"),
+        numpy_helper.from_array(np.array([1], dtype=np.int64), "axis1"),
+        array("head_w", model.head.weight.t()),
+        array("head_b", model.head.bias),
+    ]
+    nodes += [
+        helper.make_node("Squeeze", [f"h{config.num_layers - 1}", "axis0"], ["h_t"]),
+        helper.make_node("Gemm", ["h_t", "head_w", "head_b"], [OUTPUT]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "intent_lstm",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["L", "B", config.input_size])],
+        [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["B", 2 * config.horizon_steps])],
+        weights,
+    )
+    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="icsrl-mav")
+    onnx.checker.check_model(proto)
+    return proto.SerializeToString()
+
+
+class OnnxIntentNetwork:
+    """``features (L, B, F) float32 -> corrections (B, K, 2) float32`` through ONNX Runtime, one thread.
+
+    The weights are those of the module when this object was built: a model trained further needs
+    a new one (as :class:`~icsrl_mav.agents.network.DuelingForward` for the experts).
+    """
+
+    def __init__(self, model: IntentLSTM) -> None:
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1  # a few small products per call: a thread pool only adds hand-offs
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.log_severity_level = 3  # warnings about the CPU's features are not the user's business
+        self._session = ort.InferenceSession(intent_graph(model), options, providers=["CPUExecutionProvider"])
+        self._run = self._session.run
+        self._horizon = model.config.horizon_steps
+
+    def __call__(self, features_time_major: np.ndarray) -> np.ndarray:
+        (out,) = self._run([OUTPUT], {INPUT: features_time_major})
+        return out.reshape(-1, self._horizon, 2)
+
+
+_TORCH_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+"""Per-layer weights of ``nn.LSTM`` (gate blocks i, f, g, o along the first axis)."""
