@@ -2,11 +2,11 @@
 
 Why not torch: at the live pipeline's batch of 1 or 2 windows, ``torch.lstm`` (oneDNN) costs about
 90 us with its caches warm and 200-470 us inside a decision, where the rest of the decision has
-evicted them; ONNX Runtime's LSTM kernel costs about 30 us warm and 40 us after a sleep
+evicted them; ONNX Runtime's LSTM costs about 30 us warm and 80 us (p50) inside a decision
 (``docs/fly.md``, "Decision latency"), and 10-25% more than torch at the evaluation's batches of
 hundreds of windows. Its rows do not depend on the batch (a window gives the same bits alone and
-among 500), so a decision in live flight equals the same decision inside a batched evaluation.
-Training stays in torch (``IntentLSTM.forward``); this graph is built from the module's weights
+among 500; tested), so a decision in live flight equals the same decision inside a batched
+evaluation. Training stays in torch (``IntentLSTM.forward``); this graph is built from the module's weights
 when the predictor is made, so the two agree to float32 rounding (tests: 1e-5).
 
 The graph: one ONNX ``LSTM`` node per layer (gates reordered from torch's i, f, g, o to ONNX's
