@@ -59,9 +59,9 @@ def intent_graph(model: IntentLSTM) -> bytes:
         if layer + 1 < config.num_layers:
             nodes.append(helper.make_node("Squeeze", [seq, "axis1"], [f"x{layer + 1}"]))
             layer_input = f"x{layer + 1}"
+    axes = [("axis0", 0)] + ([("axis1", 1)] if config.num_layers > 1 else [])  # Squeeze's axes (unused: none)
+    weights += [numpy_helper.from_array(np.array([axis], dtype=np.int64), name) for name, axis in axes]
     weights += [
-        numpy_helper.from_array(np.array([0], dtype=np.int64), "axis0"),
-        numpy_helper.from_array(np.array([1], dtype=np.int64), "axis1"),
         array("head_w", model.head.weight.t()),
         array("head_b", model.head.bias),
     ]
