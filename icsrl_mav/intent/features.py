@@ -139,26 +139,38 @@ def anchor_features(
     if track.ndim != 3 or track.shape[-1] != 4 or own.shape != track.shape:
         raise InputError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
     c, s = _anchor_axes(track[:, -1])
-    c2, s2 = c[:, None], s[:, None]
     batch, window = track.shape[:2]
     if time_major:
         feats = np.empty((window, batch, len(FEATURE_NAMES)), dtype=np.float32).swapaxes(0, 1)
     else:
         feats = np.empty((batch, window, len(FEATURE_NAMES)), dtype=np.float32)
 
-    def put(col: int, vn: np.ndarray, ve: np.ndarray, scale: float) -> None:  # north-east -> anchor frame
-        feats[..., col] = (c2 * vn + s2 * ve) * scale
-        feats[..., col + 1] = (c2 * ve - s2 * vn) * scale
-
-    put(0, track[..., 0] - track[:, -1:, 0], track[..., 1] - track[:, -1:, 1], 1.0 / POS_SCALE_M)
-    put(2, track[..., 2], track[..., 3], 1.0 / VEL_SCALE_M_S)
+    # The four north-east pairs (track offset, track velocity, unit vector to the friendly, friendly
+    # velocity), rotated into the anchor frame all at once: x = (c n + s e) k, y = (c e - s n) k.
+    pairs = np.empty((batch, window, 2, 4))  # (..., north/east, pair)
+    pairs[..., 0, 0] = track[..., 0] - track[:, -1:, 0]
+    pairs[..., 1, 0] = track[..., 1] - track[:, -1:, 1]
+    pairs[..., 0, 1] = track[..., 2]
+    pairs[..., 1, 1] = track[..., 3]
     to_n, to_e = own[..., 0] - track[..., 0], own[..., 1] - track[..., 1]
     dist = np.hypot(to_n, to_e)
     inv_dist = 1.0 / np.maximum(dist, 1e-6)
-    put(4, to_n * inv_dist, to_e * inv_dist, 1.0)
+    pairs[..., 0, 2] = to_n * inv_dist
+    pairs[..., 1, 2] = to_e * inv_dist
+    pairs[..., :, 3] = own[..., 2:4]
+    north, east = pairs[..., 0, :], pairs[..., 1, :]
+    c3, s3 = c[:, None, None], s[:, None, None]
+    rotated = np.empty((batch, window, 4, 2))  # (..., pair, x/y)
+    rotated[..., 0] = (c3 * north + s3 * east) * _PAIR_SCALES
+    rotated[..., 1] = (c3 * east - s3 * north) * _PAIR_SCALES
+    feats[..., 0:6] = rotated[..., :3, :].reshape(batch, window, 6)
     feats[..., 6] = np.minimum(dist / RANGE_SCALE_M, RANGE_CLIP)
-    put(7, own[..., 2], own[..., 3], 1.0 / OWN_VEL_SCALE_M_S)
+    feats[..., 7:9] = rotated[..., 3, :]
     return feats, c, s
+
+
+_PAIR_SCALES = np.array([1.0 / POS_SCALE_M, 1.0 / VEL_SCALE_M_S, 1.0, 1.0 / OWN_VEL_SCALE_M_S])
+"""Scales of the four rotated pairs (features 0-1, 2-3, 4-5, 7-8)."""
 
 
 def cv_positions(track_last: np.ndarray, lead_s: np.ndarray) -> np.ndarray:
