@@ -149,12 +149,17 @@ class DecisionInput:
                 raise InputError(f"{where}: predicted_m is given without lead_s")
             shapes["predicted_m"] = (n, k, len(self.lead_s), 2)
         for name, shape in shapes.items():
-            value = getattr(self, name)
-            if np.shape(value) != shape:
-                raise InputError(f"{where}.{name}: expected shape {shape}, got {np.shape(value)}")
-            if name not in ("hostile_id", "hostile_valid") and not np.isfinite(value).all():
-                bad = np.flatnonzero(~np.isfinite(value).reshape(n, -1).all(axis=1))
-                raise InputError(f"{where}.{name}: non-finite value in row(s) {bad[:10].tolist()}")
+            if np.shape(getattr(self, name)) != shape:
+                raise InputError(f"{where}.{name}: expected shape {shape}, got {np.shape(getattr(self, name))}")
+        # Finiteness of every float field in one pass (the live pipeline checks each decision); the
+        # field and rows are looked up only when something is not finite.
+        floats = [name for name in shapes if name not in ("hostile_id", "hostile_valid")]
+        if not np.isfinite(np.concatenate([np.ravel(getattr(self, name)) for name in floats])).all():
+            for name in floats:
+                value = getattr(self, name)
+                if not np.isfinite(value).all():
+                    bad = np.flatnonzero(~np.isfinite(value).reshape(n, -1).all(axis=1))
+                    raise InputError(f"{where}.{name}: non-finite value in row(s) {bad[:10].tolist()}")
         if self.hostile_valid.dtype != bool:
             raise InputError(f"{where}.hostile_valid: expected bool, got {self.hostile_valid.dtype}")
         return self
@@ -313,12 +318,22 @@ class ObservationLayout:
         if self.intent_leads:
             if x.predicted_m is None or x.lead_s is None:
                 raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
-            lead_s = np.asarray(x.lead_s, dtype=float)
-            for j, lead in enumerate(self.intent_leads):
-                want_s = lead * self.dt_s
-                h = np.flatnonzero(np.abs(lead_s - want_s) <= 1e-8 + 1e-5 * abs(want_s))  # np.isclose's rule
-                if h.size != 1:
-                    raise InputError(f"ObservationLayout.encode: no prediction at lead {lead} (have {x.lead_s})")
-                rows[:, 6 + 2 * j : 8 + 2 * j] = (x.predicted_m[wi, ki, int(h[0])] - pos[wi]) * inv_r
+            for j, h in enumerate(_lead_indices(self.intent_leads, self.dt_s, tuple(np.ravel(x.lead_s).tolist()))):
+                rows[:, 6 + 2 * j : 8 + 2 * j] = (x.predicted_m[wi, ki, h] - pos[wi]) * inv_r
         hostile[wi, slot] = rows
         return obs
+
+
+@functools.lru_cache(maxsize=64)
+def _lead_indices(leads: tuple[int, ...], dt_s: float, lead_s: tuple[float, ...]) -> tuple[int, ...]:
+    """Index in ``lead_s`` of each of ``leads`` (decision steps of ``dt_s``), by ``np.isclose``'s rule;
+    :class:`InputError` if one is missing. Cached: every decision asks for the same leads."""
+    have = np.asarray(lead_s, dtype=float)
+    out = []
+    for lead in leads:
+        want_s = lead * dt_s
+        h = np.flatnonzero(np.abs(have - want_s) <= 1e-8 + 1e-5 * abs(want_s))
+        if h.size != 1:
+            raise InputError(f"ObservationLayout.encode: no prediction at lead {lead} (have {list(lead_s)})")
+        out.append(int(h[0]))
+    return tuple(out)

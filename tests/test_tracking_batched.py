@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
@@ -136,8 +138,21 @@ def test_batch_tracker_refuses_bad_times_and_drops_bad_measurements() -> None:
     np.testing.assert_array_equal(tracker.x, before)
     with pytest.raises(InputError, match="need t_s"):
         tracker.update(np.array([2.0]), np.zeros((2, 1, 2)), None, ok)
-    pos = np.array([[[1e308, 0.0]], [[np.nan, 0.0]]])
-    out = tracker.update(np.array([2.0, 2.0]), pos, np.zeros((2, 1, 2)), ok)
-    assert out.rejected.all() and out.coasting.all() and np.isfinite(out.state).all()
-    fast = tracker.update(np.array([3.0, 3.0]), np.zeros((2, 1, 2)), np.array([[[1e3, 0.0]], [[0.0, 50.0]]]), ok)
-    assert fast.rejected.tolist() == [[True], [False]] and np.isfinite(fast.state).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # flagged, not warned about (no errstate around the checks)
+        pos = np.array([[[1e308, 0.0]], [[np.nan, 0.0]]])
+        out = tracker.update(np.array([2.0, 2.0]), pos, np.zeros((2, 1, 2)), ok)
+        assert out.rejected.all() and out.coasting.all() and np.isfinite(out.state).all()
+        fast = tracker.update(np.array([3.0, 3.0]), np.zeros((2, 1, 2)), np.array([[[1e3, 0.0]], [[0.0, 50.0]]]), ok)
+        assert fast.rejected.tolist() == [[True], [False]] and np.isfinite(fast.state).all()
+        wild = np.array([[[1e308, 1e308]], [[np.inf, np.nan]]])
+        out = tracker.update(np.array([4.0, 4.0]), np.zeros((2, 1, 2)), wild, ok)
+        assert out.rejected.all() and np.isfinite(out.state).all()
+
+
+def test_the_gain_inverse_is_numpys_bit_for_bit() -> None:
+    rng = np.random.default_rng(4)
+    for shape in ((4, 4), (1, 4, 4), (3, 5, 4, 4), (2, 2, 2)):
+        a = rng.normal(size=shape)
+        s = a @ np.swapaxes(a, -1, -2) + np.eye(shape[-1])  # symmetric positive definite, as S is
+        np.testing.assert_array_equal(batched._inverse(s), np.linalg.inv(s))

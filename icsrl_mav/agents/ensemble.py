@@ -227,7 +227,8 @@ class EnsemblePolicy:
             )
             if ok.any():
                 bi, wi, ki = np.nonzero(ok)
-                err = np.linalg.norm(past.predicted[bi, wi, ki, bi] - x.hostile_pos_m[wi, ki], axis=1)
+                miss = past.predicted[bi, wi, ki, bi] - x.hostile_pos_m[wi, ki]
+                err = np.sqrt(np.add.reduce(miss * miss, axis=1))  # np.linalg.norm(miss, axis=1), as it computes it
                 self._errors.append(err)
                 final = bi == PA_LEAD_STEPS - 1
                 if final.any():

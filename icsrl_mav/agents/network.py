@@ -115,7 +115,8 @@ class DuelingForward:
         out = (x @ self.head_weight)[:, 0]
         out += self.head_bias
         value, advantage = out[:, :1], out[:, 1:]
-        q = value + advantage - advantage.mean(axis=1, keepdims=True)
+        # advantage.mean(axis=1) as np.mean computes it (sum, then divide by the count), without its Python wrapper
+        q = value + advantage - np.add.reduce(advantage, axis=1, keepdims=True) / advantage.shape[1]
         return q, value[:, 0]
 
 

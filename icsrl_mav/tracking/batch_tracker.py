@@ -160,9 +160,9 @@ class BatchTracker:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(measured, rejected) ``(N, K)``: valid measurements inside the envelope, and the others."""
         c = self.config
-        with np.errstate(invalid="ignore", over="ignore"):
-            ok = (np.abs(pos_m) <= c.max_abs_position_m).all(axis=-1)  # NaN fails the comparison
-            if vel_m_s is not None:
-                ok &= np.hypot(vel_m_s[..., 0], vel_m_s[..., 1]) <= c.max_speed_m_s
+        # NaN fails the comparisons; neither they nor hypot warn on NaN, inf or 1e308 (no errstate needed)
+        ok = (np.abs(pos_m) <= c.max_abs_position_m).all(axis=-1)
+        if vel_m_s is not None:
+            ok &= np.hypot(vel_m_s[..., 0], vel_m_s[..., 1]) <= c.max_speed_m_s
         measured = valid & ok
         return measured, valid ^ measured

@@ -31,6 +31,16 @@ def _q_basis() -> np.ndarray:
 
 
 _Q_BASIS = _q_basis()
+
+try:  # the gufunc np.linalg.inv runs, without its Python-level checks (most of its time at a batch of 1-5)
+    from numpy.linalg import _umath_linalg
+
+    def _inverse(s: np.ndarray) -> np.ndarray:
+        """``np.linalg.inv`` of float64 ``(..., m, m)``, bit for bit (S = H P H' + R, R > 0: never singular)."""
+        return _umath_linalg.inv(s, signature="d->d")
+
+except ImportError:  # pragma: no cover - a NumPy without the private module
+    _inverse = np.linalg.inv
 _EYE4 = np.eye(4)
 _E_VEL = transition(1.0) - _EYE4  # F(dt) = I + dt E
 _H = {  # measurement matrix by measurement size
@@ -77,10 +87,10 @@ def update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray) -> tuple[
     h = _H[z.shape[-1]]
     y, s = innovation(x, p, z, r)
     if h is H_POSITION_VELOCITY:  # H = I: P H' = P and K H = K exactly, two products saved
-        gain = p @ np.linalg.inv(s)
+        gain = p @ _inverse(s)
         i_kh = _EYE4 - gain
     else:
-        gain = p @ h.T @ np.linalg.inv(s)  # (..., 4, m)
+        gain = p @ h.T @ _inverse(s)  # (..., 4, m)
         i_kh = _EYE4 - gain @ h
     x_new = x + (gain @ y[..., None])[..., 0]
     p_new = i_kh @ p @ i_kh.mT + gain @ r @ gain.mT
