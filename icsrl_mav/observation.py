@@ -304,9 +304,10 @@ class ObservationLayout:
         rel = x.hostile_pos_m[wi, ki] - pos[wi]
         rng_m = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
         # Nearest first within each world: sort by (world, range); np.nonzero gives ties in slot order.
-        order = np.lexsort((rng_m, wi))
+        # One world (live flight): the same order and slots without the per-world bookkeeping.
+        order = np.argsort(rng_m, kind="stable") if n == 1 else np.lexsort((rng_m, wi))
         wi, ki, rel, rng_m = wi[order], ki[order], rel[order], rng_m[order]
-        slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
+        slot = np.arange(wi.size) if n == 1 else np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r = 1.0 / self.sensor_range_m
         # The slot rows in float64, as computed, rounded to float32 once when stored.
         rows = np.empty((wi.size, len(self.slot_features)))
