@@ -114,15 +114,19 @@ def acting_outputs(
     """:func:`expert_outputs` through each expert's :func:`~icsrl_mav.agents.network.acting_forward`
     (NumPy, float32: equal to the torch modules to about 1e-6); an observation array given to
     several experts is clipped once."""
-    qs, vs = [], []
     clipped: dict[int, np.ndarray] = {}
-    for forward, o in zip(forwards, obs, strict=True):
-        if id(o) not in clipped:
-            clipped[id(o)] = np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32, copy=False)
-        q, value = forward(clipped[id(o)])
-        qs.append(q)
-        vs.append(value)
-    return np.stack(qs, axis=1), np.stack(vs, axis=1)
+    q = value = None
+    for e, (forward, o) in enumerate(zip(forwards, obs, strict=True)):
+        if id(o) not in clipped:  # np.clip's values (NaN stays NaN), without its Python wrapper
+            clipped[id(o)] = np.minimum(np.maximum(np.asarray(o, dtype=np.float32), -OBS_BOUND), OBS_BOUND)
+        q_e, value_e = forward(clipped[id(o)])
+        if q is None or value is None:
+            q = np.empty((q_e.shape[0], len(forwards), q_e.shape[1]), dtype=q_e.dtype)
+            value = np.empty((q_e.shape[0], len(forwards)), dtype=value_e.dtype)
+        q[:, e] = q_e
+        value[:, e] = value_e
+    assert q is not None and value is not None, "acting_outputs: no experts"
+    return q, value
 
 
 def load_intent_stage_factory(config: ScenarioConfig, model_dir: str | Path | None = None) -> Any:
