@@ -24,6 +24,9 @@ decision (each wrapped in a ``thread_time`` lap; the laps add about 1 us each):
 - ``switch``: the max-advantage rule; ``rest``: the whole decision minus the stages above
   (the intent stage's own bookkeeping, prediction scoring, the Decision and the record).
 
+For an intent method the table also gives each stage's p50 / p99 over the decisions that ran the
+LSTM only (``lstm_p50_us`` / ``lstm_p99_us`` in the JSON): those set its p99.
+
 Torch runs on one thread (``--torch-threads``, as every ``icsrl`` command does by default).
 
 ``--best-of R`` flies the same episodes R times and adds each decision's least CPU time over them
@@ -237,12 +240,18 @@ def measure_stages(
         fly(method, steps, seed, timed, intent_model)
     rows = per_decision[WARM_UP:]
     names = ["build_input", "tracker", "history", "lstm", "encode", "experts", "switch", "rest", "total"]
-    out = {}
+    out: dict[str, dict[str, float]] = {}
     for name in names:
         samples_s = [r[name] for r in rows if name in r]
         if samples_s:
             stats = percentiles(samples_s, "us")
             out[name] = {"p50_us": round(stats["p50_us"], 1), "p99_us": round(stats["p99_us"], 1), "n": stats["n"]}
+            # The same stage on the decisions that ran the LSTM only (those set an intent method's p99).
+            on_lstm = [r[name] for r in rows if name in r and "lstm" in r]
+            if on_lstm and len(on_lstm) < len(samples_s):
+                lstm_stats = percentiles(on_lstm, "us")
+                out[name]["lstm_p50_us"] = round(lstm_stats["p50_us"], 1)
+                out[name]["lstm_p99_us"] = round(lstm_stats["p99_us"], 1)
     return out, np.array(["lstm" in r for r in per_decision])
 
 
@@ -322,9 +331,12 @@ def main() -> None:
                 rows[row][key] = split_by_lstm(cpu_of[row], ran_lstm)
     for row, table in stages.items():
         print(f"\n{row}: CPU time per decision by stage (instrumented pass, same inputs)")
-        print(f"  {'stage':12s} {'p50 (us)':>9s} {'p99 (us)':>9s} {'decisions':>10s}")
+        split_cols = any("lstm_p50_us" in s for s in table.values())
+        extra = f"   {'LSTM decisions p50':>18s} {'p99':>7s}" if split_cols else ""
+        print(f"  {'stage':12s} {'p50 (us)':>9s} {'p99 (us)':>9s} {'decisions':>10s}{extra}")
         for stage, s in table.items():
-            print(f"  {stage:12s} {s['p50_us']:9.1f} {s['p99_us']:9.1f} {s['n']:10d}")
+            cols = f"   {s['lstm_p50_us']:18.1f} {s['lstm_p99_us']:7.1f}" if "lstm_p50_us" in s else ""
+            print(f"  {stage:12s} {s['p50_us']:9.1f} {s['p99_us']:9.1f} {s['n']:10d}{cols}")
         split = rows[row].get("cpu_best_of_by_lstm") or rows[row].get("cpu_by_lstm")
         if split:
             label = "best-of CPU" if "cpu_best_of_by_lstm" in rows[row] else "CPU"
