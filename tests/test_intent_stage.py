@@ -130,14 +130,6 @@ def _small_predictor(window: int = 4) -> IntentPredictor:
     return IntentPredictor(model, IntentLayout(window_steps=window, horizon_steps=5))
 
 
-def test_inference_path_equals_the_module_forward() -> None:
-    predictor = _small_predictor()
-    feats = torch.randn(7, 4, 9)
-    with torch.inference_mode():
-        time_major = feats.transpose(0, 1).contiguous()
-        torch.testing.assert_close(predictor.model.infer(time_major), predictor.model(feats), rtol=0, atol=0)
-
-
 def _measured_input(world: World):
     """``world.decision_input()`` with every measured hostile (``measure_all``), not only those in range."""
     pos, vel = world.meas_pos, world.meas_vel

@@ -7,6 +7,10 @@ Model 'cv': positions replaced by the constant-velocity forecast (a free intent 
 decisions, hence the flown path, differ). DOUBLE=1: the torch call is made a second time right
 after the first, and that warm call is timed on its own (torch again; left out of total and lstm).
 
+It times the torch inference path (``IntentLSTM.infer`` on the predictor's detached weights), which
+the code had up to 3cdf5ba; since then the LSTM runs in ONNX Runtime and that path is gone, so run
+it in a checkout of 3cdf5ba (``git worktree add /tmp/at_3cdf5ba 3cdf5ba``).
+
 Usage, from the repository root, after training the models into /tmp (docs/fly.md, "A cheaper
 intent model"): ``[R=5] [DOUBLE=1] python docs/intent_runs/lstm_breakdown.py [MODEL_DIR|cv ...]``."""
 

@@ -31,38 +31,3 @@ class IntentLSTM(nn.Module):
         out, _ = self.lstm(features)
         h_t = out[:, -1]  # hidden state after the latest observation
         return self.head(h_t).view(-1, self.config.horizon_steps, 2)
-
-    def lstm_weights(self) -> list[torch.Tensor]:
-        """The LSTM's tensors in ``torch.lstm``'s order (that of ``nn.LSTM._flat_weights``)."""
-        lstm = self.lstm
-        return [getattr(lstm, f"{kind}_l{layer}") for layer in range(lstm.num_layers) for kind in _LSTM_WEIGHTS]
-
-    def infer(
-        self,
-        features_time_major: torch.Tensor,
-        weights: list[torch.Tensor] | None = None,
-        zeros: torch.Tensor | None = None,
-        head: tuple[torch.Tensor, torch.Tensor] | None = None,
-    ) -> torch.Tensor:
-        """:meth:`forward` for inference, on time-major features ``(L, B, input_size)``.
-
-        Calls the ATen kernel ``nn.LSTM.forward`` calls (``torch.lstm``) with the same weights,
-        without the module's per-call Python checks and on time-major input (what the kernel
-        runs on; batch-first input is transposed there). The result equals :meth:`forward`.
-        ``weights`` (:meth:`lstm_weights`), ``zeros`` (the initial state, ``(layers, B, hidden)``) and
-        ``head`` (the head's bias and transposed weight, detached) may be passed in to save building
-        them per call. Use under ``torch.inference_mode()``.
-        """
-        lstm, batch = self.lstm, features_time_major.shape[1]
-        if zeros is None:
-            zeros = features_time_major.new_zeros((lstm.num_layers, batch, lstm.hidden_size))
-        flat = self.lstm_weights() if weights is None else weights
-        _, h_n, _ = torch.lstm(
-            features_time_major, (zeros, zeros), flat, True, lstm.num_layers, 0.0, False, False, False
-        )
-        bias, weight_t = (self.head.bias, self.head.weight.t()) if head is None else head
-        return torch.addmm(bias, h_n[-1], weight_t).view(-1, self.config.horizon_steps, 2)
-
-
-_LSTM_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
-"""Per-layer weight order of ``torch.lstm`` (that of ``nn.LSTM._flat_weights``)."""

@@ -5,9 +5,9 @@ Why not torch: at the live pipeline's batch of 1 or 2 windows, ``torch.lstm`` (o
 evicted them; ONNX Runtime's LSTM costs about 30 us warm and 80 us (p50) inside a decision
 (``docs/fly.md``, "Decision latency"), and 10-25% more than torch at the evaluation's batches of
 hundreds of windows. Its rows do not depend on the batch (a window gives the same bits alone and
-among 500; tested), so a decision in live flight equals the same decision inside a batched
-evaluation. Training stays in torch (``IntentLSTM.forward``); this graph is built from the module's weights
-when the predictor is made, so the two agree to float32 rounding (tests: 1e-5).
+among 300; tests/test_intent_onnx.py), so a decision in live flight equals the same decision inside
+a batched evaluation. Training stays in torch (``IntentLSTM.forward``); this graph is built from
+the module's weights when the predictor is made, and the two agree to float32 rounding (tests: 1e-5).
 
 The graph: one ONNX ``LSTM`` node per layer (gates reordered from torch's i, f, g, o to ONNX's
 i, o, f, c; the two biases side by side, as ONNX wants), the last layer's final hidden state,
