@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -276,6 +277,8 @@ class ObservationLayout:
         n, k = x.n, x.k
         if k != self.n_hostiles:
             raise InputError(f"ObservationLayout.encode: {k} hostile slots, layout has {self.n_hostiles}")
+        if n == 1:
+            return self._encode_one(x)
         obs = np.empty((n, self.size), dtype=f32)
         pos, heading = x.pos_m, x.heading_rad
         to_t = x.target_m - pos
@@ -323,6 +326,57 @@ class ObservationLayout:
                 rows[:, 6 + 2 * j : 8 + 2 * j] = (x.predicted_m[wi, ki, h] - pos[wi]) * inv_r
         hostile[wi, slot] = rows
         return obs
+
+    def _encode_one(self, x: DecisionInput) -> np.ndarray:
+        """:meth:`encode` of one row (live flight) on Python floats: the same operations in the same
+        order, so the same bits (tests/test_decision_input.py), without NumPy's per-call cost on
+        arrays of one or two elements (a third of a live decision's time went there).
+
+        Why the bits agree: +, -, *, / and sqrt are correctly rounded in Python as in NumPy; cos and
+        sin are NumPy's own; a float32 product is the float64 product of the two float32 values (exact:
+        24 + 24 bits) rounded once to float32 when stored, as NumPy's float32 multiply rounds it.
+        """
+        (pn, pe), (tn, te) = x.pos_m[0].tolist(), x.target_m[0].tolist()
+        cos_h, sin_h = np.cos(x.heading_rad).tolist()[0], np.sin(x.heading_rad).tolist()[0]
+        to_n, to_e = tn - pn, te - pe
+        d_t = math.sqrt(to_n * to_n + to_e * to_e)
+        inv_d = 1.0 / max(d_t, 1e-9)
+        inv_area = 1.0 / self.area_m
+        values = [
+            pn * inv_area,
+            pe * inv_area,
+            x.speed_m_s.tolist()[0] * (1.0 / self.v_max_m_s),
+            cos_h,
+            sin_h,
+            to_n * inv_area,
+            to_e * inv_area,
+            d_t * inv_area,
+            (to_n * cos_h + to_e * sin_h) * inv_d,
+            (to_e * cos_h - to_n * sin_h) * inv_d,
+            x.attack_time_s.tolist()[0] * (1.0 / max(self.t_safe_s, 1e-9)),
+            x.t_s.tolist()[0] * (1.0 / self.time_limit_s),
+        ]
+        width = len(self.slot_features)
+        valid = [k for k, v in enumerate(x.hostile_valid[0].tolist()) if v]
+        if valid:
+            inv_r = 1.0 / self.sensor_range_m
+            vel_scale = float(np.float32(1.0 / self.hostile_speed_m_s))
+            pos, vel = x.hostile_pos_m[0].tolist(), x.hostile_vel_m_s[0].astype(np.float32).tolist()
+            rel = {k: (pos[k][0] - pn, pos[k][1] - pe) for k in valid}
+            rng = {k: math.sqrt(r[0] * r[0] + r[1] * r[1]) for k, r in rel.items()}
+            leads: tuple[int, ...] = ()
+            if self.intent_leads:
+                if x.predicted_m is None or x.lead_s is None:
+                    raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
+                leads = _lead_indices(self.intent_leads, self.dt_s, tuple(np.ravel(x.lead_s).tolist()))
+                predicted = x.predicted_m[0].tolist()
+            for k in sorted(valid, key=rng.__getitem__):  # nearest first; sorted is stable: ties in slot order
+                rn, re = rel[k]
+                values += (1.0, rn * inv_r, re * inv_r, vel[k][0] * vel_scale, vel[k][1] * vel_scale, rng[k] * inv_r)
+                for h in leads:
+                    values += ((predicted[k][h][0] - pn) * inv_r, (predicted[k][h][1] - pe) * inv_r)
+        values += [0.0] * ((self.n_hostiles - len(valid)) * width)
+        return np.array([values], dtype=np.float32)
 
 
 @functools.lru_cache(maxsize=64)

@@ -156,3 +156,45 @@ def test_the_gain_inverse_is_numpys_bit_for_bit() -> None:
         a = rng.normal(size=shape)
         s = a @ np.swapaxes(a, -1, -2) + np.eye(shape[-1])  # symmetric positive definite, as S is
         np.testing.assert_array_equal(batched._inverse(s), np.linalg.inv(s))
+
+
+@pytest.mark.parametrize("velocity", [True, False])
+def test_one_world_tracker_equals_its_world_in_a_batch(velocity: bool) -> None:
+    """``n = 1`` runs on Python floats (tracking/axis.py), ``n > 1`` in NumPy: the same tracks, births,
+    coasts, deletions, restarts and rejections, and states and covariances equal to rounding."""
+    config = TrackerConfig(coast_timeout_s=3.0, use_velocity=velocity, max_abs_position_m=1e6, max_speed_m_s=100.0)
+    rng = np.random.default_rng(11)
+    n, k, steps = 4, 5, 60
+    t, pos, vel, valid = _scans(steps, seed=5)  # (steps, 2, 3, ...): widen to (n, k)
+    pos = np.concatenate([pos, pos[:, :, :2] + 50.0], axis=2)[:, [0, 1, 0, 1]]
+    vel = np.concatenate([vel, vel[:, :, :2]], axis=2)[:, [0, 1, 0, 1]]
+    valid = rng.random((steps, n, k)) < 0.65
+    valid[10:16, :, 0] = False  # unseen past the timeout: deleted, then born again
+    pos[20, 1, 2] = np.nan  # bad measurements: refused, the track coasts
+    pos[21, 2, 3, 0] = 2e6
+    vel[22, 3, 1] = [150.0, 0.0]
+    times = t[:, [0, 1, 0, 1]] + np.arange(n) * 0.25
+    batch = BatchTracker(n, k, config)
+    ones = [BatchTracker(1, k, config) for _ in range(n)]
+    seen = {"born": 0, "deleted": 0, "rejected": 0, "restart": 0}
+    for s in range(steps):
+        restart = rng.random((n, k)) < 0.03
+        out = batch.update(times[s], pos[s], vel[s] if velocity else None, valid[s], restart=restart)
+        for i, one in enumerate(ones):
+            got = one.update(
+                times[s, i : i + 1],
+                pos[s, i : i + 1],
+                vel[s, i : i + 1] if velocity else None,
+                valid[s, i : i + 1],
+                restart=restart[i : i + 1],
+            )
+            for name in ("live", "coasting", "born", "deleted", "rejected", "t_s"):
+                np.testing.assert_array_equal(getattr(got, name)[0], getattr(out, name)[i], err_msg=f"{name} {s} {i}")
+            np.testing.assert_allclose(got.state[0], out.state[i], rtol=1e-12, atol=1e-9, err_msg=f"scan {s}")
+            np.testing.assert_allclose(got.covariance[0], out.covariance[i], rtol=1e-12, atol=1e-9, err_msg=f"scan {s}")
+        for name in ("born", "deleted", "rejected"):
+            seen[name] += int(getattr(out, name).sum())
+        seen["restart"] += int((restart & batch.live).sum())
+    assert all(v > 0 for v in seen.values()), seen
+    with pytest.raises(InputError, match="reset those worlds"):
+        ones[0].update(times[-1, :1], pos[-1, :1], vel[-1, :1], valid[-1, :1])

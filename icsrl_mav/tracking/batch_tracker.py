@@ -14,16 +14,21 @@ is one scan per world at that world's time ``t_s[i]``, with the same roles as
 3. *predict* every live track to its world's ``t_s``;
 4. *update* measured live tracks, *initiate* tracks in measured empty slots (birth);
 5. live tracks without a measurement *coast* on the prediction.
+
+One world (``n = 1``, live flight) runs the same steps on Python floats, slot by slot and axis by
+axis (:mod:`~icsrl_mav.tracking.axis`): equal to the batched filter to rounding, and several times
+faster for a handful of tracks (tests/test_tracking_batched.py compares the two).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from icsrl_mav.errors import InputError
-from icsrl_mav.tracking import batched
+from icsrl_mav.tracking import axis, batched
 from icsrl_mav.tracking.config import TrackerConfig
 
 
@@ -107,6 +112,8 @@ class BatchTracker:
             vel_m_s = np.asarray(vel_m_s, dtype=float)
         if vel_m_s is not None and vel_m_s.shape != (n, k, 2):
             raise InputError(f"BatchTracker.update: vel_m_s must be ({n}, {k}, 2), got {np.shape(vel_m_s)}")
+        if n == 1:
+            return self._update_one(t_s, pos_m, vel_m_s, valid, restart)
         dt = t_s - self.t_s
         bad = ~np.isfinite(t_s) | (dt <= 0)  # NaN dt (first scan) compares False: fine
         if bad.any():
@@ -153,6 +160,78 @@ class BatchTracker:
             born=born,
             deleted=deleted,
             rejected=rejected,
+        )
+
+    def _update_one(
+        self,
+        t_s: np.ndarray,
+        pos_m: np.ndarray,
+        vel_m_s: np.ndarray | None,
+        valid: np.ndarray,
+        restart: np.ndarray | None,
+    ) -> BatchUpdate:
+        """:meth:`update` of a single world on Python floats (the steps and the checks of the batched code)."""
+        c = self.config
+        t, previous = float(t_s[0]), float(self.t_s[0])
+        if not math.isfinite(t) or t - previous <= 0:  # NaN previous (first scan) compares False: fine
+            raise InputError(
+                f"BatchTracker.update: scan time not finite or not after the previous scan in world(s) [0] "
+                f"(t_s=[{t}], previous [{previous}]); reset those worlds first"
+            )
+        dt = t - previous
+        use_vel = vel_m_s is not None and c.use_velocity
+        r_p, r_v = c.pos_noise_m**2, c.vel_noise_m_s**2
+        pos, vel = pos_m[0].tolist(), None if vel_m_s is None else vel_m_s[0].tolist()
+        given, restarted = valid[0].tolist(), [False] * self.k if restart is None else restart[0].tolist()
+        x, p = self.x[0].tolist(), self.p[0].tolist()
+        live, last = self.live[0].tolist(), self.last_update_s[0].tolist()
+        measured, rejected, born, deleted = ([False] * self.k for _ in range(4))
+        for j in range(self.k):
+            if given[j]:  # the envelope check of _accept (NaN fails the comparisons)
+                ok = abs(pos[j][0]) <= c.max_abs_position_m and abs(pos[j][1]) <= c.max_abs_position_m
+                if ok and vel is not None:
+                    ok = math.hypot(vel[j][0], vel[j][1]) <= c.max_speed_m_s
+                measured[j], rejected[j] = ok, not ok
+            if live[j] and (restarted[j] or t - last[j] > c.coast_timeout_s):  # restart, or delete first
+                live[j], deleted[j] = False, not restarted[j]
+                x[j], p[j] = [0.0] * 4, [[0.0] * 4 for _ in range(4)]
+            if not (live[j] or measured[j]):
+                continue
+            if not live[j]:  # birth (batched.initiate)
+                has_vel = use_vel
+                x[j] = [pos[j][0], pos[j][1], *(vel[j] if has_vel and vel is not None else (0.0, 0.0))]
+                p_vel = r_v if has_vel else c.birth_vel_std_m_s**2
+                p[j] = [[r_p, 0.0, 0.0, 0.0], [0.0, r_p, 0.0, 0.0], [0.0, 0.0, p_vel, 0.0], [0.0, 0.0, 0.0, p_vel]]
+                live[j] = born[j] = True
+            else:
+                xj, pj = x[j], p[j]
+                out = []
+                for a in (0, 1):  # north, east: position a, velocity a + 2
+                    state = axis.predict((xj[a], xj[a + 2], pj[a][a], pj[a][a + 2], pj[a + 2][a + 2]), dt, c.q_m2_s3)
+                    if measured[j] and use_vel and vel is not None:
+                        state = axis.update_position_velocity(state, pos[j][a], vel[j][a], r_p, r_v)
+                    elif measured[j]:
+                        state = axis.update_position(state, pos[j][a], r_p)
+                    out.append(state)
+                (pn, vn, an, bn, cn), (pe, ve, ae, be, ce) = out
+                x[j] = [pn, pe, vn, ve]
+                p[j] = [[an, 0.0, bn, 0.0], [0.0, ae, 0.0, be], [bn, 0.0, cn, 0.0], [0.0, be, 0.0, ce]]
+            if measured[j]:
+                last[j] = t
+        self.x, self.p = np.array([x]), np.array([p])
+        self.live = np.array([live])
+        self.last_update_s = np.array([last])
+        self.t_s = np.array([t])
+        measured_row = np.array([measured])
+        return BatchUpdate(
+            t_s=self.t_s.copy(),
+            state=self.x.copy(),
+            covariance=self.p.copy(),
+            live=self.live.copy(),
+            coasting=self.live & ~measured_row,
+            born=np.array([born]),
+            deleted=np.array([deleted]),
+            rejected=np.array([rejected]),
         )
 
     def _accept(
