@@ -280,6 +280,11 @@ class DecisionPipeline:
         A hostile counts as measured at ``t_s`` when its latest report is at most
         ``max_report_age_s`` old (and not from the future); its position is moved to ``t_s`` with
         its reported velocity (an age of 0 leaves it exactly as reported).
+
+        Every value is checked as a Python float, before and after the change of frame (a finite
+        report can overflow there): a bad hostile report is rejected as non-finite, a bad own or
+        mission value raises :class:`InputError` naming it. The arrays are then finite and shaped by
+        construction (``DecisionInput.validate``'s checks, without its pass over the arrays).
         """
         c = self.config
         k, inv = c.scenario.n_hostiles, 1.0 / c.scale
@@ -288,16 +293,21 @@ class DecisionPipeline:
         for h in hostiles:
             if h.icao not in latest or h.t_s >= latest[h.icao].t_s:
                 latest[h.icao] = h
-        valid = np.zeros((1, k), dtype=bool)
-        h_pos, h_vel = np.zeros((1, k, 2)), np.zeros((1, k, 2))
+        valid = [False] * k
+        h_pos, h_vel = [(0.0, 0.0)] * k, [(0.0, 0.0)] * k
         used: list[dict[str, Any]] = []
         rejected: list[dict[str, Any]] = []
         for icao in sorted(latest):
             h = latest[icao]
             age = t_s - h.t_s
-            values = (h.north_m, h.east_m, h.vn_m_s, h.ve_m_s)
             reason = None
-            if not all(math.isfinite(v) for v in values):
+            lead = max(age, 0.0)
+            vn, ve = h.vn_m_s * inv, h.ve_m_s * inv
+            n_m = h.north_m * inv + ox
+            e_m = h.east_m * inv + oy
+            if lead > 0.0:
+                n_m, e_m = n_m + vn * lead, e_m + ve * lead
+            if not all(math.isfinite(v) for v in (h.t_s, h.north_m, h.east_m, h.vn_m_s, h.ve_m_s, n_m, e_m, vn, ve)):
                 reason = "non-finite"
             elif age < -STEP_TOLERANCE_S:
                 reason = f"from the future ({-age:.3f} s)"
@@ -309,32 +319,36 @@ class DecisionPipeline:
             if reason is not None or slot is None:
                 rejected.append({"icao": int(icao), "reason": reason})
                 continue
-            lead = max(age, 0.0)
-            vn, ve = h.vn_m_s * inv, h.ve_m_s * inv
-            n_m = h.north_m * inv + ox
-            e_m = h.east_m * inv + oy
-            if lead > 0.0:
-                n_m, e_m = n_m + vn * lead, e_m + ve * lead
-            valid[0, slot] = True
-            h_pos[0, slot] = (n_m, e_m)
-            h_vel[0, slot] = (vn, ve)
+            valid[slot] = True
+            h_pos[slot] = (n_m, e_m)
+            h_vel[slot] = (vn, ve)
             used.append({"icao": int(icao), "slot": int(slot), "age_s": float(age)})
-        speed = own.speed_m_s * inv
-        heading = own.course_rad
+        own_values = {
+            "pos_m": (own.north_m * inv + ox, own.east_m * inv + oy),
+            "vel_m_s": (own.vn_m_s * inv, own.ve_m_s * inv),
+            "speed_m_s": (own.speed_m_s * inv,),
+            "heading_rad": (own.course_rad,),
+            "target_m": (mission.target_north_m * inv + ox, mission.target_east_m * inv + oy),
+            "t_s": (mission.episode_t_s,),
+            "attack_time_s": (mission.attack_time_s,),
+        }
+        for name, values in own_values.items():
+            if not all(math.isfinite(v) for v in values):
+                raise InputError(f"pipeline.{name}: non-finite value in row(s) [0] ({values})")
         x = DecisionInput(
-            t_s=np.array([mission.episode_t_s]),
-            pos_m=np.array([[own.north_m * inv + ox, own.east_m * inv + oy]]),
-            vel_m_s=np.array([[own.vn_m_s * inv, own.ve_m_s * inv]]),
-            speed_m_s=np.array([speed]),
-            heading_rad=np.array([heading]),
-            target_m=np.array([[mission.target_north_m * inv + ox, mission.target_east_m * inv + oy]]),
-            attack_time_s=np.array([mission.attack_time_s]),
-            hostile_id=np.arange(k, dtype=np.int64)[None, :].copy(),
-            hostile_valid=valid,
-            hostile_pos_m=h_pos,
-            hostile_vel_m_s=h_vel,
+            t_s=np.array(own_values["t_s"]),
+            pos_m=np.array([own_values["pos_m"]]),
+            vel_m_s=np.array([own_values["vel_m_s"]]),
+            speed_m_s=np.array(own_values["speed_m_s"]),
+            heading_rad=np.array(own_values["heading_rad"]),
+            target_m=np.array([own_values["target_m"]]),
+            attack_time_s=np.array(own_values["attack_time_s"]),
+            hostile_id=np.arange(k, dtype=np.int64)[None, :],
+            hostile_valid=np.array([valid]),
+            hostile_pos_m=np.array([h_pos]),
+            hostile_vel_m_s=np.array([h_vel]),
         )
-        return x.validate("pipeline"), tuple(used), tuple(rejected)
+        return x, tuple(used), tuple(rejected)
 
     def decide(
         self, t_s: float, own: OwnState, hostiles: Iterable[HostileMeasurement], mission: MissionState

@@ -175,3 +175,60 @@ def test_intent_metrics_score_predictions_against_later_measurements(tiny_ics) -
     run_episodes(lambda c, s: policy, contested, 8, 1)
     m = policy.intent_metrics()
     assert m["predictions"] > 0 and 0.0 <= m["pa"] <= 1.0 and m["fde_m"] >= 0.0 and m["ade_m"] > 0.0
+
+
+def test_scoring_one_world_on_floats_equals_its_row_of_a_batch_bit_for_bit() -> None:
+    """Live flight scores past predictions on Python floats (``_OneWorldPredictions``), evaluation on
+    arrays: the same distances, through a reset and a decision off the one-step time grid."""
+    import dataclasses
+
+    from icsrl_mav.methods import make_method
+    from icsrl_mav.world import World
+
+    config = get_scenario("contested")
+    n = 3
+    batch = make_method("ics", config, seed=0)
+    singles = [make_method("ics", config, seed=0) for _ in range(n)]
+    world = World(config, n, seed=6)
+    rng = np.random.default_rng(1)
+    start = rng.uniform(0, 8000, (n, config.n_hostiles, 2))
+    vel = rng.normal(0, 15, (n, config.n_hostiles, 2))
+    lead_s = np.arange(1, 11) * config.dt_s
+    compared = 0
+    for step in range(40):
+        x = world.decision_input()
+        if step == 17:  # world 2's clock jumps half a step: no past prediction of it matches now
+            x = dataclasses.replace(x, t_s=x.t_s + np.array([0.0, 0.0, 0.5]))
+        if step == 25:  # world 1 starts a new episode: nothing from before counts
+            batch._age[1] = singles[1]._age[0] = 0  # what reset(mask) does to a row's age (its stage aside)
+        measured = rng.random(x.hostile_valid.shape) < 0.7  # hostiles flying straight, some measured
+        truth = start + x.t_s[:, None, None] * vel
+        x = dataclasses.replace(
+            x,
+            hostile_valid=measured,
+            hostile_pos_m=np.where(measured[..., None], truth + rng.normal(0, 5, truth.shape), 0.0),
+            hostile_vel_m_s=np.where(measured[..., None], vel, 0.0),
+        )
+        live = measured | (rng.random(measured.shape) < 0.2)
+        predicted = x.hostile_pos_m[:, :, None] + lead_s[:, None] * (
+            x.hostile_vel_m_s[:, :, None] + rng.normal(0, 1, (n, x.k, 10, 2))
+        )
+        aug = dataclasses.replace(x, hostile_valid=live, predicted_m=predicted, lead_s=lead_s)
+        before = [len(p._errors) for p in (batch, *singles)]
+        batch._score_past_predictions(x, aug)
+        for i, one in enumerate(singles):
+            one._score_past_predictions(x.take(np.array([i])), aug.take(np.array([i])))
+        new_batch = batch._errors[before[0] :]
+        new_single = [e for one, b in zip(singles, before[1:], strict=True) for e in one._errors[b:]]
+        got = np.sort(np.concatenate(new_single)) if new_single else np.array([])
+        want = np.sort(np.concatenate(new_batch)) if new_batch else np.array([])
+        np.testing.assert_array_equal(got, want, err_msg=f"step {step}")
+        compared += want.size
+        world.step(np.zeros((n, 2)))
+    assert compared > 100
+    metrics = [one.intent_metrics() for one in singles]
+    assert sum(m["predictions"] for m in metrics) == batch.intent_metrics()["predictions"]
+    np.testing.assert_array_equal(
+        np.sort(np.concatenate([e for one in singles for e in one._final_errors])),
+        np.sort(np.concatenate(batch._final_errors)),
+    )

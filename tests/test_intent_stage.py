@@ -94,6 +94,29 @@ def test_a_reborn_track_restarts_its_window_and_a_dead_one_is_not_ready() -> Non
     assert ring.step[0] == -1 and not ring.ready.any()
 
 
+def test_a_one_world_ring_holds_the_same_bits_as_its_world_in_a_batched_ring() -> None:
+    """``n = 1`` pushes with Python ints (``_push_one``), ``n > 1`` with arrays: the same windows,
+    counts and readiness through births, deaths, repeated, late (off-grid) and missing steps."""
+    rng = np.random.default_rng(2)
+    n, k, big_l = 3, 4, 5
+    batched = HistoryRing(n, k, big_l, 1.0)
+    ones = [HistoryRing(1, k, big_l, 1.0) for _ in range(n)]
+    t = np.zeros(n)
+    for _ in range(80):
+        t = t + rng.choice([0.0, 1.0, 1.0, 1.0, 2.0, 4.0], n) + rng.choice([0.0, 0.0, 0.3, -0.2], n)
+        t = np.maximum(t, batched.step * 1.0 + 0.6)  # never back a step
+        state = rng.normal(0.0, 100.0, (n, k, 4))
+        live = rng.random((n, k)) < 0.8
+        born = live & (rng.random((n, k)) < 0.1)
+        own = rng.normal(0.0, 100.0, (n, 4))
+        batched.push(t, state, live, born, own)
+        for i, one in enumerate(ones):
+            one.push(t[i : i + 1], state[i : i + 1], live[i : i + 1], born[i : i + 1], own[i : i + 1])
+            for name in ("track", "own", "head", "step", "count", "ready"):
+                np.testing.assert_array_equal(getattr(one, name)[0], getattr(batched, name)[i], err_msg=name)
+    assert batched.ready.any() and (batched.count < big_l).any()
+
+
 def test_features_written_out_equal_the_rotation_definition() -> None:
     rng = np.random.default_rng(0)
     track = np.cumsum(rng.normal(0, 5, (6, 7, 4)), axis=1)

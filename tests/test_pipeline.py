@@ -134,6 +134,24 @@ def test_non_finite_own_state_decides_nothing() -> None:
     pipeline = DecisionPipeline(PipelineConfig(config), make_method("straight", config))
     with pytest.raises(InputError, match="non-finite own state"):
         pipeline.decide(1.0, OwnState(1.0, math.inf, 0.0, 0.0, 0.0), [], MissionState(0.0, 0.0, 1.0))
+    with pytest.raises(InputError, match=r"pipeline\.target_m: non-finite"):
+        pipeline.decide(1.0, OwnState(1.0, 0.0, 0.0, 20.0, 0.0), [], MissionState(math.nan, 0.0, 1.0))
+    with pytest.raises(InputError, match=r"pipeline\.attack_time_s: non-finite"):
+        pipeline.decide(2.0, OwnState(2.0, 0.0, 0.0, 20.0, 0.0), [], MissionState(0.0, 0.0, 2.0, math.inf))
+
+
+def test_a_report_that_overflows_in_the_change_of_frame_is_rejected_as_non_finite() -> None:
+    config = get_scenario("static")
+    pipeline = DecisionPipeline(PipelineConfig(config, scale=0.5), make_method("straight", config))
+    reports = [
+        HostileMeasurement(1, 1.0, 1.5e308, 0.0, 0.0, 0.0),  # finite, but twice it (scale 0.5) is not
+        HostileMeasurement(2, math.nan, 100.0, 0.0, 0.0, 0.0),  # no time: not a measurement of any step
+        HostileMeasurement(3, 1.0, 100.0, 0.0, 0.0, 0.0),
+    ]
+    record = pipeline.decide(1.0, OwnState(1.0, 0.0, 0.0, 10.0, 0.0), reports, MissionState(0.0, 0.0, 1.0))
+    assert {r["icao"]: r["reason"] for r in record.rejected} == {1: "non-finite", 2: "non-finite"}
+    assert [h["icao"] for h in record.hostiles] == [3]
+    assert np.isfinite(record.x.hostile_pos_m).all() and record.x.validate() is record.x
 
 
 def test_decisions_fall_on_whole_steps_of_vehicle_time() -> None:

@@ -29,6 +29,8 @@ gives.
 from __future__ import annotations
 
 import json
+import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -178,7 +180,7 @@ class EnsemblePolicy:
         self.stage: Any = None
         self.last_input: DecisionInput | None = None
         """S_aug of the last decision (for intent metrics), None without intent."""
-        self._past: _PastPredictions | None = None
+        self._past: _PastPredictions | _OneWorldPredictions | None = None
         self._age: np.ndarray | None = None
         self._errors: list[np.ndarray] = []
         self._final_errors: list[np.ndarray] = []
@@ -216,8 +218,18 @@ class EnsemblePolicy:
         measured now (same id, row not reset since, time advanced by exactly L steps)."""
         if self._age is None or self._age.shape[0] != x.n or self._past is None:
             self._age = np.zeros(x.n, dtype=np.int64)
-            self._past = _PastPredictions(PA_LEAD_STEPS, aug)
+            self._past = _OneWorldPredictions(PA_LEAD_STEPS) if x.n == 1 else _PastPredictions(PA_LEAD_STEPS, aug)
         past = self._past
+        if isinstance(past, _OneWorldPredictions):  # live flight: the same comparisons on Python floats
+            scored = past.score(x, int(self._age[0]), self.config.dt_s)
+            if scored:
+                self._errors.append(np.array([e for _, e in scored]))
+                final = [e for b, e in scored if b == PA_LEAD_STEPS]
+                if final:
+                    self._final_errors.append(np.array(final))
+            past.push(x.t_s, aug)
+            self._age += 1
+            return
         backs = min(past.count, past.predicted.shape[3])  # lead L = back L must be predicted
         if backs and past.live[:backs].any():  # some hostile was tracked in the last decisions
             # All leads at once, back-major (the order in which they used to be scored one by one).
@@ -289,6 +301,39 @@ class _PastPredictions:
         self.predicted[1:] = self.predicted[:-1]
         self.predicted[0] = aug.predicted_m
         self.count = min(self.count + 1, self.back.size)
+
+
+class _OneWorldPredictions:
+    """:class:`_PastPredictions` of a single world as Python values (live flight, ``N = 1``), with the
+    comparison of :meth:`EnsemblePolicy._score_past_predictions` on floats: the same errors in the
+    same order (back by back, slot by slot), bit for bit (tests/test_ensemble.py)."""
+
+    def __init__(self, depth: int) -> None:
+        self.depth = depth
+        self.entries: deque[tuple[float, list[int], list[bool], list[list[list[float]]]]] = deque(maxlen=depth)
+
+    def score(self, x: DecisionInput, age: int, dt_s: float) -> list[tuple[int, float]]:
+        """``(b, distance)`` between each prediction made ``b`` decisions ago at lead ``b`` and the
+        hostile measured in ``x`` (same id, ``b <= age``, time advanced by exactly ``b`` steps)."""
+        scored: list[tuple[int, float]] = []
+        if not self.entries:
+            return scored
+        t = x.t_s.tolist()[0]
+        valid, ids, pos = x.hostile_valid[0].tolist(), x.hostile_id[0].tolist(), x.hostile_pos_m[0].tolist()
+        for b, (t_b, ids_b, live_b, predicted_b) in enumerate(self.entries, start=1):
+            if b > age or b > len(predicted_b[0]) or not abs(t - t_b - b * dt_s) < 1e-6:
+                continue
+            for k in range(len(valid)):
+                if live_b[k] and valid[k] and ids_b[k] == ids[k]:
+                    miss_n, miss_e = predicted_b[k][b - 1][0] - pos[k][0], predicted_b[k][b - 1][1] - pos[k][1]
+                    scored.append((b, math.sqrt(miss_n * miss_n + miss_e * miss_e)))
+        return scored
+
+    def push(self, t_s: np.ndarray, aug: DecisionInput) -> None:
+        """Make the decision at ``t_s`` with S_aug ``aug`` the newest entry (the oldest drops out)."""
+        assert aug.predicted_m is not None
+        predicted = aug.predicted_m[0, :, : self.depth].tolist()
+        self.entries.appendleft((t_s.tolist()[0], aug.hostile_id[0].tolist(), aug.hostile_valid[0].tolist(), predicted))
 
 
 # --------------------------------------------------------------------------------------------

@@ -74,6 +74,8 @@ class HistoryRing:
                 f"HistoryRing.push: need t_s ({n},), state ({n}, {k}, 4), own ({n}, 4); "
                 f"got {np.shape(t_s)}, {state.shape}, {own.shape}"
             )
+        if n == 1 and not self.step[0] < 0:
+            return self._push_one(float(t_s[0]), state, live, born, own)
         step = np.rint(t_s / dt).astype(np.int64)
         gap = step - self.step
         head = self.head
@@ -97,6 +99,32 @@ class HistoryRing:
         # Continuing slots grow by the steps advanced; born slots restart; others are empty.
         restart = born | ~self._live
         self.count = np.where(live, np.where(restart, 1, np.minimum(self.count + gap[:, None], big_l)), 0)
+        self._live = live.copy()
+
+    def _push_one(self, t_s: float, state: np.ndarray, live: np.ndarray, born: np.ndarray, own: np.ndarray) -> None:
+        """:meth:`push` of a single world after its first step, with its step, head and counts as
+        Python ints (live flight: NumPy's cost per call on one-element arrays was most of a push)."""
+        big_l, dt = self.window_steps, self.dt_s
+        step = round(t_s / dt)  # half to even, as np.rint
+        gap = step - int(self.step[0])
+        if gap < 0:
+            raise InputError("HistoryRing.push: decision step went back in world(s) [0]; reset those worlds first")
+        offset = step * dt - t_s
+        if offset != 0.0:
+            state = _shift(state, np.array([[offset]]))
+            own = _shift(own, np.array([offset]))
+        if gap > 1:
+            self._coast(np.array([gap]))
+        head = (int(self.head[0]) + gap) % big_l
+        self.track[0, :, head] = state[0]
+        self.own[0, head] = own[0]
+        self.head[0], self.step[0] = head, step
+        was_live, grow = self._live[0].tolist(), [min(c + gap, big_l) for c in self.count[0].tolist()]
+        counts = [
+            (1 if b or not w else g) if v else 0
+            for v, b, w, g in zip(live[0].tolist(), born[0].tolist(), was_live, grow, strict=True)
+        ]
+        self.count = np.array([counts], dtype=np.int64)
         self._live = live.copy()
 
     def _coast(self, gap: np.ndarray) -> None:
