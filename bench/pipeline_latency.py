@@ -20,7 +20,7 @@ decision (each wrapped in a ``thread_time`` lap; the laps add about 1 us each):
 - ``lstm``: ``IntentPredictor.positions`` (features, ``torch.lstm`` on the full windows, decoding;
   only decisions with a full window run it, the ``n`` column says how many);
 - ``encode``: ``ObservationLayout.encode`` (once per distinct expert layout);
-- ``experts``: the expert networks' forward passes;
+- ``experts``: the expert networks' forward passes (``StackedDuelingForward``, all experts at once);
 - ``switch``: the max-advantage rule; ``rest``: the whole decision minus the stages above
   (the intent stage's own bookkeeping, prediction scoring, the Decision and the record).
 
@@ -172,7 +172,7 @@ def measure(
 # --------------------------------------------------------------------------------------------
 def _stage_targets() -> list[tuple[str, Any, str]]:
     """(stage, owner, attribute) of every function timed as a stage; absent ones are skipped."""
-    from icsrl_mav.agents import ensemble
+    from icsrl_mav.agents import ensemble, network
     from icsrl_mav.intent.history import HistoryRing
     from icsrl_mav.intent.predictor import IntentPredictor
     from icsrl_mav.observation import ObservationLayout
@@ -185,7 +185,8 @@ def _stage_targets() -> list[tuple[str, Any, str]]:
         ("history", HistoryRing, "windows"),
         ("lstm", IntentPredictor, "positions"),
         ("encode", ObservationLayout, "encode"),
-        ("experts", ensemble, "acting_outputs"),  # this revision's acting path
+        ("experts", network.StackedDuelingForward, "__call__"),  # this revision's acting path
+        ("experts", ensemble, "acting_outputs"),  # networks that do not stack, and earlier revisions
         ("experts", ensemble, "expert_outputs"),  # earlier revisions'
         ("switch", ensemble, "switch"),
     ]

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from icsrl_mav.agents.ensemble import EnsemblePolicy, Expert, expert_outputs, load_ensemble, switch
-from icsrl_mav.agents.network import DuelingForward, DuelingQNetwork, acting_forward
+from icsrl_mav.agents.network import DuelingForward, DuelingQNetwork, StackedDuelingForward, acting_forward
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.intent.predictor import IntentPredictor
@@ -211,3 +211,38 @@ def test_expert_layouts_share_one_encoding() -> None:
     assert [e.name for e in policy.experts] == ["nav", "main", "eva"]
     assert obs[0] is obs[2] and obs[1] is not obs[0]  # nav and eva read the same layout of the same input
     assert isinstance(policy.experts[0], Expert)
+
+
+@pytest.mark.parametrize("batch", [1, 7, 100])
+def test_the_stacked_forward_equals_each_experts_own_forward_bit_for_bit(batch: int) -> None:
+    """StackedDuelingForward (the ensemble's acting path): the shipped ics experts, nav and eva sharing
+    an input, give the bits of their own DuelingForward, in every row of any batch."""
+    policy = _policy("ics", "static")
+    assert policy._stack is not None and policy._stack.groups == [[0, 2], [1]]
+    forwards = [DuelingForward(e.network) for e in policy.experts]
+    rng = np.random.default_rng(batch)
+    shared = rng.uniform(-OBS_BOUND, OBS_BOUND, (batch, policy.experts[0].layout.size)).astype(np.float32)
+    intent = rng.uniform(-OBS_BOUND, OBS_BOUND, (batch, policy.experts[1].layout.size)).astype(np.float32)
+    q, value = policy._stack([shared, intent])
+    assert q.shape == (batch, 3, 15) and value.shape == (batch, 3) and q.dtype == np.float32
+    for k, o in enumerate((shared, intent, shared)):
+        q_k, value_k = forwards[k](o)
+        np.testing.assert_array_equal(q[:, k], q_k, err_msg=policy.names[k])
+        np.testing.assert_array_equal(value[:, k], value_k, err_msg=policy.names[k])
+    with pytest.raises(InputError, match=r"need observations \(B, 42\)"):
+        policy._stack([intent, intent])
+
+
+def test_stacking_needs_equal_widths_and_keeps_each_networks_place() -> None:
+    torch.manual_seed(0)
+    small, other, wide = DuelingQNetwork(4, 15, (8,)), DuelingQNetwork(6, 15, (8,)), DuelingQNetwork(4, 15, (16,))
+    assert StackedDuelingForward.fits([small, other]) and not StackedDuelingForward.fits([small, wide])
+    with pytest.raises(ConfigError, match="differ after the first layer"):
+        StackedDuelingForward([small, wide], [[0, 1]])
+    rng = np.random.default_rng(0)
+    obs_small, obs_other = rng.normal(size=(3, 4)).astype(np.float32), rng.normal(size=(3, 6)).astype(np.float32)
+    q, value = StackedDuelingForward([small, other], [[1], [0]])([obs_other, obs_small])  # groups out of order
+    for k, (network, o) in enumerate(((small, obs_small), (other, obs_other))):
+        q_k, value_k = DuelingForward(network)(o)
+        np.testing.assert_array_equal(q[:, k], q_k)
+        np.testing.assert_array_equal(value[:, k], value_k)

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from icsrl_mav.agents.network import DuelingQNetwork, acting_forward
+from icsrl_mav.agents.network import DuelingQNetwork, StackedDuelingForward, acting_forward
 from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
@@ -110,6 +110,11 @@ def expert_outputs(experts: Sequence[Expert], obs: Sequence[np.ndarray]) -> tupl
     return np.stack(qs, axis=1), np.stack(vs, axis=1)
 
 
+def _clip(obs: np.ndarray) -> np.ndarray:
+    """``obs`` as float32 clipped to the observation bound: np.clip's values (NaN stays NaN), without its wrapper."""
+    return np.minimum(np.maximum(np.asarray(obs, dtype=np.float32), -OBS_BOUND), OBS_BOUND)
+
+
 def acting_outputs(
     forwards: Sequence[Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]], obs: Sequence[np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -119,8 +124,8 @@ def acting_outputs(
     clipped: dict[int, np.ndarray] = {}
     q = value = None
     for e, (forward, o) in enumerate(zip(forwards, obs, strict=True)):
-        if id(o) not in clipped:  # np.clip's values (NaN stays NaN), without its Python wrapper
-            clipped[id(o)] = np.minimum(np.maximum(np.asarray(o, dtype=np.float32), -OBS_BOUND), OBS_BOUND)
+        if id(o) not in clipped:
+            clipped[id(o)] = _clip(o)
         q_e, value_e = forward(clipped[id(o)])
         if q is None or value is None:
             q = np.empty((q_e.shape[0], len(forwards), q_e.shape[1]), dtype=q_e.dtype)
@@ -174,6 +179,13 @@ class EnsemblePolicy:
                 raise ConfigError(f"EnsemblePolicy: expert {e.name} does not fit the layout or the action grid")
         self.uses_intent = any(e.uses_intent for e in self.experts)
         self._forwards = [acting_forward(e.network) for e in self.experts]
+        # Experts that read the same layout of the same input share one encoding (nav and eva) and,
+        # where their networks stack, one first-layer product (StackedDuelingForward).
+        self._input_of = [(e.layout, e.uses_intent) for e in self.experts]
+        self._inputs = list(dict.fromkeys(self._input_of))
+        groups = [[i for i, key in enumerate(self._input_of) if key == k] for k in self._inputs]
+        networks = [e.network for e in self.experts]
+        self._stack = StackedDuelingForward(networks, groups) if StackedDuelingForward.fits(networks) else None
         if self.uses_intent and intent_stage_factory is None:
             intent_stage_factory = load_intent_stage_factory(config)
         self._stage_factory = intent_stage_factory
@@ -199,6 +211,11 @@ class EnsemblePolicy:
 
     def observations(self, x: DecisionInput) -> list[np.ndarray]:
         """Each expert's flat observation of ``x`` (S_aug for the intent experts)."""
+        encoded = self._encode(x)
+        return [encoded[key] for key in self._input_of]
+
+    def _encode(self, x: DecisionInput) -> dict[tuple[ObservationLayout, bool], np.ndarray]:
+        """Each distinct expert input of ``x``, encoded once (runs the intent stage and scores its past predictions)."""
         aug = None
         if self.uses_intent:
             if self.stage is None or self.stage.n != x.n:
@@ -206,12 +223,7 @@ class EnsemblePolicy:
             aug = self.stage(x)
             self.last_input = aug
             self._score_past_predictions(x, aug)
-        # Experts that read the same layout of the same input share one encoding (nav and eva).
-        encoded: dict[tuple[ObservationLayout, bool], np.ndarray] = {}
-        for e in self.experts:
-            if (e.layout, e.uses_intent) not in encoded:
-                encoded[e.layout, e.uses_intent] = e.layout.encode(aug if e.uses_intent else x)
-        return [encoded[e.layout, e.uses_intent] for e in self.experts]
+        return {(layout, intent): layout.encode(aug if intent else x) for layout, intent in self._inputs}
 
     def _score_past_predictions(self, x: DecisionInput, aug: DecisionInput) -> None:
         """Compare the predictions made L = 1..PA_LEAD_STEPS decisions ago (lead L) with the hostiles
@@ -271,7 +283,11 @@ class EnsemblePolicy:
         }
 
     def decide(self, x: DecisionInput) -> Decision:
-        q, value = acting_outputs(self._forwards, self.observations(x))
+        encoded = self._encode(x)
+        if self._stack is not None:
+            q, value = self._stack([_clip(encoded[key]) for key in self._inputs])
+        else:
+            q, value = acting_outputs(self._forwards, [encoded[key] for key in self._input_of])
         chosen = switch(q, value, self.rule, self.names)
         return Decision(
             command=self.grid[chosen.action],

@@ -120,6 +120,80 @@ class DuelingForward:
         return q, value[:, 0]
 
 
+class StackedDuelingForward:
+    """The :class:`DuelingForward` of several networks at once, bit for bit each one's own result.
+
+    ``groups`` lists, per distinct input, the networks that read it (an ensemble's experts that
+    share an observation layout, e.g. ``[[0, 2], [1]]``). A group's first layers are one product
+    (their weight matrices side by side), and every later layer and the heads are one stacked
+    product over all networks (``(B, E, 1, n) @ (E, n, m)``): each row and network still gets its
+    own vector-matrix product with the same weights, so the result equals each network's
+    :class:`DuelingForward` (tests/test_agents_inference.py), with a fifth of the NumPy calls of
+    running them one by one (at batch 1 those calls are most of the time). The networks must
+    have the same widths after the first layer (see :meth:`fits`).
+    """
+
+    def __init__(self, networks: Sequence[DuelingQNetwork], groups: Sequence[Sequence[int]]) -> None:
+        forwards = [DuelingForward(network) for network in networks]
+        if not self.fits(networks) or sorted(e for g in groups for e in g) != list(range(len(networks))):
+            raise ConfigError(
+                "StackedDuelingForward: networks differ after the first layer, or groups do not cover them"
+            )
+        self.groups = [list(g) for g in groups]
+        self.obs_sizes = [forwards[g[0]].obs_size for g in self.groups]
+        self.first = [  # per group: its networks' first-layer weights side by side, and biases
+            (
+                np.concatenate([forwards[e].trunk[0][0] for e in g], axis=1),
+                np.concatenate([forwards[e].trunk[0][1] for e in g]),
+            )
+            for g in self.groups
+        ]
+        self.order = [e for g in self.groups for e in g]
+        """Network index of each row of the stacked layers (groups one after the other)."""
+        self.layers = [
+            (
+                np.stack([forwards[e].trunk[i][0] for e in self.order]),
+                np.stack([forwards[e].trunk[i][1] for e in self.order])[:, None],
+            )
+            for i in range(1, len(forwards[0].trunk))
+        ]
+        self.head_weight = np.stack([forwards[e].head_weight for e in self.order])  # (E, width, 1 + A)
+        self.head_bias = np.stack([forwards[e].head_bias for e in self.order])  # (E, 1 + A)
+        self._back = np.argsort(self.order)  # stacked row -> network index
+
+    @staticmethod
+    def fits(networks: Sequence[DuelingQNetwork]) -> bool:
+        """Whether ``networks`` can be stacked: plain :class:`DuelingQNetwork` (their own forward),
+        one hidden width list and one action count."""
+        return all(type(n).forward is DuelingQNetwork.forward for n in networks) and (
+            len({(tuple(n.hidden_sizes), n.n_actions) for n in networks}) == 1
+        )
+
+    def __call__(self, obs: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """``(q (B, E, A), value (B, E))`` float32 from one observation array ``(B, obs_size)`` per group."""
+        parts = []
+        for (weight, bias), o, size, g in zip(self.first, obs, self.obs_sizes, self.groups, strict=True):
+            x = np.asarray(o, dtype=np.float32)
+            if x.ndim != 2 or x.shape[1] != size:
+                raise InputError(f"StackedDuelingForward: need observations (B, {size}), got {x.shape}")
+            h = x[:, None, :] @ weight  # (B, 1, width x len(g)): row by row
+            h += bias
+            np.maximum(h, 0.0, out=h)
+            parts.append(h.reshape(h.shape[0], len(g), 1, -1))
+        h = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)  # (B, E, 1, width)
+        for weight, bias in self.layers:
+            h = h @ weight
+            h += bias
+            np.maximum(h, 0.0, out=h)
+        out = (h @ self.head_weight)[:, :, 0]
+        out += self.head_bias
+        if self.order != sorted(self.order):
+            out = out[:, self._back]
+        value, advantage = out[..., :1], out[..., 1:]
+        q = value + advantage - np.add.reduce(advantage, axis=-1, keepdims=True) / advantage.shape[-1]
+        return q, value[..., 0]
+
+
 def acting_forward(network: DuelingQNetwork) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """``obs -> (q, value)`` for acting with ``network``: its :class:`DuelingForward`, or, for a
     subclass that defines its own ``forward`` (a test double), that ``forward`` under ``torch.no_grad``."""
