@@ -15,7 +15,7 @@ from icsrl_mav.intent.history import HistoryRing
 from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
 from icsrl_mav.intent.predictor import IntentPredictor
 from icsrl_mav.intent.stage import IntentStage
-from icsrl_mav.observation import ObservationLayout
+from icsrl_mav.observation import DecisionInput, ObservationLayout
 from icsrl_mav.scenario import get_scenario
 from icsrl_mav.tracking import Detection, TrackerConfig, TrackManager
 from icsrl_mav.world import World
@@ -213,6 +213,12 @@ def test_stage_is_deterministic_and_one_batched_call_equals_one_call_per_world()
             # float32 network: kernels for other batch sizes round differently (a few micrometres)
             np.testing.assert_allclose(one.predicted_m[0], y.predicted_m[i], rtol=0, atol=1e-4)
             np.testing.assert_array_equal(one.hostile_valid[0], y.hostile_valid[i])
+            np.testing.assert_array_equal(one.hostile_id[0], y.hostile_id[i])
+            # one world tracks on Python floats (tracking/axis.py): equal to the batch to rounding
+            np.testing.assert_allclose(one.hostile_pos_m[0], y.hostile_pos_m[i], rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(one.hostile_vel_m_s[0], y.hostile_vel_m_s[i], rtol=1e-12, atol=1e-9)
+            young = y.hostile_valid[i] & ~stage.ready[0]
+            np.testing.assert_allclose(one.predicted_m[0, young], y.predicted_m[i, young], rtol=1e-12, atol=1e-9)
 
 
 def test_a_hostile_leaving_sensor_range_coasts_then_ends() -> None:
@@ -331,3 +337,34 @@ def test_scans_off_the_step_grid_predict_the_same_motion_from_their_own_time() -
         b = late(frame(step + 0.3))
     assert on_grid.ready.all() and late.ready.all()
     np.testing.assert_allclose(b.predicted_m, a.predicted_m + 0.3 * vel[None, :, None, :], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_a_slot_keeps_the_id_of_its_track_while_it_coasts(n: int) -> None:
+    """Slot 0 is taken by a new hostile (id 9 after 7): a new track, which keeps id 9 while it coasts
+    unmeasured; a slot without a track passes the input's id through (both for one world and a batch)."""
+    config = get_scenario("static")
+    stage = IntentStage.for_scenario(config, _small_predictor(), n)
+    base = World(config, n, seed=0).decision_input()
+    k = base.k
+
+    def scan(t_s: float, ids: list[int], measured: list[bool]) -> DecisionInput:
+        valid = np.tile(measured, (n, 1))
+        pos = np.where(valid[..., None], np.full((n, k, 2), 1000.0 + 10.0 * t_s), 0.0)
+        return dataclasses.replace(
+            base,
+            t_s=np.full(n, t_s),
+            hostile_id=np.tile(ids, (n, 1)),
+            hostile_valid=valid,
+            hostile_pos_m=pos,
+            hostile_vel_m_s=np.where(valid[..., None], np.full((n, k, 2), 10.0), 0.0),
+        )
+
+    others = list(range(1, k))
+    first = stage(scan(0.0, [7, *others], [True] + [False] * (k - 1)))
+    assert first.hostile_id[:, 0].tolist() == [7] * n and first.hostile_valid[:, 0].all()
+    taken = stage(scan(1.0, [9, *others], [True] + [False] * (k - 1)))
+    assert taken.hostile_id[:, 0].tolist() == [9] * n and stage.tracker.live[:, 0].all()
+    coasting = stage(scan(2.0, [-1, *others], [False] * k))  # unmeasured: the track's own id stays
+    assert coasting.hostile_id[:, 0].tolist() == [9] * n and coasting.hostile_valid[:, 0].all()
+    assert coasting.hostile_id[:, 1].tolist() == [1] * n and not coasting.hostile_valid[:, 1].any()

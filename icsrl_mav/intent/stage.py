@@ -19,11 +19,16 @@ The answer is a copy of the input (``dataclasses.replace``) whose hostile slots 
 estimates (``hostile_valid`` = live track) and whose ``predicted_m`` ``(N, K, H, 2)`` holds the
 predicted positions at ``lead_s`` (``(H,)``: dt, 2 dt, ..., H dt after ``t_s``; zero where no track
 lives). Deterministic: the same inputs give the same outputs.
+
+One world (``N = 1``, live flight) does the stage's own bookkeeping (slots, constant-velocity
+forecasts, the tracked estimates) on Python values; tracker, ring and LSTM are called as for a
+batch, and the answer equals its row of a batched call (tests/test_intent_stage.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -81,6 +86,8 @@ class IntentStage:
         """
         if x.hostile_valid.shape != (self.n, self.k):
             raise InputError(f"IntentStage: expected ({self.n}, {self.k}) hostile slots, got {x.hostile_valid.shape}")
+        if self.n == 1 and x.pos_m.shape == (1, 2) and x.vel_m_s.shape == (1, 2):
+            return self._call_one(x)
         own = np.concatenate([x.pos_m, x.vel_m_s], axis=1)
         if own.shape != (self.n, 4) or not np.isfinite(own).all():
             raise InputError("IntentStage: own position/velocity must be finite, shaped (N, 2) each")
@@ -112,5 +119,46 @@ class IntentStage:
             hostile_pos_m=tracked[..., :2],
             hostile_vel_m_s=tracked[..., 2:],
             predicted_m=predicted,
+            lead_s=self.lead_s.copy(),
+        )
+
+    def _call_one(self, x: DecisionInput) -> DecisionInput:
+        """:meth:`__call__` for a single world, its bookkeeping on Python values (same operations)."""
+        own = x.pos_m[0].tolist() + x.vel_m_s[0].tolist()
+        if not all(math.isfinite(v) for v in own):
+            raise InputError("IntentStage: own position/velocity must be finite, shaped (N, 2) each")
+        valid, ids, slot_id = x.hostile_valid[0].tolist(), x.hostile_id[0].tolist(), self.slot_id[0].tolist()
+        new_id = [v and i != s for v, i, s in zip(valid, ids, slot_id, strict=True)]  # a new track there
+        scan = self.tracker.update(
+            x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid, restart=np.array([new_id])
+        )
+        self.history.push(x.t_s, scan.state, scan.live, scan.born, np.array([own]))
+        slot_id = [i if new else s for new, i, s in zip(new_id, ids, slot_id, strict=True)]
+        self.slot_id = np.array([slot_id], dtype=np.int64)
+
+        live, ready, state = scan.live[0].tolist(), self.history.ready[0].tolist(), scan.state[0].tolist()
+        lead_s = self.lead_s.tolist()
+        zero = [[0.0, 0.0]] * len(lead_s)
+        predicted = [  # young tracks: the constant-velocity forecast (cv_extrapolate: p + lead v)
+            [[p_n + lead * v_n, p_e + lead * v_e] for lead in lead_s] if alive and not full else zero
+            for alive, full, (p_n, p_e, v_n, v_e) in zip(live, ready, state, strict=True)
+        ]
+        slots = [j for j, full in enumerate(ready) if full]
+        if slots:
+            track, own_window = self.history.windows(np.zeros(len(slots), dtype=np.int64), np.array(slots))
+            positions = self.predictor.positions(track, own_window)
+            off_grid = x.t_s.tolist()[0] - int(self.history.step[0]) * self.history.dt_s
+            if off_grid != 0.0:  # the windows sit on whole steps; move the forecast to t_s
+                positions += (off_grid * scan.state[0, slots, 2:])[:, None, :]
+            for j, forecast in zip(slots, positions.tolist(), strict=True):
+                predicted[j] = forecast
+        tracked = [row if alive else [0.0, 0.0, 0.0, 0.0] for alive, row in zip(live, state, strict=True)]
+        return dataclasses.replace(
+            x,
+            hostile_id=np.array([[s if alive else i for alive, s, i in zip(live, slot_id, ids, strict=True)]]),
+            hostile_valid=scan.live,
+            hostile_pos_m=np.array([[row[:2] for row in tracked]]),
+            hostile_vel_m_s=np.array([[row[2:] for row in tracked]]),
+            predicted_m=np.array([predicted]),
             lead_s=self.lead_s.copy(),
         )
