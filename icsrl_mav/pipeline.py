@@ -13,7 +13,9 @@ Per decision step (whole multiples of the scenario's ``dt_s`` of vehicle time):
   -> ``Method.decide`` -> :class:`DecisionRecord` (JSON-serialisable, the decision log's line).
 
 A method that needs track history or intent predictions (ICS-RL) keeps its own ``IntentStage``
-inside; the pipeline gives every method the same measured input.
+inside; the pipeline gives every method the same measured input. A method with state sized by
+the batch may offer ``prepare(n)``: the pipeline calls ``prepare(1)`` when it is made, so the
+first decision does not build it.
 
 Frames and units: reports are local NED from home (``north_m``, ``east_m``, m and m/s); the
 method sees the scenario's area frame, ``world = local / scale + origin_ne_m``. ``scale`` K
@@ -250,6 +252,9 @@ class DecisionPipeline:
         self.start_t_s: float | None = None
         self.last_step = -1
         self.method.reset(None)
+        prepare = getattr(method, "prepare", None)  # a method with state per batch size builds it now
+        if prepare is not None:
+            prepare(1)
 
     @property
     def dt_s(self) -> float:

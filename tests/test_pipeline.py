@@ -193,3 +193,18 @@ def test_the_pipeline_imports_no_pymavlink_and_the_edge_no_torch() -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+def test_the_pipeline_has_an_intent_method_build_its_stage_before_the_first_decision() -> None:
+    """``prepare(1)`` at construction: the first live decision neither builds the tracker and ring nor
+    waits for ONNX Runtime's first runs; a new pipeline (``reset(None)``) starts the same stage afresh."""
+    config = get_scenario("static")
+    method = make_method("ics", config)
+    pipeline = DecisionPipeline(PipelineConfig(config), method)
+    stage = method.stage
+    assert stage is not None and stage.n == 1 and stage.predictor._warm >= set(range(1, config.n_hostiles + 1))
+    own = OwnState(0.0, 0.0, 0.0, 20.0, 0.0)
+    pipeline.decide(0.0, own, [HostileMeasurement(7, 0.0, 800.0, 0.0, -10.0, 0.0)], MissionState(6000.0, 0.0, 0.0))
+    assert method.stage is stage and stage.tracker.live.sum() == 1
+    DecisionPipeline(PipelineConfig(config), method)
+    assert method.stage is stage and not stage.tracker.live.any() and np.isnan(stage.tracker.t_s).all()

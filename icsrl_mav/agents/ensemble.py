@@ -202,12 +202,18 @@ class EnsemblePolicy:
         if self.stage is None:
             return
         if mask is None:
-            self.stage = None  # rebuilt at the next decision, for that batch size
+            self.stage.reset()  # a new batch of episodes (a batch of another size builds a new stage)
             self._past = None
         else:
             self.stage.reset(mask)
             if self._age is not None:
                 self._age[np.asarray(mask, dtype=bool)] = 0
+
+    def prepare(self, n: int) -> None:
+        """Build the intent stage for batches of ``n`` rows now (the live pipeline: ``n = 1``), so that
+        the first decision does not wait for it (its tracker, ring and the network's warm-up)."""
+        if self.uses_intent and (self.stage is None or self.stage.n != n):
+            self.stage = self._stage_factory(n)
 
     def observations(self, x: DecisionInput) -> list[np.ndarray]:
         """Each expert's flat observation of ``x`` (S_aug for the intent experts)."""
@@ -218,8 +224,7 @@ class EnsemblePolicy:
         """Each distinct expert input of ``x``, encoded once (runs the intent stage and scores its past predictions)."""
         aug = None
         if self.uses_intent:
-            if self.stage is None or self.stage.n != x.n:
-                self.stage = self._stage_factory(x.n)
+            self.prepare(x.n)
             aug = self.stage(x)
             self.last_input = aug
             self._score_past_predictions(x, aug)

@@ -17,6 +17,8 @@ then the head as one ``Gemm``. Input ``features`` ``(L, B, F)`` float32, time-ma
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import torch
 
@@ -100,10 +102,17 @@ class OnnxIntentNetwork:
         self._session = ort.InferenceSession(intent_graph(model), options, providers=["CPUExecutionProvider"])
         self._run = self._session.run
         self._horizon = model.config.horizon_steps
+        self._inputs = model.config.input_size
 
     def __call__(self, features_time_major: np.ndarray) -> np.ndarray:
         (out,) = self._run([OUTPUT], {INPUT: features_time_major})
         return out.reshape(-1, self._horizon, 2)
+
+    def warm_up(self, window_steps: int, batch_sizes: Iterable[int]) -> None:
+        """Run each batch size once on zeros: ONNX Runtime plans a shape's buffers on its first run
+        (0.25-0.45 ms for one window, against 0.03-0.1 ms after), which a live decision should not wait for."""
+        for batch in batch_sizes:
+            self(np.zeros((window_steps, batch, self._inputs), dtype=np.float32))
 
 
 _TORCH_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")

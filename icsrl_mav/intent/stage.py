@@ -52,6 +52,7 @@ class IntentStage:
         self.lead_s = layout.lead_s.copy()
         self.slot_id = np.full((n, k), -1, dtype=np.int64)
         """Id of the hostile each slot tracks (-1: none yet)."""
+        predictor.warm_up(range(1, k + 1))  # every batch size one world can ask for (live flight), now
 
     @classmethod
     def for_scenario(cls, config: ScenarioConfig, predictor: IntentPredictor, n: int, **tracker: object) -> IntentStage:
@@ -137,12 +138,13 @@ class IntentStage:
         self.slot_id = np.array([slot_id], dtype=np.int64)
 
         live, ready, state = scan.live[0].tolist(), self.history.ready[0].tolist(), scan.state[0].tolist()
-        lead_s = self.lead_s.tolist()
-        zero = [[0.0, 0.0]] * len(lead_s)
-        predicted = [  # young tracks: the constant-velocity forecast (cv_extrapolate: p + lead v)
-            [[p_n + lead * v_n, p_e + lead * v_e] for lead in lead_s] if alive and not full else zero
-            for alive, full, (p_n, p_e, v_n, v_e) in zip(live, ready, state, strict=True)
-        ]
+        lead_s, h = self.lead_s.tolist(), self.lead_s.size
+        predicted = [0.0] * (self.k * h * 2)  # flat (K, H, 2): NumPy reads a flat list fastest
+        for j, (alive, full, (p_n, p_e, v_n, v_e)) in enumerate(zip(live, ready, state, strict=True)):
+            if alive and not full:  # a young track: the constant-velocity forecast (cv_extrapolate: p + lead v)
+                predicted[2 * h * j : 2 * h * (j + 1)] = [
+                    c for lead in lead_s for c in (p_n + lead * v_n, p_e + lead * v_e)
+                ]
         slots = [j for j, full in enumerate(ready) if full]
         if slots:
             track, own_window = self.history.windows(np.zeros(len(slots), dtype=np.int64), np.array(slots))
@@ -150,8 +152,8 @@ class IntentStage:
             off_grid = x.t_s.tolist()[0] - int(self.history.step[0]) * self.history.dt_s
             if off_grid != 0.0:  # the windows sit on whole steps; move the forecast to t_s
                 positions += (off_grid * scan.state[0, slots, 2:])[:, None, :]
-            for j, forecast in zip(slots, positions.tolist(), strict=True):
-                predicted[j] = forecast
+            for j, forecast in zip(slots, positions.reshape(len(slots), -1).tolist(), strict=True):
+                predicted[2 * h * j : 2 * h * (j + 1)] = forecast
         tracked = [row if alive else [0.0, 0.0, 0.0, 0.0] for alive, row in zip(live, state, strict=True)]
         return dataclasses.replace(
             x,
@@ -159,6 +161,6 @@ class IntentStage:
             hostile_valid=scan.live,
             hostile_pos_m=np.array([[row[:2] for row in tracked]]),
             hostile_vel_m_s=np.array([[row[2:] for row in tracked]]),
-            predicted_m=np.array([predicted]),
+            predicted_m=np.array(predicted).reshape(1, self.k, h, 2),
             lead_s=self.lead_s.copy(),
         )

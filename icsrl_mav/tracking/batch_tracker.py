@@ -183,7 +183,7 @@ class BatchTracker:
         r_p, r_v = c.pos_noise_m**2, c.vel_noise_m_s**2
         pos, vel = pos_m[0].tolist(), None if vel_m_s is None else vel_m_s[0].tolist()
         given, restarted = valid[0].tolist(), [False] * self.k if restart is None else restart[0].tolist()
-        x, p = self.x[0].tolist(), self.p[0].tolist()
+        x, p = self.x.ravel().tolist(), self.p.ravel().tolist()  # slot j: x[4j : 4j + 4], p[16j : 16j + 16]
         live, last = self.live[0].tolist(), self.last_update_s[0].tolist()
         measured, rejected, born, deleted = ([False] * self.k for _ in range(4))
         for j in range(self.k):
@@ -192,33 +192,33 @@ class BatchTracker:
                 if ok and vel is not None:
                     ok = math.hypot(vel[j][0], vel[j][1]) <= c.max_speed_m_s
                 measured[j], rejected[j] = ok, not ok
+            xo, po = 4 * j, 16 * j
             if live[j] and (restarted[j] or t - last[j] > c.coast_timeout_s):  # restart, or delete first
                 live[j], deleted[j] = False, not restarted[j]
-                x[j], p[j] = [0.0] * 4, [[0.0] * 4 for _ in range(4)]
+                x[xo : xo + 4], p[po : po + 16] = [0.0] * 4, [0.0] * 16
             if not (live[j] or measured[j]):
                 continue
             if not live[j]:  # birth (batched.initiate)
-                has_vel = use_vel
-                x[j] = [pos[j][0], pos[j][1], *(vel[j] if has_vel and vel is not None else (0.0, 0.0))]
-                p_vel = r_v if has_vel else c.birth_vel_std_m_s**2
-                p[j] = [[r_p, 0.0, 0.0, 0.0], [0.0, r_p, 0.0, 0.0], [0.0, 0.0, p_vel, 0.0], [0.0, 0.0, 0.0, p_vel]]
+                x[xo : xo + 4] = [pos[j][0], pos[j][1], *(vel[j] if use_vel and vel is not None else (0.0, 0.0))]
+                pv = r_v if use_vel else c.birth_vel_std_m_s**2
+                p[po : po + 16] = [r_p, 0.0, 0.0, 0.0, 0.0, r_p, 0.0, 0.0, 0.0, 0.0, pv, 0.0, 0.0, 0.0, 0.0, pv]
                 live[j] = born[j] = True
             else:
-                xj, pj = x[j], p[j]
                 out = []
-                for a in (0, 1):  # north, east: position a, velocity a + 2
-                    state = axis.predict((xj[a], xj[a + 2], pj[a][a], pj[a][a + 2], pj[a + 2][a + 2]), dt, c.q_m2_s3)
+                for a in (0, 1):  # north, east: state [a], [a + 2]; covariance [a, a], [a, a + 2], [a + 2, a + 2]
+                    state = (x[xo + a], x[xo + a + 2], p[po + 5 * a], p[po + 5 * a + 2], p[po + 5 * a + 10])
+                    state = axis.predict(state, dt, c.q_m2_s3)
                     if measured[j] and use_vel and vel is not None:
                         state = axis.update_position_velocity(state, pos[j][a], vel[j][a], r_p, r_v)
                     elif measured[j]:
                         state = axis.update_position(state, pos[j][a], r_p)
                     out.append(state)
                 (pn, vn, an, bn, cn), (pe, ve, ae, be, ce) = out
-                x[j] = [pn, pe, vn, ve]
-                p[j] = [[an, 0.0, bn, 0.0], [0.0, ae, 0.0, be], [bn, 0.0, cn, 0.0], [0.0, be, 0.0, ce]]
+                x[xo : xo + 4] = [pn, pe, vn, ve]
+                p[po : po + 16] = [an, 0.0, bn, 0.0, 0.0, ae, 0.0, be, bn, 0.0, cn, 0.0, 0.0, be, 0.0, ce]
             if measured[j]:
                 last[j] = t
-        self.x, self.p = np.array([x]), np.array([p])
+        self.x, self.p = np.array(x).reshape(1, self.k, 4), np.array(p).reshape(1, self.k, 4, 4)
         self.live = np.array([live])
         self.last_update_s = np.array([last])
         self.t_s = np.array([t])
