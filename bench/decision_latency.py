@@ -3,8 +3,9 @@
 Four measurements, one run, torch on one thread:
 
 1. **5 tracks, one world (live flight)**: one ``IntentStage`` call with N = 1, K = 5: the
-   batched Kalman update of 5 hostile slots (position and velocity, ADS-B style), the history
-   ring, and the LSTM on the 5 full windows (features, network, decoding). Reported whole
+   Kalman update of 5 hostile slots (position and velocity, ADS-B style; one world runs it on
+   Python floats, ``tracking/axis.py``), the history ring, and the LSTM on the 5 full windows
+   (features, network, decoding). Reported whole
    (``total``) and in parts timed separately on the same inputs: ``tracker_update``
    (``BatchTracker.update`` + ``HistoryRing.push``) and ``intent_inference``
    (``IntentPredictor.positions`` on the 5 windows), each timed in a loop of its own (so the
@@ -197,7 +198,7 @@ def main() -> None:
     s_aug = time_many_worlds(predictor, many, calls)
     crowded = time_crowded_scan(3)
     result = {
-        "what": "IntentStage per decision (N=1, 5 tracks: batched tracker + history ring + LSTM); "
+        "what": "IntentStage per decision (N=1, 5 tracks: tracker + history ring + LSTM); "
         "TrackManager.step (5 tagged detections); IntentStage S_aug for N worlds (K=5, every window full)",
         "tracks": 5,
         "window_steps": window,

@@ -32,6 +32,12 @@ Torch runs on one thread (``--torch-threads``, as every ``icsrl`` command does b
 ``--best-of R`` flies the same episodes R times and adds each decision's least CPU time over them
 (p50 / p99 of those): on a machine shared with other jobs that is the figure to compare code by.
 
+``--gap-ms G`` sleeps G ms before each decision (the instrumented pass stays back to back). Back to
+back, a decision finds the caches as the previous decision and one world step left them; in
+``icsrl fly`` the process idles between setpoints (20 Hz) and decides once a second, and after an
+idle core the first touches of the code and data miss the caches: that is what a decision costs
+in flight.
+
 ``--intent-model DIR`` (repeatable) builds the methods that use intent (ics) with that intent
 model instead of the shipped ``policies/intent`` (the experts stay the shipped ones); with several,
 each gets its own row (``ics@DIR``), measured one after the other in the same run. A model's window
@@ -98,10 +104,16 @@ def build_method(method: str, config: ScenarioConfig, seed: int, intent_model: P
 
 
 def fly(
-    method: str, steps: int, seed: int, each: Callable[[Callable[[], Any]], Any], intent_model: Path | None = None
+    method: str,
+    steps: int,
+    seed: int,
+    each: Callable[[Callable[[], Any]], Any],
+    intent_model: Path | None = None,
+    gap_s: float = 0.0,
 ) -> int:
     """Fly episodes of ``method`` through a fresh pipeline until ``steps`` decisions; ``each(call)``
-    runs (and times) one ``decide``. Returns the decisions that had hostile reports."""
+    runs (and times) one ``decide``, after a sleep of ``gap_s`` (0: back to back). Returns the
+    decisions that had hostile reports."""
     config = get_scenario("static")
     decisions = hostile_steps = episode = 0
     while decisions < steps:
@@ -115,6 +127,8 @@ def fly(
         step = 0
         while not world.done[0] and decisions < steps:
             own, hostiles, mission = reports(world, origin, float(step))
+            if gap_s:
+                time.sleep(gap_s)
             record = each(lambda: pipeline.decide(float(step), own, hostiles, mission))  # noqa: B023
             hostile_steps += bool(hostiles)
             world.step(record.decision.command)
@@ -130,7 +144,7 @@ def summary(samples_s: list[float]) -> dict[str, float]:
 
 
 def measure(
-    method: str, steps: int, seed: int, best_of: int = 1, intent_model: Path | None = None
+    method: str, steps: int, seed: int, best_of: int = 1, intent_model: Path | None = None, gap_s: float = 0.0
 ) -> tuple[dict[str, Any], np.ndarray]:
     """Wall and CPU time of each ``decide``; with ``best_of`` R > 1 the same episodes are flown R
     times more (the inputs and decisions are deterministic) and ``cpu_best_of`` summarises each
@@ -146,7 +160,7 @@ def measure(
         wall.append(time.perf_counter() - w0)
         return out
 
-    hostile_steps = fly(method, steps, seed, timed, intent_model)
+    hostile_steps = fly(method, steps, seed, timed, intent_model, gap_s)
     out = {"decisions": len(wall) - WARM_UP, "with_hostiles": hostile_steps, **summary(wall), "cpu": summary(cpu)}
     if best_of > 1:
         runs = [cpu]
@@ -159,7 +173,7 @@ def measure(
                 _into.append(time.thread_time() - c0)
                 return result
 
-            fly(method, steps, seed, timed_again, intent_model)
+            fly(method, steps, seed, timed_again, intent_model, gap_s)
             runs.append(again)
         least = np.min(np.array(runs), axis=0)
         out["cpu_best_of"] = {"runs": best_of, **summary(list(least))}
@@ -291,12 +305,21 @@ def main() -> None:
         help="intent model for the methods that use intent (default: the shipped policies/intent); repeat to "
         "measure several, one row each",
     )
+    ap.add_argument(
+        "--gap-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="sleep this long before each decision, as a live loop idles between them (default 0: back to back; "
+        "icsrl fly wakes at least every 50 ms to stream setpoints, so 50 is the longest idle a decision meets there)",
+    )
     ap.add_argument("--no-stages", action="store_true", help="skip the instrumented pass of the learned methods")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(args.torch_threads)
     load_before = [round(v, 2) for v in os.getloadavg()]
-    print(f"DecisionPipeline.decide, N = 1, torch threads {args.torch_threads}; load average {load_before}")
+    gap = f", {args.gap_ms:g} ms idle before each decision" if args.gap_ms else ""
+    print(f"DecisionPipeline.decide, N = 1, torch threads {args.torch_threads}{gap}; load average {load_before}")
     best = f"   {'best-of-' + str(args.best_of) + ' cpu p50':>17s} {'p99':>8s}" if args.best_of > 1 else ""
     print(f"{'method':9s} {'wall p50':>9s} {'p99':>8s} {'max':>8s}   {'cpu p50':>8s} {'p99':>8s}{best}   (ms)")
     rows: dict[str, Any] = {}
@@ -313,7 +336,7 @@ def main() -> None:
             runs[name] = (name, None)
     cpu_of: dict[str, np.ndarray] = {}
     for row, (name, model) in runs.items():
-        r, cpu_of[row] = measure(name, args.steps, args.seed, args.best_of, model)
+        r, cpu_of[row] = measure(name, args.steps, args.seed, args.best_of, model, args.gap_ms / 1e3)
         if model is not None:
             r["intent_model"] = str(model)
         rows[row] = r
@@ -353,9 +376,11 @@ def main() -> None:
             "methods": rows,
             "stages_cpu_us": stages,
             "torch_threads": args.torch_threads,
+            "gap_ms": args.gap_ms,
             "load_average_before": load_before,
             "command": f"python bench/pipeline_latency.py --methods {args.methods} --steps {args.steps}"
             + (f" --best-of {args.best_of}" if args.best_of > 1 else "")
+            + (f" --gap-ms {args.gap_ms:g}" if args.gap_ms else "")
             + "".join(f" --intent-model {model}" for model in args.intent_model or ()),
         },
     )

@@ -69,3 +69,25 @@ def test_the_predictor_keeps_the_weights_it_was_built_with() -> None:
         model.head.bias.add_(1.0)  # training further does not reach a built predictor
     np.testing.assert_array_equal(predictor.positions(track, own), before)
     assert not np.array_equal(IntentPredictor(model, predictor.layout).positions(track, own), before)
+
+
+def test_the_bound_buffers_give_the_results_of_a_plain_run() -> None:
+    """Small batches run on buffers bound to the session once (io_binding): the bits of a plain run on
+    a copy, the same buffer every call for a size, and a result that is not overwritten by the next."""
+    model = _model(1, 16, 4, seed=3)
+    network = OnnxIntentNetwork(model)
+    rng = np.random.default_rng(0)
+    results = []
+    for batch in (1, 3, 1, 16, 17):
+        buffer = network.input_buffer(6, batch)
+        assert buffer.shape == (6, batch, model.config.input_size) and buffer.flags.c_contiguous
+        assert (buffer is network.input_buffer(6, batch)) == (batch <= 16)  # larger batches: a new array
+        buffer[:] = rng.normal(0.0, 2.0, buffer.shape)
+        out = network(buffer)
+        np.testing.assert_array_equal(out, network(buffer.copy()))
+        with torch.no_grad():
+            reference = model(torch.from_numpy(buffer.swapaxes(0, 1).copy())).numpy()
+        np.testing.assert_allclose(out, reference, rtol=0, atol=TOLERANCE)
+        results.append((batch, out, out.copy()))
+    for _, out, kept in results:
+        np.testing.assert_array_equal(out, kept)  # later calls did not write into an earlier answer

@@ -126,13 +126,14 @@ def build_features(track: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def anchor_features(
-    track: np.ndarray, own: np.ndarray, time_major: bool = False
+    track: np.ndarray, own: np.ndarray, time_major: bool = False, out: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`build_features` with the anchor frame as the cosine and sine ``(B,)`` of its x axis.
 
     Written out per component (no einsum): the intent stage calls it every decision step. With
     ``time_major`` the ``(B, L, F)`` features are a view of a C-contiguous ``(L, B, F)`` array
-    (``feats.swapaxes(0, 1)``), what the network reads, so no copy is needed.
+    (``feats.swapaxes(0, 1)``), what the network reads, so no copy is needed; ``out``, such an
+    ``(L, B, F)`` float32 array, is written into instead of a new one (the network's bound buffer).
     """
     track = np.asarray(track, dtype=float)
     own = np.asarray(own, dtype=float)
@@ -140,7 +141,13 @@ def anchor_features(
         raise InputError(f"build_features: need track and own shaped (B, L, 4), got {track.shape} and {own.shape}")
     c, s = _anchor_axes(track[:, -1])
     batch, window = track.shape[:2]
-    if time_major:
+    if out is not None:
+        if out.shape != (window, batch, len(FEATURE_NAMES)) or out.dtype != np.float32:
+            raise InputError(
+                f"anchor_features: out must be float32 {(window, batch, len(FEATURE_NAMES))}, got {out.shape}"
+            )
+        feats = out.swapaxes(0, 1)
+    elif time_major:
         feats = np.empty((window, batch, len(FEATURE_NAMES)), dtype=np.float32).swapaxes(0, 1)
     else:
         feats = np.empty((batch, window, len(FEATURE_NAMES)), dtype=np.float32)

@@ -18,6 +18,7 @@ then the head as one ``Gemm``. Input ``features`` ``(L, B, F)`` float32, time-ma
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 import torch
@@ -83,8 +84,19 @@ def intent_graph(model: IntentLSTM) -> bytes:
     return proto.SerializeToString()
 
 
+BOUND_BATCHES = 16
+"""Batch sizes up to this run on buffers bound to the session once (:meth:`OnnxIntentNetwork.input_buffer`)."""
+
+
 class OnnxIntentNetwork:
     """``features (L, B, F) float32 -> corrections (B, K, 2) float32`` through ONNX Runtime, one thread.
+
+    Batches of up to :data:`BOUND_BATCHES` windows (live flight has one to five) can run on an
+    input and an output buffer bound to the session once (``io_binding``): write the features into
+    :meth:`input_buffer` and call with it. That skips building ONNX Runtime's input and output
+    values on every call (about 15-30 us of a call right after other work, measured), with the
+    same results as a call on any other array. The bound buffers make an object of this class
+    unfit for use by several threads at once (each process here decides in one thread).
 
     The weights are those of the module when this object was built: a model trained further needs
     a new one (as :class:`~icsrl_mav.agents.network.DuelingForward` for the experts).
@@ -103,16 +115,41 @@ class OnnxIntentNetwork:
         self._run = self._session.run
         self._horizon = model.config.horizon_steps
         self._inputs = model.config.input_size
+        self._bound: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, Any]] = {}
+        """(window, batch) -> (input buffer, output buffer, their binding)."""
+
+    def input_buffer(self, window_steps: int, batch: int) -> np.ndarray:
+        """A C-contiguous ``(L, B, F)`` float32 array to write features into: bound to the session for
+        ``batch <= BOUND_BATCHES`` (the same array every time: valid until the next call), else new."""
+        key = (window_steps, batch)
+        if key in self._bound:
+            return self._bound[key][0]
+        if batch > BOUND_BATCHES:
+            return np.empty((window_steps, batch, self._inputs), dtype=np.float32)
+        features = np.zeros((window_steps, batch, self._inputs), dtype=np.float32)
+        out = np.zeros((batch, 2 * self._horizon), dtype=np.float32)
+        binding = self._session.io_binding()
+        binding.bind_cpu_input(INPUT, features)
+        binding.bind_output(OUTPUT, "cpu", 0, np.float32, out.shape, out.ctypes.data)
+        self._bound[key] = (features, out, binding)
+        return features
 
     def __call__(self, features_time_major: np.ndarray) -> np.ndarray:
+        bound = self._bound.get(features_time_major.shape[:2])
+        if bound is not None and bound[0] is features_time_major:
+            self._session.run_with_iobinding(bound[2])
+            return bound[1].reshape(-1, self._horizon, 2).copy()
         (out,) = self._run([OUTPUT], {INPUT: features_time_major})
         return out.reshape(-1, self._horizon, 2)
 
     def warm_up(self, window_steps: int, batch_sizes: Iterable[int]) -> None:
-        """Run each batch size once on zeros: ONNX Runtime plans a shape's buffers on its first run
-        (0.25-0.45 ms for one window, against 0.03-0.1 ms after), which a live decision should not wait for."""
+        """Run each batch size once on zeros, on its bound buffers: ONNX Runtime plans a shape's buffers
+        on its first run (0.25-0.45 ms for one window, against 0.03-0.1 ms after), which a live decision
+        should not wait for."""
         for batch in batch_sizes:
-            self(np.zeros((window_steps, batch, self._inputs), dtype=np.float32))
+            buffer = self.input_buffer(window_steps, batch)
+            buffer[:] = 0.0
+            self(buffer)
 
 
 _TORCH_WEIGHTS = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")

@@ -148,6 +148,7 @@ class IntentPredictor:
         module's ``forward`` to float32 rounding (tests/test_agents_inference.py: 1e-5) and gives a
         window the same result whatever else is in its batch.
         """
-        feats, c, s = anchor_features(track, own, time_major=True)
-        out = self._network(feats.swapaxes(0, 1))  # the time-major buffer the features were written into
+        buffer = self._network.input_buffer(track.shape[1], track.shape[0])  # (L, B, F), bound to the session
+        _, c, s = anchor_features(track, own, out=buffer)
+        out = self._network(buffer)
         return decode_anchor(out, track[:, -1], c, s, self._lead_s)
