@@ -151,16 +151,7 @@ class BatchTracker:
             self.live = live | born
         np.copyto(self.last_update_s, t_s[:, None], where=measured)
         self.t_s = t_s.copy()
-        return BatchUpdate(
-            t_s=self.t_s.copy(),
-            state=self.x.copy(),
-            covariance=self.p.copy(),
-            live=self.live.copy(),
-            coasting=self.live & ~measured,
-            born=born,
-            deleted=deleted,
-            rejected=rejected,
-        )
+        return self._result(measured, born, deleted, rejected)
 
     def _update_one(
         self,
@@ -222,16 +213,19 @@ class BatchTracker:
         self.live = np.array([live])
         self.last_update_s = np.array([last])
         self.t_s = np.array([t])
-        measured_row = np.array([measured])
+        return self._result(np.array([measured]), np.array([born]), np.array([deleted]), np.array([rejected]))
+
+    def _result(self, measured: np.ndarray, born: np.ndarray, deleted: np.ndarray, rejected: np.ndarray) -> BatchUpdate:
+        """The :class:`BatchUpdate` of the scan just made (copies of the tracker's state)."""
         return BatchUpdate(
             t_s=self.t_s.copy(),
             state=self.x.copy(),
             covariance=self.p.copy(),
             live=self.live.copy(),
-            coasting=self.live & ~measured_row,
-            born=np.array([born]),
-            deleted=np.array([deleted]),
-            rejected=np.array([rejected]),
+            coasting=self.live & ~measured,
+            born=born,
+            deleted=deleted,
+            rejected=rejected,
         )
 
     def _accept(
