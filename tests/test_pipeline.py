@@ -202,7 +202,9 @@ def test_the_pipeline_has_an_intent_method_build_its_stage_before_the_first_deci
     method = make_method("ics", config)
     pipeline = DecisionPipeline(PipelineConfig(config), method)
     stage = method.stage
-    assert stage is not None and stage.n == 1 and stage.predictor._warm >= set(range(1, config.n_hostiles + 1))
+    assert stage is not None and stage.n == 1
+    window = stage.predictor.layout.window_steps
+    assert stage.predictor._network.bound >= {(window, b) for b in range(1, config.n_hostiles + 1)}
     own = OwnState(0.0, 0.0, 0.0, 20.0, 0.0)
     pipeline.decide(0.0, own, [HostileMeasurement(7, 0.0, 800.0, 0.0, -10.0, 0.0)], MissionState(6000.0, 0.0, 0.0))
     assert method.stage is stage and stage.tracker.live.sum() == 1

@@ -178,14 +178,15 @@ class EnsemblePolicy:
             if e.layout.size != e.network.obs_size or e.network.n_actions != len(self.grid):
                 raise ConfigError(f"EnsemblePolicy: expert {e.name} does not fit the layout or the action grid")
         self.uses_intent = any(e.uses_intent for e in self.experts)
-        self._forwards = [acting_forward(e.network) for e in self.experts]
         # Experts that read the same layout of the same input share one encoding (nav and eva) and,
-        # where their networks stack, one first-layer product (StackedDuelingForward).
+        # where their networks stack, one first-layer product (StackedDuelingForward); others act
+        # one by one (acting_forward).
         self._input_of = [(e.layout, e.uses_intent) for e in self.experts]
         self._inputs = list(dict.fromkeys(self._input_of))
         groups = [[i for i, key in enumerate(self._input_of) if key == k] for k in self._inputs]
         networks = [e.network for e in self.experts]
         self._stack = StackedDuelingForward(networks, groups) if StackedDuelingForward.fits(networks) else None
+        self._forwards = [] if self._stack is not None else [acting_forward(n) for n in networks]
         if self.uses_intent and intent_stage_factory is None:
             intent_stage_factory = load_intent_stage_factory(config)
         self._stage_factory = intent_stage_factory

@@ -134,11 +134,11 @@ class StackedDuelingForward:
     """
 
     def __init__(self, networks: Sequence[DuelingQNetwork], groups: Sequence[Sequence[int]]) -> None:
-        forwards = [DuelingForward(network) for network in networks]
         if not self.fits(networks) or sorted(e for g in groups for e in g) != list(range(len(networks))):
             raise ConfigError(
                 "StackedDuelingForward: networks differ after the first layer, or groups do not cover them"
             )
+        forwards = [DuelingForward(network) for network in networks]
         self.groups = [list(g) for g in groups]
         self.obs_sizes = [forwards[g[0]].obs_size for g in self.groups]
         self.first = [  # per group: its networks' first-layer weights side by side, and biases

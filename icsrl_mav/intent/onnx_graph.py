@@ -142,11 +142,18 @@ class OnnxIntentNetwork:
         (out,) = self._run([OUTPUT], {INPUT: features_time_major})
         return out.reshape(-1, self._horizon, 2)
 
+    @property
+    def bound(self) -> set[tuple[int, int]]:
+        """The ``(window, batch)`` shapes that have bound buffers (each has run at least once)."""
+        return set(self._bound)
+
     def warm_up(self, window_steps: int, batch_sizes: Iterable[int]) -> None:
-        """Run each batch size once on zeros, on its bound buffers: ONNX Runtime plans a shape's buffers
-        on its first run (0.25-0.45 ms for one window, against 0.03-0.1 ms after), which a live decision
-        should not wait for."""
+        """Run each batch size once on zeros, on its bound buffers (sizes already bound are skipped):
+        ONNX Runtime plans a shape's buffers on its first run (0.25-0.45 ms for one window, against
+        0.03-0.1 ms after), which a live decision should not wait for."""
         for batch in batch_sizes:
+            if (window_steps, batch) in self._bound:
+                continue
             buffer = self.input_buffer(window_steps, batch)
             buffer[:] = 0.0
             self(buffer)

@@ -64,7 +64,6 @@ class IntentPredictor:
         self.meta = meta
         # The inference path (:meth:`positions`): the module's weights in an ONNX Runtime session.
         self._network = OnnxIntentNetwork(self.model)
-        self._warm: set[int] = set()
         self.warm_up([1])  # a session's first run costs about 0.4 ms more: pay it when loading
         self._lead_s = layout.lead_s
 
@@ -133,11 +132,9 @@ class IntentPredictor:
         return IntentForecast(positions_m=self.positions(track, own), lead_s=self.layout.lead_s.copy())
 
     def warm_up(self, batch_sizes: Iterable[int]) -> None:
-        """Have the network run each of ``batch_sizes`` once (see :meth:`OnnxIntentNetwork.warm_up`);
-        sizes already run are skipped, so every stage built on this predictor may ask."""
-        todo = [b for b in batch_sizes if b not in self._warm]
-        self._network.warm_up(self.layout.window_steps, todo)
-        self._warm.update(todo)
+        """Have the network run each of ``batch_sizes`` windows once (:meth:`OnnxIntentNetwork.warm_up`;
+        sizes it has run already are skipped, so every stage built on this predictor may ask)."""
+        self._network.warm_up(self.layout.window_steps, batch_sizes)
 
     def positions(self, track: np.ndarray, own: np.ndarray) -> np.ndarray:
         """Predicted positions ``(B, K, 2)`` from float64 histories ``(B, L, 4)`` the caller has checked
