@@ -320,10 +320,9 @@ class ObservationLayout:
         rows[:, 3:5] = x.hostile_vel_m_s[wi, ki].astype(f32) * f32(1.0 / self.hostile_speed_m_s)
         rows[:, 5] = rng_m * inv_r
         if self.intent_leads:
-            if x.predicted_m is None or x.lead_s is None:
-                raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
-            for j, h in enumerate(_lead_indices(self.intent_leads, self.dt_s, tuple(np.ravel(x.lead_s).tolist()))):
-                rows[:, 6 + 2 * j : 8 + 2 * j] = (x.predicted_m[wi, ki, h] - pos[wi]) * inv_r
+            leads, predicted = self._intent_predictions(x)
+            for j, h in enumerate(leads):
+                rows[:, 6 + 2 * j : 8 + 2 * j] = (predicted[wi, ki, h] - pos[wi]) * inv_r
         hostile[wi, slot] = rows
         return obs
 
@@ -366,10 +365,8 @@ class ObservationLayout:
             rng = {k: math.sqrt(r[0] * r[0] + r[1] * r[1]) for k, r in rel.items()}
             leads: tuple[int, ...] = ()
             if self.intent_leads:
-                if x.predicted_m is None or x.lead_s is None:
-                    raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
-                leads = _lead_indices(self.intent_leads, self.dt_s, tuple(np.ravel(x.lead_s).tolist()))
-                predicted = x.predicted_m[0].tolist()
+                leads, predicted_m = self._intent_predictions(x)
+                predicted = predicted_m[0].tolist()
             for k in sorted(valid, key=rng.__getitem__):  # nearest first; sorted is stable: ties in slot order
                 rn, re = rel[k]
                 values += (1.0, rn * inv_r, re * inv_r, vel[k][0] * vel_scale, vel[k][1] * vel_scale, rng[k] * inv_r)
@@ -377,6 +374,13 @@ class ObservationLayout:
                     values += ((predicted[k][h][0] - pn) * inv_r, (predicted[k][h][1] - pe) * inv_r)
         values += [0.0] * ((self.n_hostiles - len(valid)) * width)
         return np.array([values], dtype=np.float32)
+
+    def _intent_predictions(self, x: DecisionInput) -> tuple[tuple[int, ...], np.ndarray]:
+        """The index in ``x.lead_s`` of each of this layout's intent leads, and ``x.predicted_m``;
+        :class:`InputError` if ``x`` has no predictions or lacks a lead (both encode paths ask here)."""
+        if x.predicted_m is None or x.lead_s is None:
+            raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
+        return _lead_indices(self.intent_leads, self.dt_s, tuple(np.ravel(x.lead_s).tolist())), x.predicted_m
 
 
 @functools.lru_cache(maxsize=64)

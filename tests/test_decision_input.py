@@ -42,6 +42,11 @@ def test_encode_finds_each_intent_lead_or_names_the_missing_one() -> None:
     np.testing.assert_allclose(block[0, 0, 6:10], want.reshape(-1).astype(np.float32), rtol=1e-6)
     with pytest.raises(InputError, match=r"no prediction at lead 3"):
         layout.encode(dataclasses.replace(aug, predicted_m=predicted[:, :, :2], lead_s=lead_s[:2]))
+    for rows in (aug, aug.take(np.array([0]))):  # the batched and the one-row encode name the same faults
+        with pytest.raises(InputError, match=r"needs intent predictions"):
+            layout.encode(dataclasses.replace(rows, predicted_m=None, lead_s=None))
+        with pytest.raises(InputError, match=r"no prediction at lead 3"):
+            layout.encode(dataclasses.replace(rows, predicted_m=rows.predicted_m[:, :, :2], lead_s=lead_s[:2]))
 
 
 @pytest.mark.parametrize("intent_leads", [(), (5, 10)])
