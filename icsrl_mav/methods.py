@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -84,7 +85,15 @@ class MethodSpec:
         if policy_dir is not None:
             if not self.learned:
                 return f"{self.name} is not a learned method: it takes no policy folder"
-            return None if Path(policy_dir).is_dir() else f"policy folder {policy_dir} not found"
+            if not Path(policy_dir).is_dir():
+                return f"policy folder {policy_dir} not found"
+            made_for = policy_method(policy_dir)
+            if made_for is not None and made_for != self.name:
+                return (
+                    f"policy folder {policy_dir} was made for method {made_for!r}, not {self.name!r} "
+                    f"(run it with --method {made_for}, or give a policy folder made for {self.name})"
+                )
+            return None
         missing = [p for p in self.requires if not (REPO_ROOT / p).exists()]
         if missing:
             return f"needs {', '.join(missing)} (not found under {REPO_ROOT})"
@@ -107,6 +116,51 @@ class MethodSpec:
         if reason is not None:
             raise ConfigError(f"method {self.name!r} cannot be built: {reason}")
         return lambda config, seed: self.build(config, seed, policy_dir)
+
+
+POLICY_MANIFEST = "ensemble.json"
+"""An ensemble policy folder's manifest (:data:`icsrl_mav.agents.ensemble.MANIFEST`)."""
+
+
+def policy_method(folder: str | Path) -> str | None:
+    """The method the policy folder ``folder`` was made for, as its training recorded it: the
+    ``method`` of its ``ensemble.json``, else of its (first) expert's checkpoint (``extra.method``),
+    or, for a folder holding one policy per layout (``policies/ics/`` with ``static/`` and
+    ``contested/``), the one method its sub-folders name. None where nothing is recorded or the files
+    cannot be read (the loader then says what is wrong with them); :class:`ConfigError` if the
+    sub-folders were made for different methods. Reads JSON only (no torch)."""
+    folder = Path(folder)
+    if (folder / POLICY_MANIFEST).is_file() or (folder / "checkpoint.json").is_file():
+        return _recorded_method(folder)
+    if not folder.is_dir():
+        return None
+    made = {}
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if (sub / POLICY_MANIFEST).is_file() or (sub / "checkpoint.json").is_file():
+            method = _recorded_method(sub)
+            if method is not None:
+                made[sub.name] = method
+    if len(set(made.values())) > 1:
+        raise ConfigError(f"policy folder {folder} mixes policies of several methods: {made}")
+    return next(iter(made.values()), None)
+
+
+def _recorded_method(policy: Path) -> str | None:
+    """``method`` recorded in one policy folder's ``ensemble.json`` or checkpoint (None if none)."""
+    try:
+        if (policy / POLICY_MANIFEST).is_file():
+            manifest = json.loads((policy / POLICY_MANIFEST).read_text())
+            if "method" in manifest:
+                return str(manifest["method"])
+            experts = list(manifest.get("experts", []))
+            if not experts:
+                return None
+            policy = policy / str(experts[0])
+        document = json.loads((policy / "checkpoint.json").read_text())
+        method = dict(document.get("extra", {})).get("method")
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
+    return None if method is None else str(method)
 
 
 METHODS: dict[str, MethodSpec] = {}

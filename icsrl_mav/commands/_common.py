@@ -60,14 +60,21 @@ def add_method_arguments(parser: Any, default_method: str) -> None:
     """``--method NAME`` (any registered method) and ``--policy DIR`` (a learned method's checkpoint)."""
     from icsrl_mav.methods import METHODS
 
+    parser.add_argument("--method", default=default_method, choices=list(METHODS), help="decision method")
+    add_policy_argument(parser, "default: the method's shipped policy under policies/")
+
+
+def add_policy_argument(parser: Any, default_text: str) -> None:
+    """``--policy DIR`` (old spelling ``--checkpoint``): a learned method's policy folder, one made for
+    that method (a folder made for another is refused, ``MethodSpec.unavailable``)."""
     parser.add_argument(
-        "--method",
-        default=default_method,
-        choices=list(METHODS),
-        help="decision method (default: %(default)s, the shipped ICS-RL policy)",
-    )
-    parser.add_argument(
-        "--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method"
+        "--policy",
+        "--checkpoint",
+        dest="policy",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help=f"policy folder of a learned method, made for that method ({default_text})",
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import default
+from icsrl_mav.commands._common import add_method_arguments, default
 from icsrl_mav.evaluate import EvaluationConfig
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scale import add_ray_argument
@@ -21,9 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run N seeded episodes of a method on a scenario; print the metric table and optionally "
         "write JSON. Methods: " + methods + ".",
     )
-    p.add_argument(
-        "--method", default=d["method"], choices=list(METHODS), help="decision method (default: %(default)s)"
-    )
+    add_method_arguments(p, d["method"])
     p.add_argument("--scenario", default=d["scenario"], choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=d["episodes"], help="number of episodes (default: %(default)s)")
     p.add_argument(
@@ -31,13 +29,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=d["seed"],
         help="seed of the episode layouts and of the method (default: %(default)s)",
-    )
-    p.add_argument(
-        "--policy",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="checkpoint folder of a learned method (default: its shipped policy under policies/)",
     )
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the metrics as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")

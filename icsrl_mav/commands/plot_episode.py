@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import default
+from icsrl_mav.commands._common import add_method_arguments, default
 from icsrl_mav.evaluate import EvaluationConfig
-from icsrl_mav.methods import METHODS
 from icsrl_mav.scenario import SCENARIOS
 
 
@@ -21,9 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and the friendly track.",
     )
     d = {name: default(EvaluationConfig, name) for name in ("method", "scenario", "episodes", "seed")}
-    p.add_argument(
-        "--method", default=d["method"], choices=list(METHODS), help="decision method (default: %(default)s)"
-    )
+    add_method_arguments(p, d["method"])
     p.add_argument("--scenario", default=d["scenario"], choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument("--seed", type=int, default=d["seed"], help="evaluation seed (default: %(default)s)")
     p.add_argument("--episode", type=int, default=0, help="episode index within the evaluation (default: 0)")
@@ -56,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     config = get_scenario(ev.scenario)
     within = args.episode % EVAL_BATCH
     result = run_episodes(
-        get_method(ev.method).build,
+        get_method(ev.method).builder(args.policy),
         config,
         args.episodes,
         args.seed,

@@ -75,7 +75,14 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.commands._common import check_writable, write_json
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.link.replay import check_publish, load_decisions, publish_log, read_header, replay_log
+    from icsrl_mav.link.replay import (
+        check_has_frames,
+        check_publish,
+        load_decisions,
+        publish_log,
+        read_header,
+        replay_log,
+    )
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 
@@ -99,9 +106,15 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--speed paces --publish: give --publish udpout:HOST:PORT too")
     if args.publish is not None:
         check_publish(args.publish, args.speed)
+    check_has_frames(args.file)
     header = read_header(args.file)
     decisions, logged_scale = load_decisions(args.decisions) if args.decisions is not None else (None, None)
     method_name = args.method or (header.method if header else None)
+    build = None
+    if method_name is not None:
+        build = get_method(method_name).builder(args.policy)  # a policy made for another method ends here
+    elif args.policy is not None:
+        raise ConfigError(f"replay: --policy {args.policy} needs a method: give --method (the log names none)")
     if method_name is None and decisions is not None:
         raise ConfigError(f"replay: {args.file} has no icsrl fly header: give --method for the --decisions")
     if args.method is not None and header is None and decisions is None:
@@ -119,10 +132,7 @@ def run(args: argparse.Namespace) -> int:
         sent = publish_log(args.file, args.publish, args.speed, say=print)
         print(f"replay: published {sent.frames} frames, {sent.log_s:.1f} s of the log in {sent.wall_s:.1f} s wall")
 
-    make = None
-    if method_name is not None:
-        spec = get_method(method_name)
-        make = lambda: spec.build(config, seed, args.policy)  # noqa: E731
+    make = None if build is None else (lambda: build(config, seed))
     result = replay_log(args.file, make, config, scale, decisions=decisions, threats_seed=threats_seed, target=target)
     summary: dict[str, Any] = {
         "file": str(args.file),

@@ -149,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
         else shlex.join(sys.argv)
     )
     seeds = args.seeds or (args.seed,)
+    if args.init is not None:
+        check_init(args.init, args.method)
     init = str(args.init) if args.init is not None else None
     runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command, init) for s in seeds]
     out: Path = args.out
@@ -167,6 +169,21 @@ def run(args: argparse.Namespace) -> int:
         tensorboard = args.tensorboard / f"seed_{train.seed}" if args.tensorboard and args.seeds else args.tensorboard
         _print_record(train_run(train, run_out, progress=progress, tensorboard_dir=tensorboard), run_out)
     return 0
+
+
+def check_init(folder: Path, method: str) -> None:
+    """Refuse ``--init FOLDER`` unless it is a policy folder made for ``method`` (before any run starts)."""
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.methods import policy_method
+
+    if not folder.is_dir():
+        raise ConfigError(f"--init {folder}: no such policy folder")
+    made_for = policy_method(folder)
+    if made_for is not None and made_for != method:
+        raise ConfigError(
+            f"--init {folder}: that policy folder was made for method {made_for!r}, not {method!r} "
+            f"(--method {method} starts from a policy folder made for {method})"
+        )
 
 
 def _print_record(record: dict[str, Any], out: Path) -> None:

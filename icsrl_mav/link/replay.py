@@ -259,6 +259,24 @@ class ReplayResult:
         }
 
 
+def check_has_frames(path: Path | str) -> None:
+    """Raise :class:`InputError` unless ``path`` holds at least one MAVLink message (an empty file,
+    random text, a file in another format): replaying such a file reports nothing."""
+    path = Path(path)
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        for _, record in log_records(path):
+            if any(msg.get_type() != "BAD_DATA" for msg in parser.parse_buffer(record.frame) or []):
+                return
+    except LinkError as exc:
+        why = f"it stops being a log at its start: {exc}"
+    else:
+        size = path.stat().st_size
+        why = "the file is empty" if size == 0 else f"none in its {size} bytes"
+    raise InputError(f"{path} holds no MAVLink frames ({why}); expected a .tlog or an ArduPilot dataflash .bin")
+
+
 def read_header(path: Path | str) -> MissionHeader | None:
     """The mission header of one of our tlogs (None if it has none, or for a dataflash log)."""
     if is_dataflash(path):
