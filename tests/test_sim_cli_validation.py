@@ -27,7 +27,7 @@ VEHICLE_CASES = [
     (["--out", "udpin:127.0.0.1:14550"], "unsupported kind 'udpin'"),
     (["--udp-in", "127.0.0.1:70000"], "bad port 70000"),
     (["--tcp", "127.0.0.1:notaport"], "port 'notaport' is not a number"),
-    (["--tlog", "/nonexistent/dir/x.tlog"], "folder '/nonexistent/dir' does not exist"),
+    (["--tlog", "{tmp}/missing/x.tlog"], "folder '{tmp}/missing' does not exist"),
     (["--tlog", "/proc/icsrl-x.tlog"], "cannot write there"),
     (["--speedup", "0"], "--speedup: 0 is outside (0, 1000]"),
     (["--speedup", "inf"], "--speedup: 'inf' is not a finite number"),
@@ -39,20 +39,29 @@ VEHICLE_CASES = [
     (["--airborne", "0"], "--airborne: 0 is outside (0, 1000]"),
     (["--gcs-timeout", "1"], "--gcs-timeout: 1 is outside [2, 120]"),
     (["--duration", "-1"], "--duration: -1 must be > 0"),
-    (["--signing-key-file", "/nonexistent/key"], "/nonexistent/key: no such file"),
+    (["--signing-key-file", "{tmp}/missing.key"], "{tmp}/missing.key: no such file"),
 ]
 ICSRL_CASES = [
     (["evaluate", "--seed", "-1"], "seed must lie in [0, 2**63), got -1"),
     (["evaluate", "--episodes", "0"], "episodes must be >= 1, got 0"),
     (["evaluate", "--json", "/proc/icsrl-x.json"], "cannot write there"),
-    (["evaluate", "--json", "/nonexistent/dir/x.json"], "folder '/nonexistent/dir' does not exist"),
+    (["evaluate", "--json", "{tmp}/missing/x.json"], "folder '{tmp}/missing' does not exist"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--seed", "-1"], "--seed: -1 is negative"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--rate-hz", "inf"], "--rate-hz: 'inf' is not a finite number"),
-    (["fly", "--connect", "tcp:127.0.0.1:1", "--json", "/nonexistent/dir/s.json"], "does not exist"),
-    (["fly", "--connect", "tcp:127.0.0.1:1", "--log", "/etc/hostname/log"], "exists and is not a folder"),
+    (["fly", "--connect", "tcp:127.0.0.1:1", "--json", "{tmp}/missing/s.json"], "does not exist"),
+    (["fly", "--connect", "tcp:127.0.0.1:1", "--log", "{tmp}/a-file/log"], "exists and is not a folder"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--log", "/proc/icsrl-log"], "cannot write there"),
-    (["fly", "--connect", "tcp:127.0.0.1:1", "--signing-key-file", "/nonexistent/key"], "no such file"),
+    (["fly", "--connect", "tcp:127.0.0.1:1", "--signing-key-file", "{tmp}/missing.key"], "no such file"),
 ]
+
+
+def in_tmp(argv: list[str], message: str, tmp_path: Path) -> tuple[list[str], str]:
+    """The case with ``{tmp}`` made this test's own folder (holding one plain file, ``a-file``):
+    no case depends on what exists elsewhere on the machine. ``/proc`` stands for a folder where
+    nothing can be created (the kernel's; no program can add a file there, and root's permissions
+    do not help); nothing is written to it."""
+    (tmp_path / "a-file").write_text("")
+    return [a.replace("{tmp}", str(tmp_path)) for a in argv], message.replace("{tmp}", str(tmp_path))
 
 
 def parse_error(main: Callable[[list[str]], int], argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
@@ -71,8 +80,9 @@ def parse_error(main: Callable[[list[str]], int], argv: list[str], capsys: pytes
 
 @pytest.mark.parametrize(("argv", "message"), VEHICLE_CASES, ids=[" ".join(a) for a, _ in VEHICLE_CASES])
 def test_bad_vehicle_options_end_python_m_sim_vehicle_and_icsrl_sim_with_one_line(
-    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
+    argv, message = in_tmp(argv, message, tmp_path)
     for main, full in ((sim_cli.main, argv), (icsrl_cli.main, ["sim", *argv])):
         line = parse_error(main, [*full, "--duration", "1"] if "--duration" not in argv else full, capsys)
         assert message in line, f"{full}: {line!r} does not say {message!r}"
@@ -80,8 +90,9 @@ def test_bad_vehicle_options_end_python_m_sim_vehicle_and_icsrl_sim_with_one_lin
 
 @pytest.mark.parametrize(("argv", "message"), ICSRL_CASES, ids=[" ".join(a) for a, _ in ICSRL_CASES])
 def test_bad_icsrl_options_end_before_any_work_with_one_line(
-    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
+    argv, message = in_tmp(argv, message, tmp_path)
     line = parse_error(icsrl_cli.main, argv, capsys)
     assert message in line, f"{argv}: {line!r} does not say {message!r}"
 
@@ -89,14 +100,15 @@ def test_bad_icsrl_options_end_before_any_work_with_one_line(
 @pytest.mark.parametrize(
     "argv",
     [
-        [sys.executable, "-m", "sim_vehicle", "--tlog", "/nonexistent/dir/x.tlog", "--epoch", "inf"],
-        [sys.executable, "-m", "icsrl_mav", "sim", "--tlog", "/nonexistent/dir/x.tlog"],
-        [sys.executable, "-m", "icsrl_mav", "evaluate", "--seed", "-1", "--json", "/nonexistent/dir/x.json"],
+        [sys.executable, "-m", "sim_vehicle", "--tlog", "{tmp}/missing/dir/x.tlog", "--epoch", "inf"],
+        [sys.executable, "-m", "icsrl_mav", "sim", "--tlog", "{tmp}/missing/dir/x.tlog"],
+        [sys.executable, "-m", "icsrl_mav", "evaluate", "--seed", "-1", "--json", "{tmp}/missing/dir/x.json"],
     ],
     ids=["sim_vehicle", "icsrl sim", "icsrl evaluate"],
 )
-def test_a_bad_option_gives_no_traceback_and_creates_nothing(argv: list[str]) -> None:
-    run = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+def test_a_bad_option_gives_no_traceback_and_creates_nothing(argv: list[str], tmp_path: Path) -> None:
+    argv, _ = in_tmp(argv, "", tmp_path)
+    run = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert run.returncode == 2, f"exit code {run.returncode}; stderr: {run.stderr}"
     assert "Traceback" not in run.stderr and run.stderr.count("error:") == 1, run.stderr
-    assert not Path("/nonexistent").exists(), "a folder was created for a bad output path"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"], "something was created for a bad command line"
