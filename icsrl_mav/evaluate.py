@@ -67,13 +67,23 @@ class EvaluationResult:
     """For ensembles: decisions won by each expert (running worlds only), ``(E,)``."""
     decisions: int = 0
     """Decisions of running worlds that ``decision_s_per_step`` averages over."""
+    expert_names: tuple[str, ...] | None = None
+    """The ensemble's expert names in index order (``Decision.info["experts"]``), None if it names none."""
 
     def summary(self) -> dict[str, Any]:
+        """The metrics; for an ensemble also ``expert_usage`` (each expert's share of the decisions, in
+        expert order), ``expert_names`` and ``expert_usage_by_name`` (``{name: share}``)."""
         out = summarize(self.stats)
         out["return_mean"] = float(self.returns.mean()) if self.returns.size else None
         out["decision_time_ms_per_step"] = 1e3 * self.decision_s_per_step
         if self.expert_steps is not None:
-            out["expert_usage"] = (self.expert_steps / max(self.expert_steps.sum(), 1)).round(4).tolist()
+            shares = (self.expert_steps / max(self.expert_steps.sum(), 1)).round(4).tolist()
+            names = list(self.expert_names or ())
+            names += [f"expert {e}" for e in range(len(names), len(shares))]
+            shares += [0.0] * (len(names) - len(shares))  # experts that never won
+            out["expert_usage"] = shares
+            out["expert_names"] = names
+            out["expert_usage_by_name"] = dict(zip(names, shares, strict=True))
         return out
 
 
@@ -107,6 +117,7 @@ def run_episodes(
     parts, returns, trajectories = [], [], []
     policy_s, decisions = 0.0, 0
     expert_steps: np.ndarray | None = None
+    expert_names: tuple[str, ...] | None = None
     starts = [(b, start) for b, start in enumerate(range(0, episodes, batch)) if batches is None or b in batches]
     total = sum(min(batch, episodes - start) for _, start in starts)
     bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress, leave=False)
@@ -129,6 +140,7 @@ def run_episodes(
             policy_s += time.perf_counter() - t0
             decisions += int((~finished).sum())
             if decision.expert is not None:
+                expert_names = expert_names or _names(decision.info.get("experts"))
                 won = np.bincount(decision.expert[~finished], minlength=1)
                 expert_steps = won if expert_steps is None else _add_counts(expert_steps, won)
             terms = world.step(decision.command)
@@ -175,7 +187,12 @@ def run_episodes(
         trajectories=trajectories,
         expert_steps=expert_steps,
         decisions=decisions,
+        expert_names=expert_names,
     )
+
+
+def _names(experts: Any) -> tuple[str, ...] | None:
+    return None if experts is None else tuple(str(n) for n in experts)
 
 
 def merge_results(parts: Sequence[EvaluationResult]) -> EvaluationResult:
@@ -198,6 +215,7 @@ def merge_results(parts: Sequence[EvaluationResult]) -> EvaluationResult:
         trajectories=[t for p in parts for t in p.trajectories],
         expert_steps=expert_steps,
         decisions=decisions,
+        expert_names=next((p.expert_names for p in parts if p.expert_names is not None), None),
     )
 
 

@@ -33,7 +33,7 @@ speed never drops below ``v_min``.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -438,12 +438,33 @@ class CommandIntegrator:
 
 
 def summarise_experts(records: Iterable[DecisionRecord]) -> dict[str, int]:
-    """Decisions won by each expert index (ensembles), as ``{"0": n, ...}``."""
-    counts: dict[str, int] = {}
+    """Decisions won by each expert (ensembles), by the ensemble's expert names in expert order
+    (``{"nav": n, "main": m, "eva": k}``; ``Decision.info["experts"]``), an expert that never won
+    with 0; ``"expert E"`` for an index the method does not name. Empty for a method without experts."""
+    records = list(records)
+    names = next((list(r.decision.info["experts"]) for r in records if "experts" in r.decision.info), [])
+    counts: dict[str, int] = {str(name): 0 for name in names}
     for r in records:
         if r.expert is not None:
-            counts[str(r.expert)] = counts.get(str(r.expert), 0) + 1
+            name = str(names[r.expert]) if 0 <= r.expert < len(names) else f"expert {r.expert}"
+            counts[name] = counts.get(name, 0) + 1
     return counts
+
+
+def mission_time_s(records: Sequence[DecisionRecord], episode_time_s: float | None) -> float:
+    """The one mission time of a flight (fly, demo, replay and their figures): the scenario's episode
+    clock when it is known (the referee's ``episode_time_s``, or the vehicle's ``ep_t_s``), else the
+    span of the decisions (0 without any)."""
+    if episode_time_s is not None:
+        return float(episode_time_s)
+    return records[-1].t_s - records[0].t_s if records else 0.0
+
+
+def format_expert_usage(counts: Mapping[str, int]) -> str:
+    """``nav 12 / main 40 / eva 50 decisions`` (:func:`summarise_experts`'s counts; ``none`` if empty)."""
+    if not counts:
+        return "none"
+    return " / ".join(f"{name} {n}" for name, n in counts.items()) + " decisions"
 
 
 def record_from_json(line: Mapping[str, Any]) -> tuple[float, tuple[float, float], int | None]:

@@ -26,12 +26,16 @@ def draw_trajectory(
     title: str | None = None,
     circles: bool = True,
     legend: bool = False,
+    duration_s: float | None = None,
 ) -> None:
     """Draw one episode: area, target zone, hostile patrol loops and tracks, detection and
     attack circles (around each hostile's final position), and the friendly's track.
 
     The target zone is drawn at its final position (solid) and, when it moved, at its first
-    position (dashed). The friendly track ends in a marker coloured by the outcome.
+    position (dashed). The friendly track starts in a dot and ends in a cross coloured by the
+    outcome. ``duration_s`` is the episode's time in the title (a flight's mission time,
+    :func:`~icsrl_mav.pipeline.mission_time_s`; default: the recorded steps times ``dt_s``).
+    With ``legend``, the legend names every kind of mark drawn.
     """
     from matplotlib.patches import Circle, Polygon, Rectangle
 
@@ -40,40 +44,115 @@ def draw_trajectory(
     first_t, last_t = trajectory.target[0], trajectory.target[-1]
     if np.linalg.norm(first_t - last_t) > 1.0:
         ax.add_patch(
-            Circle((first_t[1], first_t[0]), c.success_radius_m, fill=False, edgecolor="tab:green", linestyle="--")
+            Circle(
+                (first_t[1], first_t[0]),
+                c.success_radius_m,
+                fill=False,
+                edgecolor="tab:green",
+                linestyle="--",
+                label="target zone at the start",
+            )
         )
     ax.add_patch(
-        Circle((last_t[1], last_t[0]), c.success_radius_m, facecolor="tab:green", alpha=0.15, edgecolor="tab:green")
+        Circle(
+            (last_t[1], last_t[0]),
+            c.success_radius_m,
+            facecolor="tab:green",
+            alpha=0.15,
+            edgecolor="tab:green",
+            label=f"target zone ({c.success_radius_m:g} m)",
+        )
     )
     ax.plot([last_t[1]], [last_t[0]], marker="*", color="tab:green", markersize=9, linestyle="none", label="target")
 
     for k in range(trajectory.hostiles.shape[1]):
+        first = k == 0
         loop = trajectory.waypoints[k][:, ::-1]  # (4, 2) as (east, north)
-        ax.add_patch(Polygon(loop, closed=True, fill=False, edgecolor="tab:orange", linestyle=":", linewidth=0.8))
+        if np.isfinite(loop).all():
+            ax.add_patch(
+                Polygon(
+                    loop,
+                    closed=True,
+                    fill=False,
+                    edgecolor="tab:orange",
+                    linestyle=":",
+                    linewidth=0.8,
+                    label="patrol loop" if first else None,
+                )
+            )
         track = trajectory.hostiles[:, k]
-        ax.plot(track[:, 1], track[:, 0], color="tab:orange", linewidth=0.9, label="hostile" if k == 0 else None)
+        ax.plot(track[:, 1], track[:, 0], color="tab:orange", linewidth=0.9, label="hostile track" if first else None)
         end = track[-1]
-        ax.plot([end[1]], [end[0]], marker="^", color="tab:orange", markersize=5, linestyle="none")
+        label = "hostile at the end" if first else None
+        ax.plot([end[1]], [end[0]], marker="^", color="tab:orange", markersize=5, linestyle="none", label=label)
         if circles:
-            ax.add_patch(Circle((end[1], end[0]), c.detect_radius_m, fill=False, edgecolor="tab:orange", linewidth=0.6))
-            ax.add_patch(Circle((end[1], end[0]), c.attack_radius_m, facecolor="tab:red", alpha=0.12, linewidth=0))
+            _threat_circles(ax, end, c, first, "")
 
     f = trajectory.friendly
     outcome = OUTCOMES[trajectory.outcome]
-    ax.plot(f[:, 1], f[:, 0], color="tab:blue", linewidth=1.4, label="friendly")
-    ax.plot([f[0, 1]], [f[0, 0]], marker="o", color="tab:blue", markersize=5, linestyle="none")
-    ax.plot(
-        [f[-1, 1]], [f[-1, 0]], marker="X", color=OUTCOME_COLOURS.get(outcome, "black"), markersize=8, linestyle="none"
-    )
+    ax.plot(f[:, 1], f[:, 0], color="tab:blue", linewidth=1.4, label="friendly track")
+    ax.plot([f[0, 1]], [f[0, 0]], marker="o", color="tab:blue", markersize=5, linestyle="none", label="start")
+    colour = OUTCOME_COLOURS.get(outcome, "black")
+    end_label = f"end ({outcome})"
+    ax.plot([f[-1, 1]], [f[-1, 0]], marker="X", color=colour, markersize=8, linestyle="none", label=end_label)
     ax.set_xlim(0, c.area_m)
     ax.set_ylim(0, c.area_m)
     ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    duration_s = (len(f) - 1) * c.dt_s
+    if duration_s is None:
+        duration_s = (len(f) - 1) * c.dt_s
     ax.set_title(f"{title + ': ' if title else ''}{outcome}, {duration_s:.0f} s", fontsize=9)
     if legend:
-        ax.legend(loc="lower right", fontsize=7)
+        draw_legend(ax)
+
+
+def _threat_circles(ax: Any, at: np.ndarray, config: ScenarioConfig, labelled: bool, where: str) -> None:
+    """A hostile's detection ring and attack disc around ``at`` (``[north_m, east_m]``)."""
+    from matplotlib.patches import Circle
+
+    c = config
+    ax.add_patch(
+        Circle(
+            (at[1], at[0]),
+            c.detect_radius_m,
+            fill=False,
+            edgecolor="tab:orange",
+            linewidth=0.6,
+            label=f"detection radius ({c.detect_radius_m:g} m{where})" if labelled else None,
+        )
+    )
+    ax.add_patch(
+        Circle(
+            (at[1], at[0]),
+            c.attack_radius_m,
+            facecolor="tab:red",
+            alpha=0.12,
+            linewidth=0,
+            label=f"attack radius ({c.attack_radius_m:g} m{where})" if labelled else None,
+        )
+    )
+
+
+def draw_legend(ax: Any, notes: Sequence[str] = (), fontsize: float = 7) -> None:
+    """The legend of every labelled mark on ``ax``, then ``notes`` (marks not drawn, and why) as text
+    entries, below the map so that it hides nothing."""
+    from matplotlib.lines import Line2D
+
+    handles, labels = ax.get_legend_handles_labels()
+    for note in notes:
+        handles.append(Line2D([], [], linestyle="none"))
+        labels.append(note)
+    ax.legend(
+        handles,
+        labels,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.12),
+        ncol=2,
+        fontsize=fontsize,
+        frameon=False,
+        handlelength=1.6,
+    )
 
 
 EXPERT_COLOURS = ("tab:blue", "tab:cyan", "tab:olive", "tab:pink", "tab:brown")
@@ -88,32 +167,36 @@ def draw_flight(
     exposed: np.ndarray | None = None,
     title: str | None = None,
     expert_names: Sequence[str] | None = None,
+    duration_s: float | None = None,
 ) -> None:
     """Draw a flown mission (``icsrl demo``, ``icsrl replay``) in the style of :func:`draw_trajectory`.
 
     ``trajectory.hostiles`` may hold NaN where a hostile was not seen (its track then has gaps);
-    detection and attack circles are drawn around each hostile's last *seen* position.
-    ``experts`` ``(T,)`` colours the friendly's track by the expert in control (-1: none);
-    ``exposed`` ``(T,)`` marks the decision points inside some hostile's detection radius;
-    ``expert_names`` labels expert ``e`` (the ensemble's names, :func:`expert_names`; else ``expert e``).
+    detection and attack circles are drawn around each hostile's last *seen* position; a hostile
+    never seen, and patrol loops that are not known (a log without the scenario's world), are named
+    in the legend as not drawn. ``experts`` ``(T,)`` colours the friendly's track by the expert in
+    control (-1: none); ``exposed`` ``(T,)`` rings the decision points inside some hostile's
+    detection radius; ``expert_names`` labels expert ``e`` (the ensemble's names,
+    :func:`expert_names`; else ``expert e``); ``duration_s``: the mission time in the title.
     """
-    from matplotlib.patches import Circle
-
-    draw_trajectory(ax, trajectory, config, title=title, circles=False)
+    draw_trajectory(ax, trajectory, config, title=title, circles=False, duration_s=duration_s)
     c = config
+    unseen: list[int] = []
+    labelled = True
     for k in range(trajectory.hostiles.shape[1]):
         seen = np.flatnonzero(np.isfinite(trajectory.hostiles[:, k, 0]))
         if seen.size:
-            end = trajectory.hostiles[seen[-1], k]
-            ax.add_patch(Circle((end[1], end[0]), c.detect_radius_m, fill=False, edgecolor="tab:orange", linewidth=0.6))
-            ax.add_patch(Circle((end[1], end[0]), c.attack_radius_m, facecolor="tab:red", alpha=0.12, linewidth=0))
+            _threat_circles(ax, trajectory.hostiles[seen[-1], k], c, labelled, ", at its last seen position")
+            labelled = False
+        else:
+            unseen.append(k)
     f = trajectory.friendly
     if experts is not None and (experts >= 0).any():
         for e in np.unique(experts[experts >= 0]):
             at = experts == e
             colour = EXPERT_COLOURS[int(e) % len(EXPERT_COLOURS)]
-            label = expert_names[int(e)] if expert_names and int(e) < len(expert_names) else f"expert {int(e)}"
-            ax.scatter(f[at, 1], f[at, 0], s=5, color=colour, zorder=4, label=label)
+            name = expert_names[int(e)] if expert_names and int(e) < len(expert_names) else f"expert {int(e)}"
+            ax.scatter(f[at, 1], f[at, 0], s=5, color=colour, zorder=4, label=f"{name} in control")
     if exposed is not None and exposed.any():
         ax.scatter(
             f[exposed, 1],
@@ -124,9 +207,15 @@ def draw_flight(
             edgecolors="tab:red",
             linewidths=0.4,
             zorder=2,
-            label="exposed",
+            label="exposed (inside a detection radius)",
         )
-    ax.legend(loc="lower right", fontsize=7)
+    notes = []
+    if unseen:
+        which = ", ".join(str(k) for k in unseen)
+        notes.append(f"hostile{'s' if len(unseen) > 1 else ''} {which}: never seen, so not drawn")
+    if not np.isfinite(trajectory.waypoints).all():
+        notes.append("patrol loops: not in the log, not drawn")
+    draw_legend(ax, notes)
 
 
 def expert_names(records: list[Any]) -> tuple[str, ...] | None:

@@ -41,6 +41,12 @@ STEP_TOLERANCE_S = 1e-9
 """A step boundary counts as reached this close before it (vehicle clocks tick in float steps)."""
 
 
+SCENARIO_TEXT_PREFIX = "Scenario:"
+"""How every STATUSTEXT of the scenario's referee starts (the vehicle's, or fly's own)."""
+EXPOSED_TEXT = f"{SCENARIO_TEXT_PREFIX} exposed to a hostile"
+"""The STATUSTEXT of an exposure event (the vehicle's; fly and replay count them where no referee runs here)."""
+
+
 class Severity(IntEnum):
     """How much an event matters: the syslog levels of RFC 5424, which MAVLink's ``MAV_SEVERITY``
     uses, so ``int(severity)`` is a STATUSTEXT severity as it stands."""
@@ -217,7 +223,7 @@ class Referee:
         t = float(after.time_s[0])
         found: list[tuple[EventKind, Severity, str]] = []
         if exposed and not self._was_exposed:
-            found.append((EventKind.EXPOSED, Severity.WARNING, "Scenario: exposed to a hostile"))
+            found.append((EventKind.EXPOSED, Severity.WARNING, EXPOSED_TEXT))
         elif self._was_exposed and not exposed:
             found.append((EventKind.CLEARED, Severity.INFO, "Scenario: no longer exposed"))
         if attacked and not self._was_attacked:

@@ -56,9 +56,10 @@ from icsrl_mav.pipeline import (
     HostileMeasurement,
     MissionState,
     PipelineConfig,
+    mission_time_s,
     summarise_experts,
 )
-from icsrl_mav.referee import FriendlyFix, Referee
+from icsrl_mav.referee import EXPOSED_TEXT, FriendlyFix, Referee
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import OUTCOMES, RUNNING, SUCCESS
 
@@ -300,6 +301,7 @@ class SimThreats:
             "ep_t_s": r.episode_time_s,
             "att_t_s": r.attack_time_s,
             "outcome": float(r.outcome_code),
+            "exp_n": float(r.world.exposure_events[0]),  # so that a replay of the log knows them
             "org_n_m": float(r.origin_ne_m[0]),
             "org_e_m": float(r.origin_ne_m[1]),
         }
@@ -532,14 +534,12 @@ def fly_mission(
         result.decisions = len(result.records)
         result.expert_usage = summarise_experts(result.records)
         result.link_drops = session.link_drops
-        if result.records:
-            result.mission_time_s = result.records[-1].t_s - result.records[0].t_s
         if threats is not None:
             result.exposure_events = int(threats.referee.stats().exposure_events[0])
-            result.mission_time_s = threats.referee.episode_time_s
+            result.mission_time_s = mission_time_s(result.records, threats.referee.episode_time_s)
         else:
-            result.exposure_events = sum(t == "Scenario: exposed to a hostile" for t in tel.texts)
-            result.mission_time_s = tel.scenario.get("ep_t_s", result.mission_time_s)
+            result.exposure_events = sum(t == EXPOSED_TEXT for t in tel.texts)
+            result.mission_time_s = mission_time_s(result.records, tel.scenario.get("ep_t_s"))
         if result.exit_code != EXIT_LINK_LOST and options.on_exit is not None:
             try:
                 autopilot.leave(session, options.on_exit)

@@ -32,7 +32,7 @@ def test_the_track_is_labelled_by_the_ensembles_expert_names() -> None:
     draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, expert_names=names)
     labels = ax.get_legend_handles_labels()[1]
     plt.close(fig)
-    used = {names[e] for e in np.unique(experts)}
+    used = {f"{names[e]} in control" for e in np.unique(experts)}
     assert used <= set(labels) and not any(label.startswith("expert ") for label in labels), labels
 
 
@@ -42,3 +42,97 @@ def test_methods_without_experts_have_no_names() -> None:
     pipeline.start(0.0)
     record = pipeline.decide(0.0, OwnState(0.0, 0.0, 0.0, 20.0, 0.0, 0.0), [], MissionState(6000.0, 5000.0, 0.0, 0.0))
     assert expert_names([record]) is None
+
+
+def _flight(config, n_steps: int = 6):  # type: ignore[no-untyped-def]
+    """A synthetic flown mission: hostile 0 seen all along, hostile 1 never, patrol loops unknown."""
+    from icsrl_mav.evaluate import Trajectory
+
+    k = config.n_hostiles
+    t = np.arange(n_steps, dtype=float)
+    friendly = np.stack([1000.0 + 100.0 * t, 1000.0 + 0.0 * t], axis=1)
+    hostiles = np.full((n_steps, k, 2), np.nan)
+    hostiles[:, 0] = [2000.0, 1500.0]
+    target = np.tile([6000.0, 5000.0], (n_steps, 1))
+    return Trajectory(friendly, hostiles, target, np.full((k, 4, 2), np.nan), 1)
+
+
+def test_a_flight_picture_names_every_mark_and_the_hostiles_it_could_not_draw() -> None:
+    config = get_scenario("static")
+    trajectory = _flight(config)
+    exposed = np.array([False, False, True, True, False, False])
+    fig, ax = plt.subplots()
+    draw_flight(ax, trajectory, config, experts=np.array([0, 0, 1, 1, 2, 2]), exposed=exposed, duration_s=303.4)
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    title = ax.get_title()
+    plt.close(fig)
+    for mark in (
+        f"target zone ({config.success_radius_m:g} m)",
+        "target",
+        "hostile track",
+        "friendly track",
+        "start",
+        "end (success)",
+        "exposed (inside a detection radius)",
+        "expert 0 in control",
+    ):
+        assert mark in texts, (mark, texts)
+    assert any(t.startswith(f"detection radius ({config.detect_radius_m:g} m") for t in texts), texts
+    assert any(t.startswith(f"attack radius ({config.attack_radius_m:g} m") for t in texts), texts
+    hidden = ", ".join(str(k) for k in range(1, config.n_hostiles))
+    assert f"hostiles {hidden}: never seen, so not drawn" in texts, texts
+    assert "patrol loops: not in the log, not drawn" in texts, texts
+    assert title.endswith("success, 303 s"), title  # the mission time given, not the 5 recorded steps
+
+
+def test_an_episode_picture_names_its_patrol_loops() -> None:
+    from icsrl_mav.plotting import draw_trajectory
+
+    config = get_scenario("static")
+    trajectory = _flight(config)
+    trajectory.hostiles[:] = [2000.0, 1500.0]
+    trajectory.waypoints[:] = [[1000.0, 1000.0], [1000.0, 2000.0], [2000.0, 2000.0], [2000.0, 1000.0]]
+    fig, ax = plt.subplots()
+    draw_trajectory(ax, trajectory, config, legend=True)
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    title = ax.get_title()
+    plt.close(fig)
+    assert {"patrol loop", "hostile at the end"} <= set(texts), texts
+    assert not any("never seen" in t or "not drawn" in t for t in texts), texts
+    assert title.endswith(f"{5 * config.dt_s:.0f} s"), title  # an episode: its steps times dt
+
+
+def test_the_mission_time_is_the_scenario_clock_else_the_decisions_span() -> None:
+    from icsrl_mav.pipeline import mission_time_s
+
+    config = get_scenario("static")
+    pipeline = DecisionPipeline(PipelineConfig(config, (1000.0, 1000.0)), get_method("straight").build(config, 0, None))
+    pipeline.start(10.0)
+    records = [
+        pipeline.decide(t, OwnState(t, 0.0, 0.0, 20.0, 0.0, 0.0), [], MissionState(6000.0, 5000.0, t - 10.0, 0.0))
+        for t in (10.0, 11.0, 12.0, 14.0)
+    ]
+    assert mission_time_s(records, 5.5) == 5.5
+    assert mission_time_s(records, None) == 4.0
+    assert mission_time_s([], None) == 0.0
+
+
+def test_expert_usage_is_counted_by_the_experts_names() -> None:
+    from icsrl_mav.pipeline import format_expert_usage, summarise_experts
+
+    config = get_scenario("static")
+    method = get_method("ics").build(config, 0, None)
+    pipeline = DecisionPipeline(PipelineConfig(config, (1000.0, 1000.0)), method)
+    pipeline.start(0.0)
+    records = [
+        pipeline.decide(
+            float(t), OwnState(float(t), 20.0 * t, 0.0, 20.0, 0.0, 0.0), [], MissionState(6000.0, 5000.0, float(t), 0.0)
+        )
+        for t in range(4)
+    ]
+    usage = summarise_experts(records)
+    assert list(usage) == ["nav", "main", "eva"], usage  # every expert, in the ensemble's order
+    assert sum(usage.values()) == 4
+    assert usage[method.names[records[0].expert]] >= 1
+    assert format_expert_usage(usage) == " / ".join(f"{n} {usage[n]}" for n in usage) + " decisions"
+    assert summarise_experts([]) == {} and format_expert_usage({}) == "none"

@@ -270,7 +270,7 @@ def test_tracks_in_decisions_out_through_the_broker_restarted_mid_flight(broker:
             stop_process(bridge)
             observer.close()
             feeder.close()
-    assert fly.returncode == 1 and "outcome interrupted" in fly_out, fly_out
+    assert fly.returncode == 1 and "outcome: interrupted" in fly_out, fly_out
     assert "mqtt: command stop on icsrl/command" in fly_out and "vehicle left in HOLD" in fly_out, fly_out
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["reason"] == "MQTT command stop on icsrl/command", summary

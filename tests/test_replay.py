@@ -107,3 +107,22 @@ def test_the_referee_rerun_in_the_replay_reproduces_the_flights_own(flights: dic
     assert report["outcome"] == flown["outcome"] and report["exposure_events"] == flown["exposure_events"]
     other = icsrl("replay", str(folder / "flight.tlog"), "--threats", "sim:7", "--json", str(tmp_path / "o.json"))
     assert json.loads((tmp_path / "o.json").read_text())["match_rate"] < 1.0, other.stdout  # another world
+
+
+@pytest.mark.parametrize("name", ["mavlink", "sim"])
+def test_the_replay_reports_the_flights_mission_time_exposures_and_modes_by_name(
+    flights: dict[str, Path], name: str, tmp_path: Path
+) -> None:
+    folder = flights[name]
+    done = icsrl("replay", str(folder / "flight.tlog"), "--json", str(tmp_path / "r.json"))
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    flown = json.loads((folder / "s.json").read_text())
+    assert report["exposure_events"] == flown["exposure_events"] is not None, (report["exposure_events"], flown)
+    assert report["mission_time_s"] == pytest.approx(flown["mission_time_s"]), (report["mission_time_s"], flown)
+    assert report["expert_usage"] == flown["expert_usage"] == {}  # pso and straight have no experts
+    modes = report["flight"]["mode_names"]
+    assert "GUIDED" in modes and len(modes) == len(report["flight"]["modes"]), modes
+    assert f"modes {' > '.join(modes)}" in done.stdout, done.stdout
+    assert f"{report['mission_time_s']:.0f} s of mission time" in done.stdout, done.stdout
+    assert "outcome: " in done.stdout and "outcome None" not in done.stdout, done.stdout

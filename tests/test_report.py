@@ -36,7 +36,8 @@ def test_tiny_report_writes_every_file(tmp_path: Path) -> None:
             assert summary["episodes"] == 3 and len(summary["returns"]) == 3
             assert summary["scenario"] == scenario and summary["method"] == method
     assert data["command"] == (
-        f"icsrl report --episodes 3 --seed 2 --out {out} --methods straight random gt --scenarios static dynamic"
+        f"icsrl report --episodes 3 --seed 2 --out {out} --methods straight random gt --scenarios static dynamic "
+        "--no-progress"
     )
     assert data["command"] in md
     assert "| Game theory (`gt`) |" in md and "| Straight line (`straight`) |" in md

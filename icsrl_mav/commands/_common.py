@@ -37,6 +37,19 @@ def default(cls: type, name: str) -> Any:
     raise KeyError(f"{cls.__name__} has no field {name!r} with a default")
 
 
+def plural(n: int | None, word: str, words: str | None = None) -> str:
+    """``1 exposure``, ``3 exposures``, ``0 exposures``; ``exposures unknown`` for None."""
+    many = words or f"{word}s"
+    if n is None:
+        return f"{many} unknown"
+    return f"{n} {word if n == 1 else many}"
+
+
+def outcome_text(outcome: str | None) -> str:
+    """``outcome: success``; ``outcome: none (no end reached)`` where the scenario did not end."""
+    return f"outcome: {outcome}" if outcome is not None else "outcome: none (no end reached)"
+
+
 def check_writable(path: Path | None, flag: str) -> None:
     """Fail before any work if ``path`` (an output file) cannot be written: its folder must exist
     (a typo is an error, not a new folder), and a probe file is created and removed there (the

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from icsrl_mav.commands._common import add_method_arguments
+from icsrl_mav.scenario import SCENARIOS
 
 DEFAULT_METHOD = "ics"
 """Until the ICS-RL policy ships; then ``ics``."""
@@ -17,13 +18,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo",
         help="fly a seeded mission through MAVLink on sim_vehicle; write demo.png and the logs",
         description="Start sim_vehicle (lockstep) as a subprocess, take off and fly one seeded mission of the "
-        "static scenario through MAVLink with the chosen method, print progress and the outcome, and write "
+        "scenario (--scenario) through MAVLink with the chosen method, print progress and the outcome, and write "
         "OUT/demo.png (track coloured by the expert in control, hostiles, detection and attack circles, "
         "exposures), OUT/decisions.jsonl, OUT/flight.tlog (ours) and OUT/vehicle.tlog (the vehicle's).",
     )
     add_method_arguments(p, DEFAULT_METHOD)
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scenario and method seed (default: %(default)s)")
-    p.add_argument("--scenario", default="static", help="scenario (default: static)")
+    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario")
     p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR", help="output folder (default: demo/)")
     p.set_defaults(func=run)
 
@@ -37,8 +38,9 @@ def run(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from icsrl_mav.commands._common import write_json
+    from icsrl_mav.commands._common import outcome_text, plural, write_json
     from icsrl_mav.methods import get_method
+    from icsrl_mav.pipeline import format_expert_usage
     from icsrl_mav.plotting import draw_flight, expert_names, flight_from_records
     from icsrl_mav.runtime import MissionOptions, fly_mission, open_session, stop_on_signals
     from icsrl_mav.scenario import get_scenario
@@ -65,10 +67,19 @@ def run(args: argparse.Namespace) -> int:
     outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
     waypoints = World(config, n=1, seed=args.seed).h_waypoints[0]  # the vehicle's world: same seed
     trajectory, experts, exposed = flight_from_records(result.records, config, outcome, waypoints)
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    fig, ax = plt.subplots(figsize=(6.4, 7.8))  # the legend goes under the map
     title = f"{get_method(args.method).label} over MAVLink, seed {args.seed}"
     names = expert_names(result.records)
-    draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=title, expert_names=names)
+    draw_flight(
+        ax,
+        trajectory,
+        config,
+        experts=experts,
+        exposed=exposed,
+        title=title,
+        expert_names=names,
+        duration_s=result.mission_time_s,
+    )
     fig.tight_layout()
     fig.savefig(out / "demo.png", dpi=120)
     plt.close(fig)
@@ -78,7 +89,10 @@ def run(args: argparse.Namespace) -> int:
     summary["wall_s"] = round(wall_s, 2)
     write_json(out / "summary.json", summary)
     print(
-        f"demo: {result.outcome} in {result.mission_time_s:.0f} s of mission time, {result.decisions} decisions, "
-        f"{result.exposure_events} exposures; {wall_s:.1f} s wall. Wrote {out / 'demo.png'}"
+        f"demo: {outcome_text(result.outcome)} after {result.mission_time_s:.0f} s of mission time, "
+        f"{plural(result.decisions, 'decision')}, {plural(result.exposure_events, 'exposure')}; "
+        f"{wall_s:.1f} s wall. Wrote {out / 'demo.png'}"
     )
+    if result.expert_usage:
+        print(f"demo: expert usage {format_expert_usage(result.expert_usage)}")
     return result.exit_code

@@ -66,8 +66,9 @@ def format_table(summary: dict) -> str:
         ("decision time (ms/step)", num(summary["decision_time_ms_per_step"], ".3f")),
         ("failures", ", ".join(f"{k} {v}" for k, v in summary["failures"].items()) or "none"),
     ]
-    if "expert_usage" in summary:  # ensembles: share of decisions won by each expert (nav, main, eva)
-        rows.insert(-1, ("expert usage", " / ".join(f"{100 * v:.1f}%" for v in summary["expert_usage"])))
+    if "expert_usage_by_name" in summary:  # ensembles: share of decisions won by each expert (nav, main, eva)
+        usage = summary["expert_usage_by_name"]
+        rows.insert(-1, ("expert usage", " / ".join(f"{name} {100 * v:.1f}%" for name, v in usage.items())))
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 

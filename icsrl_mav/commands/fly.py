@@ -227,11 +227,12 @@ def _restore_params(session: object, old: dict[str, float]) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from icsrl_mav.commands._common import check_writable, write_json
+    from icsrl_mav.commands._common import check_writable, outcome_text, plural, write_json
     from icsrl_mav.errors import ConfigError, LinkError
     from icsrl_mav.link.autopilot import CommandRefused, UnsupportedVehicle
     from icsrl_mav.link.mqtt import is_mqtt_url, open_mqtt
     from icsrl_mav.methods import get_method
+    from icsrl_mav.pipeline import format_expert_usage
     from icsrl_mav.runtime import (
         EXIT_BAD_ARGS,
         EXIT_LINK_LOST,
@@ -272,7 +273,8 @@ def run(args: argparse.Namespace) -> int:
             measure_scale=measure,
         )
         wanted_params = parse_params(args.set_params) if args.set_params else {}
-        method = get_method(args.method).build(config, args.seed, args.policy)
+        # Checked here (files only); loaded once connected, so that a refused connection is said at once.
+        build_method = get_method(args.method).builder(args.policy)
     except ConfigError as exc:
         print(f"icsrl fly: error: {exc}", file=sys.stderr)
         return EXIT_BAD_ARGS
@@ -301,6 +303,7 @@ def run(args: argparse.Namespace) -> int:
     old_params: dict[str, float] = {}
     decision_log = None
     try:
+        method = build_method(config, args.seed)
         try:
             old_params = _set_params(session, wanted_params)
         except ConfigError as exc:
@@ -360,9 +363,12 @@ def run(args: argparse.Namespace) -> int:
     if mqtt.active:
         summary["mqtt"] = mqtt.summary()
     print(
-        f"fly: outcome {result.outcome} after {result.mission_time_s:.0f} s, {result.decisions} decisions, "
-        f"{result.setpoints_sent} setpoints, exposures {result.exposure_events}"
+        f"fly: {outcome_text(result.outcome)} after {result.mission_time_s:.0f} s of mission time, "
+        f"{plural(result.decisions, 'decision')}, {plural(result.setpoints_sent, 'setpoint')}, "
+        f"{plural(result.exposure_events, 'exposure')}"
     )
+    if result.expert_usage:
+        print(f"fly: expert usage {format_expert_usage(result.expert_usage)}")
     if args.json:
         write_json(args.json, summary)
     if log_dir is not None:

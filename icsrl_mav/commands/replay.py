@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from icsrl_mav.commands._common import add_policy_argument
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scenario import SCENARIOS
 
@@ -26,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", type=Path, metavar="FILE", help="a .tlog or an ArduPilot dataflash .bin")
     p.add_argument("--method", default=None, choices=list(METHODS), help="method to re-run (default: the log's)")
-    p.add_argument("--policy", type=Path, default=None, metavar="DIR", help="checkpoint folder of a learned method")
+    add_policy_argument(p, "default: the method's shipped policy under policies/")
     p.add_argument("--seed", type=int, default=None, help="method seed (default: the log's, else 0)")
     p.add_argument(
         "--scenario", default=None, choices=list(SCENARIOS), help="scenario (default: the log's, else static)"
@@ -166,24 +167,34 @@ def _parse_threats(text: str | None) -> int | None:
 
 
 def _say(result: Any, method: str | None, seed: int) -> None:
+    from icsrl_mav.commands._common import outcome_text, plural
+    from icsrl_mav.pipeline import format_expert_usage
+
     f = result.flight.summary()
     if f["duration_s"] is not None:
         print(
             f"replay: flight {f['duration_s']:.0f} s of vehicle time from t={f['first_t_s']:.1f} s, "
             f"{f['distance_m']:.0f} m flown, top speed {f['max_speed_m_s']:.1f} m/s, "
-            f"highest {f['max_altitude_m']:.1f} m, modes {f['modes']}"
+            f"highest {f['max_altitude_m']:.1f} m, modes {' > '.join(f['mode_names']) or 'none reported'}"
         )
+    mission = "" if result.mission_time_s is None else f" after {result.mission_time_s:.0f} s of mission time"
+    exposures = "" if result.exposure_events is None else f", {plural(result.exposure_events, 'exposure')}"
     n = len(result.decisions)
     if n:
         error = result.command_error()
         print(
-            f"replay: {result.frames} frames, {n} decisions, {result.matched} matched bit for bit "
-            f"({100 * result.matched / n:.1f}%), {result.close} close (largest |da| "
+            f"replay: {plural(result.frames, 'frame')}, {plural(n, 'decision')}, {result.matched} matched bit for "
+            f"bit ({100 * result.matched / n:.1f}%), {result.close} close (largest |da| "
             f"{error['max_abs_a_m_s2']:.3g} m/s2, |dw| {error['max_abs_w_rad_s']:.3g} rad/s), "
-            f"outcome {result.outcome} ({method}, seed {seed})"
+            f"{outcome_text(result.outcome)}{mission}{exposures} ({method}, seed {seed})"
         )
+        if result.expert_usage:
+            print(f"replay: expert usage {format_expert_usage(result.expert_usage)}")
     else:
-        print(f"replay: {result.frames} frames, no decisions recorded, outcome {result.outcome}")
+        print(
+            f"replay: {plural(result.frames, 'frame')}, no decisions recorded, "
+            f"{outcome_text(result.outcome)}{mission}{exposures}"
+        )
 
 
 def _plot(path: Path, result: Any, config: Any, method: str | None, scale: float) -> None:
@@ -195,13 +206,22 @@ def _plot(path: Path, result: Any, config: Any, method: str | None, scale: float
     from icsrl_mav.plotting import draw_flight, draw_track, expert_names, flight_from_records
     from icsrl_mav.world import OUTCOMES
 
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    fig, ax = plt.subplots(figsize=(6.4, 7.8))  # the legend goes under the map
     if result.records:
         outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
         trajectory, experts, exposed = flight_from_records(result.records, config, outcome, result.waypoints)
         names = expert_names(result.records)
         title = f"replay ({method})"
-        draw_flight(ax, trajectory, config, experts=experts, exposed=exposed, title=title, expert_names=names)
+        draw_flight(
+            ax,
+            trajectory,
+            config,
+            experts=experts,
+            exposed=exposed,
+            title=title,
+            expert_names=names,
+            duration_s=result.mission_time_s,
+        )
     else:
         draw_track(ax, result.flight.track, title="replay (no decisions)")
     fig.tight_layout()

@@ -41,6 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from icsrl_mav.report import build_report
 
     config = ReportConfig(
@@ -53,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         ray=args.ray,
     )
+    if args.torch_threads != 1:  # the global flag before the command changes the decision times
+        command = config.reproduce().replace("icsrl report", f"icsrl --torch-threads {args.torch_threads} report", 1)
+        config = dataclasses.replace(config, command=command)
     report = build_report(config)
     for path in report.files:
         print(f"wrote {path}")

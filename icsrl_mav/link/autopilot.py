@@ -71,6 +71,17 @@ def px4_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
+def mode_name(vehicle: VehicleIdentity) -> str:
+    """The name of ``vehicle``'s HEARTBEAT custom mode: PX4's (``OFFBOARD``, ``LOITER``, ...) or
+    ArduPilot's for its vehicle type (``GUIDED``, ``LAND``, ...); the number where it has none."""
+    from pymavlink import mavutil
+
+    if is_px4(vehicle):
+        return str(mavutil.interpret_px4_mode(0, vehicle.custom_mode))
+    names = mavutil.mode_mapping_bynumber(vehicle.vehicle_type) or {}
+    return str(names.get(vehicle.custom_mode, vehicle.custom_mode))
+
+
 def in_guided(vehicle: VehicleIdentity | None) -> bool:
     """Flying on our setpoints: ArduPilot GUIDED, PX4 OFFBOARD."""
     if vehicle is None:

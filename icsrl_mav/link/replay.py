@@ -40,6 +40,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError, InputError, LinkError
+from icsrl_mav.link.autopilot import mode_name
 from icsrl_mav.link.dataflash import DataflashTruncated, dataflash_frames, is_dataflash
 from icsrl_mav.link.mavlink import GCS_SYSTEM_ID, ConnectionSpec
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
@@ -166,6 +167,8 @@ class FlightMetrics:
     """Highest point above home (the local frame's origin)."""
     modes: list[int] = field(default_factory=list)
     """HEARTBEAT custom modes in the order flown (consecutive repeats dropped)."""
+    mode_names: list[str] = field(default_factory=list)
+    """Their names (``GUIDED``, ``OFFBOARD``, ..., :func:`~icsrl_mav.link.autopilot.mode_name`)."""
     track: list[tuple[float, float, float]] = field(default_factory=list)
     """``(t_s, north_m, east_m)`` local NED, at most every :data:`TRACK_EVERY_S`."""
     _last: OwnState | None = None
@@ -186,9 +189,10 @@ class FlightMetrics:
         self.max_altitude_m = max(self.max_altitude_m, -down_m)
         self._last = own
 
-    def mode(self, custom_mode: int) -> None:
+    def mode(self, custom_mode: int, name: str) -> None:
         if not self.modes or self.modes[-1] != custom_mode:
             self.modes.append(custom_mode)
+            self.mode_names.append(name)
 
     def summary(self) -> dict[str, Any]:
         duration = None if self.first_t_s is None or self.last_t_s is None else self.last_t_s - self.first_t_s
@@ -199,6 +203,7 @@ class FlightMetrics:
             "max_speed_m_s": self.max_speed_m_s,
             "max_altitude_m": self.max_altitude_m,
             "modes": self.modes,
+            "mode_names": self.mode_names,
         }
 
 
@@ -220,6 +225,13 @@ class ReplayResult:
     error: LinkError | None = None
     """Why the replay stopped early (a truncated or corrupt log), after replaying what was readable."""
     exposure_events: int | None = None
+    """Exposure events of the scenario (the referee's, or the vehicle's ``Scenario: exposed`` texts
+    in a log that carries the scenario state); None where neither is known."""
+    mission_time_s: float | None = None
+    """The mission time (:func:`~icsrl_mav.pipeline.mission_time_s`: the scenario's clock, else the
+    decisions' span); None for a log with neither."""
+    expert_usage: dict[str, int] = field(default_factory=dict)
+    """Decisions won by each expert, by name (:func:`~icsrl_mav.pipeline.summarise_experts`)."""
     waypoints: Any = None
     """The referee's patrol loops ``(K, 4, 2)`` when one ran (``threats_seed``)."""
 
@@ -250,6 +262,8 @@ class ReplayResult:
             "command_error": self.command_error(),
             "outcome": self.outcome,
             "exposure_events": self.exposure_events,
+            "mission_time_s": self.mission_time_s,
+            "expert_usage": self.expert_usage,
             "frames": self.frames,
             "method": None if self.header is None else self.header.method,
             "flight": self.flight.summary(),
@@ -328,6 +342,7 @@ def replay_log(
     except LinkError as exc:
         builder.result.error = exc
     out = builder.result
+    builder.scenario_metrics()
     code = builder.outcome_code()
     if code is not None:
         out.outcome = OUTCOMES[code] if 0 <= code < len(OUTCOMES) else str(code)
@@ -401,7 +416,7 @@ class ResultBuilder:
         own_before = tel.own
         tel.update(msg)
         if _from_vehicle(msg, tel) and msg.get_type() == "HEARTBEAT" and tel.vehicle is not None:
-            self.result.flight.mode(tel.vehicle.custom_mode)
+            self.result.flight.mode(tel.vehicle.custom_mode, mode_name(tel.vehicle))
         if tel.own is not None and tel.own is not own_before:
             self.result.flight.add(tel.own, tel.down_m)
             if self._started and not self._ticks:
@@ -414,6 +429,26 @@ class ResultBuilder:
             if self.telemetry.own is None or d.t_s - self.telemetry.own.t_s > 1.0:
                 break
             self._decide(d)
+
+    def scenario_metrics(self) -> None:
+        """Mission time, exposure events and expert usage once the log is read, as ``icsrl fly``
+        computes them (``runtime.fly_mission``)."""
+        from icsrl_mav.pipeline import mission_time_s, summarise_experts
+        from icsrl_mav.referee import EXPOSED_TEXT, SCENARIO_TEXT_PREFIX
+
+        out, scenario = self.result, self.telemetry.scenario
+        out.expert_usage = summarise_experts(out.records)
+        if self.threats is not None:
+            clock = self.threats.referee.episode_time_s if self._started else None
+        else:
+            clock = scenario.get("ep_t_s")
+            texts = self.telemetry.texts
+            if "exp_n" in scenario:  # fly's referee logged its count (SimThreats.frames)
+                out.exposure_events = int(scenario["exp_n"])
+            elif scenario and any(t.startswith(SCENARIO_TEXT_PREFIX) for t in texts):
+                out.exposure_events = sum(t == EXPOSED_TEXT for t in texts)  # the vehicle played the scenario
+        if clock is not None or out.records:
+            out.mission_time_s = mission_time_s(out.records, clock)
 
     def outcome_code(self) -> int | None:
         if self.threats is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,14 +55,23 @@ class ReportConfig:
         return self.out_dir.parent / f"{self.out_dir.name}.md"
 
     def reproduce(self) -> str:
+        """The ``icsrl report`` command line of this configuration: every argument that differs from
+        its default (``--jobs``, ``--ray`` and ``--no-progress`` included), ``command`` if set."""
         if self.command:
             return self.command
-        text = f"icsrl report --episodes {self.episodes} --seed {self.seed} --out {self.out_dir}"
+        words = ["icsrl", "report", "--episodes", str(self.episodes), "--seed", str(self.seed)]
+        words += ["--out", str(self.out_dir)]
         if self.methods is not None:
-            text += " --methods " + " ".join(self.methods)
+            words += ["--methods", *self.methods]
         if tuple(self.scenarios) != SCENARIO_NAMES:
-            text += " --scenarios " + " ".join(self.scenarios)
-        return text
+            words += ["--scenarios", *self.scenarios]
+        if self.jobs != 1:
+            words += ["--jobs", str(self.jobs)]
+        if self.ray is not None:
+            words += ["--ray", self.ray]
+        if not self.progress:
+            words.append("--no-progress")
+        return shlex.join(words)
 
 
 @dataclass

@@ -113,7 +113,7 @@ def write_markdown(report: Report, path: Path) -> Path:
         "prediction accuracy (methods with an intent model only). Decision time: mean policy wall time per "
         "world and decision step, measured in batches of 100 worlds on this machine "
         f"(Python {platform.python_version()}, CPU shared with other work, so indicative only). The paper's "
-        "numbers come from 50 Monte Carlo runs of its own simulator (`shared/DESIGN.md`): compare trends, "
+        "numbers come from 50 Monte Carlo runs of its own simulator (`docs/architecture.md`): compare trends, "
         "not digits, since its scenario parameters are only partly published.",
         "",
     ]
@@ -128,16 +128,20 @@ def write_markdown(report: Report, path: Path) -> Path:
         "",
         f"![episode returns]({rel}/returns_boxplot.png)",
         "",
-        f"Return per episode under the default reward weights (`RewardWeights()`). Reproduce: `{cfg.reproduce()}`.",
+        "Return per episode under the default reward weights (`RewardWeights()`). Each box spans the middle half "
+        "of the episodes (first to third quartile); its line is the median, its triangle the mean, the whiskers "
+        "reach the furthest episode within 1.5 box lengths and circles are the episodes beyond. "
+        f"Reproduce: `{cfg.reproduce()}`.",
         "",
         "## Trajectory gallery",
         "",
         f"![trajectory gallery]({rel}/trajectory_gallery.png)",
         "",
         "The first episode of the seed under every method (same layout for all). Blue: friendly track (dot: start, "
-        "cross: end, coloured by outcome). Orange: hostile tracks, dotted patrol loops, detection circles "
-        "(1.5 km) and shaded attack discs (0.8 km) around each hostile's final position. Green: target zone "
-        f"(dashed: where it was first, if it moved). Reproduce: `{cfg.reproduce()}`.",
+        "cross: end, coloured by outcome). Orange: hostile tracks (triangle: the hostile at the end), dotted "
+        "patrol loops, detection circles and shaded attack discs around each hostile's final position. Green: "
+        "target zone and target (star; dashed circle: where the zone was first, if it moved). "
+        f"Reproduce: `{cfg.reproduce()}`.",
         "",
         "Raw numbers, including every episode's return: " + f"[`{rel}/results.json`]({rel}/results.json).",
         "",
@@ -151,6 +155,25 @@ def _figure_footer(fig: Any, report: Report) -> None:
     fig.text(0.5, 0.005, f"reproduce: {report.config.reproduce()}", ha="center", va="bottom", fontsize=8, color="0.3")
 
 
+MEAN_MARK = {"marker": "^", "markerfacecolor": "tab:green", "markeredgecolor": "tab:green"}
+"""The box plot's mean (matplotlib's default mark, named so that the key draws the same)."""
+
+
+def _boxplot_key() -> list[Any]:
+    """Legend entries for what a box plot draws (matplotlib's default marks)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    return [
+        Patch(facecolor="none", edgecolor="black", label="box: first to third quartile"),
+        Line2D([], [], color="tab:orange", label="line: median"),
+        Line2D([], [], linestyle="none", **MEAN_MARK, label="triangle: mean"),
+        Line2D([], [], color="black", label="whiskers: furthest within 1.5 box lengths"),
+        Line2D([], [], linestyle="none", marker="o", markerfacecolor="none", markeredgecolor="black",
+               label="circles: episodes beyond"),
+    ]  # fmt: skip
+
+
 def write_boxplot(report: Report, path: Path) -> Path:
     import matplotlib
 
@@ -161,12 +184,15 @@ def write_boxplot(report: Report, path: Path) -> Path:
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.5), squeeze=False, sharey=True)
     for ax, scenario in zip(axes[0], scenarios, strict=True):
         runs = report.runs[scenario]
-        ax.boxplot([run.returns for run in runs.values()], showmeans=True)
+        ax.boxplot([run.returns for run in runs.values()], showmeans=True, meanprops=MEAN_MARK)
         ax.set_xticks(range(1, len(runs) + 1), [_label(m) for m in runs], rotation=30, ha="right", fontsize=8)
         ax.set_title(f"{scenario} ({report.config.episodes} episodes, seed {report.config.seed})", fontsize=10)
         ax.set_ylabel("episode return")
         ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.legend(
+        handles=_boxplot_key(), loc="lower center", bbox_to_anchor=(0.5, 0.04), ncol=5, fontsize=8, frameon=False
+    )
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     _figure_footer(fig, report)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -178,12 +204,15 @@ def write_gallery(report: Report, scenarios: dict[str, ScenarioConfig], path: Pa
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    from icsrl_mav.plotting import draw_trajectory
+    from icsrl_mav.plotting import OUTCOME_COLOURS, draw_trajectory
 
     names = list(report.runs)
     methods = list(dict.fromkeys(m for runs in report.runs.values() for m in runs))
-    fig, axes = plt.subplots(len(names), len(methods), figsize=(3.3 * len(methods), 3.5 * len(names)), squeeze=False)
+    fig, axes = plt.subplots(len(names), len(methods), figsize=(4.2 * len(methods), 4.4 * len(names) + 1.2))
+    axes = np.asarray(axes).reshape(len(names), len(methods))
+    legend_ax = None
     for i, scenario in enumerate(names):
         for j, method in enumerate(methods):
             ax = axes[i, j]
@@ -192,11 +221,25 @@ def write_gallery(report: Report, scenarios: dict[str, ScenarioConfig], path: Pa
                 ax.set_axis_off()
                 continue
             draw_trajectory(ax, run.trajectory, scenarios[scenario], title=f"{scenario} / {_label(method)}")
-            ax.tick_params(labelsize=6)
-            ax.xaxis.label.set_size(7)
-            ax.yaxis.label.set_size(7)
-    fig.suptitle(f"Episode 0 of seed {report.config.seed} under every method", fontsize=11)
-    fig.tight_layout(rect=(0, 0.03, 1, 0.97))
+            ax.title.set_size(11)
+            ax.tick_params(labelsize=8)
+            ax.xaxis.label.set_size(9)
+            ax.yaxis.label.set_size(9)
+            if legend_ax is None or (
+                len(ax.get_legend_handles_labels()[0]) > len(legend_ax.get_legend_handles_labels()[0])
+            ):
+                legend_ax = ax
+    bottom = 1.0 / (4.4 * len(names) + 1.2)  # inches of the legend and the footer, as a figure fraction
+    if legend_ax is not None:
+        handles, labels = legend_ax.get_legend_handles_labels()
+        keep = [k for k, label in enumerate(labels) if not label.startswith("end (")]
+        handles, labels = [handles[k] for k in keep], [labels[k] for k in keep]
+        for outcome, colour in OUTCOME_COLOURS.items():  # the end cross in each outcome's colour
+            handles.append(Line2D([], [], marker="X", color=colour, markersize=8, linestyle="none"))
+            labels.append(f"end ({outcome})")
+        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.02), ncol=6, fontsize=10, frameon=False)
+    fig.suptitle(f"Episode 0 of seed {report.config.seed} under every method", fontsize=14)
+    fig.tight_layout(rect=(0, bottom, 1, 0.97))
     _figure_footer(fig, report)
     fig.savefig(path, dpi=100)
     plt.close(fig)
