@@ -13,31 +13,61 @@ import importlib
 import os
 import pkgutil
 import sys
+from typing import Any
 
 from icsrl_mav import commands
 from icsrl_mav.errors import IcsrlError
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` shows each option's default, unless its help already says it (or there is none
+    worth saying: a flag, an unset optional value)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return super()._get_help_string(action)
+
+
+class Parser(argparse.ArgumentParser):
+    """Every ``icsrl`` parser: defaults shown in ``--help``."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+TORCH_THREADS_HELP = (
+    "torch intra-op threads of this process and its workers (the learned policies are small, and more threads "
+    "than free cores make each decision many times slower; icsrl train uses DQNConfig.torch_threads)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="icsrl",
         description="ICS-RL UAV infiltration: evaluate, train and fly policies over MAVLink.",
     )
-    parser.add_argument(
-        "--torch-threads",
-        type=int,
-        default=1,
-        metavar="N",
-        help="torch intra-op threads of this process and its workers (default 1: the learned policies are small, "
-        "and more threads than free cores make each decision many times slower; icsrl train uses "
-        "DQNConfig.torch_threads)",
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    parser.add_argument("--torch-threads", type=int, default=1, metavar="N", help=TORCH_THREADS_HELP)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=Parser)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):  # shared helpers, not commands
             continue
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
         module.register(sub)
+    for name, command in sub.choices.items():
+        # The same flag after the command (icsrl evaluate --torch-threads 2); --threads: its old spelling
+        # in train-intent and evaluate-intent.
+        flags = ["--torch-threads", *(["--threads"] if name in ("train-intent", "evaluate-intent") else [])]
+        command.add_argument(
+            *flags,
+            dest="torch_threads",
+            type=int,
+            default=argparse.SUPPRESS,
+            metavar="N",
+            help="as icsrl --torch-threads N, given after the command (default: 1)",
+        )
     return parser
 
 

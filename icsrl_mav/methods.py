@@ -20,6 +20,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import json
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,11 +77,7 @@ class MethodSpec:
     def unavailable(self, policy_dir: str | Path | None = None) -> str | None:
         """Why this method cannot be built here (None if it can), without building or importing it."""
         module_name = self.factory.split(":")[0]
-        try:
-            found = importlib.util.find_spec(module_name) is not None
-        except ModuleNotFoundError:
-            found = False
-        if not found:
+        if not module_exists(module_name):
             return f"module {module_name} is not available in this build"
         if policy_dir is not None:
             if not self.learned:
@@ -161,6 +158,27 @@ def _recorded_method(policy: Path) -> str | None:
     except (OSError, ValueError, TypeError, AttributeError):
         return None
     return None if method is None else str(method)
+
+
+def module_exists(name: str) -> bool:
+    """Whether module ``name`` can be imported, found without importing it or its parent packages
+    (``importlib.util.find_spec`` imports the parents: ``icsrl_mav.agents`` imports torch, seconds
+    that a command refusing its arguments should not spend)."""
+    parent, _, last = name.rpartition(".")
+    if not parent or parent in sys.modules:
+        try:
+            return importlib.util.find_spec(name) is not None
+        except (ModuleNotFoundError, ValueError):
+            return False
+    top, *inner = parent.split(".")
+    try:
+        spec = importlib.util.find_spec(top)
+    except (ModuleNotFoundError, ValueError):
+        return False
+    folders = [Path(p) for p in (spec.submodule_search_locations or [])] if spec is not None else []
+    for part in inner:
+        folders = [f / part for f in folders if (f / part / "__init__.py").is_file()]
+    return any((f / f"{last}.py").is_file() or (f / last / "__init__.py").is_file() for f in folders)
 
 
 METHODS: dict[str, MethodSpec] = {}

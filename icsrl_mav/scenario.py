@@ -164,7 +164,7 @@ def get_scenario(name: str) -> ScenarioConfig:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ConfigError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}") from None
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {list(SCENARIOS)}") from None
 
 
 @dataclass(frozen=True)
@@ -203,4 +203,4 @@ def get_training_scenario(name: str) -> ScenarioConfig | ScenarioMix:
     try:
         return get_scenario(name)
     except ConfigError:
-        raise ConfigError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS) + sorted(MIXES)}") from None
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {list(SCENARIOS) + list(MIXES)}") from None

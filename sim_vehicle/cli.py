@@ -116,7 +116,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="record all traffic as a .tlog (its folder must exist)",
     )
-    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: static)")
+    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: static)")
     p.add_argument(
         "--seed",
         type=int_in(0, MAX_SEED),

@@ -25,10 +25,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "fde_m (LSTM), the same under kf_cv and last_position, horizon_s, radius_m, samples, coverage, plus "
         "next_step, by_horizon_s, by_segment and by_mode tables.",
     )
-    p.add_argument("--checkpoint", type=Path, default=Path("policies/intent"), metavar="DIR", help="checkpoint dir")
+    p.add_argument(
+        "--policy",
+        "--checkpoint",
+        dest="policy",
+        type=Path,
+        default=Path("policies/intent"),
+        metavar="DIR",
+        help="the intent model's checkpoint folder",
+    )
     p.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default: %(default)s)")
     p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation episodes (default: %(default)s)")
-    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument(
         "--coverage", default=COVERAGE[0], choices=COVERAGE, help="which hostiles are measured (default: %(default)s)"
     )
@@ -39,7 +47,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--radius", type=float, default=PA_RADIUS_M, metavar="METRES", help="PA radius r (default: %(default)s)"
     )
     p.add_argument("--q", type=float, default=None, help="tracker q in m^2/s^3 (default: the checkpoint's)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the result as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -75,13 +82,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
     if not args.radius > 0:
         raise ConfigError(f"--radius must be positive, got {args.radius}")
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
     check_writable(args.json, "--json")
-    torch.set_num_threads(args.threads)
-    predictor = IntentPredictor.load(args.checkpoint)
+    torch.set_num_threads(args.torch_threads)
+    predictor = IntentPredictor.load(args.policy)
     predictor.layout.horizon_index(args.horizon)  # fail early on a horizon the model does not predict
-    meta = read_meta(args.checkpoint)
+    meta = read_meta(args.policy)
     config = get_scenario(args.scenario)
     # The tracker the model was trained with, measuring with this scenario's sensor noise.
     fields = {f.name for f in dataclasses.fields(TrackerConfig)} - {"pos_noise_m", "vel_noise_m_s"}
@@ -104,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         "scenario": args.scenario,
         "coverage": args.coverage,
         "scenario_digest": config.digest(),
-        "checkpoint": str(args.checkpoint),
+        "checkpoint": str(args.policy),
         "checkpoint_scenario_digest": meta.scenario_digest,
         "training_seed": meta.seed,
         "tracker_q_m2_s3": tracker.q_m2_s3,

@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=500, help="training episodes (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the rollouts and of training (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("policies/intent"), help="checkpoint directory")
-    p.add_argument("--scenario", default="static", choices=sorted(SCENARIOS), help="scenario (default: %(default)s)")
+    p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument(
         "--window",
         type=int,
@@ -65,9 +65,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=int, default=1, help="keep every stride-th prediction time (default: %(default)s)")
     p.add_argument("--q", type=float, default=None, help="tracker process noise q in m^2/s^3 (default: tracker's)")
     p.add_argument(
-        "--threads", type=int, default=default(TrainConfig, "threads"), help="torch threads (default: %(default)s)"
-    )
-    p.add_argument(
         "--eval-episodes",
         type=int,
         default=0,
@@ -97,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.torch_threads)
     started = time.perf_counter()
     config = get_scenario(args.scenario)
     layout = IntentLayout(window_steps=args.window, horizon_steps=args.horizon_steps, dt_s=config.dt_s)
@@ -113,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         horizon_steps=layout.horizon_steps,
     )
     train_config = TrainConfig(
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.torch_threads
     )
     result = train(dataset, model_config, train_config, progress=progress)
     predictor = IntentPredictor(result.model, layout)
