@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         batches={args.episode // EVAL_BATCH},
     )
     traj = result.trajectories[within]
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = plt.subplots(figsize=(6.4, 7.6))  # the legend goes under the map
     draw_trajectory(
         ax, traj, config, title=f"{args.method}, {args.scenario}, seed {args.seed} ep {args.episode}", legend=True
     )
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         0.01,
         0.01,
         f"icsrl plot-episode --method {args.method} --scenario {args.scenario} --seed {args.seed} "
-        f"--episode {args.episode} --episodes {args.episodes}",
+        f"--episode {args.episode} --episodes {args.episodes}" + (f" --policy {args.policy}" if args.policy else ""),
         fontsize=7,
         color="0.4",
     )
