@@ -94,6 +94,10 @@ class MethodSpec:
         missing = [p for p in self.requires if not (REPO_ROOT / p).exists()]
         if missing:
             return f"needs {', '.join(missing)} (not found under {REPO_ROOT})"
+        if self.learned and self.requires:  # the shipped policy too must be this method's (icsrl report)
+            made_for = policy_method(REPO_ROOT / self.requires[0])
+            if made_for is not None and made_for != self.name:
+                return f"its shipped policy {self.requires[0]} was made for method {made_for!r}, not {self.name!r}"
         return None
 
     def build(self, config: ScenarioConfig, seed: int | None = None, policy_dir: str | Path | None = None) -> Method:

@@ -169,3 +169,19 @@ def test_replay_of_a_log_with_frames_but_no_decisions_still_reports(tmp_path: Pa
     log = tlog_with_heartbeats(tmp_path / "flight.tlog")
     assert main(["replay", str(log)]) == 0
     assert "3 frames" in capsys.readouterr().out
+
+
+def test_a_shipped_policy_of_another_method_is_refused_too(
+    ics_copy: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """What ``icsrl report`` (which takes no --policy) builds: the folder a method ships with."""
+    import dataclasses
+
+    from icsrl_mav import methods
+
+    monkeypatch.setattr(methods, "REPO_ROOT", tmp_path)
+    swapped = dataclasses.replace(methods.METHODS["ca"], requires=(ics_copy.name,))
+    reason = swapped.unavailable()
+    assert reason is not None and f"{ics_copy.name} was made for method 'ics', not 'ca'" in reason, reason
+    assert dataclasses.replace(methods.METHODS["ics"], requires=(ics_copy.name,)).unavailable() is None
+    assert methods.METHODS["ics"].unavailable() is not None  # policies/ics is not under tmp_path
