@@ -87,7 +87,9 @@ def test_init_names_what_does_not_match(tmp_path: Path, capsys) -> None:
     assert main([*base, "--method", "ca", "--out", str(tmp_path / "ca")]) == 0
     capsys.readouterr()
     assert main([*base, "--method", "ddqn", "--out", str(tmp_path / "x"), "--init", str(tmp_path / "ca")]) == 2
-    assert "experts ['nav', 'main', 'eva'] are not this run's ['.']" in capsys.readouterr().err
+    assert (
+        f"--init {tmp_path / 'ca'}: that policy folder was made for method 'ca', not 'ddqn'" in capsys.readouterr().err
+    )
     wider = ["--set", "hidden_sizes=16,16", "--init", str(tmp_path / "ca")]
     assert main([*base, "--method", "ca", "--out", str(tmp_path / "y"), *wider]) == 2
     assert "hidden_sizes: stored [32, 32], this run [16, 16]" in capsys.readouterr().err
