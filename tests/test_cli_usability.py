@@ -186,3 +186,19 @@ def test_the_demos_output_folder_is_ignored_by_git() -> None:
     if done.returncode == 128:
         pytest.skip(f"not a git checkout: {done.stderr.strip()}")
     assert done.returncode == 0, "demo/ (icsrl demo's default --out) is not in .gitignore"
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "custom_mode", "name"),
+    [("PX4", 6 << 16, "OFFBOARD"), ("PX4", 4 << 16 | 3 << 24, "LOITER"), ("ARDUPILOTMEGA", 4, "GUIDED"),
+     ("ARDUPILOTMEGA", 9, "LAND"), ("ARDUPILOTMEGA", 99, "99")],
+)  # fmt: skip
+def test_modes_are_named_as_the_autopilot_names_them(autopilot: str, custom_mode: int, name: str) -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from icsrl_mav.link.autopilot import mode_name
+    from icsrl_mav.link.telemetry import VehicleIdentity
+
+    kind = getattr(mav, f"MAV_AUTOPILOT_{autopilot}")
+    vehicle = VehicleIdentity(1, 1, kind, mav.MAV_TYPE_QUADROTOR, custom_mode=custom_mode)
+    assert mode_name(vehicle) == name
