@@ -680,4 +680,9 @@ def run_episodes_via_mavlink(
     stats = concat_stats(parts)
     decisions = sum(m.decisions for m in missions)
     result = EvaluationResult(stats=stats, returns=np.empty(0), decision_s_per_step=decide_s / max(decisions, 1))
+    records = [r for m in missions for r in m.records]
+    if any(r.expert is not None for r in records):  # an ensemble: its usage, by name, as in-process
+        usage = summarise_experts(records)
+        result.expert_steps = np.array(list(usage.values()), dtype=np.int64)
+        result.expert_names = tuple(usage)
     return result, missions
