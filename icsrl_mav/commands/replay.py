@@ -74,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from icsrl_mav.commands._common import check_writable, write_json
+    from icsrl_mav.commands._common import check_writable, plural, write_json
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.link.replay import (
         check_has_frames,
@@ -131,7 +131,10 @@ def run(args: argparse.Namespace) -> int:
     if args.publish is not None:
         print(f"replay: publishing {args.file} to {args.publish} at {args.speed:g}x")
         sent = publish_log(args.file, args.publish, args.speed, say=print)
-        print(f"replay: published {sent.frames} frames, {sent.log_s:.1f} s of the log in {sent.wall_s:.1f} s wall")
+        print(
+            f"replay: published {plural(sent.frames, 'frame')}, {sent.log_s:.1f} s of the log "
+            f"in {sent.wall_s:.1f} s wall"
+        )
 
     make = None if build is None else (lambda: build(config, seed))
     result = replay_log(args.file, make, config, scale, decisions=decisions, threats_seed=threats_seed, target=target)
@@ -150,7 +153,10 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         _plot(args.plot, result, config, method_name, scale)
     if result.error is not None:
-        print(f"icsrl replay: error: {result.error} (replayed the {result.frames} frames before it)", file=sys.stderr)
+        print(
+            f"icsrl replay: error: {result.error} (replayed the {plural(result.frames, 'frame')} before it)",
+            file=sys.stderr,
+        )
         return 2
     return 0
 
