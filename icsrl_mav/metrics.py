@@ -1,4 +1,4 @@
-"""The project's metrics, defined once (see DESIGN.md, "Metrics").
+"""The project's metrics, defined once (docs/architecture.md, "Metrics").
 
 - SR: share of episodes that end in success, with a Wilson 95% interval.
 - AEC: mean exposure events per episode. An event starts on a step where the UAV is inside

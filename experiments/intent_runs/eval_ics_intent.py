@@ -1,7 +1,7 @@
 """icsrl evaluate --method ics with another intent model (shipped experts): the same run_episodes,
 summary and JSON as `icsrl evaluate`, with intent_stage_factory=load_intent_stage_factory(config, DIR).
 
-Usage, from the repository root: ``python docs/intent_runs/eval_ics_intent.py --scenario static
+Usage, from the repository root: ``python experiments/intent_runs/eval_ics_intent.py --scenario static
 --episodes 1000 --seed 0 --intent-model DIR --json OUT.json``."""
 
 import argparse
@@ -40,7 +40,7 @@ summary["scenario_digest"] = config.digest()
 summary["intent_model"] = str(args.intent_model)
 summary["wall_s"] = round(time.perf_counter() - t0, 1)
 summary["command"] = (
-    f"python docs/intent_runs/eval_ics_intent.py --scenario {args.scenario} --episodes {args.episodes} "
+    f"python experiments/intent_runs/eval_ics_intent.py --scenario {args.scenario} --episodes {args.episodes} "
     f"--seed {args.seed} --intent-model {args.intent_model}"
 )
 print(format_table(summary))

@@ -11,7 +11,7 @@ time of each decision over the R passes is reported, as ``--best-of`` does, and,
 R passes of the real pipeline in the same run.
 
 So the "free" figures are a floor for a compiled core of those stages (it would add its own
-tens of microseconds). Usage, from the repository root: ``[R=5] python docs/intent_runs/free_stages.py``.
+tens of microseconds). Usage, from the repository root: ``[R=5] python experiments/intent_runs/free_stages.py``.
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ It times the torch inference path (``IntentLSTM.infer`` on the predictor's detac
 the code had up to 3cdf5ba; since then the LSTM runs in ONNX Runtime and that path is gone, so run
 it in a checkout of 3cdf5ba (``git worktree add /tmp/at_3cdf5ba 3cdf5ba``).
 
-Usage, from the repository root, after training the models into /tmp (docs/fly.md, "A cheaper
-intent model"): ``[R=5] [DOUBLE=1] python docs/intent_runs/lstm_breakdown.py [MODEL_DIR|cv ...]``."""
+Usage, from the repository root, after training the models into /tmp (docs/history.md, "A cheaper
+intent model"): ``[R=5] [DOUBLE=1] python experiments/intent_runs/lstm_breakdown.py [MODEL_DIR|cv ...]``."""
 
 import os
 import sys

@@ -3,7 +3,7 @@ fed the last L of its own steps of those windows. Otherwise as `icsrl evaluate-i
 rollout from the shipped checkpoint, seed 2000, 200 episodes, H = 5 s, r = 25 m).
 
 Usage, from the repository root, after training the models into /tmp/intent_{h32_l24,h32_l12,h16_l12}:
-``python docs/intent_runs/same_samples.py static full OUT.json`` (or ``contested sensor``)."""
+``python experiments/intent_runs/same_samples.py static full OUT.json`` (or ``contested sensor``)."""
 
 import dataclasses
 import json

@@ -1,4 +1,4 @@
-"""Prediction accuracy metrics, defined once (DESIGN.md, "Metrics").
+"""Prediction accuracy metrics, defined once (docs/architecture.md, "Metrics").
 
 For predictions ``(B, K, 2)`` and true positions ``(B, K, 2)`` over leads dt..K dt and a horizon
 index ``h`` (lead ``(h + 1) dt``):
@@ -7,7 +7,7 @@ index ``h`` (lead ``(h + 1) dt``):
 - FDE: mean over samples of the error at the horizon lead (m);
 - PA: share of samples whose horizon error is at most ``radius_m``.
 
-The defaults of the horizon and the radius (DESIGN.md: H = 5 s, r = 25 m) are
+The defaults of the horizon and the radius (docs/architecture.md: H = 5 s, r = 25 m) are
 :data:`PA_HORIZON_S` and :data:`PA_RADIUS_M`; every command and test reads them from here.
 """
 

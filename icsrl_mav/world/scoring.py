@@ -1,6 +1,6 @@
 """Scoring: exposure and attack accounting, episode outcomes, and the reward terms.
 
-Definitions (``docs/scenario.md``, the metrics of ``DESIGN.md``):
+Definitions (``docs/scenario.md``, the metrics of ``docs/architecture.md``):
 
 - *exposed*: inside some hostile's ``detect_radius_m``; an *exposure event* starts on a step
   that is exposed after one that was not (AEC counts these).
