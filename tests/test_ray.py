@@ -9,6 +9,7 @@ import csv
 import json
 import os
 import signal
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -28,21 +29,26 @@ VOLATILE = {"decision_time_ms_per_step", "wall_s", "env_steps_per_s", "command"}
 
 @pytest.fixture(scope="module", autouse=True)
 def ray_instance() -> Iterator[None]:
-    """One local Ray instance for the module; ``--ray`` runs use this connection (see ``ray_session``)."""
+    """One local Ray instance for the module; ``--ray`` runs use this connection (see ``ray_session``).
+
+    Its session files (sockets, logs, spilled objects) go to a folder of its own, removed after,
+    not Ray's machine-wide ``/tmp/ray``; short, since Ray's socket paths must fit in 107 bytes."""
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    ray.init(
-        address="local",  # a new instance, whatever else runs on this machine
-        num_cpus=2,
-        include_dashboard=False,
-        object_store_memory=100 * 1024 * 1024,
-        logging_level="WARNING",
-        log_to_driver=False,
-    )
-    try:
-        yield
-    finally:
-        ray.shutdown()
+    with tempfile.TemporaryDirectory(prefix="icsrl-ray-") as temp_dir:
+        ray.init(
+            address="local",  # a new instance, whatever else runs on this machine
+            num_cpus=2,
+            include_dashboard=False,
+            object_store_memory=100 * 1024 * 1024,
+            logging_level="WARNING",
+            log_to_driver=False,
+            _temp_dir=temp_dir,
+        )
+        try:
+            yield
+        finally:
+            ray.shutdown()
 
 
 def stable(data: Any) -> Any:
@@ -90,7 +96,8 @@ def test_report_on_ray_writes_the_files_of_a_local_run(tmp_path: Path, monkeypat
     )
     data = json.loads((on_ray / "results" / "results.json").read_text())
     assert stable(data) == stable(json.loads((local / "results" / "results.json").read_text()))
-    assert data["command"].endswith("--scenarios static dynamic")  # --ray is not part of the result
+    # the command line records every argument it was run with, --ray included; nothing else differs
+    assert data["command"].endswith("--scenarios static dynamic --ray local --no-progress"), data["command"]
     assert all(len(run["returns"]) == 150 for runs in data["scenarios"].values() for run in runs.values())
     assert _table_without_timing(on_ray / "results.md") == _table_without_timing(local / "results.md")
     for figure in ("returns_boxplot.png", "trajectory_gallery.png"):  # drawn from the same numbers: the same bytes
@@ -98,10 +105,11 @@ def test_report_on_ray_writes_the_files_of_a_local_run(tmp_path: Path, monkeypat
 
 
 def _table_without_timing(path: Path) -> list[str]:
-    """The markdown, with the decision-time column (column 7 of the tables) removed."""
+    """The markdown, with the decision-time column (column 7 of the tables) removed and ``--ray
+    local`` dropped from the command lines it quotes (they record every argument)."""
     return [
         "|".join(c for i, c in enumerate(line.split("|")) if i != 7) if line.startswith("|") else line
-        for line in path.read_text().splitlines()
+        for line in path.read_text().replace(" --ray local", "").splitlines()
     ]
 
 

@@ -54,9 +54,11 @@ class ReportConfig:
     def markdown_path(self) -> Path:
         return self.out_dir.parent / f"{self.out_dir.name}.md"
 
-    def reproduce(self) -> str:
+    def reproduce(self, how: bool = True) -> str:
         """The ``icsrl report`` command line of this configuration: every argument that differs from
-        its default (``--jobs``, ``--ray`` and ``--no-progress`` included), ``command`` if set."""
+        its default (``--jobs``, ``--ray`` and ``--no-progress`` included), ``command`` if set.
+        ``how=False`` leaves out those three, which change how the report runs, not what it holds
+        (the figures' footers: the same figure, byte for byte, however it was computed)."""
         if self.command:
             return self.command
         words = ["icsrl", "report", "--episodes", str(self.episodes), "--seed", str(self.seed)]
@@ -65,6 +67,8 @@ class ReportConfig:
             words += ["--methods", *self.methods]
         if tuple(self.scenarios) != SCENARIO_NAMES:
             words += ["--scenarios", *self.scenarios]
+        if not how:
+            return shlex.join(words)
         if self.jobs != 1:
             words += ["--jobs", str(self.jobs)]
         if self.ray is not None:

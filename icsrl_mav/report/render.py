@@ -98,6 +98,17 @@ def failure_table(runs: dict[str, MethodRun]) -> str:
     return "\n".join(rows)
 
 
+REPRODUCTION = (
+    "Reproduction: the same command on the same machine gives these numbers and files bit for bit. On "
+    "another x86-64 CPU, NumPy's, torch's and ONNX Runtime's SIMD kernels differ in the last bits, a learned "
+    "policy's choice flips where two actions' values are that close, and a few episodes fly another path: "
+    "each cell's successful episodes stay within 5 and its exposure events within 15 of the numbers here "
+    "(of 1000 episodes; `tests/test_reproduction.py` checks the ICS-RL `static` cell on every test run, with "
+    "and without NumPy's SIMD kernels)."
+)
+"""What a seed reproduces where (the tolerance is ``tests/test_reproduction.py``'s)."""
+
+
 def write_markdown(report: Report, path: Path) -> Path:
     cfg = report.config
     rel = Path(cfg.out_dir.name)
@@ -115,6 +126,8 @@ def write_markdown(report: Report, path: Path) -> Path:
         f"(Python {platform.python_version()}, CPU shared with other work, so indicative only). The paper's "
         "numbers come from 50 Monte Carlo runs of its own simulator (`docs/architecture.md`): compare trends, "
         "not digits, since its scenario parameters are only partly published.",
+        "",
+        REPRODUCTION,
         "",
     ]
     if report.skipped:
@@ -152,7 +165,8 @@ def write_markdown(report: Report, path: Path) -> Path:
 
 
 def _figure_footer(fig: Any, report: Report) -> None:
-    fig.text(0.5, 0.005, f"reproduce: {report.config.reproduce()}", ha="center", va="bottom", fontsize=8, color="0.3")
+    command = report.config.reproduce(how=False)
+    fig.text(0.5, 0.005, f"reproduce: {command}", ha="center", va="bottom", fontsize=8, color="0.3")
 
 
 MEAN_MARK = {"marker": "^", "markerfacecolor": "tab:green", "markeredgecolor": "tab:green"}
