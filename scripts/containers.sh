@@ -11,7 +11,7 @@
 # which tests/test_containers.py reads: docker cannot start here -> {"available": false, "reason"}
 # (the tests skip with that reason; exit 0); a later step fails -> {"available": true,
 # "failed_step", "reason"} (the tests fail naming the step; exit 1). Cached between runs: the base
-# rootfs tarball in ~/.cache/icsrl-mav/ (ICSRL_CACHE), the wheelhouse in docker/wheels/, docker's layers.
+# rootfs tarball and the wheelhouse in ~/.cache/icsrl-mav/ (ICSRL_CACHE), docker's layers.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,7 +24,12 @@ BASE_TARBALL=$CACHE/base-$SUITE.tar.gz
 VEHICLE_IMAGE=icsrl-mav/vehicle:local
 POLICY_IMAGE=icsrl-mav/policy:local
 BROKER_IMAGE=icsrl-mav/broker:local
-OFFLINE_PIP="--no-index --find-links /wheels"
+# The wheelhouse: outside the build context (the images never copy it), served to the builds over
+# loopback HTTP on this port (another free one if it is taken; the port is part of the dependency
+# layers' cache key, so a fixed one keeps them cached from run to run).
+WHEELS=${ICSRL_WHEELS:-$CACHE/wheels}
+WHEELS_PORT=${ICSRL_WHEELS_PORT:-38517}
+WHEELS_SERVER_PID=""
 DAEMON_WAIT_S=60
 PYTHON=${PYTHON:-python3}
 mkdir -p "$STATE"
@@ -154,53 +159,126 @@ step_base() {
 }
 
 step_wheels() {
-  local pip=.venv/bin/pip requirements stamp=docker/wheels/.requirements
+  local pip=.venv/bin/pip requirements stamp=$WHEELS/.requirements
   [ -x "$pip" ] || fail "wheels: no $pip (run scripts/setup.sh)" || return 1
   requirements=$("$PYTHON" docker/requirements.py pyproject.toml) || fail "wheels: cannot read pyproject.toml" || return 1
   requirements+=$'\nsetuptools>=68'
-  # The wheelhouse of the same requirement list is reused (delete docker/wheels/*.whl to refresh it).
+  # An older set-up kept the wheelhouse in docker/wheels/, inside every build context: moved, not rebuilt.
+  if [ ! -e "$WHEELS" ] && [ -f docker/wheels/.requirements ]; then
+    say "wheels: moving docker/wheels/*.whl (out of the build context) to $WHEELS"
+    mkdir -p "$WHEELS"
+    mv docker/wheels/*.whl docker/wheels/.requirements "$WHEELS"/
+  fi
+  # The wheelhouse of the same requirement list is reused (delete $WHEELS to refresh it).
   if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$requirements" ]; then
-    say "wheels: docker/wheels/ holds this requirement list ($(find docker/wheels -name '*.whl' | wc -l) wheels)"
+    say "wheels: $WHEELS holds this requirement list ($(find "$WHEELS" -name '*.whl' | wc -l) wheels)"
     return 0
   fi
-  say "wheels: pip wheel the runtime requirements into docker/wheels/"
+  say "wheels: pip wheel the runtime requirements into $WHEELS"
+  mkdir -p "$WHEELS"
   rm -f "$stamp"
   # torch comes from this machine's pip config (a local CPU wheel), pinned in pyproject.toml.
-  if ! "$pip" wheel --quiet --wheel-dir docker/wheels --find-links docker/wheels -r <(echo "$requirements") \
+  if ! "$pip" wheel --quiet --wheel-dir "$WHEELS" --find-links "$WHEELS" -r <(echo "$requirements") \
     >"$STATE/wheels.log" 2>&1; then
     fail "wheels: pip wheel failed: $(grep -v "^WARNING: Location 'file://" "$STATE/wheels.log" | tail -n 2 | tr '\n' ' ')" ||
       return 1
   fi
   echo "$requirements" >"$stamp"
-  say "wheels: $(find docker/wheels -name '*.whl' | wc -l) wheels, $(du -sh docker/wheels | cut -f1)"
+  say "wheels: $(find "$WHEELS" -name '*.whl' | wc -l) wheels, $(du -sh "$WHEELS" | cut -f1)"
+}
+
+# A static HTTP server of $WHEELS on 127.0.0.1 for the builds (pip --find-links); it ends with this
+# script (stop_wheels_server, on exit and on INT/TERM) or, killed with it, when its parent is gone.
+WHEELS_SERVER='
+import functools, http.server, os, pathlib, sys, threading, time
+folder, port, portfile = sys.argv[1], int(sys.argv[2]), pathlib.Path(sys.argv[3])
+handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=folder)
+try:
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
+except OSError:
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+parent = os.getppid()
+def orphaned():
+    while os.getppid() == parent:
+        time.sleep(1)
+    os._exit(0)
+threading.Thread(target=orphaned, daemon=True).start()
+portfile.write_text(str(server.server_address[1]))
+server.serve_forever()
+'
+
+start_wheels_server() {
+  local portfile=$STATE/wheels.port
+  rm -f "$portfile"
+  "$PYTHON" -c "$WHEELS_SERVER" "$WHEELS" "$WHEELS_PORT" "$portfile" >"$STATE/wheels-server.log" 2>&1 </dev/null 9>&- &
+  WHEELS_SERVER_PID=$!
+  trap stop_wheels_server EXIT
+  trap 'exit 130' INT
+  trap 'exit 143' TERM
+  for _ in $(seq 40); do
+    [ -s "$portfile" ] && break
+    kill -0 "$WHEELS_SERVER_PID" 2>/dev/null || break
+    sleep 0.25
+  done
+  [ -s "$portfile" ] || fail "images: the wheelhouse server did not start: $(tail -n 2 "$STATE/wheels-server.log" | tr '\n' ' ')" ||
+    return 1
+  WHEELS_URL=http://127.0.0.1:$(cat "$portfile")/
+  [ "$(cat "$portfile")" = "$WHEELS_PORT" ] ||
+    say "images: port $WHEELS_PORT is taken, the wheelhouse is served on $WHEELS_URL (dependency layers rebuilt)"
+}
+
+stop_wheels_server() {
+  [ -n "$WHEELS_SERVER_PID" ] || return 0
+  kill "$WHEELS_SERVER_PID" 2>/dev/null || true
+  wait "$WHEELS_SERVER_PID" 2>/dev/null || true
+  WHEELS_SERVER_PID=""
 }
 
 build() {
-  local name=$1 dockerfile=$2 tag=$3
+  local name=$1 dockerfile=$2 tag=$3 start
   shift 3
-  # The classic builder: Debian's dockerd 20.10 with a newer client has no buildx here.
-  # Host networking: a build step needs no bridge (and the broker's apt reaches the mirror).
+  start=$(date +%s.%N)
+  # The classic builder: Debian's dockerd 20.10 with a newer client has no buildx.
+  # Host networking: the build reaches the wheelhouse on the host's loopback (and the broker's apt the mirror).
   if ! DOCKER_BUILDKIT=0 docker build --network host -f "$dockerfile" -t "$tag" --build-arg BASE_IMAGE="$BASE_IMAGE" "$@" . \
     >"$STATE/build-$name.log" 2>&1; then
     fail "images: docker build $dockerfile failed: $(tail -n 3 "$STATE/build-$name.log" | tr '\n' ' ')" || return 1
   fi
-  say "images: $tag ($(docker image inspect "$tag" --format '{{.Size}}' | awk '{printf "%.0f MB", $1 / 1e6}'))"
+  local seconds megabytes
+  seconds=$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN {printf "%.1f", b - a}')
+  megabytes=$(docker image inspect "$tag" --format '{{.Size}}' | awk '{printf "%.0f", $1 / 1e6}')
+  echo "$name $seconds $megabytes" >>"$STATE/images.txt"
+  say "images: $tag ($megabytes MB, built in $seconds s)"
 }
 
 step_images() {
-  build vehicle docker/vehicle.Dockerfile "$VEHICLE_IMAGE" --build-arg PIP_SOURCE="$OFFLINE_PIP" || return 1
-  build policy docker/policy.Dockerfile "$POLICY_IMAGE" --build-arg PIP_SOURCE="$OFFLINE_PIP" || return 1
+  [ -s "$WHEELS/.requirements" ] || fail "images: no wheelhouse in $WHEELS (bash scripts/containers.sh wheels)" || return 1
+  rm -f "$STATE/images.txt"
+  start_wheels_server || return 1
+  # The wheelhouse's digest: a cache key of the dependency layers (WHEELHOUSE in the Dockerfiles).
+  local digest rc=0
+  digest=$(find "$WHEELS" -maxdepth 1 -name '*.whl' -printf '%f %s\n' | sort | sha256sum | cut -c1-16)
+  local offline=(--build-arg PIP_SOURCE="--no-index --find-links $WHEELS_URL" --build-arg WHEELHOUSE="$digest")
+  build vehicle docker/vehicle.Dockerfile "$VEHICLE_IMAGE" "${offline[@]}" &&
+    build policy docker/policy.Dockerfile "$POLICY_IMAGE" "${offline[@]}" || rc=1
+  stop_wheels_server
+  [ "$rc" -eq 0 ] || return 1
   build broker docker/broker.Dockerfile "$BROKER_IMAGE" || return 1
 }
 
 write_status() {
   "$PYTHON" - "$STATE/prepare.json" "$@" <<'EOF'
-import json, sys
+import json, pathlib, sys
 path, available, failed_step, reason, seconds = sys.argv[1:6]
 status = {"available": available == "1", "failed_step": failed_step or None, "reason": reason or None}
 status["seconds"] = {k: float(v) for k, v in (item.split("=") for item in seconds.split())}
 status["images"] = {"vehicle": "icsrl-mav/vehicle:local", "policy": "icsrl-mav/policy:local",
                     "broker": "icsrl-mav/broker:local", "base": "icsrl-mav/base:bookworm"}
+# each image's build: wall seconds and size (scripts/containers.sh build)
+builds = pathlib.Path(path).with_name("images.txt")
+if builds.exists():
+    status["builds"] = {name: {"seconds": float(s), "megabytes": int(mb)}
+                        for name, s, mb in (line.split() for line in builds.read_text().splitlines())}
 with open(path, "w") as f:
     json.dump(status, f, indent=2)
 EOF
@@ -211,7 +289,7 @@ prepare() {
   # One set-up at a time (two test runs at once share the wheelhouse, the tags and the status).
   exec 9>"$STATE/prepare.lock"
   flock -w 3600 9 || fail "prepare: another set-up holds $STATE/prepare.lock" || return 1
-  rm -f "$STATE/prepare.json" "$STATE/reason" "$STATE/tests.json"
+  rm -f "$STATE/prepare.json" "$STATE/reason" "$STATE/tests.json" "$STATE/images.txt"
   for step in install daemon base wheels images; do
     start=$(date +%s.%N)
     if ! "step_$step"; then
@@ -260,6 +338,10 @@ for name, label in (("prepare.json", "set-up"), ("tests.json", "tests/test_conta
     seconds = data.get("seconds", {})
     parts = ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items())
     print(f"containers: {label}: {sum(seconds.values()):.1f} s ({parts})")
+    builds = data.get("builds", {})
+    if builds:
+        parts = ", ".join(f"{k} {v['seconds']:.1f} s {v['megabytes']} MB" for k, v in builds.items())
+        print(f"containers: images built: {parts}")
 EOF
 }
 

@@ -31,7 +31,7 @@ STATE = Path(os.environ.get("ICSRL_CONTAINERS_STATE", ROOT / "build" / "containe
 COMPOSE_FILE = ROOT / "docker" / "compose.yaml"
 PREPARE_WALL_S = 1800
 SET_UP_TIMEOUT = pytest.mark.timeout(PREPARE_WALL_S + 900)
-"""The first test that uses ``stack`` may run a cold set-up (about 9 min here) inside its timeout."""
+"""The first test that uses ``stack`` may run a cold set-up (about 4 min here at load 4) inside its timeout."""
 MISSION_WALL_S = 900
 """Wall caps, generous: the mission runs in lockstep, its wall time follows the machine's load."""
 SEED = 4
@@ -210,6 +210,41 @@ def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["2.13.0+cpu", "False", "[]"], done.stdout
+
+
+@SET_UP_TIMEOUT
+def test_policy_image_is_slim_and_imports_every_runtime_requirement(stack: Stack) -> None:
+    # docker/policy.Dockerfile removes torch's headers and C++ tests and the packages' test suites
+    modules = ["numpy", "scipy", "gymnasium", "torch", "safetensors", "pymavlink", "matplotlib", "tqdm"]
+    modules += ["aiomqtt", "onnx", "onnxruntime", "icsrl_mav.agents", "icsrl_mav.cli"]
+    script = (
+        "import importlib, os, torch; "
+        f"[importlib.import_module(m) for m in {modules!r}]; "
+        "root = os.path.dirname(torch.__file__); "
+        "print(sorted(d for d in ('include', 'test', 'share') if os.path.exists(os.path.join(root, d))), "
+        "os.listdir(os.path.join(root, 'bin')))"
+    )
+    done = subprocess.run(
+        ["docker", "run", "--rm", "--entrypoint", "python", stack.policy, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["[]", "['torch_shm_manager']"], done.stdout
+
+
+def _layers(image: str) -> list[str]:
+    inspect = ["docker", "image", "inspect", "--format", "{{json .RootFS.Layers}}", image]
+    return json.loads(subprocess.run(inspect, capture_output=True, text=True, check=True).stdout)
+
+
+@SET_UP_TIMEOUT
+def test_vehicle_and_policy_images_share_the_base_and_dependency_layers(stack: Stack) -> None:
+    # the base, the vehicle's requirement list, /opt/venv with numpy and pymavlink (the Dockerfiles' shared start)
+    vehicle, policy = _layers(stack.vehicle), _layers(stack.policy)
+    assert vehicle[:3] == policy[:3], (vehicle, policy)
+    assert vehicle[3] != policy[3]
 
 
 @SET_UP_TIMEOUT
