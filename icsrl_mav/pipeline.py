@@ -12,6 +12,13 @@ Per decision step (whole multiples of the scenario's ``dt_s`` of vehicle time):
   address, kept while it lives)
   -> ``Method.decide`` -> :class:`DecisionRecord` (JSON-serialisable, the decision log's line).
 
+The episode time a decision sees (``DecisionInput.t_s``, the scan time of an ICS-RL method's
+tracker) always advances with the decision steps: it is the reported ``MissionState.episode_t_s``,
+carried forward on the decision steps (the previous decision's episode time plus the steps
+since) where the report lags, e.g. its NAMED_VALUE_FLOAT was lost, arrives late, came out of
+order or the referee has not stepped yet (:meth:`DecisionPipeline.episode_time`). A method never
+sees one episode time twice, so a link fault cannot end a mission in the tracker.
+
 A method that needs track history or intent predictions (ICS-RL) keeps its own ``IntentStage``
 inside; the pipeline gives every method the same measured input. A method with state sized by
 the batch may offer ``prepare(n)``: the pipeline calls ``prepare(1)`` when it is made, so the
@@ -32,6 +39,7 @@ speed never drops below ``v_min``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -183,6 +191,9 @@ class DecisionRecord:
     rejected: tuple[dict[str, Any], ...] = ()
     """Reports not used this step, with the reason."""
     scale: float = 1.0
+    episode_carried_s: float = 0.0
+    """How far the episode time was carried past the reported one (0: as reported; see
+    :meth:`DecisionPipeline.episode_time`)."""
 
     @property
     def command(self) -> tuple[float, float]:
@@ -228,6 +239,8 @@ class DecisionRecord:
             "action": None if d.action is None else int(d.action[0]),
             "expert": self.expert,
         }
+        if self.episode_carried_s:
+            out["episode_carried_s"] = self.episode_carried_s
         for key, value in d.info.items():
             out[key] = _jsonable_row(value)
         return out
@@ -251,6 +264,8 @@ class DecisionPipeline:
         self.slots = HostileSlots(config.scenario.n_hostiles, config.icao_base)
         self.start_t_s: float | None = None
         self.last_step = -1
+        self.last_episode_t_s: float | None = None
+        """The episode time the last decision saw (None before the first)."""
         self.method.reset(None)
         prepare = getattr(method, "prepare", None)  # a method with state per batch size builds it now
         if prepare is not None:
@@ -264,6 +279,7 @@ class DecisionPipeline:
         """Decisions fall at ``t_s + j * dt_s`` of vehicle time from now on."""
         self.start_t_s = t_s
         self.last_step = -1
+        self.last_episode_t_s = None
 
     def step_at(self, t_s: float) -> int | None:
         """The decision step due at vehicle time ``t_s`` (a new whole step), else None."""
@@ -276,6 +292,18 @@ class DecisionPipeline:
     def decision_time(self, step: int) -> float:
         assert self.start_t_s is not None
         return self.start_t_s + step * self.dt_s
+
+    def episode_time(self, step: int, reported_s: float) -> float:
+        """The episode time decision ``step`` sees: the reported one, or, where that lags, the last
+        decision's plus the decision steps since (whole steps of ``dt_s``): strictly later than the
+        last decision's, so the tracker of a method never gets one scan time twice.
+
+        Pure: :meth:`decide` calls it and remembers the answer.
+        """
+        if self.last_episode_t_s is None or step <= self.last_step:
+            return reported_s
+        carried_s = self.last_episode_t_s + (step - self.last_step) * self.dt_s
+        return reported_s if reported_s >= carried_s - STEP_TOLERANCE_S else carried_s
 
     def build_input(
         self, t_s: float, own: OwnState, hostiles: Iterable[HostileMeasurement], mission: MissionState
@@ -356,22 +384,35 @@ class DecisionPipeline:
         return x, tuple(used), tuple(rejected)
 
     def decide(
-        self, t_s: float, own: OwnState, hostiles: Iterable[HostileMeasurement], mission: MissionState
+        self,
+        t_s: float,
+        own: OwnState,
+        hostiles: Iterable[HostileMeasurement],
+        mission: MissionState,
+        step: int | None = None,
     ) -> DecisionRecord:
-        """Decide at vehicle time ``t_s`` (the caller checks :meth:`step_at` first).
+        """Decide at vehicle time ``t_s`` (the caller checks :meth:`step_at` first), as decision
+        ``step`` (None: the step due at ``t_s``, or the one after the last).
 
         Raises :class:`InputError` on a non-finite own state (nothing is decided then).
         """
         values = (own.north_m, own.east_m, own.vn_m_s, own.ve_m_s, own.yaw_rad, t_s)
         if not all(math.isfinite(v) for v in values):
             raise InputError(f"pipeline: non-finite own state at t={t_s} s: {own}")
-        step = self.step_at(t_s)
         if step is None:
+            step = self.step_at(t_s)
+        if step is None or step <= self.last_step:
             step = self.last_step + 1
+        episode_t_s = self.episode_time(step, mission.episode_t_s)
+        carried_s = episode_t_s - mission.episode_t_s
+        if carried_s:
+            mission = dataclasses.replace(mission, episode_t_s=episode_t_s)
         self.last_step = step
+        if math.isfinite(episode_t_s):
+            self.last_episode_t_s = episode_t_s
         x, used, rejected = self.build_input(t_s, own, hostiles, mission)
         decision = self.method.decide(x)
-        return DecisionRecord(t_s, step, x, decision, used, rejected, self.config.scale)
+        return DecisionRecord(t_s, step, x, decision, used, rejected, self.config.scale, carried_s)
 
 
 @dataclass

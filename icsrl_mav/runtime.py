@@ -6,15 +6,32 @@ lockstep step request (``sim_vehicle --lockstep``) is stepped, anything else run
 clock. :func:`fly_mission` then flies one mission:
 
 1. take off (unless the vehicle already flies in GUIDED, as ``sim_vehicle --airborne``);
-2. every ``1 / rate_hz`` s: read telemetry; at each whole decision step of vehicle time build
-   the decision with :class:`~icsrl_mav.pipeline.DecisionPipeline`; stream the velocity +
+2. every ``1 / rate_hz`` s: read telemetry; at each whole decision step of the decision clock
+   build the decision with :class:`~icsrl_mav.pipeline.DecisionPipeline`; stream the velocity +
    yaw-rate setpoint from :class:`~icsrl_mav.pipeline.CommandIntegrator`;
 3. end on the scenario's outcome, then hold, land or return (``on_exit``).
 
-Failsafes: no telemetry for more than 1 s stops the setpoint stream (the autopilot's own
-timeout then holds the vehicle: ArduPilot's GUID_TIMEOUT); if it does not come back within
-``link_lost_s`` the mission ends with :data:`EXIT_LINK_LOST`. SIGINT/SIGTERM end the loop and
-leave the vehicle in the ``on_exit`` mode, never flying the last command.
+The decision clock is the time of the newest own fix (LOCAL_POSITION_NED, else
+GLOBAL_POSITION_INT: ``Telemetry.fix_t_s``), not the newest ``time_boot_ms`` of any frame. A
+decision is about the vehicle's state, so it is due once the state at its time is known, never
+before: an ATTITUDE stamped 45 ms after the position (PX4) cannot fire it, and the in-process
+referee (``--threats sim:SEED``), stepped by the same fixes at the top of each tick, has always
+taken the fix a decision uses. A duplicated or reordered fix cannot move it back
+(:class:`~icsrl_mav.link.telemetry.Telemetry` ignores an older fix); a lost fix delays the
+decision to the next one; a jump forward skips the steps jumped (the decision after it is the
+last step due). The decision is made at that fix's time; hostile reports are stamped with the fix
+before them, so none is "from the future". The episode time the method (and an ICS-RL tracker)
+sees advances with the decision steps even where its report lags (lost, late, or out of order:
+:meth:`~icsrl_mav.pipeline.DecisionPipeline.episode_time`), so no link fault gives the tracker
+one scan time twice.
+
+Failsafes: no telemetry for more than 1 s, or a decision clock that has not moved for 1 s of wall
+time (a stalled clock, or one that went back: a vehicle reboot) stops the setpoint stream (the
+autopilot's own timeout then holds the vehicle: ArduPilot's GUID_TIMEOUT). A failed link (reset,
+closed, a lockstep step without an answer) is a dropped link, reopened with a backoff
+(:mod:`icsrl_mav.link.session`); if telemetry does not come back within ``link_lost_s`` (wall
+time) the mission ends with :data:`EXIT_LINK_LOST`. SIGINT/SIGTERM end the loop and leave the
+vehicle in the ``on_exit`` mode, never flying the last command.
 
 Threats: ``mavlink`` reads hostiles from ADSB_VEHICLE and the scenario state from the vehicle
 (``sim_vehicle``); ``sim:SEED`` runs the scenario's hostiles and the referee in this process
@@ -66,6 +83,8 @@ from icsrl_mav.world import OUTCOMES, RUNNING, SUCCESS
 EXIT_SUCCESS, EXIT_MISSION_FAILED, EXIT_BAD_ARGS, EXIT_LINK_LOST = 0, 1, 2, 3
 OWN_STATE_MAX_AGE_S = 0.25
 """The own state a decision uses must be at most this old (vehicle time)."""
+CLOCK_STALL_WALL_S = 1.0
+"""A real-time decision clock that has not moved for this long (wall) counts as no telemetry."""
 SIM_THREAT_ALT_M = 100.0
 SIM_THREAT_FLAGS = 0x1FF
 """ADSB flags of the referee's hostiles: coords, altitude, heading, velocity, callsign, simulated."""
@@ -186,7 +205,7 @@ def open_session(
             if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
                 telemetry, tlog = session.telemetry, session.tlog
                 session.tlog = None
-                session = LockstepSession(conn)
+                session = LockstepSession(conn, address=address)
                 session.telemetry, session.tlog = telemetry, tlog
     except BaseException:
         session.close()
@@ -195,6 +214,22 @@ def open_session(
 
 
 # --- the mission ----------------------------------------------------------------------------------
+class StallWatch:
+    """Whether the decision clock has stood still for :data:`CLOCK_STALL_WALL_S` of wall time
+    (real time only: a lockstep vehicle's clock moves only when stepped)."""
+
+    def __init__(self, t_s: float, *, enabled: bool = True) -> None:
+        self.t_s = t_s
+        self.enabled = enabled
+        self.moved_wall = time.monotonic()
+
+    def stalled(self, t_s: float) -> bool:
+        now = time.monotonic()
+        if t_s > self.t_s:
+            self.t_s, self.moved_wall = t_s, now
+        return self.enabled and now - self.moved_wall > CLOCK_STALL_WALL_S
+
+
 class _Stop:
     """Set by SIGINT/SIGTERM: the loop ends at its next tick and the exit mode is set."""
 
@@ -433,8 +468,9 @@ def fly_mission(
         integrator = CommandIntegrator(c, options.scale)
         own = tel.own
         integrator.start(own.speed_m_s / options.scale, own.course_rad)
-        start_t = tel.t_s
+        start_t = own.t_s  # the decision clock (module docstring)
         pipeline.start(start_t)
+        clock = StallWatch(start_t, enabled=not session.lockstep)
         text = f"{HEADER_PREFIX} {header.replace('K=?', f'K={options.scale!r}')}".strip()[:50]
         session.log_only(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_INFO, text.encode(), 0, 0))
         limit_s = options.max_mission_s if options.max_mission_s is not None else c.time_limit_s + 60.0
@@ -459,13 +495,16 @@ def fly_mission(
                     say(f"fly: {text}")
             if publisher is not None:
                 publisher.vehicle(session)
-            t = tel.t_s
-            if session.stale or session.link_drops != drops_seen:  # a drop, even one already reconnected
+            t = tel.fix_t_s
+            stalled = clock.stalled(t)
+            link_down = session.stale or stalled
+            if link_down or session.link_drops != drops_seen:  # a drop, even one already reconnected
                 drops_seen = session.link_drops
                 if stale_since is None:
                     stale_since = time.monotonic()
-                    say("fly: no telemetry for 1 s: setpoint stream stopped (the vehicle's own timeout holds it)")
-            if session.stale:
+                    why = "decision clock stalled" if stalled and not session.stale else "no telemetry"
+                    say(f"fly: {why} for 1 s: setpoint stream stopped (the vehicle's own timeout holds it)")
+            if link_down:
                 assert stale_since is not None
                 if time.monotonic() - stale_since > options.link_lost_s:
                     result.outcome, result.reason = "link_lost", f"no telemetry for {options.link_lost_s} s"
@@ -493,12 +532,11 @@ def fly_mission(
                 break
             step = pipeline.step_at(t)
             own = tel.own
-            if step is not None and own is not None and t - own.t_s <= OWN_STATE_MAX_AGE_S:
+            if step is not None and own is not None and tel.t_s - own.t_s <= OWN_STATE_MAX_AGE_S:
                 mission = tel.mission()
                 assert mission is not None
-                t_decision = pipeline.decision_time(step)
-                hostiles = tel.hostiles_at(t) if feed is None else feed.hostiles_at(t_decision)
-                record = pipeline.decide(t_decision, own, hostiles, mission)
+                hostiles = tel.hostiles_at(t) if feed is None else feed.hostiles_at(t)
+                record = pipeline.decide(t, own, hostiles, mission, step)
                 a, w = record.command
                 integrator.command(record.t_s, a, w)
                 result.records.append(record)
@@ -514,7 +552,7 @@ def fly_mission(
                 session.log_only(_decision_frame(record))
                 if options.progress and record.step % 10 == 0:
                     say(_progress(record, mission))
-            sp = integrator.setpoint(t)
+            sp = integrator.setpoint(tel.t_s)
             target = session.target
             session.send(
                 velocity_target(

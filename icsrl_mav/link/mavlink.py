@@ -30,7 +30,10 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import select
+import socket
 import struct
+import time
 import types
 from dataclasses import dataclass
 from pathlib import Path
@@ -183,7 +186,7 @@ def connect(
     None returns at once (a listening link whose peer speaks later). A ``.tlog`` is opened
     read-only and never waits. With ``signing_key`` the link signs and checks signatures
     (unsigned frames from the vehicle are dropped). Raises :class:`LinkError` when the link
-    cannot be opened or no HEARTBEAT came.
+    cannot be opened, fails (reset, closed) before a HEARTBEAT, or no HEARTBEAT came.
     """
     spec = address if isinstance(address, ConnectionSpec) else parse_connection(address)
     if spec.kind == "tlog":
@@ -202,10 +205,40 @@ def connect(
         raise LinkError(f"cannot open {spec}: {exc}") from exc
     if signing_key is not None:
         enable_signing(conn, signing_key)
-    if wait_heartbeat_s is not None and conn.wait_heartbeat(timeout=wait_heartbeat_s) is None:
+    if wait_heartbeat_s is None:
+        return conn
+    try:
+        heartbeat = _wait_heartbeat(conn, spec, wait_heartbeat_s)
+    except LinkError:
+        conn.close()
+        raise
+    except OSError as exc:  # a peer that accepts and then resets (ConnectionResetError, ...)
+        conn.close()
+        raise LinkError(f"{spec}: the connection failed while waiting for a HEARTBEAT: {exc}") from exc
+    if heartbeat is None:
         conn.close()
         raise LinkError(f"no HEARTBEAT on {spec} within {wait_heartbeat_s} s (wall)")
     return conn
+
+
+def _wait_heartbeat(conn: mavutil.mavfile, spec: ConnectionSpec, timeout_s: float) -> mavutil.mavlink.MAVLink_message:
+    """The first HEARTBEAT within ``timeout_s`` (wall), or None. On a TCP link a peer that closed
+    is seen at once (a peek for EOF) and raised as :class:`LinkError`: pymavlink would read it as an
+    empty read, printing "EOF on TCP socket" on every try until the timeout."""
+    sock = getattr(conn, "port", None)
+    if spec.kind != "tcp" or not isinstance(sock, socket.socket):
+        return conn.wait_heartbeat(timeout=timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        msg = conn.recv_match(type="HEARTBEAT", blocking=False)  # whatever is buffered first
+        if msg is not None:
+            return msg
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return None
+        ready, _, _ = select.select([sock], [], [], min(left, 0.1))
+        if ready and not sock.recv(1, socket.MSG_PEEK):
+            raise LinkError(f"{spec}: the peer closed the connection before a HEARTBEAT")
 
 
 def open_tlog(path: str | Path) -> mavutil.mavfile:

@@ -9,12 +9,20 @@ Two ways for vehicle time to pass behind one interface (:class:`Session`):
   heartbeat once a second. No telemetry for ``telemetry_timeout_s`` marks the link stale
   (:attr:`Session.stale`); the caller stops streaming setpoints then.
 
+A link that fails (reset, closed by the peer, a step that gets no answer) is a dropped link, in
+both: :attr:`Session.stale` is set, :attr:`Session.link_drops` counted, and ``advance`` reopens
+the connection string with a backoff (0.5, 1, 2, 4, 4, ... s), never raising; the caller decides
+when the link is lost for good (``icsrl fly``: ``link_lost_s``). A session made without a
+connection string raises :class:`~icsrl_mav.errors.LinkError` instead. Socket errors never
+leave this module as anything but :class:`~icsrl_mav.errors.LinkError`.
+
 Every frame received and sent goes through :meth:`Session.log`, into a ``.tlog`` when one is
 given (``unix_us`` = wall time of the ground station, as MAVProxy writes them).
 """
 
 from __future__ import annotations
 
+import contextlib
 import select
 import socket
 import time
@@ -158,23 +166,75 @@ class Session:
         self.conn.close()
 
 
+class Reconnector:
+    """When to try reopening a dropped link: after 0.5 s, then 1, 2, 4, 4, ... s (wall time)."""
+
+    def __init__(self) -> None:
+        self.backoff_s = RECONNECT_FIRST_S
+        self.next_try_wall = 0.0
+
+    def due(self, now: float) -> float | None:
+        """The HEARTBEAT wait of a try due now (the try is booked), or None if none is due yet."""
+        if now < self.next_try_wall:
+            return None
+        wait_s = min(self.backoff_s, RECONNECT_MAX_S)
+        self.next_try_wall = now + self.backoff_s
+        self.backoff_s = min(2.0 * self.backoff_s, RECONNECT_MAX_S)
+        return wait_s
+
+    def succeeded(self) -> None:
+        self.backoff_s = RECONNECT_FIRST_S
+        self.next_try_wall = 0.0
+
+
 class LockstepSession(Session):
-    """Vehicle time moves by step requests; ``advance`` is one step of that length."""
+    """Vehicle time moves by step requests; ``advance`` is one step of that length.
+
+    With ``address`` a failed exchange is a dropped link (:attr:`stale`), reopened by
+    :meth:`advance` with a backoff; a lockstep vehicle does not move meanwhile.
+    """
 
     lockstep = True
 
-    def __init__(self, conn: mavutil.mavfile, tlog_path: Path | None = None, timeout_wall_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        conn: mavutil.mavfile,
+        tlog_path: Path | None = None,
+        timeout_wall_s: float = 10.0,
+        address: str | None = None,
+    ) -> None:
         super().__init__(conn, tlog_path)
         self.client = LockstepClient(conn, timeout_wall_s=timeout_wall_s)
+        self.address = address
+        """Connection string to reopen a dropped link with (None: a failure raises LinkError)."""
+        self.reconnects = 0
+        self._reconnector = Reconnector()
+
+    def _dropped(self, exc: Exception) -> LinkError:
+        """The link failed during an exchange: mark it dropped; the error to raise or swallow."""
+        if not self.stale:
+            self.stale = True
+            self.link_drops += 1
+        return exc if isinstance(exc, LinkError) else LinkError(f"link failed: {exc}")
 
     def command(self, command: int, *params: float) -> mav.MAVLink_message:
-        result = self.client.exchange(command, *params)
+        if self.stale:
+            raise LinkError("link down (reconnecting)")
+        try:
+            result = self.client.exchange(command, *params)
+        except (LinkError, OSError) as exc:
+            raise self._dropped(exc) from exc
         for msg in result.messages:
             self.take(msg)
         return result.messages[-1]
 
     def _param_answer(self, name: str) -> mav.MAVLink_message | None:
-        result = self.client.step(1, PARAM_STEP_S)  # the answer precedes the step's ACK
+        if self.stale:
+            raise LinkError("link down (reconnecting)")
+        try:
+            result = self.client.step(1, PARAM_STEP_S)  # the answer precedes the step's ACK
+        except (LinkError, OSError) as exc:
+            raise self._dropped(exc) from exc
         found = None
         for msg in result.messages:
             self.take(msg)
@@ -183,15 +243,55 @@ class LockstepSession(Session):
         return found
 
     def advance(self, duration_s: float) -> None:
+        """One step of ``duration_s`` vehicle time; on a dropped link, one reconnection try (or a
+        wait of at most ``duration_s`` wall seconds for the next) instead."""
+        if self.stale:
+            self._reconnect(duration_s)
+            return
         if self.telemetry.time_boot_ms >= self._next_heartbeat_ms:
             self.heartbeat()
             self._next_heartbeat_ms = self.telemetry.time_boot_ms + round(1000 * GCS_HEARTBEAT_PERIOD_S)
-        result = self.client.step(1, duration_s)
+        try:
+            result = self.client.step(1, duration_s)
+        except (LinkError, OSError) as exc:
+            error = self._dropped(exc)
+            if self.address is None:
+                raise error from exc
+            return
         for msg in result.messages:
             self.take(msg)
         self.telemetry.time_boot_ms = max(self.telemetry.time_boot_ms, result.time_boot_ms)
 
     _next_heartbeat_ms = 0
+
+    def _reconnect(self, idle_s: float) -> None:
+        from icsrl_mav.link.mavlink import connect, signing_key_of
+
+        now = time.monotonic()
+        wait_s = None if self.address is None else self._reconnector.due(now)
+        if wait_s is None:
+            time.sleep(max(0.0, min(idle_s, self._reconnector.next_try_wall - now)))
+            return
+        assert self.address is not None
+        try:
+            conn = connect(self.address, wait_heartbeat_s=wait_s, signing_key=signing_key_of(self.conn))
+        except LinkError:
+            return
+        try:
+            client = LockstepClient(conn, timeout_wall_s=self.client.timeout_wall_s)
+        except LinkError:
+            conn.close()
+            return
+        with contextlib.suppress(OSError):
+            self.conn.close()
+        self.conn, self.client = conn, client
+        conn.mav.set_send_callback(self._on_send)
+        self.reconnects += 1
+        self._reconnector.succeeded()
+        self.stale = False
+        heartbeat = conn.messages.get("HEARTBEAT")
+        if heartbeat is not None:
+            self.take(heartbeat)
 
 
 class RealtimeSession(Session):
@@ -210,28 +310,28 @@ class RealtimeSession(Session):
         self.address = address
         """Connection string to reopen a stale link with (None: never reconnect)."""
         self.reconnects = 0
-        self._backoff_s = RECONNECT_FIRST_S
-        self._next_reconnect_wall = 0.0
+        self._reconnector = Reconnector()
 
     def _reconnect(self, now: float) -> None:
         """A stale stream link (TCP): reopen it, waiting longer each time (backoff)."""
-        if self.address is None or not self.address.startswith(("tcp:", "udpout:")) or now < self._next_reconnect_wall:
+        if self.address is None or not self.address.startswith(("tcp:", "udpout:")):
+            return
+        wait_s = self._reconnector.due(now)
+        if wait_s is None:
             return
         from icsrl_mav.link.mavlink import connect, signing_key_of
 
-        self._next_reconnect_wall = now + self._backoff_s
-        wait_s = min(self._backoff_s, RECONNECT_MAX_S)
-        self._backoff_s = min(2.0 * self._backoff_s, RECONNECT_MAX_S)
         try:
             conn = connect(self.address, wait_heartbeat_s=wait_s, signing_key=signing_key_of(self.conn))
         except LinkError:
             return
-        self.conn.close()
+        with contextlib.suppress(OSError):
+            self.conn.close()
         self.conn = conn
         self._eof = False
         conn.mav.set_send_callback(self._on_send)
         self.reconnects += 1
-        self._backoff_s = RECONNECT_FIRST_S
+        self._reconnector.succeeded()
         heartbeat = conn.messages.get("HEARTBEAT")
         if heartbeat is not None:
             self.take(heartbeat)

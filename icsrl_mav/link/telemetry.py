@@ -5,10 +5,13 @@ vehicle time (``time_boot_ms``):
 
 - the own state (:class:`~icsrl_mav.pipeline.OwnState`, local NED from home) from
   LOCAL_POSITION_NED (preferred) or GLOBAL_POSITION_INT (converted about HOME_POSITION, or the
-  first fix when no home was reported), with the yaw from ATTITUDE;
+  first fix when no home was reported), with the yaw from ATTITUDE; a fix older than the one
+  held (a duplicated or reordered frame) is ignored, so the own state's time, the decision clock
+  of ``icsrl fly``, never goes back;
 - hostiles from ADSB_VEHICLE by ICAO address (:class:`~icsrl_mav.pipeline.HostileMeasurement`):
-  ADSB carries no timestamp, so a report is stamped with the vehicle time of the telemetry that
-  preceded it (``sim_vehicle`` sends each step's reports after that step's LOCAL_POSITION_NED);
+  ADSB carries no timestamp, so a report is stamped with the time of the own fix that preceded
+  it (:attr:`Telemetry.fix_t_s`; ``sim_vehicle`` sends each step's reports after that step's
+  LOCAL_POSITION_NED), never later than the decision made on that fix;
   lat/lon converted to local NED, ground speed and heading to a NED velocity;
 - the scenario values of ``sim_vehicle`` (NAMED_VALUE_FLOAT: target, episode time, time under
   attack, outcome, home's area-frame position);
@@ -84,7 +87,13 @@ class Telemetry:
 
     @property
     def t_s(self) -> float:
+        """The newest ``time_boot_ms`` of any frame (s)."""
         return self.time_boot_ms / 1000.0
+
+    @property
+    def fix_t_s(self) -> float:
+        """The time of the newest own fix (s; :attr:`t_s` before the first): ``icsrl fly``'s decision clock."""
+        return self.own.t_s if self.own is not None else self.t_s
 
     def update(self, msg: mav.MAVLink_message) -> None:
         """Take one received message (others' systems and GCS traffic are ignored)."""
@@ -124,7 +133,13 @@ class Telemetry:
             msg.system_status,
         )
 
+    def _older_fix(self, time_boot_ms: int) -> bool:
+        """A fix older than the own state held (reordered on the link): ignored."""
+        return self.own is not None and time_boot_ms / 1000.0 < self.own.t_s
+
     def _local(self, msg: mav.MAVLink_message) -> None:
+        if self._has_local and self._older_fix(msg.time_boot_ms):
+            return
         self._has_local = True
         self.down_m = float(msg.z)
         self.own = OwnState(
@@ -135,7 +150,7 @@ class Telemetry:
         if self._frame is None:  # no HOME_POSITION yet: home is below the first fix
             self.home = self.home or GeoPoint(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3 - msg.relative_alt * 1e-3)
             self._frame = NedFrame(self.home)
-        if self._has_local:
+        if self._has_local or self._older_fix(msg.time_boot_ms):
             return  # LOCAL_POSITION_NED is the vehicle's own frame: prefer it
         n, e, d = self._frame.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
         self.down_m = d
@@ -158,7 +173,7 @@ class Telemetry:
         speed = msg.hor_velocity / 100.0
         heading = math.radians(msg.heading / 100.0) if msg.heading != ADSB_HEADING_INVALID else 0.0
         vn, ve = speed * math.cos(heading), speed * math.sin(heading)
-        self.hostiles[int(msg.ICAO_address)] = HostileMeasurement(int(msg.ICAO_address), self.t_s, n, e, vn, ve)
+        self.hostiles[int(msg.ICAO_address)] = HostileMeasurement(int(msg.ICAO_address), self.fix_t_s, n, e, vn, ve)
 
     def _named_value(self, msg: mav.MAVLink_message) -> None:
         name = msg.name.decode() if isinstance(msg.name, bytes) else msg.name
