@@ -10,6 +10,7 @@ the process's output, with wall-clock caps.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import subprocess
@@ -25,7 +26,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.link.lockstep import LockstepClient
 from icsrl_mav.link.mavlink import connect
+from icsrl_mav.link.telemetry import Telemetry
 from icsrl_mav.methods import get_method
+from icsrl_mav.pipeline import DecisionPipeline, MissionState, OwnState, PipelineConfig
 from icsrl_mav.runtime import (
     EXIT_BAD_ARGS,
     EXIT_LINK_LOST,
@@ -138,6 +141,46 @@ def test_the_proxy_cuts_streams_into_whole_frames() -> None:
     assert split_frames(stream) == [frames[0]] and not stream
 
 
+# --- the decision clock and the episode time (no sockets) ------------------------------------------
+def _frames(*msgs: mav.MAVLink_message) -> list[mav.MAVLink_message]:
+    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    return [mav.MAVLink(None).decode(bytearray(m.pack(enc))) for m in msgs]
+
+
+def test_the_decision_clock_is_the_newest_own_fix() -> None:
+    tel = Telemetry()
+    for msg in _frames(
+        mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 0, 4, 3),
+        mav.MAVLink_local_position_ned_message(10_000, 1.0, 2.0, -50.0, 3.0, 4.0, 0.0),
+        mav.MAVLink_attitude_message(10_045, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0),  # PX4: 45 ms after the fix
+    ):
+        tel.update(msg)
+    assert tel.t_s == 10.045 and tel.fix_t_s == 10.0  # the ATTITUDE does not fire the step at 10.04 s
+    pipeline = DecisionPipeline(PipelineConfig(CONFIG), get_method("straight").builder()(CONFIG, 0))
+    pipeline.start(9.045)
+    pipeline.last_step = 0  # step 0 decided at 9.045 s; step 1 falls at 10.045 s
+    assert pipeline.step_at(tel.fix_t_s) is None and pipeline.step_at(tel.t_s) == 1
+    for msg in _frames(
+        mav.MAVLink_local_position_ned_message(9_900, 9.0, 9.0, -50.0, 0.0, 0.0, 0.0),  # reordered: older
+        mav.MAVLink_local_position_ned_message(10_000, 1.0, 2.0, -50.0, 3.0, 4.0, 0.0),  # duplicated
+    ):
+        tel.update(msg)
+    assert tel.own is not None and (tel.own.t_s, tel.own.north_m, tel.own.yaw_rad) == (10.0, 1.0, 0.5)
+
+
+def test_the_episode_time_is_carried_on_the_decision_steps_where_its_report_lags() -> None:
+    pipeline = DecisionPipeline(PipelineConfig(CONFIG), get_method("straight").builder()(CONFIG, 0))
+    pipeline.start(100.0)
+    own = OwnState(100.0, 0.0, 0.0, 20.0, 0.0)
+    seen = []
+    # reported episode times at decision steps 0, 1, 2, 5 (a 3 s gap), 6, 7: lost, late, out of order
+    for step, reported in [(0, 40.0), (1, 40.0), (2, 42.0), (5, 43.0), (6, 44.0), (7, 47.0)]:
+        t_s = 100.0 + step * CONFIG.dt_s
+        record = pipeline.decide(t_s, dataclasses.replace(own, t_s=t_s), [], MissionState(1e4, 0.0, reported))
+        seen.append((float(record.x.t_s[0]), record.episode_carried_s))
+    assert seen == [(40.0, 0.0), (41.0, 1.0), (42.0, 0.0), (45.0, 2.0), (46.0, 2.0), (47.0, 0.0)]
+
+
 # --- lost, duplicated, reordered, late frames ------------------------------------------------------
 def test_one_lost_ep_t_s_frame_no_longer_ends_a_mission() -> None:
     def lose_one(proxy: FaultProxy) -> None:
@@ -185,6 +228,7 @@ def test_ics_missions_with_five_percent_frame_loss_succeed_as_often_and_never_ex
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_twenty_ics_missions_with_five_percent_frame_loss_succeed_within_five_points() -> None:
     _check_loss(LOSS_SEEDS_FULL)
 
@@ -196,6 +240,26 @@ def test_late_and_reordered_frames_keep_a_mission_flying() -> None:
     assert r.exit_code == EXIT_SUCCESS, (r.summary(), flight.said[-5:])
     assert _strictly_increasing(_scan_times(r))
     assert flight.proxy is not None and flight.proxy.stats.delayed > 1000, flight.proxy.stats
+
+
+def test_a_real_time_mission_with_five_percent_frame_loss_flies_on_the_fix_clock() -> None:
+    with VehicleProcess(SIM, "--speedup", "8", "--seed", "2") as vehicle, FaultProxy(vehicle.port, seed=2) as proxy:
+        session = open_session(proxy.address)
+        try:
+            proxy.faults = Faults(loss=LOSS, duplicate=0.01, reorder=0.01)
+            method = get_method("ics").builder()(CONFIG, 2)
+            said: list[str] = []
+            r = fly_mission(session, method, MissionOptions(CONFIG, progress=False), say=said.append)
+        finally:
+            session.close()
+    assert not session.lockstep and proxy.stats.dropped > 100, proxy.stats
+    assert r.exit_code != EXIT_BAD_ARGS and r.outcome in ("success", "shot_down", "timeout", "out_of_area"), (
+        r.summary(),
+        said[-5:],
+    )
+    assert r.decisions > 50 and _strictly_increasing(_scan_times(r)), r.summary()
+    assert _strictly_increasing([rec.t_s for rec in r.records])
+    assert all(not rej["reason"].startswith("from the future") for rec in r.records for rej in rec.rejected)
 
 
 # --- cuts and resets ------------------------------------------------------------------------------
