@@ -249,6 +249,30 @@ def flight_from_records(
     return Trajectory(friendly, hostiles, target, loops, outcome), experts, exposed
 
 
+def draw_mission(
+    ax: Any,
+    records: list[Any],
+    config: ScenarioConfig,
+    outcome: str | None,
+    waypoints: np.ndarray | None,
+    *,
+    title: str,
+    duration_s: float | None,
+) -> tuple[str, ...] | None:
+    """Draw a flown mission from its decision records (``fly``, ``demo``, ``replay``): the track
+    coloured by the expert in control, with ``outcome`` by name (``world.OUTCOMES``; anything else
+    draws as running). Returns the expert names (:func:`expert_names`)."""
+    from icsrl_mav.world import OUTCOMES
+
+    code = OUTCOMES.index(outcome) if outcome in OUTCOMES else 0
+    trajectory, experts, exposed = flight_from_records(records, config, code, waypoints)
+    names = expert_names(records)
+    draw_flight(
+        ax, trajectory, config, experts=experts, exposed=exposed, title=title, expert_names=names, duration_s=duration_s
+    )
+    return names
+
+
 def draw_track(ax: Any, track: list[tuple[float, float, float]], *, title: str | None = None) -> None:
     """Draw a flight with no scenario (a log without decisions): ``(t_s, north_m, east_m)`` in the
     log's local NED frame, start and end marked."""

@@ -41,10 +41,10 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.commands._common import outcome_text, plural, write_json
     from icsrl_mav.methods import get_method
     from icsrl_mav.pipeline import format_expert_usage
-    from icsrl_mav.plotting import draw_flight, expert_names, flight_from_records
+    from icsrl_mav.plotting import draw_mission
     from icsrl_mav.runtime import MissionOptions, fly_mission, open_session, stop_on_signals
     from icsrl_mav.scenario import get_scenario
-    from icsrl_mav.world import OUTCOMES, World
+    from icsrl_mav.world import World
     from sim_vehicle.testing import VehicleProcess
 
     start = time.monotonic()
@@ -64,21 +64,11 @@ def run(args: argparse.Namespace) -> int:
                 result = fly_mission(session, method, options, decision_log=log, stop=stop, say=print, header=header)
         finally:
             session.close()
-    outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
     waypoints = World(config, n=1, seed=args.seed).h_waypoints[0]  # the vehicle's world: same seed
-    trajectory, experts, exposed = flight_from_records(result.records, config, outcome, waypoints)
     fig, ax = plt.subplots(figsize=(6.4, 7.8))  # the legend goes under the map
     title = f"{get_method(args.method).label} over MAVLink, seed {args.seed}"
-    names = expert_names(result.records)
-    draw_flight(
-        ax,
-        trajectory,
-        config,
-        experts=experts,
-        exposed=exposed,
-        title=title,
-        expert_names=names,
-        duration_s=result.mission_time_s,
+    names = draw_mission(
+        ax, result.records, config, result.outcome, waypoints, title=title, duration_s=result.mission_time_s
     )
     fig.tight_layout()
     fig.savefig(out / "demo.png", dpi=120)

@@ -209,23 +209,17 @@ def _plot(path: Path, result: Any, config: Any, method: str | None, scale: float
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from icsrl_mav.plotting import draw_flight, draw_track, expert_names, flight_from_records
-    from icsrl_mav.world import OUTCOMES
+    from icsrl_mav.plotting import draw_mission, draw_track
 
     fig, ax = plt.subplots(figsize=(6.4, 7.8))  # the legend goes under the map
     if result.records:
-        outcome = OUTCOMES.index(result.outcome) if result.outcome in OUTCOMES else 0
-        trajectory, experts, exposed = flight_from_records(result.records, config, outcome, result.waypoints)
-        names = expert_names(result.records)
-        title = f"replay ({method})"
-        draw_flight(
+        draw_mission(
             ax,
-            trajectory,
+            result.records,
             config,
-            experts=experts,
-            exposed=exposed,
-            title=title,
-            expert_names=names,
+            result.outcome,
+            result.waypoints,
+            title=f"replay ({method})",
             duration_s=result.mission_time_s,
         )
     else:
