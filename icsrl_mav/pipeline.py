@@ -13,11 +13,12 @@ Per decision step (whole multiples of the scenario's ``dt_s`` of vehicle time):
   -> ``Method.decide`` -> :class:`DecisionRecord` (JSON-serialisable, the decision log's line).
 
 The episode time a decision sees (``DecisionInput.t_s``, the scan time of an ICS-RL method's
-tracker) always advances with the decision steps: it is the reported ``MissionState.episode_t_s``,
-carried forward on the decision steps (the previous decision's episode time plus the steps
-since) where the report lags, e.g. its NAMED_VALUE_FLOAT was lost, arrives late, came out of
-order or the referee has not stepped yet (:meth:`DecisionPipeline.episode_time`). A method never
-sees one episode time twice, so a link fault cannot end a mission in the tracker.
+tracker) always advances with the decision steps: it is the reported ``MissionState.episode_t_s``
+where that advanced since the last decision, else the last decision's carried forward on the
+decision steps (its NAMED_VALUE_FLOAT was lost, arrives late or out of order, or the referee
+has not stepped yet: :meth:`DecisionPipeline.episode_time`; the live loop first waits a little
+for the report, :meth:`DecisionPipeline.episode_advanced`). A method never sees one episode time
+twice, so a link fault cannot end a mission in the tracker.
 
 A method that needs track history or intent predictions (ICS-RL) keeps its own ``IntentStage``
 inside; the pipeline gives every method the same measured input. A method with state sized by
@@ -293,17 +294,23 @@ class DecisionPipeline:
         assert self.start_t_s is not None
         return self.start_t_s + step * self.dt_s
 
+    def episode_advanced(self, reported_s: float) -> bool:
+        """Whether the reported episode time is later than the one the last decision saw (always
+        true before the first): false while the scenario's report of a new step is lost or late."""
+        return self.last_episode_t_s is None or reported_s > self.last_episode_t_s + STEP_TOLERANCE_S
+
     def episode_time(self, step: int, reported_s: float) -> float:
-        """The episode time decision ``step`` sees: the reported one, or, where that lags, the last
-        decision's plus the decision steps since (whole steps of ``dt_s``): strictly later than the
-        last decision's, so the tracker of a method never gets one scan time twice.
+        """The episode time decision ``step`` sees: the reported one where it advanced since the last
+        decision (:meth:`episode_advanced`), else the last decision's carried forward by the decision
+        steps since (whole steps of ``dt_s``). Strictly later than the last decision's either way, so
+        the tracker of a method never gets one scan time twice; and a carried time never outlives
+        the next report that advances, so it cannot drift from the scenario's clock.
 
         Pure: :meth:`decide` calls it and remembers the answer.
         """
-        if self.last_episode_t_s is None or step <= self.last_step:
+        if self.last_episode_t_s is None or step <= self.last_step or self.episode_advanced(reported_s):
             return reported_s
-        carried_s = self.last_episode_t_s + (step - self.last_step) * self.dt_s
-        return reported_s if reported_s >= carried_s - STEP_TOLERANCE_S else carried_s
+        return self.last_episode_t_s + (step - self.last_step) * self.dt_s
 
     def build_input(
         self, t_s: float, own: OwnState, hostiles: Iterable[HostileMeasurement], mission: MissionState

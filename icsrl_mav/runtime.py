@@ -20,9 +20,11 @@ taken the fix a decision uses. A duplicated or reordered fix cannot move it back
 (:class:`~icsrl_mav.link.telemetry.Telemetry` ignores an older fix); a lost fix delays the
 decision to the next one; a jump forward skips the steps jumped (the decision after it is the
 last step due). The decision is made at that fix's time; hostile reports are stamped with the fix
-before them, so none is "from the future". The episode time the method (and an ICS-RL tracker)
-sees advances with the decision steps even where its report lags (lost, late, or out of order:
-:meth:`~icsrl_mav.pipeline.DecisionPipeline.episode_time`), so no link fault gives the tracker
+before them, so none is "from the future". A due decision whose scenario report has not
+advanced since the last decision (its ``ep_t_s`` lost or late, or the referee's step just
+after the decision time) waits up to :data:`EPISODE_WAIT_S` for it; then it is made on the
+episode time carried forward by the decision steps
+(:meth:`~icsrl_mav.pipeline.DecisionPipeline.episode_time`), so no link fault gives the tracker
 one scan time twice.
 
 Failsafes: no telemetry for more than 1 s, or a decision clock that has not moved for 1 s of wall
@@ -83,6 +85,9 @@ from icsrl_mav.world import OUTCOMES, RUNNING, SUCCESS
 EXIT_SUCCESS, EXIT_MISSION_FAILED, EXIT_BAD_ARGS, EXIT_LINK_LOST = 0, 1, 2, 3
 OWN_STATE_MAX_AGE_S = 0.25
 """The own state a decision uses must be at most this old (vehicle time)."""
+EPISODE_WAIT_S = 0.3
+"""A due decision waits up to this long (decision clock) for the scenario's report of its step
+(``ep_t_s`` advancing) before it is made on the episode time carried forward."""
 CLOCK_STALL_WALL_S = 1.0
 """A real-time decision clock that has not moved for this long (wall) counts as no telemetry."""
 SIM_THREAT_ALT_M = 100.0
@@ -531,10 +536,12 @@ def fly_mission(
                 result.outcome, result.reason = "timeout", f"mission ran {limit_s:.0f} s of vehicle time"
                 break
             step = pipeline.step_at(t)
-            own = tel.own
+            own, mission = tel.own, tel.mission()
+            assert mission is not None
+            waiting = step is not None and t - pipeline.decision_time(step) < EPISODE_WAIT_S
+            if waiting and not pipeline.episode_advanced(mission.episode_t_s):
+                step = None  # the step's scenario report is lost or late: wait a little for it
             if step is not None and own is not None and tel.t_s - own.t_s <= OWN_STATE_MAX_AGE_S:
-                mission = tel.mission()
-                assert mission is not None
                 hostiles = tel.hostiles_at(t) if feed is None else feed.hostiles_at(t)
                 record = pipeline.decide(t, own, hostiles, mission, step)
                 a, w = record.command

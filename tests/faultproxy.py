@@ -13,6 +13,8 @@ fault acts on whole frames:
 - :meth:`FaultProxy.cut`: reset every connection and reset each new one at once for
   ``duration_s`` (``math.inf``: for good); :meth:`FaultProxy.reset`: reset the connections once.
 
+:class:`UdpFaultProxy` does the same to UDP datagrams (a cut drops everything for its duration).
+
 Faults act on the directions in ``Faults.directions`` (``"down"``: vehicle to ground station,
 ``"up"``: the other way) and never on the frames ``Faults.spare`` picks: by default the
 COMMAND_LONG/COMMAND_ACK exchange, which in lockstep is the simulation's clock (the step request
@@ -145,12 +147,26 @@ class _Lose:
 
 @dataclass
 class _Pair:
+    """One relayed connection: the ground station's side (``client``) and the vehicle's."""
+
     index: int
     client: socket.socket
     upstream: socket.socket
     reset: bool = False
     queues: dict[str, list[tuple[float, int, bytes]]] = field(default_factory=lambda: {"down": [], "up": []})
     rngs: dict[str, random.Random] = field(default_factory=dict)
+    udp: bool = False
+    client_addr: tuple[str, int] | None = None
+    """UDP: where the ground station spoke from last (None: not heard yet)."""
+    upstream_addr: tuple[str, int] | None = None
+
+    def send(self, direction: str, raw: bytes) -> None:
+        if not self.udp:
+            (self.client if direction == "down" else self.upstream).sendall(raw)
+            return
+        to = self.client_addr if direction == "down" else self.upstream_addr
+        if to is not None:
+            (self.client if direction == "down" else self.upstream).sendto(raw, to)
 
 
 def _reset_socket(sock: socket.socket) -> None:
@@ -328,4 +344,71 @@ class FaultProxy:
 
     @staticmethod
     def _send(pair: _Pair, direction: str, raw: bytes) -> None:
-        (pair.client if direction == "down" else pair.upstream).sendall(raw)
+        pair.send(direction, raw)
+
+
+class UdpFaultProxy(FaultProxy):
+    """The same faults on UDP: the ground station sends to :attr:`port` (``udpout:127.0.0.1:PORT``), the
+    vehicle to :attr:`vehicle_port` (its ``udpout`` endpoint); each datagram's frames are faulted one
+    by one and forwarded to whoever spoke last on the other side. UDP has no connection: a
+    :meth:`cut` drops every datagram both ways for its duration, :meth:`reset` does nothing."""
+
+    def __init__(self, faults: Faults | None = None, seed: int = 0) -> None:
+        super().__init__(0, faults, seed)
+        self.server.close()
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs.bind((HOST, 0))
+        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        vehicle.bind((HOST, 0))
+        self.port, self.vehicle_port = gcs.getsockname()[1], vehicle.getsockname()[1]
+        self._pair = _Pair(0, gcs, vehicle, udp=True)
+        self._pair.rngs = {d: random.Random(f"{self.seed}:0:{d}") for d in ("down", "up")}
+        self.accepted = 1
+
+    @property
+    def address(self) -> str:
+        return f"udpout:{HOST}:{self.port}"
+
+    def __enter__(self) -> UdpFaultProxy:
+        thread = threading.Thread(target=self._relay_udp, name="faultproxy-udp", daemon=True)
+        thread.start()
+        self._threads.append(thread)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=5.0)
+        for sock in (self._pair.client, self._pair.upstream):
+            sock.close()
+
+    def _relay_udp(self) -> None:
+        pair = self._pair
+        source = {pair.client: "up", pair.upstream: "down"}
+        while not self._stop.is_set():
+            due = [q[0][0] for q in pair.queues.values() if q]
+            wait_s = POLL_S if not due else max(0.0, min(POLL_S, min(due) - time.monotonic()))
+            ready, _, _ = select.select(list(source), [], [], wait_s)
+            for sock in ready:
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except OSError:
+                    continue
+                direction = source[sock]
+                if direction == "up":
+                    pair.client_addr = addr
+                else:
+                    pair.upstream_addr = addr
+                for raw in split_frames(bytearray(data)):
+                    if self.cutting:
+                        self.stats.frames += 1
+                        self.stats.dropped += 1
+                        continue
+                    try:
+                        self._route(pair, Frame(raw, direction))
+                    except OSError:
+                        continue
+            try:
+                self._flush(pair)
+            except OSError:
+                continue

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from faultproxy import FaultProxy, Faults, named_value, split_frames  # tests/faultproxy.py
+from faultproxy import FaultProxy, Faults, UdpFaultProxy, named_value, split_frames  # tests/faultproxy.py
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.link.lockstep import LockstepClient
@@ -173,12 +173,13 @@ def test_the_episode_time_is_carried_on_the_decision_steps_where_its_report_lags
     pipeline.start(100.0)
     own = OwnState(100.0, 0.0, 0.0, 20.0, 0.0)
     seen = []
-    # reported episode times at decision steps 0, 1, 2, 5 (a 3 s gap), 6, 7: lost, late, out of order
-    for step, reported in [(0, 40.0), (1, 40.0), (2, 42.0), (5, 43.0), (6, 44.0), (7, 47.0)]:
+    # reported at decision steps 0, 1 (lost), 2, 5 (a 3 s gap, the report stale), 6 (late), 7 (caught up)
+    for step, reported in [(0, 40.0), (1, 40.0), (2, 42.0), (5, 42.0), (6, 44.0), (7, 47.0)]:
         t_s = 100.0 + step * CONFIG.dt_s
         record = pipeline.decide(t_s, dataclasses.replace(own, t_s=t_s), [], MissionState(1e4, 0.0, reported))
         seen.append((float(record.x.t_s[0]), record.episode_carried_s))
-    assert seen == [(40.0, 0.0), (41.0, 1.0), (42.0, 0.0), (45.0, 2.0), (46.0, 2.0), (47.0, 0.0)]
+    assert seen == [(40.0, 0.0), (41.0, 1.0), (42.0, 0.0), (45.0, 3.0), (46.0, 2.0), (47.0, 0.0)]
+    assert pipeline.episode_advanced(47.5) and not pipeline.episode_advanced(47.0)
 
 
 # --- lost, duplicated, reordered, late frames ------------------------------------------------------
@@ -242,6 +243,7 @@ def test_late_and_reordered_frames_keep_a_mission_flying() -> None:
     assert flight.proxy is not None and flight.proxy.stats.delayed > 1000, flight.proxy.stats
 
 
+@pytest.mark.slow
 def test_a_real_time_mission_with_five_percent_frame_loss_flies_on_the_fix_clock() -> None:
     with VehicleProcess(SIM, "--speedup", "8", "--seed", "2") as vehicle, FaultProxy(vehicle.port, seed=2) as proxy:
         session = open_session(proxy.address)
@@ -260,6 +262,35 @@ def test_a_real_time_mission_with_five_percent_frame_loss_flies_on_the_fix_clock
     assert r.decisions > 50 and _strictly_increasing(_scan_times(r)), r.summary()
     assert _strictly_increasing([rec.t_s for rec in r.records])
     assert all(not rej["reason"].startswith("from the future") for rec in r.records for rej in rec.rejected)
+
+
+def test_over_udp_frame_loss_and_a_three_second_cut_keep_a_real_time_mission_flying() -> None:
+    with (
+        UdpFaultProxy(seed=2) as proxy,
+        VehicleProcess(SIM, "--speedup", "8", "--seed", "2", "--out", f"udpout:127.0.0.1:{proxy.vehicle_port}"),
+    ):
+        session = open_session(proxy.address)
+        said: list[str] = []
+
+        def say(text: str) -> None:
+            said.append(text)
+            if text.startswith("fly: t=") and not proxy.stats.resets and "cut" not in said:
+                said.append("cut")
+                proxy.cut(3.0)
+
+        try:
+            proxy.faults = Faults(loss=LOSS, duplicate=0.01, reorder=0.01)
+            method = get_method("ics").builder()(CONFIG, 2)
+            r = fly_mission(session, method, MissionOptions(CONFIG), say=say)
+        finally:
+            session.close()
+    assert proxy.stats.dropped > 100 and "cut" in said, proxy.stats
+    assert r.link_drops >= 1 and any("resuming" in s for s in said), (r.summary(), said[-8:])
+    assert r.exit_code != EXIT_BAD_ARGS and r.outcome in ("success", "shot_down", "timeout", "out_of_area"), (
+        r.summary(),
+        said[-5:],
+    )
+    assert r.decisions > 50 and _strictly_increasing(_scan_times(r)), r.summary()
 
 
 # --- cuts and resets ------------------------------------------------------------------------------

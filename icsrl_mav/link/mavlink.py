@@ -226,6 +226,8 @@ def _wait_heartbeat(conn: mavutil.mavfile, spec: ConnectionSpec, timeout_s: floa
     is seen at once (a peek for EOF) and raised as :class:`LinkError`: pymavlink would read it as an
     empty read, printing "EOF on TCP socket" on every try until the timeout."""
     sock = getattr(conn, "port", None)
+    if spec.kind == "udpout":
+        return _hello_until_heartbeat(conn, timeout_s)
     if spec.kind != "tcp" or not isinstance(sock, socket.socket):
         return conn.wait_heartbeat(timeout=timeout_s)
     deadline = time.monotonic() + timeout_s
@@ -239,6 +241,22 @@ def _wait_heartbeat(conn: mavutil.mavfile, spec: ConnectionSpec, timeout_s: floa
         ready, _, _ = select.select([sock], [], [], min(left, 0.1))
         if ready and not sock.recv(1, socket.MSG_PEEK):
             raise LinkError(f"{spec}: the peer closed the connection before a HEARTBEAT")
+
+
+def _hello_until_heartbeat(conn: mavutil.mavfile, timeout_s: float) -> mavutil.mavlink.MAVLink_message:
+    """``udpout``: send our GCS HEARTBEAT once a second while waiting, so that a peer that answers
+    whoever spoke last (a vehicle or relay listening with ``udpin``) learns where to send."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return None
+        conn.mav.heartbeat_send(
+            mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavutil.mavlink.MAV_STATE_ACTIVE
+        )
+        msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=min(left, 1.0))
+        if msg is not None:
+            return msg
 
 
 def open_tlog(path: str | Path) -> mavutil.mavfile:
