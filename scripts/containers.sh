@@ -26,9 +26,10 @@ POLICY_IMAGE=icsrl-mav/policy:local
 BROKER_IMAGE=icsrl-mav/broker:local
 # The wheelhouse: outside the build context (the images never copy it), served to the builds over
 # loopback HTTP on this port (another free one if it is taken; the port is part of the dependency
-# layers' cache key, so a fixed one keeps them cached from run to run).
+# layers' cache key, so a fixed one keeps them cached from run to run). Below Linux's ephemeral
+# range (32768-60999), so no outgoing connection of another program holds it for a moment.
 WHEELS=${ICSRL_WHEELS:-$CACHE/wheels}
-WHEELS_PORT=${ICSRL_WHEELS_PORT:-38517}
+WHEELS_PORT=${ICSRL_WHEELS_PORT:-28517}
 WHEELS_SERVER_PID=""
 DAEMON_WAIT_S=60
 PYTHON=${PYTHON:-python3}
