@@ -38,7 +38,7 @@ from icsrl_mav.runtime import (
     fly_mission,
     open_session,
 )
-from icsrl_mav.scenario import get_scenario
+from icsrl_mav.scenario import ScenarioConfig, get_scenario
 from sim_vehicle.config import VehicleConfig
 from sim_vehicle.testing import SimThread, VehicleProcess, stop_process
 
@@ -71,11 +71,12 @@ def fly_through(
     on_say: Callable[[str, FaultProxy], None] | None = None,
     link_lost_s: float = 10.0,
     check_hold: bool = False,
+    config: ScenarioConfig = CONFIG,
 ) -> Flight:
     """Fly seeded ``ics`` on a lockstep vehicle through a fault proxy (faults from the session on)."""
-    vehicle = VehicleConfig(scenario=CONFIG, seed=seed)
-    options = MissionOptions(CONFIG, progress=True, link_lost_s=link_lost_s)
-    method = get_method("ics").builder()(CONFIG, seed)
+    vehicle = VehicleConfig(scenario=config, seed=seed)
+    options = MissionOptions(config, progress=True, link_lost_s=link_lost_s)
+    method = get_method("ics").builder()(config, seed)
     with SimThread(vehicle, lockstep=True) as sim, FaultProxy(sim.port, seed=seed) as proxy:
         session = open_session(proxy.address)
         flight = Flight(MissionResult(), proxy=proxy)
@@ -142,17 +143,27 @@ def test_the_proxy_cuts_streams_into_whole_frames() -> None:
 
 
 # --- the decision clock and the episode time (no sockets) ------------------------------------------
-def _frames(*msgs: mav.MAVLink_message) -> list[mav.MAVLink_message]:
-    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    return [mav.MAVLink(None).decode(bytearray(m.pack(enc))) for m in msgs]
+_VEHICLE = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def _frames(*msgs: mav.MAVLink_message, seq: int | None = None) -> list[mav.MAVLink_message]:
+    """The messages as received from system 1, numbered on (from ``seq`` if given, as a link would)."""
+    if seq is not None:
+        _VEHICLE.seq = seq
+    out = []
+    for m in msgs:
+        out.append(mav.MAVLink(None).decode(bytearray(m.pack(_VEHICLE))))
+        _VEHICLE.seq = (_VEHICLE.seq + 1) % 256
+    return out
 
 
 def test_the_decision_clock_is_the_newest_own_fix() -> None:
-    tel = Telemetry()
+    tel = Telemetry(check_sequence=True)
     for msg in _frames(
         mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 0, 4, 3),
         mav.MAVLink_local_position_ned_message(10_000, 1.0, 2.0, -50.0, 3.0, 4.0, 0.0),
         mav.MAVLink_attitude_message(10_045, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0),  # PX4: 45 ms after the fix
+        seq=250,
     ):
         tel.update(msg)
     assert tel.t_s == 10.045 and tel.fix_t_s == 10.0  # the ATTITUDE does not fire the step at 10.04 s
@@ -161,11 +172,30 @@ def test_the_decision_clock_is_the_newest_own_fix() -> None:
     pipeline.last_step = 0  # step 0 decided at 9.045 s; step 1 falls at 10.045 s
     assert pipeline.step_at(tel.fix_t_s) is None and pipeline.step_at(tel.t_s) == 1
     for msg in _frames(
-        mav.MAVLink_local_position_ned_message(9_900, 9.0, 9.0, -50.0, 0.0, 0.0, 0.0),  # reordered: older
-        mav.MAVLink_local_position_ned_message(10_000, 1.0, 2.0, -50.0, 3.0, 4.0, 0.0),  # duplicated
+        mav.MAVLink_local_position_ned_message(9_900, 9.0, 9.0, -50.0, 0.0, 0.0, 0.0),  # an older fix
+        mav.MAVLink_local_position_ned_message(10_000, 1.0, 2.0, -50.0, 3.0, 4.0, 0.0),  # the same again
     ):
         tel.update(msg)
     assert tel.own is not None and (tel.own.t_s, tel.own.north_m, tel.own.yaw_rad) == (10.0, 1.0, 0.5)
+    assert tel.out_of_order == 0  # numbered on: judged by their times, not their sequence
+
+
+def test_duplicated_and_reordered_frames_are_known_by_their_sequence_number() -> None:
+    tel = Telemetry(check_sequence=True)
+    hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3)
+    ep = [mav.MAVLink_named_value_float_message(1000 * k, b"ep_t_s", float(k)) for k in range(4)]
+    first, e1, e2, e3 = _frames(hb, *ep[1:], seq=254)  # sequence numbers 254, 255, 0, 1 (wrapping)
+    for msg in (first, e1, e2, e1, e3, e2):  # e1 late (reordered), e2 again (duplicated)
+        tel.update(msg)
+    assert tel.scenario["ep_t_s"] == 3.0 and tel.out_of_order == 2
+    tel.forget_sequences()  # a new link: its numbering starts anew
+    (restarted,) = _frames(ep[0], seq=0)
+    tel.update(restarted)
+    assert tel.scenario["ep_t_s"] == 0.0
+    unnumbered = [_frames(m, seq=7)[0] for m in ep * 10]  # a sender that never moves its sequence
+    for msg in unnumbered:
+        tel.update(msg)
+    assert tel.scenario["ep_t_s"] == 3.0 and tel.out_of_order == 2 + 32
 
 
 def test_the_episode_time_is_carried_on_the_decision_steps_where_its_report_lags() -> None:

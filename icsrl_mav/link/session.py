@@ -66,7 +66,7 @@ class Session:
 
     def __init__(self, conn: mavutil.mavfile, tlog_path: Path | None = None) -> None:
         self.conn = conn
-        self.telemetry = Telemetry()
+        self.telemetry = Telemetry(check_sequence=True)
         self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
         self.sent = 0
         self.received = 0
@@ -285,6 +285,7 @@ class LockstepSession(Session):
         with contextlib.suppress(OSError):
             self.conn.close()
         self.conn, self.client = conn, client
+        self.telemetry.forget_sequences()
         conn.mav.set_send_callback(self._on_send)
         self.reconnects += 1
         self._reconnector.succeeded()
@@ -329,6 +330,7 @@ class RealtimeSession(Session):
             self.conn.close()
         self.conn = conn
         self._eof = False
+        self.telemetry.forget_sequences()
         conn.mav.set_send_callback(self._on_send)
         self.reconnects += 1
         self._reconnector.succeeded()

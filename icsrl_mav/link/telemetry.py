@@ -16,6 +16,14 @@ vehicle time (``time_boot_ms``):
 - the scenario values of ``sim_vehicle`` (NAMED_VALUE_FLOAT: target, episode time, time under
   attack, outcome, home's area-frame position);
 - the autopilot identity, mode and armed flag from the vehicle's HEARTBEAT, and STATUSTEXTs.
+
+On a live link (:attr:`Telemetry.check_sequence`), a vehicle's frame that repeats or falls
+behind the newest one from its sender (MAVLink's sequence number, per system and component,
+within half its 256 range) is a duplicate or came out of order on the link: it is ignored,
+so a late ADSB_VEHICLE or NAMED_VALUE_FLOAT (which carry no time) never overwrites a newer
+value. A sender's sequence restarts with a new link
+(:meth:`Telemetry.forget_sequences`); one that does not number its frames (32 "behind" in a row)
+is not judged by it.
 """
 
 from __future__ import annotations
@@ -32,6 +40,10 @@ from icsrl_mav.pipeline import HostileMeasurement, MissionState, OwnState
 SIM_ICAO_BASE = 0xC1C500
 """``sim_vehicle`` reports hostile k as ICAO ``0xC1C500 + k``."""
 ADSB_HEADING_INVALID = 65535
+SEQ_WINDOW = 128
+"""A frame whose sequence number is 0..127 behind its sender's newest repeats or trails it."""
+SEQ_UNNUMBERED_RUN = 32
+"""This many such frames in a row: the sender does not number its frames (no check for it)."""
 
 
 @dataclass(frozen=True)
@@ -81,9 +93,17 @@ class Telemetry:
     scenario_sources: frozenset[int] = frozenset()
     """Other systems whose ADSB_VEHICLE and NAMED_VALUE_FLOAT count (replay: the hostiles and
     scenario state ``icsrl fly --threats sim:SEED`` logged as the ground station, system 255)."""
+    check_sequence: bool = False
+    """Ignore a vehicle frame that repeats or trails its sender's newest (a live link: the session
+    sets it; a log's frames, e.g. a dataflash log's, need not be numbered)."""
+    out_of_order: int = 0
+    """Frames ignored as duplicated or out of order (by their sequence number)."""
     _frame: NedFrame | None = None
     _yaw_rad: float = 0.0
     _has_local: bool = False
+    _last_seq: dict[tuple[int, int], int] = field(default_factory=dict)
+    _behind_run: dict[tuple[int, int], int] = field(default_factory=dict)
+    _unnumbered: set[tuple[int, int]] = field(default_factory=set)
 
     @property
     def t_s(self) -> float:
@@ -109,6 +129,9 @@ class Telemetry:
         scenario_frame = src in self.scenario_sources and kind in ("ADSB_VEHICLE", "NAMED_VALUE_FLOAT")
         if self.target_system is not None and src != self.target_system and not scenario_frame:
             return
+        if self.check_sequence and src == self.target_system and self._behind(msg):  # not our own scenario's
+            self.out_of_order += 1
+            return
         self.messages += 1
         t = getattr(msg, "time_boot_ms", None)
         if t is not None and t > self.time_boot_ms:
@@ -116,6 +139,27 @@ class Telemetry:
         handler = _HANDLERS.get(kind)
         if handler is not None:
             handler(self, msg)
+
+    def _behind(self, msg: mav.MAVLink_message) -> bool:
+        """Whether ``msg`` repeats or trails the newest frame from its sender (then not taken)."""
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        if sender in self._unnumbered:
+            return False
+        seq, last = msg.get_seq(), self._last_seq.get(sender)
+        if last is not None and (last - seq) % 256 < SEQ_WINDOW:
+            self._behind_run[sender] = run = self._behind_run.get(sender, 0) + 1
+            if run <= SEQ_UNNUMBERED_RUN:
+                return True
+            self._unnumbered.add(sender)  # it does not number its frames: never judged by them again
+            return False
+        self._last_seq[sender], self._behind_run[sender] = seq, 0
+        return False
+
+    def forget_sequences(self) -> None:
+        """A new link: the senders' sequence numbers start afresh."""
+        self._last_seq.clear()
+        self._behind_run.clear()
+        self._unnumbered.clear()
 
     # --- decoders ---------------------------------------------------------------------------
     def _sys_status(self, msg: mav.MAVLink_message) -> None:
