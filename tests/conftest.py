@@ -1,8 +1,12 @@
-"""Shared pytest options: slow tests run only with --runslow; the header names NumPy's SIMD dispatch."""
+"""Shared pytest set-up: slow tests run only with --runslow; the header names NumPy's SIMD dispatch;
+every temporary file of the run stays in pytest's own temporary folder."""
 
 from __future__ import annotations
 
 import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -23,6 +27,24 @@ def pytest_report_header(config: pytest.Config) -> str:
         + (f"; disabled by NPY_DISABLE_CPU_FEATURES: {narrowed}" if narrowed else "")
         + (f"; torch ATEN_CPU_CAPABILITY={torch_level}" if torch_level else "")
     )
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_temp_folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The run's own temporary folder as ``TMPDIR`` (and ``tempfile``'s default): what the code and
+    the programs the tests start (mavsdk_server, MAVProxy, Ray workers, ...) put in "the temporary
+    folder" lands in pytest's temporary tree, not in the machine's ``/tmp``."""
+    folder = tmp_path_factory.mktemp("tmp")
+    saved_env, saved_default = os.environ.get("TMPDIR"), tempfile.tempdir
+    os.environ["TMPDIR"], tempfile.tempdir = str(folder), None
+    try:
+        yield folder
+    finally:
+        tempfile.tempdir = saved_default
+        if saved_env is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved_env
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

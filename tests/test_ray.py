@@ -31,24 +31,32 @@ VOLATILE = {"decision_time_ms_per_step", "wall_s", "env_steps_per_s", "command"}
 def ray_instance() -> Iterator[None]:
     """One local Ray instance for the module; ``--ray`` runs use this connection (see ``ray_session``).
 
-    Its session files (sockets, logs, spilled objects) go to a folder of its own, removed after,
-    not Ray's machine-wide ``/tmp/ray``; short, since Ray's socket paths must fit in 107 bytes."""
+    Its session files (sockets, logs, spilled objects) and its workers' temporary files (``TMPDIR``:
+    a worker unpacks a shipped policy there) go to a folder of its own, removed after, not Ray's
+    machine-wide ``/tmp/ray``; directly in ``/tmp``, since Ray's socket paths must fit in 107 bytes
+    and pytest's temporary folders are too deep for that."""
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    with tempfile.TemporaryDirectory(prefix="icsrl-ray-") as temp_dir:
-        ray.init(
-            address="local",  # a new instance, whatever else runs on this machine
-            num_cpus=2,
-            include_dashboard=False,
-            object_store_memory=100 * 1024 * 1024,
-            logging_level="WARNING",
-            log_to_driver=False,
-            _temp_dir=temp_dir,
-        )
+    with tempfile.TemporaryDirectory(prefix="icsrl-ray-", dir="/tmp") as temp_dir:
+        saved_tmpdir = os.environ.get("TMPDIR")
+        os.environ["TMPDIR"] = temp_dir  # the raylet and its workers inherit it
         try:
+            ray.init(
+                address="local",  # a new instance, whatever else runs on this machine
+                num_cpus=2,
+                include_dashboard=False,
+                object_store_memory=100 * 1024 * 1024,
+                logging_level="WARNING",
+                log_to_driver=False,
+                _temp_dir=temp_dir,
+            )
             yield
         finally:
             ray.shutdown()
+            if saved_tmpdir is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = saved_tmpdir
 
 
 def stable(data: Any) -> Any:
