@@ -10,6 +10,13 @@ No pickle anywhere: tensors go through ``safetensors`` (a flat name -> tensor ta
 else is JSON. ``torch.load`` is never used. Loading compares what the caller expects (model
 class, model config, observation layout, scenario digest) with what was stored and raises
 :class:`~icsrl_mav.errors.CheckpointError` naming every field that differs.
+
+Every file is treated as hostile input: JSON must be UTF-8, at most ``MAX_JSON_BYTES`` and
+nested at most as deep as the parser allows, and each field has its type checked; a tensor file
+must lie inside the checkpoint directory (no ``..``, absolute path or symlink out), and its
+safetensors header (read without loading the tensors) must describe float32 tensors whose byte
+sizes fit the file, so that :func:`tensor_headers` can check declared shapes before a network is
+built. Loaded tensors must be finite. Each error names the file and the field.
 """
 
 from __future__ import annotations
@@ -17,7 +24,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import re
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -32,6 +41,13 @@ if TYPE_CHECKING:
 FORMAT = "icsrl-checkpoint/1"
 META_FILE = "checkpoint.json"
 _GROUP_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+MAX_JSON_BYTES = 16 * 1024 * 1024
+"""Largest metadata or manifest file read (the shipped ones are under 20 kB)."""
+MAX_HEADER_BYTES = 1024 * 1024
+"""Largest safetensors header read (the shipped ones are under 1 kB)."""
+TENSOR_DTYPE = "F32"
+"""The one tensor dtype a checkpoint may hold (safetensors' name for float32)."""
+_ITEM_BYTES = {"F64": 8, "F32": 4, "F16": 2, "BF16": 2, "I64": 8, "I32": 4, "I16": 2, "I8": 1, "U8": 1, "BOOL": 1}
 
 
 def package_version() -> str:
@@ -79,22 +95,40 @@ class CheckpointMeta:
         }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> CheckpointMeta:
+    def from_dict(cls, data: Mapping[str, Any], origin: str = "checkpoint metadata") -> CheckpointMeta:
+        """Build from a parsed ``checkpoint.json``; :class:`CheckpointError` naming ``origin`` and the
+        field for a missing field or one of the wrong type."""
+        if not isinstance(data, Mapping):
+            raise CheckpointError(f"{origin}: expected a JSON object, got {_kind(data)}")
         required = ("model_class", "model_config", "observation_layout", "scenario_digest", "command", "seed")
         missing = [k for k in required if k not in data]
         if missing:
-            raise CheckpointError(f"checkpoint metadata lacks field(s) {missing}")
+            raise CheckpointError(f"{origin}: checkpoint metadata lacks field(s) {missing}")
+        for key in ("model_class", "scenario_digest", "command", "package_version"):
+            if key in data and not isinstance(data[key], str):
+                raise CheckpointError(f"{origin}: field {key!r} must be a string, got {_kind(data[key])}")
+        for key in ("model_config", "observation_layout", "metrics", "extra"):
+            if key in data and not isinstance(data[key], dict):
+                raise CheckpointError(f"{origin}: field {key!r} must be an object, got {_kind(data[key])}")
+        if not isinstance(data["seed"], int) or isinstance(data["seed"], bool):
+            raise CheckpointError(f"{origin}: field 'seed' must be an integer, got {_kind(data['seed'])}")
         return cls(
-            model_class=str(data["model_class"]),
+            model_class=data["model_class"],
             model_config=dict(data["model_config"]),
             observation_layout=dict(data["observation_layout"]),
-            scenario_digest=str(data["scenario_digest"]),
-            command=str(data["command"]),
-            seed=int(data["seed"]),
+            scenario_digest=data["scenario_digest"],
+            command=data["command"],
+            seed=data["seed"],
             metrics=dict(data.get("metrics", {})),
-            package_version=str(data.get("package_version", "unknown")),
+            package_version=data.get("package_version", "unknown"),
             extra=dict(data.get("extra", {})),
         )
+
+
+def _kind(value: Any) -> str:
+    """A JSON value's type and a short excerpt, for error messages."""
+    text = repr(value)
+    return f"{type(value).__name__} {text[:40]}{'...' if len(text) > 40 else ''}"
 
 
 @dataclass(frozen=True)
@@ -192,20 +226,154 @@ def save_checkpoint(
 
 def read_meta(directory: str | Path) -> CheckpointMeta:
     """Read only the metadata of a checkpoint directory."""
-    return CheckpointMeta.from_dict(_read_document(Path(directory)))
+    root = Path(directory)
+    return CheckpointMeta.from_dict(_read_document(root), str(root / META_FILE))
+
+
+def read_json(path: Path) -> Any:
+    """The JSON value in ``path``; :class:`CheckpointError` naming the file if it is missing, larger
+    than ``MAX_JSON_BYTES``, not UTF-8, not JSON or nested too deeply."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_JSON_BYTES:
+            raise CheckpointError(f"{path}: {size} bytes, more than the {MAX_JSON_BYTES} a metadata file may have")
+        text = path.read_bytes().decode("utf-8")
+        return json.loads(text)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: unreadable ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise CheckpointError(f"{path}: not UTF-8 (byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path}: corrupt JSON ({exc})") from None
+    except RecursionError:
+        raise CheckpointError(f"{path}: JSON nested too deeply") from None
 
 
 def _read_document(directory: Path) -> dict[str, Any]:
     meta_path = directory / META_FILE
     if not meta_path.is_file():
         raise CheckpointError(f"{directory}: not a checkpoint (no {META_FILE})")
-    try:
-        document = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(f"{meta_path}: corrupt JSON ({exc})") from None
+    document = read_json(meta_path)
+    if not isinstance(document, dict):
+        raise CheckpointError(f"{meta_path}: expected a JSON object, got {_kind(document)}")
     if document.get("format") != FORMAT:
-        raise CheckpointError(f"{meta_path}: format {document.get('format')!r}, expected {FORMAT!r}")
+        raise CheckpointError(f"{meta_path}: field 'format' is {document.get('format')!r}, expected {FORMAT!r}")
     return document
+
+
+def inside(root: Path, relative: str, origin: str) -> Path:
+    """``root / relative`` if it names a path inside ``root`` (after following symlinks), else
+    :class:`CheckpointError` naming ``origin`` (the file and field that gave ``relative``)."""
+    if not relative or "\x00" in relative or os.path.isabs(relative) or ".." in Path(relative).parts:
+        raise CheckpointError(f"{origin}: {relative!r} is not a path inside {root}")
+    path = root / relative
+    base = root.resolve()
+    if not path.resolve().is_relative_to(base):
+        raise CheckpointError(f"{origin}: {relative!r} resolves to {path.resolve()}, outside {base}")
+    return path
+
+
+@dataclass(frozen=True)
+class TensorHeader:
+    """One tensor as a safetensors header declares it (read without loading the data)."""
+
+    dtype: str
+    shape: tuple[int, ...]
+    nbytes: int
+
+
+def _tensor_files(root: Path, document: Mapping[str, Any]) -> dict[str, tuple[Path, str]]:
+    """``group -> (tensor file, recorded sha256)`` from the metadata, each file checked to lie inside ``root``."""
+    meta_path = root / META_FILE
+    table = document.get("tensor_groups", {})
+    if not isinstance(table, dict):
+        raise CheckpointError(f"{meta_path}: field 'tensor_groups' must be an object, got {_kind(table)}")
+    files: dict[str, tuple[Path, str]] = {}
+    for name, entry in table.items():
+        where = f"{meta_path}: tensor_groups.{name}"
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            raise CheckpointError(f"{where}.file must be a string, got {_kind(entry)}")
+        if not isinstance(entry.get("sha256"), str):
+            raise CheckpointError(f"{where}.sha256 must be a string, got {_kind(entry.get('sha256'))}")
+        path = inside(root, entry["file"], f"{where}.file")
+        if not path.is_file():
+            raise CheckpointError(f"{where}.file: tensor file {entry['file']} is missing")
+        files[name] = (path, entry["sha256"])
+    if not files:
+        raise CheckpointError(f"{meta_path}: field 'tensor_groups' lists no tensor groups")
+    return files
+
+
+def read_header(path: Path) -> dict[str, TensorHeader]:
+    """The tensors a safetensors file declares, checked against the file's size (every tensor's byte
+    range inside the data, its byte size that of its shape and dtype) and its dtype ``TENSOR_DTYPE``."""
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            head = f.read(8)
+            n = struct.unpack("<Q", head)[0] if len(head) == 8 else -1
+            if not 0 < n <= min(MAX_HEADER_BYTES, size - 8):
+                raise CheckpointError(f"{path}: header size {n} does not fit the file ({size} bytes)")
+            header = json.loads(f.read(n).decode("utf-8"))
+    except OSError as exc:
+        raise CheckpointError(f"{path}: unreadable ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        raise CheckpointError(f"{path}: header is not valid JSON (not a safetensors file)") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"{path}: header is {_kind(header)}, expected a JSON object")
+    data_bytes = size - 8 - n
+    tensors: dict[str, TensorHeader] = {}
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        where = f"{path}: tensor {name!r}"
+        if not isinstance(entry, dict):
+            raise CheckpointError(f"{where}: header entry is {_kind(entry)}")
+        dtype, shape, offsets = entry.get("dtype"), entry.get("shape"), entry.get("data_offsets")
+        if dtype != TENSOR_DTYPE:
+            raise CheckpointError(f"{where}: dtype {dtype!r}, expected {TENSOR_DTYPE!r} (float32)")
+        if not _ints(shape) or not _ints(offsets) or len(offsets) != 2:
+            raise CheckpointError(f"{where}: shape {shape!r} / data_offsets {offsets!r} are not non-negative integers")
+        nbytes = math.prod(shape) * _ITEM_BYTES[dtype]
+        if not offsets[0] <= offsets[1] <= data_bytes or offsets[1] - offsets[0] != nbytes:
+            raise CheckpointError(
+                f"{where}: shape {shape} needs {nbytes} bytes, data_offsets {offsets} of {data_bytes} in the file"
+            )
+        tensors[name] = TensorHeader(dtype, tuple(shape), nbytes)
+    return tensors
+
+
+def _ints(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)
+
+
+def tensor_headers(directory: str | Path) -> dict[str, dict[str, TensorHeader]]:
+    """``group -> tensor name -> header`` of a checkpoint, read without loading any tensor: what
+    a loader compares a model's declared shapes with before building the model."""
+    root = Path(directory)
+    return {name: read_header(path) for name, (path, _) in _tensor_files(root, _read_document(root)).items()}
+
+
+def check_shapes(directory: str | Path, group: str, expected: Mapping[str, tuple[int, ...]], declared_by: str) -> None:
+    """:class:`CheckpointError` unless tensor group ``group`` declares exactly the tensors and shapes
+    ``expected`` (what the metadata field ``declared_by`` describes), checked from the headers alone."""
+    root = Path(directory)
+    headers = tensor_headers(root)
+    if group not in headers:
+        raise CheckpointError(f"{root / META_FILE}: tensor_groups: no group {group!r}; it has {sorted(headers)}")
+    stored = {k: v.shape for k, v in headers[group].items()}
+    problems = [f"missing tensor {k!r} {v}" for k, v in expected.items() if k not in stored]
+    problems += [f"unexpected tensor {k!r} {v}" for k, v in stored.items() if k not in expected]
+    problems += [
+        f"tensor {k!r} is {stored[k]}, {declared_by} gives {v}" for k, v in expected.items() if stored.get(k, v) != v
+    ]
+    if problems:
+        raise CheckpointError(
+            f"{root / META_FILE}: field {declared_by} does not match the tensors in {group}.safetensors: "
+            + "; ".join(problems)
+        )
 
 
 def load_checkpoint(
@@ -227,7 +395,7 @@ def load_checkpoint(
 
     root = Path(directory)
     document = _read_document(root)
-    meta = CheckpointMeta.from_dict(document)
+    meta = CheckpointMeta.from_dict(document, str(root / META_FILE))
     problems: list[str] = []
     if model_class is not None and meta.model_class != model_class:
         problems.append(f"model_class: checkpoint has {meta.model_class!r}, expected {model_class!r}")
@@ -240,22 +408,22 @@ def load_checkpoint(
     if scenario_digest is not None and meta.scenario_digest != scenario_digest:
         problems.append(f"scenario_digest: checkpoint has {meta.scenario_digest!r}, expected {scenario_digest!r}")
     if problems:
-        raise CheckpointError(f"{root}: checkpoint does not match:\n  " + "\n  ".join(problems))
+        raise CheckpointError(f"{root / META_FILE}: checkpoint does not match:\n  " + "\n  ".join(problems))
 
     groups: dict[str, dict[str, torch.Tensor]] = {}
-    for name, entry in dict(document.get("tensor_groups", {})).items():
-        path = root / str(entry["file"])
-        if not path.is_file():
-            raise CheckpointError(f"{root}: tensor file {path.name} of group {name!r} is missing")
+    for name, (path, recorded) in _tensor_files(root, document).items():
+        read_header(path)  # dtype and sizes against the file before anything is allocated
         digest = _sha256(path)
-        if digest != entry.get("sha256"):
-            raise CheckpointError(f"{path}: sha256 {digest[:12]}... differs from the recorded {entry.get('sha256')}")
+        if digest != recorded:
+            raise CheckpointError(f"{path}: sha256 {digest[:12]}... differs from the recorded {recorded}")
         try:
             groups[name] = load_file(str(path), device="cpu")
         except SafetensorError as exc:
             raise CheckpointError(f"{path}: unreadable safetensors file ({exc})") from None
-    if not groups:
-        raise CheckpointError(f"{root}: checkpoint lists no tensor groups")
+        for key, tensor in groups[name].items():
+            if not bool(tensor.isfinite().all()):
+                bad = int((~tensor.isfinite()).sum())
+                raise CheckpointError(f"{path}: tensor {key!r} has {bad} non-finite value(s) (NaN or inf)")
     return Checkpoint(directory=root, meta=meta, groups=groups)
 
 

@@ -159,7 +159,7 @@ def _recorded_method(policy: Path) -> str | None:
             policy = policy / str(experts[0])
         document = json.loads((policy / "checkpoint.json").read_text())
         method = dict(document.get("extra", {})).get("method")
-    except (OSError, ValueError, TypeError, AttributeError):
+    except (OSError, ValueError, TypeError, AttributeError, RecursionError):  # the loader names what is wrong
         return None
     return None if method is None else str(method)
 

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from icsrl_mav.agents.network import DuelingQNetwork, StackedDuelingForward, acting_forward
+from icsrl_mav.agents.policy import check_q_checkpoint
 from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
@@ -362,13 +363,36 @@ class _OneWorldPredictions:
 # policy folders
 # --------------------------------------------------------------------------------------------
 def read_manifest(directory: str | Path) -> dict[str, Any]:
-    """The ensemble manifest of ``directory``; a single Q-network checkpoint reads as one expert."""
+    """The ensemble manifest of ``directory``; a single Q-network checkpoint reads as one expert.
+
+    :class:`CheckpointError` naming the manifest and the field where it is not a JSON object, its
+    ``experts`` is not a non-empty list of distinct folder names inside ``directory``, or its
+    ``rule``, ``method`` or ``scenarios`` have the wrong type."""
+    from icsrl_mav.checkpoint import inside, read_json
+
     directory = Path(directory)
-    if (directory / MANIFEST).is_file():
-        return json.loads((directory / MANIFEST).read_text())
-    if (directory / "checkpoint.json").is_file():
-        return {"experts": ["."], "rule": "max_advantage"}
-    raise CheckpointError(f"{directory}: neither {MANIFEST} nor checkpoint.json (not a policy folder)")
+    path = directory / MANIFEST
+    if not path.is_file():
+        if (directory / "checkpoint.json").is_file():
+            return {"experts": ["."], "rule": "max_advantage"}
+        raise CheckpointError(f"{directory}: neither {MANIFEST} nor checkpoint.json (not a policy folder)")
+    manifest = read_json(path)
+    if not isinstance(manifest, dict):
+        raise CheckpointError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
+    experts = manifest.get("experts")
+    if not isinstance(experts, list) or not experts or not all(isinstance(e, str) for e in experts):
+        raise CheckpointError(f"{path}: field 'experts' must be a non-empty list of folder names, got {experts!r}")
+    if len(set(experts)) != len(experts):
+        raise CheckpointError(f"{path}: field 'experts' names a folder twice: {experts}")
+    for i, name in enumerate(experts):
+        inside(directory, name, f"{path}: experts[{i}]")
+    for key in ("rule", "method", "command"):
+        if key in manifest and not isinstance(manifest[key], str):
+            raise CheckpointError(f"{path}: field {key!r} must be a string, got {manifest[key]!r}")
+    scenarios = manifest.get("scenarios", [])
+    if not isinstance(scenarios, list) or not all(isinstance(n, str) for n in scenarios):
+        raise CheckpointError(f"{path}: field 'scenarios' must be a list of scenario names, got {scenarios!r}")
+    return manifest
 
 
 def write_manifest(directory: str | Path, experts: Sequence[str], **fields: Any) -> Path:
@@ -389,7 +413,11 @@ def _served(directory: Path, manifest: dict[str, Any]) -> list[str]:
 
     if "scenarios" in manifest:
         return list(manifest["scenarios"])
-    return list(read_meta(directory / manifest["experts"][0]).extra.get("scenarios", []))
+    first = directory / manifest["experts"][0]
+    served = read_meta(first).extra.get("scenarios", [])
+    if not isinstance(served, list) or not all(isinstance(n, str) for n in served):
+        raise CheckpointError(f"{first / 'checkpoint.json'}: field extra.scenarios is {served!r}, not a list of names")
+    return served
 
 
 def _layouts(directory: Path, config: ScenarioConfig) -> dict[str, ObservationLayout] | None:
@@ -399,7 +427,11 @@ def _layouts(directory: Path, config: ScenarioConfig) -> dict[str, ObservationLa
     served = _served(directory, manifest)
     layouts = {}
     for name in manifest["experts"]:
-        layout = layout_for(_stored_layout(directory / name), config, served)
+        stored = _stored_layout(directory / name)
+        try:
+            layout = layout_for(stored, config, served)
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{directory / name / 'checkpoint.json'}: field observation_layout: {exc}") from None
         if layout is None:
             return None
         layouts[name] = layout
@@ -422,13 +454,17 @@ def _resolve(root: str | Path, config: ScenarioConfig) -> tuple[Path, dict[str, 
         candidates = (
             sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
         )
+    unreadable: list[str] = []
     for folder in candidates:
         try:
             layouts = _layouts(folder, config)
-        except CheckpointError:
+        except CheckpointError as exc:  # another layout's policy may still fit; if none does, say why
+            unreadable.append(str(exc))
             continue
         if layouts is not None:
             return folder, layouts
+    if unreadable:
+        raise CheckpointError(f"no policy for scenario {config.name!r}: {'; '.join(unreadable)}")
     raise CheckpointError(
         f"{root}: no policy for scenario {config.name!r} (its observation layout, sensor range "
         f"{config.sensor_range_m:.0f} m, matches none of {[p.name for p in candidates]})"
@@ -444,6 +480,7 @@ def load_ensemble(
     experts = []
     for name in manifest["experts"]:
         layout = layouts[name]
+        check_q_checkpoint(folder / name, config)  # sizes, dtypes and digest before a network is built
         network, meta = load_q_network(folder / name, layout=layout)
         label = name if name != "." else str(meta.extra.get("expert", meta.extra.get("method", "dqn")))
         experts.append(Expert(label, network, layout))
@@ -476,6 +513,7 @@ def warm_start(
         raise ConfigError(f"--init {folder}: its experts {stored} are not this run's {list(networks)}")
     command = manifest.get("command", "")
     for name, network in networks.items():
+        check_q_checkpoint(folder / name)
         source, meta = load_q_network(folder / name, layout=layouts[name], scenario=None)
         theirs, ours = source.config_dict(), network.config_dict()
         differ = [f"{k}: stored {theirs.get(k)!r}, this run {ours.get(k)!r}" for k in ours if theirs.get(k) != ours[k]]

@@ -73,7 +73,52 @@ class DuelingQNetwork(nn.Module):
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> DuelingQNetwork:
-        return cls(int(config["obs_size"]), int(config["n_actions"]), [int(h) for h in config["hidden_sizes"]])
+        obs_size, n_actions, hidden_sizes = checked_config(config)
+        return cls(obs_size, n_actions, hidden_sizes)
+
+    @staticmethod
+    def state_shapes(config: dict[str, Any]) -> dict[str, tuple[int, ...]]:
+        """Name -> shape of every tensor of the network ``config`` describes, computed without
+        building it (a loader compares them with a checkpoint's tensor headers first)."""
+        obs_size, n_actions, hidden_sizes = checked_config(config)
+        shapes: dict[str, tuple[int, ...]] = {}
+        width = obs_size
+        for i, h in enumerate(hidden_sizes):
+            shapes[f"trunk.{2 * i}.weight"], shapes[f"trunk.{2 * i}.bias"] = (h, width), (h,)
+            width = h
+        shapes["value_head.weight"], shapes["value_head.bias"] = (1, width), (1,)
+        shapes["advantage_head.weight"], shapes["advantage_head.bias"] = (n_actions, width), (n_actions,)
+        return shapes
+
+
+MAX_WIDTH = 65536
+"""Largest obs_size, n_actions or hidden size a stored configuration may declare (the shipped
+networks are 256 wide): a larger one is a corrupt or hostile file, refused before allocating."""
+MAX_LAYERS = 64
+
+
+def checked_config(config: Any) -> tuple[int, int, tuple[int, ...]]:
+    """``(obs_size, n_actions, hidden_sizes)`` of a stored configuration; :class:`ConfigError` naming
+    the field that is missing, not an integer, or outside ``1 .. MAX_WIDTH``."""
+    if not isinstance(config, dict):
+        raise ConfigError(f"model_config must be an object, got {type(config).__name__}")
+
+    def width(value: Any, name: str) -> int:
+        if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= MAX_WIDTH:
+            raise ConfigError(f"{name} must be an integer in 1..{MAX_WIDTH}, got {value!r}")
+        return value
+
+    missing = [k for k in ("obs_size", "n_actions", "hidden_sizes") if k not in config]
+    if missing:
+        raise ConfigError(f"model_config lacks field(s) {missing}")
+    hidden = config["hidden_sizes"]
+    if not isinstance(hidden, list | tuple) or not 1 <= len(hidden) <= MAX_LAYERS:
+        raise ConfigError(f"model_config.hidden_sizes must be a list of 1..{MAX_LAYERS} sizes, got {hidden!r}")
+    return (
+        width(config["obs_size"], "model_config.obs_size"),
+        width(config["n_actions"], "model_config.n_actions"),
+        tuple(width(h, f"model_config.hidden_sizes[{i}]") for i, h in enumerate(hidden)),
+    )
 
 
 class DuelingForward:

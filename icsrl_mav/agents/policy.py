@@ -10,9 +10,39 @@ import torch
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.env import OBS_BOUND
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
 from icsrl_mav.scenario import ScenarioConfig
+
+
+def check_q_checkpoint(directory: str | Path, config: ScenarioConfig | None = None) -> None:
+    """Refuse a Q-network checkpoint before any network is built: its ``model_config`` must be a
+    sane architecture whose tensor shapes are the ones its safetensors header declares (so a
+    declared ``hidden_sizes [1e9]`` allocates nothing), and its ``scenario_digest`` must be the
+    digest of the scenario it names (``extra.scenario``), unless it is that of ``config``.
+    :class:`CheckpointError` names the file and the field."""
+    from icsrl_mav.checkpoint import META_FILE, check_shapes, read_meta
+    from icsrl_mav.scenario import get_training_scenario
+
+    meta_path = Path(directory) / META_FILE
+    meta = read_meta(directory)
+    try:
+        shapes = DuelingQNetwork.state_shapes(dict(meta.model_config))
+    except ConfigError as exc:
+        raise CheckpointError(f"{meta_path}: {exc}") from None
+    check_shapes(directory, "model", shapes, "model_config")
+    named = meta.extra.get("scenario")
+    if not isinstance(named, str) or (config is not None and meta.scenario_digest == config.digest()):
+        return
+    try:
+        recorded = get_training_scenario(named).digest()
+    except ConfigError:
+        return  # a scenario this version does not know: nothing to compare with
+    if meta.scenario_digest != recorded:
+        raise CheckpointError(
+            f"{meta_path}: field scenario_digest is {meta.scenario_digest!r}, but scenario {named!r} "
+            f"(extra.scenario) has digest {recorded!r}"
+        )
 
 
 def greedy_actions(network: DuelingQNetwork, obs: np.ndarray) -> np.ndarray:
@@ -53,8 +83,9 @@ class DQNPolicy:
         ``same_scenario`` also requires the digest."""
         from icsrl_mav.checkpoint import read_meta
 
+        check_q_checkpoint(directory, config)
         meta = read_meta(directory)
-        leads = tuple(int(v) for v in meta.observation_layout.get("intent_leads", ()))
+        leads = _intent_leads(meta.observation_layout, Path(directory))
         # No fit: the scenario's own layout, so that loading names every field that differs.
         layout = layout_for(meta.observation_layout, config, meta.extra.get("scenarios", ())) or (
             ObservationLayout.for_scenario(config, intent_leads=leads)
@@ -75,3 +106,11 @@ class DQNPolicy:
         q = self.q_values(self.layout.encode(x))
         action = q.argmax(axis=1)
         return Decision(command=self.grid[action], action=action, info={"q": q})
+
+
+def _intent_leads(layout: dict, directory: Path) -> tuple[int, ...]:
+    """The stored ``observation_layout.intent_leads`` (integers), or :class:`CheckpointError` naming the field."""
+    leads = layout.get("intent_leads", ())
+    if not isinstance(leads, list | tuple) or not all(isinstance(v, int) and not isinstance(v, bool) for v in leads):
+        raise CheckpointError(f"{directory / 'checkpoint.json'}: field observation_layout.intent_leads is {leads!r}")
+    return tuple(leads)
