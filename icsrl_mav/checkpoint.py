@@ -249,6 +249,8 @@ def read_json(path: Path) -> Any:
         raise CheckpointError(f"{path}: corrupt JSON ({exc})") from None
     except RecursionError:
         raise CheckpointError(f"{path}: JSON nested too deeply") from None
+    except ValueError as exc:  # an integer of more digits than int() converts
+        raise CheckpointError(f"{path}: unusable JSON ({exc})") from None
 
 
 def _read_document(directory: Path) -> dict[str, Any]:
@@ -319,7 +321,7 @@ def read_header(path: Path) -> dict[str, TensorHeader]:
             header = json.loads(f.read(n).decode("utf-8"))
     except OSError as exc:
         raise CheckpointError(f"{path}: unreadable ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+    except (ValueError, RecursionError):  # not UTF-8, not JSON, a 5,000-digit integer, nested too deeply
         raise CheckpointError(f"{path}: header is not valid JSON (not a safetensors file)") from None
     if not isinstance(header, dict):
         raise CheckpointError(f"{path}: header is {_kind(header)}, expected a JSON object")

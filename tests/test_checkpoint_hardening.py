@@ -20,6 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from icsrl_mav.agents.ensemble import load_ensemble
 from icsrl_mav.agents.network import DuelingQNetwork
+from icsrl_mav.agents.policy import DQNPolicy
 from icsrl_mav.checkpoint import _sha256, load_checkpoint, read_header
 from icsrl_mav.cli import main
 from icsrl_mav.errors import CheckpointError
@@ -94,6 +95,7 @@ BREAKAGES: dict[str, tuple[Callable[[Path], None], str, tuple[str, ...]]] = {
     "meta null": (write(CKPT, b"null"), CKPT, ("expected a JSON object", "NoneType")),
     "meta invalid utf-8": (write(CKPT, b'{"format": "\xff\xfe"}'), CKPT, ("not UTF-8",)),
     "meta nested 100000 deep": (write(CKPT, b"[" * 100_000), CKPT, ("nested too deeply",)),
+    "meta 5000-digit integer": (write(CKPT, b'{"seed": ' + b"9" * 5000 + b"}"), CKPT, ("unusable JSON",)),
     "meta truncated": (truncate(CKPT), CKPT, ("corrupt JSON",)),
     "meta empty": (write(CKPT, b""), CKPT, ("corrupt JSON",)),
     "meta deleted": (lambda f: (f / CKPT).unlink(), EXPERT, ("no checkpoint.json",)),
@@ -237,3 +239,13 @@ def test_the_shipped_policies_still_load(policy: Path) -> None:
     for meta in (REPO_ROOT / "policies").rglob("checkpoint.json"):
         load_checkpoint(meta.parent)
     assert load_ensemble(policy, get_scenario("static")).names == ("nav", "main", "eva")
+
+
+@pytest.mark.parametrize("case", ["hidden_sizes 16384x16384", "scenario digest changed", "tensor file /etc/hostname"])
+def test_one_network_checkpoint_is_checked_as_an_ensemble_expert_is(case: str, tmp_path: Path) -> None:
+    """``DQNPolicy.from_checkpoint`` (one Q-network, e.g. ``policies/ddqn/all``) runs the same checks."""
+    folder = tmp_path / "ddqn"
+    shutil.copytree(REPO_ROOT / "policies" / "ddqn" / "all", folder / EXPERT)
+    BREAKAGES[case][0](folder)
+    with pytest.raises(CheckpointError, match=str(folder / CKPT)):
+        DQNPolicy.from_checkpoint(folder / EXPERT, get_scenario("static"))
