@@ -257,6 +257,7 @@ def _read_document(directory: Path) -> dict[str, Any]:
     meta_path = directory / META_FILE
     if not meta_path.is_file():
         raise CheckpointError(f"{directory}: not a checkpoint (no {META_FILE})")
+    inside(directory, META_FILE, str(meta_path))  # a symlink out is not read
     document = read_json(meta_path)
     if not isinstance(document, dict):
         raise CheckpointError(f"{meta_path}: expected a JSON object, got {_kind(document)}")

@@ -88,6 +88,18 @@ def symlink_out(folder: Path) -> None:
     target.symlink_to(outside)
 
 
+def symlink_meta_out(relative: str) -> Callable[[Path], None]:
+    """The JSON file replaced by a symlink to an identical file outside the folder."""
+
+    def apply(folder: Path) -> None:
+        outside = folder.parent / "outside.json"
+        shutil.copy(folder / relative, outside)
+        (folder / relative).unlink()
+        (folder / relative).symlink_to(outside)
+
+    return apply
+
+
 CKPT = f"{EXPERT}/checkpoint.json"
 BREAKAGES: dict[str, tuple[Callable[[Path], None], str, tuple[str, ...]]] = {
     # name: (how the copy is broken, the file the error must name, what else it must say)
@@ -110,6 +122,8 @@ BREAKAGES: dict[str, tuple[Callable[[Path], None], str, tuple[str, ...]]] = {
         CKPT,
         ("'observation_layout'",),
     ),
+    "meta symlink out": (symlink_meta_out(CKPT), CKPT, ("resolves to", "outside")),
+    "manifest symlink out": (symlink_meta_out("ensemble.json"), "ensemble.json", ("resolves to", "outside")),
     "manifest truncated": (truncate("ensemble.json"), "ensemble.json", ("corrupt JSON",)),
     "manifest experts []": (
         write("ensemble.json", json.dumps({"experts": [], "method": "ics"}).encode()),

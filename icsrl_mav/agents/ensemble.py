@@ -376,6 +376,7 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
         if (directory / "checkpoint.json").is_file():
             return {"experts": ["."], "rule": "max_advantage"}
         raise CheckpointError(f"{directory}: neither {MANIFEST} nor checkpoint.json (not a policy folder)")
+    inside(directory, MANIFEST, str(path))  # a symlink out is not read
     manifest = read_json(path)
     if not isinstance(manifest, dict):
         raise CheckpointError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
