@@ -5,7 +5,8 @@ paho-mqtt 2.x: ``'Client' object has no attribute 'message_retry_set'``). The fl
 synchronous, so :class:`MqttLink` runs the client in a background thread with its own asyncio
 loop and hands messages over through thread-safe queues:
 
-- received messages (topic, payload, wall time) wait in a bounded inbox for :meth:`MqttLink.drain`;
+- received messages (topic, payload, wall time) wait in a bounded inbox for :meth:`MqttLink.drain`,
+  which drops its oldest message when full (counted in :attr:`MqttLink.dropped_incoming`);
 - :meth:`MqttLink.publish` queues a message; QoS 0 streams drop their oldest message when the
   outbox is full (a broker that is away must not grow our memory);
 - a retained status topic ``PREFIX/status/<client id>`` says ``online`` on every connect; the
@@ -49,6 +50,7 @@ from icsrl_mav.link.mqtt_schema import (
     TrackReport,
     encode_track,
     parse_track,
+    read_json,
     track_topic,
     tracks_filter,
 )
@@ -69,6 +71,13 @@ CLOCK_TOLERANCE_S = 0.2
 as measured at the decision time rather than from its future."""
 VEHICLE_PERIOD_S = 0.2
 """Vehicle state is published at most every 0.2 s (wall time)."""
+MAX_MESSAGES_PER_TICK = 250
+"""Messages :meth:`MqttThreats.report` parses per fly loop tick at most (5,000 msg/s at 20 Hz);
+the rest wait in the inbox, whose oldest go when it is full."""
+MAX_PARSE_S_PER_TICK = 0.02
+"""Wall time :meth:`MqttThreats.report` spends parsing per tick at most (checked every
+:data:`PARSE_BATCH` messages): a flood of costly messages cannot starve the setpoint stream."""
+PARSE_BATCH = 25
 LOGGER = logging.getLogger(__name__)
 """paho's and aiomqtt's log (silent unless configured): what matters is said through :meth:`MqttLink.events`."""
 LOGGER.addHandler(logging.NullHandler())
@@ -98,7 +107,8 @@ class MqttConfig:
     connect_timeout_s: float = 5.0
     backoff_first_s: float = 0.5
     backoff_max_s: float = 8.0
-    inbox_size: int = 10_000
+    inbox_size: int = 1_000
+    """Received messages waiting for the fly loop; full, the oldest goes (0.2 s of a 5,000 msg/s flood)."""
     outbox_size: int = 1_000
 
     def __post_init__(self) -> None:
@@ -108,6 +118,10 @@ class MqttConfig:
             raise ConfigError(f"MqttConfig: port must be in 1..65535, got {self.port}")
         if not self.prefix or any(c in self.prefix for c in "+#") or self.prefix.startswith("/"):
             raise ConfigError(f"MqttConfig: prefix {self.prefix!r} must be a topic path without + or #")
+        if self.inbox_size < 1 or self.outbox_size < 1:
+            raise ConfigError(
+                f"MqttConfig: inbox_size and outbox_size must be >= 1, got {self.inbox_size}, {self.outbox_size}"
+            )
         if self.keepalive_s < 1:
             raise ConfigError(f"MqttConfig: keepalive_s must be >= 1, got {self.keepalive_s}")
         if not 0 < self.backoff_first_s <= self.backoff_max_s:
@@ -222,6 +236,8 @@ class MqttLink:
         """Successful connections so far (1 after :meth:`start`; more after each reconnect)."""
         self.drops = 0
         self.dropped_outgoing = 0
+        self.dropped_incoming = 0
+        """Received messages the inbox dropped (its oldest, when full) before the loop read them."""
         self.connected = threading.Event()
         self._inbox: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=config.inbox_size)
         self._outbox: collections.deque[_Outgoing] = collections.deque()
@@ -266,10 +282,11 @@ class MqttLink:
         self._outbox.append(_Outgoing(topic, payload, qos, retain))
         self._call(lambda: self._wake.set() if self._wake is not None else None)
 
-    def drain(self) -> list[tuple[str, bytes, float]]:
-        """Every message received since the last call: (topic, payload, wall time of receipt)."""
+    def drain(self, max_messages: int | None = None) -> list[tuple[str, bytes, float]]:
+        """The messages received since the last call, oldest first, at most ``max_messages``:
+        (topic, payload, wall time of receipt)."""
         out = []
-        while self._inbox:
+        while self._inbox and (max_messages is None or len(out) < max_messages):
             out.append(self._inbox.popleft())
         return out
 
@@ -386,6 +403,8 @@ class MqttLink:
     async def _receive(self, client: Any) -> None:
         async for message in client.messages:
             payload = message.payload if isinstance(message.payload, bytes) else str(message.payload).encode()
+            if len(self._inbox) == self._inbox.maxlen:
+                self.dropped_incoming += 1  # the append below drops the oldest
             self._inbox.append((message.topic.value, payload, time.time()))
 
     async def _send(self, client: Any) -> None:
@@ -440,7 +459,7 @@ class MqttThreats:
         self.link = link
         self.limits = limits or FeedLimits()
         self.clock = clock
-        self.order = TrackOrder()
+        self.order = TrackOrder(self.limits.max_tracks)
         self.stats = FeedStats()
         self.reports: dict[int, tuple[TrackReport, float]] = {}
         """icao -> (latest report kept, its vehicle time)."""
@@ -455,27 +474,46 @@ class MqttThreats:
         return cls(MqttLink(config, subscriptions, role="fly").start(wait_s), limits)
 
     def report(self, session: Any) -> list[str]:
-        """Take what arrived; the texts to say (connection events, the first rejections)."""
+        """Take what arrived, within this tick's budget; the texts to say (connection events, the
+        first rejections).
+
+        1. forget the tracks not received for :attr:`FeedLimits.track_ttl_s`;
+        2. parse at most :data:`MAX_MESSAGES_PER_TICK` messages, for at most
+           :data:`MAX_PARSE_S_PER_TICK` (the rest wait in the link's bounded inbox).
+        """
         texts = [f"mqtt: {e}" for e in self.link.events()] if self.link is not None else []
         now = self.clock()
-        for topic, payload, _ in self.link.drain() if self.link is not None else []:
-            if topic == self.command_topic:
-                texts.append(f"mqtt: {self.command(payload)}")
-                continue
-            rejection = self.take(topic, payload, now, session.telemetry)
-            if rejection is not None and self.stats.rejected[rejection.kind] <= self.SAY_FIRST:
-                texts.append(f"mqtt: rejected {rejection}")
+        self.expire(now)
+        if self.link is None:
+            return texts
+        deadline, taken = time.monotonic() + MAX_PARSE_S_PER_TICK, 0
+        while taken < MAX_MESSAGES_PER_TICK and time.monotonic() < deadline:
+            batch = self.link.drain(min(PARSE_BATCH, MAX_MESSAGES_PER_TICK - taken))
+            if not batch:
+                break
+            taken += len(batch)
+            for topic, payload, _ in batch:
+                if topic == self.command_topic:
+                    texts.append(f"mqtt: {self.command(payload)}")
+                    continue
+                rejection = self.take(topic, payload, now, session.telemetry)
+                if rejection is not None and self.stats.rejected[rejection.kind] <= self.SAY_FIRST:
+                    texts.append(f"mqtt: rejected {rejection}")
         return texts
+
+    def expire(self, now_unix_s: float) -> None:
+        """Forget every track not received for :attr:`FeedLimits.track_ttl_s` (wall s)."""
+        for icao in self.order.expire(now_unix_s, self.limits.track_ttl_s):
+            self.reports.pop(icao, None)
+            self.stats.expired += 1
 
     def command(self, payload: bytes) -> str:
         """A message on ``PREFIX/command``: ``{"command": "stop"}`` sets :attr:`stop_reason`; what it did."""
-        try:
-            data = json.loads(payload)
-            name = data.get("command") if isinstance(data, dict) else None
-        except (UnicodeDecodeError, json.JSONDecodeError):
-            name = None
+        data = read_json(self.command_topic, payload)
+        name = data.get("command") if isinstance(data, dict) else None
         if name not in COMMANDS:
-            rejection = Rejection(self.command_topic, "command", f"unknown command {payload[:80]!r}; known: {COMMANDS}")
+            why = data.reason if isinstance(data, Rejection) else f"unknown command {payload[:80]!r}"
+            rejection = Rejection(self.command_topic, "command", f"{why}; known: {COMMANDS}")
             self.stats.reject(rejection)
             return f"rejected {rejection}"
         self.stop_reason = f"MQTT command stop on {self.command_topic}"
@@ -489,7 +527,9 @@ class MqttThreats:
         if isinstance(item, TrackReport) and item.geodetic and self.frame is None:
             item = Rejection(topic, "not_placeable", "lat/lon before the vehicle reported its home")
         if isinstance(item, TrackReport):
-            refused = self.order.admit(topic, item)
+            if item.icao not in self.order.last and len(self.order.last) >= self.limits.max_tracks:
+                self.expire(now_unix_s)  # full: make room from the stale ones before refusing
+            refused = self.order.admit(topic, item, now_unix_s)
             if refused is None:
                 self.stats.accepted += 1
                 self.reports[item.icao] = (item, telemetry.t_s - (now_unix_s - item.time_unix_s))
@@ -638,7 +678,12 @@ class FlyMqtt:
         out: dict[str, Any] = {}
         if self.feed is not None and self.feed.link is not None:
             link = self.feed.link
-            out["threats"] = {"broker": link.config.address, "connects": link.connects, **self.feed.stats.summary()}
+            out["threats"] = {
+                "broker": link.config.address,
+                "connects": link.connects,
+                "dropped": link.dropped_incoming,
+                **self.feed.stats.summary(),
+            }
         if self.publisher is not None:
             link = self.publisher.link
             out["publish"] = {

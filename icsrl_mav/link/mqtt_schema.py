@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,12 +41,16 @@ from icsrl_mav.errors import ConfigError
 ICAO_MAX = 0xFFFFFF
 SEQ_MAX = 2**32 - 1
 MAX_PAYLOAD_BYTES = 4096
+MAX_JSON_DEPTH = 16
+"""Deepest nesting of ``[``/``{`` read: a track message is 1 deep. Deeper input is refused before
+:func:`json.loads`, whose C scanner recurses once per level (4,000 ``[`` ended fly with RecursionError)."""
 TRACKS_LEVEL = "tracks"
 REJECTION_KINDS = (
     "topic",
     "too_large",
     "not_json",
     "not_object",
+    "too_deep",
     "missing_field",
     "wrong_type",
     "not_finite",
@@ -55,6 +60,7 @@ REJECTION_KINDS = (
     "duplicate",
     "out_of_order",
     "not_placeable",
+    "too_many_tracks",
     "command",
 )
 """Every :attr:`Rejection.kind`, the keys :class:`FeedStats` counts under."""
@@ -75,12 +81,23 @@ class FeedLimits:
     """Outside [min, max] the altitude is taken as a unit error (ADSB_VEHICLE's mm)."""
     max_distance_m: float = 200_000.0
     """A local ``north_m``/``east_m`` farther from home than this is refused."""
+    max_tracks: int = 256
+    """ICAO addresses kept at once; a report of a new one while this many are live is refused
+    (``too_many_tracks``): the tracks already kept are never pushed out by a flood of new ones."""
+
+    @property
+    def track_ttl_s(self) -> float:
+        """A track not received for this long (wall s) is forgotten: ``max_age_s + max_future_s``,
+        after which no report it could still refuse as a duplicate or late passes the time check."""
+        return self.max_age_s + self.max_future_s
 
     def __post_init__(self) -> None:
         for name in ("max_age_s", "max_future_s", "max_speed_m_s", "max_distance_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"FeedLimits: {name} must be a positive number, got {value}")
+        if isinstance(self.max_tracks, bool) or not isinstance(self.max_tracks, int) or self.max_tracks < 1:
+            raise ConfigError(f"FeedLimits: max_tracks must be a positive integer, got {self.max_tracks!r}")
         if not self.min_altitude_m < self.max_altitude_m:
             raise ConfigError(
                 f"FeedLimits: min_altitude_m {self.min_altitude_m} must be below max_altitude_m {self.max_altitude_m}"
@@ -154,6 +171,55 @@ class _Bad(Exception):
         super().__init__(reason)
         self.kind = kind
         self.reason = reason
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_BRACKETS_ONLY = bytes.maketrans(b"{}", b"[]")
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+
+
+def _too_deep(payload: bytes) -> bool:
+    """Whether ``payload`` nests ``[``/``{`` deeper than :data:`MAX_JSON_DEPTH` (strings skipped).
+
+    Without recursion and in C-speed passes: keep the brackets alone (``{}`` as ``[]``: depth is
+    the same), then each pass deletes every innermost ``[]``; balanced brackets of depth d are
+    gone after d passes, so a pair left after MAX_JSON_DEPTH passes is a deeper nest. Unbalanced
+    brackets (not JSON) count as too deep when more than MAX_JSON_DEPTH stay open, as
+    :func:`json.loads` would recurse into them.
+    """
+    if payload.count(b"[") + payload.count(b"{") <= MAX_JSON_DEPTH:
+        return False  # every well-formed track message: no scan
+    brackets = _JSON_STRING.sub(b"", payload).translate(_BRACKETS_ONLY, _NOT_BRACKETS)
+    for _ in range(MAX_JSON_DEPTH):
+        inner = brackets.replace(b"[]", b"")
+        if inner == brackets:
+            break
+        brackets = inner
+    return b"[]" in brackets or brackets.count(b"[") > MAX_JSON_DEPTH
+
+
+def load_json(payload: bytes) -> Any:
+    """``payload`` as JSON; :class:`_Bad` ``too_deep`` (over :data:`MAX_JSON_DEPTH` levels) or
+    ``not_json``. Never a RecursionError."""
+    if _too_deep(payload):
+        raise _Bad("too_deep", f"brackets nested over {MAX_JSON_DEPTH} deep")
+    try:
+        return json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _Bad("not_json", f"not JSON ({exc})") from None
+    except RecursionError:  # a scan that missed a level (it cannot, but fly must never end on input)
+        raise _Bad("too_deep", f"nested too deep to read (limit {MAX_JSON_DEPTH})") from None
+
+
+def read_json(topic: str, payload: bytes) -> Any | Rejection:
+    """``payload`` as JSON (any value), or the :class:`Rejection` saying why not (``too_large``,
+    ``too_deep``, ``not_json``): for messages other than tracks, e.g. ``PREFIX/command``."""
+    try:
+        if len(payload) > MAX_PAYLOAD_BYTES:
+            raise _Bad("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+        return load_json(payload)
+    except _Bad as bad:
+        return Rejection(topic, bad.kind, bad.reason)
 
 
 def _number(data: dict[str, Any], name: str, required: bool = True) -> float | None:
@@ -269,10 +335,7 @@ def parse_track(
             raise _Bad("topic", f"topic id {topic_id!r} is not an ICAO address in hex") from None
         if len(payload) > MAX_PAYLOAD_BYTES:
             raise _Bad("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
-        try:
-            data = json.loads(payload)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise _Bad("not_json", f"not JSON ({exc})") from None
+        data = load_json(payload)
         if not isinstance(data, dict):
             raise _Bad("not_object", f"a JSON {type(data).__name__}, expected an object")
         icao = _integer(data, "icao_address", ICAO_MAX)
@@ -308,14 +371,27 @@ class TrackOrder:
     A repeated ``seq`` is a duplicate; a smaller ``seq`` is a reordered (late) message unless its
     time is newer, which means the publisher restarted its count; a larger ``seq`` with an older
     time is refused too (its clock went back, or the message was delayed and renumbered).
+
+    Bounded: at most ``max_tracks`` addresses are kept (a new one beyond is refused,
+    ``too_many_tracks``), and :meth:`expire` forgets those not received for a while.
     """
 
+    max_tracks: int = FeedLimits.max_tracks
     last: dict[int, tuple[int, float]] = field(default_factory=dict)
     """icao -> (seq, time_unix_s) of the last report kept."""
+    received: dict[int, float] = field(default_factory=dict)
+    """icao -> wall time its last report was kept, oldest first (each admit moves it to the end)."""
 
-    def admit(self, topic: str, report: TrackReport) -> Rejection | None:
-        """None when ``report`` is kept (and becomes the track's last), else why not."""
+    def admit(self, topic: str, report: TrackReport, now_unix_s: float | None = None) -> Rejection | None:
+        """None when ``report`` is kept (and becomes the track's last), else why not.
+
+        ``now_unix_s``: when it was received (default: its own time), for :meth:`expire`.
+        """
         previous = self.last.get(report.icao)
+        if previous is None and len(self.last) >= self.max_tracks:
+            return Rejection(
+                topic, "too_many_tracks", f"a new track while {len(self.last)} are kept (limit {self.max_tracks})"
+            )
         if previous is not None:
             seq, t = previous
             if report.seq == seq:
@@ -329,7 +405,23 @@ class TrackOrder:
                     f"seq {report.seq} is newer than {seq} but its time is {t - report.time_unix_s:.3f} s older",
                 )
         self.last[report.icao] = (report.seq, report.time_unix_s)
+        self.received.pop(report.icao, None)
+        self.received[report.icao] = report.time_unix_s if now_unix_s is None else now_unix_s
         return None
+
+    def expire(self, now_unix_s: float, ttl_s: float) -> list[int]:
+        """Forget the tracks last kept more than ``ttl_s`` before ``now_unix_s``; their addresses.
+
+        Oldest first, so the cost is the number forgotten (plus one look).
+        """
+        gone = []
+        for icao, t in self.received.items():
+            if now_unix_s - t <= ttl_s:
+                break
+            gone.append(icao)
+        for icao in gone:
+            del self.received[icao], self.last[icao]
+        return gone
 
 
 @dataclass
@@ -339,6 +431,8 @@ class FeedStats:
     accepted: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     last_reason: dict[str, str] = field(default_factory=dict)
+    expired: int = 0
+    """Tracks forgotten after :attr:`FeedLimits.track_ttl_s` without a report."""
 
     def reject(self, rejection: Rejection) -> None:
         self.rejected[rejection.kind] += 1
@@ -354,4 +448,5 @@ class FeedStats:
             "rejected": self.rejected_total,
             "rejected_by_kind": dict(sorted(self.rejected.items())),
             "last_reason": dict(sorted(self.last_reason.items())),
+            "expired": self.expired,
         }
