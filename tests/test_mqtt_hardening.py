@@ -11,13 +11,14 @@ The pure cases first, then the same through a real Mosquitto (tests/mosquitto.py
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import random
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -96,6 +97,21 @@ def test_the_feed_expires_tracks_after_the_ttl_and_refuses_newcomers_beyond_the_
     feed.report(SimpleNamespace(telemetry=tel))
     assert not feed.reports and not feed.order.last and feed.stats.expired == 4
     assert feed.hostiles_at(tel.t_s) == []
+
+
+def test_the_inbox_drops_its_oldest_counted_and_keeps_commands_apart() -> None:
+    link = MqttLink(MqttConfig("127.0.0.1", inbox_size=3), priority_topics=["icsrl/command"])
+    topics = [f"icsrl/tracks/{i:06X}" for i in range(5)]
+    topics.insert(2, "icsrl/command")
+
+    async def messages() -> AsyncIterator[SimpleNamespace]:
+        for topic in topics:
+            yield SimpleNamespace(topic=SimpleNamespace(value=topic), payload=b"{}")
+
+    asyncio.run(link._receive(SimpleNamespace(messages=messages())))
+    assert link.dropped_incoming == 2
+    assert [t for t, _, _ in link.drain(2)] == ["icsrl/command", "icsrl/tracks/000002"]  # the command first
+    assert [t for t, _, _ in link.drain()] == ["icsrl/tracks/000003", "icsrl/tracks/000004"]
 
 
 # --- through a real broker ------------------------------------------------------------------------
@@ -210,7 +226,7 @@ class _FlyLoop:
 def test_a_flood_of_distinct_icaos_stays_bounded_and_real_tracks_come_through(broker: Mosquitto) -> None:
     limits = FeedLimits(max_age_s=1.0, max_future_s=0.5)  # a short TTL (1.5 s), so the flood sees expiry
     feed = MqttThreats.open(MqttConfig.from_url(broker.url("icsrl")), limits=limits)
-    feeder, real = _link(broker, "feeder"), _link(broker, "feeder")
+    feeder, real, operator = _link(broker, "feeder"), _link(broker, "feeder"), _link(broker, "icsrl")
     loop = _FlyLoop(feed, real)
     stop, sent = threading.Event(), []
     flooder = threading.Thread(target=_flood, args=(feeder, 24, stop, sent), daemon=True)
@@ -219,16 +235,19 @@ def test_a_flood_of_distinct_icaos_stays_bounded_and_real_tracks_come_through(br
             loop.tick()
             assert loop.seq < 100, feed.stats.summary()
         flooder.start()
-        end = time.monotonic() + FLOOD_S
+        end, said_stop = time.monotonic() + FLOOD_S, False
         while time.monotonic() < end:
             loop.tick()
             loop.sample_real_ages()
+            if not said_stop and time.monotonic() > end - FLOOD_S / 2:  # the operator's stop amid the flood
+                operator.publish("icsrl/command", b'{"command": "stop"}', qos=1)
+                said_stop = True
     finally:
         stop.set()
         flooder.join(5.0)
         feed.close()
-        feeder.close()
-        real.close()
+        for other in (feeder, real, operator):
+            other.close()
     s = feed.stats.summary()
     received = s["accepted"] + s["rejected"] + feed.link.dropped_incoming
     ticks, ages, most = sorted(loop.report_s), sorted(loop.real_age_s), loop.most
@@ -245,6 +264,7 @@ def test_a_flood_of_distinct_icaos_stays_bounded_and_real_tracks_come_through(br
     assert len(s["last_reason"]) <= len(REJECTION_KINDS)
     assert s["rejected_by_kind"].get("too_many_tracks", 0) > 0 and s["expired"] > 0, s
     assert all(i in feed.reports for i in REAL_ICAOS), "a real track was lost in the flood"
+    assert feed.stop_reason == "MQTT command stop on icsrl/command", "the operator's stop was lost in the flood"
     assert ages[-1] < 1.0, f"a real track's latest report was {ages[-1]:.2f} s old (limit 1 s)"
     assert max_ms < 150.0, f"report() took {max_ms:.0f} ms in one tick (limit 150 ms; budget 20 ms)"
     assert MAX_MESSAGES_PER_TICK * 20 >= FLOOD_RATE_HZ  # the loop can parse the flood's rate

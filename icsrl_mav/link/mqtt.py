@@ -78,6 +78,8 @@ MAX_PARSE_S_PER_TICK = 0.02
 """Wall time :meth:`MqttThreats.report` spends parsing per tick at most (checked every
 :data:`PARSE_BATCH` messages): a flood of costly messages cannot starve the setpoint stream."""
 PARSE_BATCH = 25
+PRIORITY_INBOX_SIZE = 100
+"""Messages of :attr:`MqttLink.priority_topics` (commands) waiting at most, in their own inbox."""
 LOGGER = logging.getLogger(__name__)
 """paho's and aiomqtt's log (silent unless configured): what matters is said through :meth:`MqttLink.events`."""
 LOGGER.addHandler(logging.NullHandler())
@@ -226,8 +228,17 @@ class MqttLink:
     end with :meth:`close`.
     """
 
-    def __init__(self, config: MqttConfig, subscriptions: Sequence[tuple[str, int]] = (), role: str = "fly") -> None:
+    def __init__(
+        self,
+        config: MqttConfig,
+        subscriptions: Sequence[tuple[str, int]] = (),
+        role: str = "fly",
+        priority_topics: Sequence[str] = (),
+    ) -> None:
         self.config = config
+        self.priority_topics = frozenset(priority_topics)
+        """Topics (e.g. ``PREFIX/command``) whose messages wait in their own inbox, read first:
+        a flood on the others cannot push them out."""
         self.role = role
         self.client_id = config.client_id or f"icsrl-{role}-{uuid.uuid4().hex[:8]}"
         self.status_topic = f"{config.prefix}/status/{self.client_id}"
@@ -240,6 +251,7 @@ class MqttLink:
         """Received messages the inbox dropped (its oldest, when full) before the loop read them."""
         self.connected = threading.Event()
         self._inbox: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=config.inbox_size)
+        self._priority: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=PRIORITY_INBOX_SIZE)
         self._outbox: collections.deque[_Outgoing] = collections.deque()
         self._events: collections.deque[str] = collections.deque(maxlen=100)
         self._error: str | None = None
@@ -286,8 +298,9 @@ class MqttLink:
         """The messages received since the last call, oldest first, at most ``max_messages``:
         (topic, payload, wall time of receipt)."""
         out = []
-        while self._inbox and (max_messages is None or len(out) < max_messages):
-            out.append(self._inbox.popleft())
+        for inbox in (self._priority, self._inbox):
+            while inbox and (max_messages is None or len(out) < max_messages):
+                out.append(inbox.popleft())
         return out
 
     def events(self) -> list[str]:
@@ -403,9 +416,11 @@ class MqttLink:
     async def _receive(self, client: Any) -> None:
         async for message in client.messages:
             payload = message.payload if isinstance(message.payload, bytes) else str(message.payload).encode()
-            if len(self._inbox) == self._inbox.maxlen:
+            topic = message.topic.value
+            inbox = self._priority if topic in self.priority_topics else self._inbox
+            if len(inbox) == inbox.maxlen:
                 self.dropped_incoming += 1  # the append below drops the oldest
-            self._inbox.append((message.topic.value, payload, time.time()))
+            inbox.append((topic, payload, time.time()))
 
     async def _send(self, client: Any) -> None:
         assert self._wake is not None
@@ -470,8 +485,9 @@ class MqttThreats:
 
     @classmethod
     def open(cls, config: MqttConfig, wait_s: float = 10.0, limits: FeedLimits | None = None) -> MqttThreats:
-        subscriptions = [(tracks_filter(config.prefix), QOS_STREAM), (f"{config.prefix}/command", QOS_STATUS)]
-        return cls(MqttLink(config, subscriptions, role="fly").start(wait_s), limits)
+        command = f"{config.prefix}/command"
+        subscriptions = [(tracks_filter(config.prefix), QOS_STREAM), (command, QOS_STATUS)]
+        return cls(MqttLink(config, subscriptions, role="fly", priority_topics=[command]).start(wait_s), limits)
 
     def report(self, session: Any) -> list[str]:
         """Take what arrived, within this tick's budget; the texts to say (connection events, the
