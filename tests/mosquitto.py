@@ -53,6 +53,18 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _let_the_broker_in(folder: Path) -> None:
+    """As root the broker drops to the ``mosquitto`` user, which must traverse the folders above its
+    own (the run's temporary folder is pytest's, mode 0700: tests/conftest.py) to read its files:
+    traverse, not list."""
+    if os.geteuid() != 0:
+        return
+    for p in (folder, *folder.parents):
+        if p == Path("/tmp") or p == Path(p.anchor):
+            break
+        p.chmod(p.stat().st_mode | 0o111)
+
+
 class Mosquitto:
     """One broker process; ``with Mosquitto() as broker:`` starts and stops it."""
 
@@ -64,6 +76,7 @@ class Mosquitto:
             raise FileNotFoundError("mosquitto / mosquitto_passwd not installed")
         self.binary = binary
         self.dir = Path(tempfile.mkdtemp(prefix="icsrl-mosquitto-"))
+        _let_the_broker_in(self.dir.parent)
         self.port = 0
         self.proc: subprocess.Popen[bytes] | None = None
         self.log_path = self.dir / "mosquitto.log"

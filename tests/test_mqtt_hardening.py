@@ -13,13 +13,10 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import random
-import tempfile
 import threading
 import time
 from collections.abc import AsyncIterator, Iterator
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -119,20 +116,8 @@ def test_the_inbox_drops_its_oldest_counted_and_keeps_commands_apart() -> None:
 def broker() -> Iterator[Mosquitto]:
     if mosquitto_binary() is None:
         pytest.skip("mosquitto is not installed and could not be (scripts/setup.sh installs Debian's as root)")
-    _let_the_broker_in(Path(tempfile.gettempdir()))
     with Mosquitto() as b:
         yield b
-
-
-def _let_the_broker_in(folder: Path) -> None:
-    """The broker drops to the ``mosquitto`` user, which must traverse the run's temporary folder
-    (tests/conftest.py makes it pytest's, mode 0700) to read its files: traverse, not list."""
-    if os.geteuid() != 0:
-        return
-    for p in (folder, *folder.parents):
-        if p in (Path("/tmp"), Path(p.anchor)):
-            break
-        p.chmod(p.stat().st_mode | 0o111)
 
 
 def _link(broker: Mosquitto, user: str) -> MqttLink:
