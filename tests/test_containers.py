@@ -195,13 +195,8 @@ def test_vehicle_and_broker_images_report_healthy_by_their_own_health_checks(sta
             subprocess.run(["docker", "rm", "-f", container], capture_output=True, timeout=120)
 
 
-@SET_UP_TIMEOUT
-def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
-    script = (
-        "import importlib.util as u, torch; "
-        "print(torch.__version__, torch.cuda.is_available(), "
-        "[m for m in ('pytest', 'ruff', 'filterpy', 'MAVProxy') if u.find_spec(m)])"
-    )
+def python_in_policy_image(stack: Stack, script: str) -> list[str]:
+    """``python -c script`` in the policy image; its output's words (it must exit 0)."""
     done = subprocess.run(
         ["docker", "run", "--rm", "--entrypoint", "python", stack.policy, "-c", script],
         capture_output=True,
@@ -209,7 +204,17 @@ def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
         timeout=300,
     )
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == ["2.13.0+cpu", "False", "[]"], done.stdout
+    return done.stdout.split()
+
+
+@SET_UP_TIMEOUT
+def test_policy_image_holds_cpu_torch_and_no_dev_tools(stack: Stack) -> None:
+    script = (
+        "import importlib.util as u, torch; "
+        "print(torch.__version__, torch.cuda.is_available(), "
+        "[m for m in ('pytest', 'ruff', 'filterpy', 'MAVProxy') if u.find_spec(m)])"
+    )
+    assert python_in_policy_image(stack, script) == ["2.13.0+cpu", "False", "[]"]
 
 
 @SET_UP_TIMEOUT
@@ -224,14 +229,7 @@ def test_policy_image_is_slim_and_imports_every_runtime_requirement(stack: Stack
         "print(sorted(d for d in ('include', 'test', 'share') if os.path.exists(os.path.join(root, d))), "
         "os.listdir(os.path.join(root, 'bin')))"
     )
-    done = subprocess.run(
-        ["docker", "run", "--rm", "--entrypoint", "python", stack.policy, "-c", script],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == ["[]", "['torch_shm_manager']"], done.stdout
+    assert python_in_policy_image(stack, script) == ["[]", "['torch_shm_manager']"]
 
 
 def _layers(image: str) -> list[str]:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import matplotlib
 
 matplotlib.use("Agg")
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -14,7 +17,8 @@ from icsrl_mav.plotting import draw_flight, expert_names, flight_from_records
 from icsrl_mav.scenario import get_scenario
 
 
-def test_the_track_is_labelled_by_the_ensembles_expert_names() -> None:
+def ics_records(n: int) -> tuple[Any, Any, list[Any]]:
+    """The shipped ICS-RL ensemble's decision records for ``n`` steps of a straight flight north."""
     config = get_scenario("static")
     method = get_method("ics").build(config, 0, None)
     pipeline = DecisionPipeline(PipelineConfig(config, (1000.0, 1000.0)), method)
@@ -23,8 +27,13 @@ def test_the_track_is_labelled_by_the_ensembles_expert_names() -> None:
         pipeline.decide(
             float(t), OwnState(float(t), 20.0 * t, 0.0, 20.0, 0.0, 0.0), [], MissionState(6000.0, 5000.0, float(t), 0.0)
         )
-        for t in range(5)
+        for t in range(n)
     ]
+    return config, method, records
+
+
+def test_the_track_is_labelled_by_the_ensembles_expert_names() -> None:
+    config, method, records = ics_records(5)
     names = expert_names(records)
     assert names == tuple(method.names) and len(names) == 3, names  # the shipped ensemble: nav, main, eva
     trajectory, experts, exposed = flight_from_records(records, config, 0)
@@ -120,16 +129,7 @@ def test_the_mission_time_is_the_scenario_clock_else_the_decisions_span() -> Non
 def test_expert_usage_is_counted_by_the_experts_names() -> None:
     from icsrl_mav.pipeline import format_expert_usage, summarise_experts
 
-    config = get_scenario("static")
-    method = get_method("ics").build(config, 0, None)
-    pipeline = DecisionPipeline(PipelineConfig(config, (1000.0, 1000.0)), method)
-    pipeline.start(0.0)
-    records = [
-        pipeline.decide(
-            float(t), OwnState(float(t), 20.0 * t, 0.0, 20.0, 0.0, 0.0), [], MissionState(6000.0, 5000.0, float(t), 0.0)
-        )
-        for t in range(4)
-    ]
+    _, method, records = ics_records(4)
     usage = summarise_experts(records)
     assert list(usage) == ["nav", "main", "eva"], usage  # every expert, in the ensemble's order
     assert sum(usage.values()) == 4
