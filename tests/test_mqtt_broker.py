@@ -14,7 +14,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -32,14 +32,6 @@ ICSRL = [sys.executable, "-m", "icsrl_mav"]
 SIM = [sys.executable, "-m", "sim_vehicle"]
 WALL_CAP_S = 90.0
 JUNK_TOPIC = "icsrl/tracks/000001"
-
-
-@pytest.fixture(scope="module")
-def broker() -> Iterator[Mosquitto]:
-    if mosquitto_binary() is None:
-        pytest.skip("mosquitto is not installed and could not be (scripts/setup.sh installs Debian's as root)")
-    with Mosquitto() as b:
-        yield b
 
 
 def wait_for(what: str, done: Callable[[], bool], wall_s: float = 20.0) -> None:

@@ -16,11 +16,11 @@ import json
 import random
 import threading
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from types import SimpleNamespace
 
 import pytest
-from mosquitto import Mosquitto, mosquitto_binary  # tests/mosquitto.py
+from mosquitto import Mosquitto  # tests/mosquitto.py
 
 from icsrl_mav.link.mqtt import MAX_MESSAGES_PER_TICK, MqttConfig, MqttLink, MqttThreats
 from icsrl_mav.link.mqtt_schema import (
@@ -112,14 +112,6 @@ def test_the_inbox_drops_its_oldest_counted_and_keeps_commands_apart() -> None:
 
 
 # --- through a real broker ------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def broker() -> Iterator[Mosquitto]:
-    if mosquitto_binary() is None:
-        pytest.skip("mosquitto is not installed and could not be (scripts/setup.sh installs Debian's as root)")
-    with Mosquitto() as b:
-        yield b
-
-
 def _link(broker: Mosquitto, user: str) -> MqttLink:
     return MqttLink(MqttConfig.from_url(broker.url(user)), role=f"test-{user}").start()
 
