@@ -40,6 +40,8 @@ if TYPE_CHECKING:
 
 FORMAT = "icsrl-checkpoint/1"
 META_FILE = "checkpoint.json"
+MANIFEST = "ensemble.json"
+"""An ensemble policy folder's manifest (experts in order, switch rule, method; ``agents/ensemble.py``)."""
 _GROUP_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 MAX_JSON_BYTES = 16 * 1024 * 1024
 """Largest metadata or manifest file read (the shipped ones are under 20 kB)."""
@@ -264,6 +266,11 @@ def _read_document(directory: Path) -> dict[str, Any]:
     if document.get("format") != FORMAT:
         raise CheckpointError(f"{meta_path}: field 'format' is {document.get('format')!r}, expected {FORMAT!r}")
     return document
+
+
+def is_policy_folder(folder: Path) -> bool:
+    """Whether ``folder`` holds one policy: an ensemble manifest or a single checkpoint."""
+    return (folder / MANIFEST).is_file() or (folder / META_FILE).is_file()
 
 
 def inside(root: Path, relative: str, origin: str) -> Path:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,7 +27,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.checkpoint import MANIFEST, META_FILE, is_policy_folder, read_json
+from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput
 from icsrl_mav.scenario import ScenarioConfig
 
@@ -119,10 +119,6 @@ class MethodSpec:
         return lambda config, seed: self.build(config, seed, policy_dir)
 
 
-POLICY_MANIFEST = "ensemble.json"
-"""An ensemble policy folder's manifest (:data:`icsrl_mav.agents.ensemble.MANIFEST`)."""
-
-
 def policy_method(folder: str | Path) -> str | None:
     """The method the policy folder ``folder`` was made for, as its training recorded it: the
     ``method`` of its ``ensemble.json``, else of its (first) expert's checkpoint (``extra.method``),
@@ -131,13 +127,13 @@ def policy_method(folder: str | Path) -> str | None:
     cannot be read (the loader then says what is wrong with them); :class:`ConfigError` if the
     sub-folders were made for different methods. Reads JSON only (no torch)."""
     folder = Path(folder)
-    if (folder / POLICY_MANIFEST).is_file() or (folder / "checkpoint.json").is_file():
+    if is_policy_folder(folder):
         return _recorded_method(folder)
     if not folder.is_dir():
         return None
     made = {}
     for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        if (sub / POLICY_MANIFEST).is_file() or (sub / "checkpoint.json").is_file():
+        if is_policy_folder(sub):
             method = _recorded_method(sub)
             if method is not None:
                 made[sub.name] = method
@@ -149,17 +145,17 @@ def policy_method(folder: str | Path) -> str | None:
 def _recorded_method(policy: Path) -> str | None:
     """``method`` recorded in one policy folder's ``ensemble.json`` or checkpoint (None if none)."""
     try:
-        if (policy / POLICY_MANIFEST).is_file():
-            manifest = json.loads((policy / POLICY_MANIFEST).read_text())
+        if (policy / MANIFEST).is_file():
+            manifest = read_json(policy / MANIFEST)
             if "method" in manifest:
                 return str(manifest["method"])
             experts = list(manifest.get("experts", []))
             if not experts:
                 return None
             policy = policy / str(experts[0])
-        document = json.loads((policy / "checkpoint.json").read_text())
+        document = read_json(policy / META_FILE)
         method = dict(document.get("extra", {})).get("method")
-    except (OSError, ValueError, TypeError, AttributeError, RecursionError):  # the loader names what is wrong
+    except (CheckpointError, TypeError, ValueError, AttributeError):  # the loader names what is wrong
         return None
     return None if method is None else str(method)
 

@@ -42,6 +42,7 @@ import torch
 from icsrl_mav.agents.network import DuelingQNetwork, StackedDuelingForward, acting_forward
 from icsrl_mav.agents.policy import check_q_checkpoint
 from icsrl_mav.agents.store import layout_for, load_q_network
+from icsrl_mav.checkpoint import MANIFEST, is_policy_folder
 from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
@@ -49,7 +50,6 @@ from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
 
 SWITCH_RULES = ("max_advantage", "max_q", "mean_q")
 """Combination rules over all experts; an expert's name is also a rule (that expert alone)."""
-MANIFEST = "ensemble.json"
 PA_LEAD_STEPS = 5
 """Decision steps of the lead scored by :meth:`EnsemblePolicy.intent_metrics` (``PA_HORIZON_S`` at 1 s steps)."""
 INTENT_LEADS = (5, 10)
@@ -450,7 +450,7 @@ def resolve_policy(root: str | Path, config: ScenarioConfig) -> Path:
 def _resolve(root: str | Path, config: ScenarioConfig) -> tuple[Path, dict[str, ObservationLayout]]:
     """:func:`resolve_policy`'s folder and each of its experts' layouts in ``config``."""
     root = Path(root)
-    candidates = [root] if (root / MANIFEST).is_file() or (root / "checkpoint.json").is_file() else []
+    candidates = [root] if is_policy_folder(root) else []
     if not candidates:
         candidates = (
             sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
