@@ -485,16 +485,26 @@ class CommandIntegrator:
         return VelocitySetpoint(v * math.cos(heading), v * math.sin(heading), rate)
 
 
+def expert_names(records: Iterable[DecisionRecord]) -> tuple[str, ...] | None:
+    """The ensemble's expert names from decision records (``Decision.info["experts"]``), None for a
+    method without named experts."""
+    for r in records:
+        names = r.decision.info.get("experts")
+        if names is not None:
+            return tuple(str(n) for n in names)
+    return None
+
+
 def summarise_experts(records: Iterable[DecisionRecord]) -> dict[str, int]:
     """Decisions won by each expert (ensembles), by the ensemble's expert names in expert order
     (``{"nav": n, "main": m, "eva": k}``; ``Decision.info["experts"]``), an expert that never won
     with 0; ``"expert E"`` for an index the method does not name. Empty for a method without experts."""
     records = list(records)
-    names = next((list(r.decision.info["experts"]) for r in records if "experts" in r.decision.info), [])
-    counts: dict[str, int] = {str(name): 0 for name in names}
+    names = expert_names(records) or ()
+    counts: dict[str, int] = dict.fromkeys(names, 0)
     for r in records:
         if r.expert is not None:
-            name = str(names[r.expert]) if 0 <= r.expert < len(names) else f"expert {r.expert}"
+            name = names[r.expert] if 0 <= r.expert < len(names) else f"expert {r.expert}"
             counts[name] = counts.get(name, 0) + 1
     return counts
 

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from icsrl_mav.evaluate import Trajectory
+from icsrl_mav.pipeline import expert_names
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import OUTCOMES
 
@@ -218,16 +219,6 @@ def draw_flight(
     draw_legend(ax, notes)
 
 
-def expert_names(records: list[Any]) -> tuple[str, ...] | None:
-    """The ensemble's expert names from the pipeline's decision records (``Decision.info["experts"]``),
-    None for a method without named experts."""
-    for r in records:
-        names = r.decision.info.get("experts")
-        if names is not None:
-            return tuple(str(n) for n in names)
-    return None
-
-
 def flight_from_records(
     records: list[Any], config: ScenarioConfig, outcome: int, waypoints: np.ndarray | None = None
 ) -> tuple[Trajectory, np.ndarray, np.ndarray]:
@@ -262,8 +253,6 @@ def draw_mission(
     """Draw a flown mission from its decision records (``fly``, ``demo``, ``replay``): the track
     coloured by the expert in control, with ``outcome`` by name (``world.OUTCOMES``; anything else
     draws as running). Returns the expert names (:func:`expert_names`)."""
-    from icsrl_mav.world import OUTCOMES
-
     code = OUTCOMES.index(outcome) if outcome in OUTCOMES else 0
     trajectory, experts, exposed = flight_from_records(records, config, code, waypoints)
     names = expert_names(records)

@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from icsrl_mav.methods import get_method
-from icsrl_mav.pipeline import DecisionPipeline, MissionState, OwnState, PipelineConfig
-from icsrl_mav.plotting import draw_flight, expert_names, flight_from_records
+from icsrl_mav.pipeline import DecisionPipeline, MissionState, OwnState, PipelineConfig, expert_names
+from icsrl_mav.plotting import draw_flight, flight_from_records
 from icsrl_mav.scenario import get_scenario
 
 
