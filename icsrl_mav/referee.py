@@ -129,7 +129,8 @@ class Referee:
         self.seed = seed
         self.world = World(config, n=1, seed=seed)
         self.origin_ne_m = self.world.pos[0].copy()
-        """World position of home (local NED origin), ``[north_m, east_m]``."""
+        """World position of the local NED origin, ``[north_m, east_m]``: home, unless the mission
+        starts elsewhere (:meth:`start_at`)."""
         self.steps = 0
         """Decision steps the world has been stepped."""
         self._banked_s = 0.0  # episode time accrued before the last pause
@@ -138,6 +139,14 @@ class Referee:
         self._was_exposed = False
         self._was_attacked = False
         self._reported_outcome = RUNNING
+
+    def start_at(self, north_m: float, east_m: float) -> None:
+        """The mission starts with the vehicle at local (``north_m``, ``east_m``) (full scale), not at
+        the local origin: a second flight from where the first one landed. The world's start
+        position is put there; call it before the first :meth:`report`."""
+        if self.steps or self._last_fix is not None:
+            raise InputError("Referee.start_at: the mission has started already")
+        self.origin_ne_m = self.world.pos[0] - np.array([north_m, east_m], dtype=np.float64)
 
     # --- state ------------------------------------------------------------------------------
     @property

@@ -291,6 +291,20 @@ class SimThreats:
         self.referee = Referee(config, seed)
         self.scale = scale
         self.last_step = -1
+        self.start_ne_m = (0.0, 0.0)
+        """Local position (vehicle scale) the mission starts from (:meth:`start_at`)."""
+
+    def start_at(self, north_m: float, east_m: float) -> None:
+        """The mission starts where the vehicle is, local (``north_m``, ``east_m``) at vehicle scale:
+        the scenario's start is put there (a second flight starts where the first one ended; a
+        vehicle's local origin is where its estimator started, not where it took off). The values
+        are rounded to float32 as the log carries them (``st_n_m``, ``st_e_m``), so a replay places
+        the same start."""
+        import numpy as np
+
+        n, e = float(np.float32(north_m)), float(np.float32(east_m))
+        self.start_ne_m = (n, e)
+        self.referee.start_at(n / self.scale, e / self.scale)
 
     def report(self, session: Session) -> list[str]:
         tel = session.telemetry
@@ -320,7 +334,8 @@ class SimThreats:
         import numpy as np
 
         w, c = self.referee.world, self.referee.config
-        centre = self.referee.origin_ne_m + np.array([north_m, east_m]) / self.scale
+        start_n, start_e = self.start_ne_m  # home is where the mission starts
+        centre = self.referee.origin_ne_m + np.array([north_m + start_n, east_m + start_e]) / self.scale
         if not bool(np.all((centre >= 0.0) & (centre <= c.area_m))):
             raise ConfigError(
                 f"target {north_m:.0f} m north, {east_m:.0f} m east of home is at ({centre[0]:.0f}, {centre[1]:.0f}) m "
@@ -344,6 +359,8 @@ class SimThreats:
             "exp_n": float(r.world.exposure_events[0]),  # so that a replay of the log knows them
             "org_n_m": float(r.origin_ne_m[0]),
             "org_e_m": float(r.origin_ne_m[1]),
+            "st_n_m": self.start_ne_m[0],  # for a replay's referee (start_at)
+            "st_e_m": self.start_ne_m[1],
         }
         out = [mav.MAVLink_named_value_float_message(t_ms, name.encode(), v) for name, v in values.items()]
         if frame is None:
@@ -448,6 +465,8 @@ def fly_mission(
                 options = _measure_scale(session, options, tick_s, say, result)
                 result.scale = options.scale
             threats = SimThreats(c, options.threats_seed, options.scale)
+            if tel.own is not None:
+                threats.start_at(tel.own.north_m, tel.own.east_m)
             target = _target_local(session, options, tick_s)
             if target is not None:
                 area = threats.set_target(*target)

@@ -30,16 +30,20 @@ fi
 # torch first and pinned, so no dependency pulls a multi-GB CUDA build.
 step "PyTorch 2.13.0 (CPU wheel)" quiet .venv/bin/pip install -q "torch==2.13.0"
 step "the package and its development tools (pip install -e .[dev])" quiet .venv/bin/pip install -q -e ".[dev]"
-# The MQTT tests run a real broker: Debian's mosquitto, installed when missing (root + apt only).
-install_mosquitto() {
-  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto; } >/dev/null 2>&1 \
-    || echo "setup: could not install mosquitto (the MQTT tests will skip)" >&2
+# Debian packages the tests use, installed when missing (root + apt only): the MQTT tests run a
+# real broker (mosquitto); PX4 SITL's start-up script computes its time-outs with bc.
+missing=()
+command -v mosquitto >/dev/null || missing+=(mosquitto)
+command -v bc >/dev/null || missing+=(bc)
+install_debian() {
+  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"; } >/dev/null 2>&1 \
+    || echo "setup: could not install ${missing[*]} (the tests that need them will skip)" >&2
 }
-if command -v mosquitto >/dev/null; then
-  echo "setup: mosquitto present"
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "setup: mosquitto and bc present"
 elif [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-  step "mosquitto (apt-get)" install_mosquitto
+  step "${missing[*]} (apt-get)" install_debian
 else
-  echo "setup: mosquitto missing and not installable here (the MQTT tests will skip)"
+  echo "setup: ${missing[*]} missing and not installable here (the tests that need them will skip)"
 fi
 echo "setup: ready in $((SECONDS - SETUP_START)) s (.venv/bin/icsrl --help)"

@@ -15,6 +15,17 @@ phase() { # phase NAME: close the running phase under NAME
 }
 
 bash scripts/setup.sh
+# The real autopilots' SITL builds (tests/test_autopilots.py, the autopilot container): a folder of
+# bundles named by ICSRL_SITL_BUNDLES, else the one a CI machine lays beside the clone; unpacked
+# into ~/.cache/icsrl-mav/sitl once (icsrl_mav/sitl.py). Without either the tests skip, saying so.
+if [ -z "${ICSRL_SITL_BUNDLES:-}" ] && [ -d ../shared/sitl ]; then
+  ICSRL_SITL_BUNDLES=$(cd ../shared/sitl && pwd)
+  export ICSRL_SITL_BUNDLES
+fi
+.venv/bin/python -c 'from icsrl_mav import sitl
+for find in (sitl.find_arducopter, sitl.find_px4):
+    b = find()
+    print("test: SITL", getattr(b, "path", None) or b.reason)'
 phase set-up
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .

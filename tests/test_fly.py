@@ -168,7 +168,7 @@ def test_the_real_vehicle_guard_refuses_a_vehicle_without_sim_parameters() -> No
     with FakeAutopilot(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_QUADROTOR) as peer:
         done = fly("--connect", f"tcp:127.0.0.1:{peer.port}", "--method", "straight")
     assert done.returncode == 2, done.stdout + done.stderr
-    assert "no SIM_* parameters" in done.stderr and "--allow-real-vehicle" in done.stderr, done.stderr
+    assert "looks like a real aircraft" in done.stderr and "--allow-real-vehicle" in done.stderr, done.stderr
 
 
 def test_an_unsupported_autopilot_is_named() -> None:

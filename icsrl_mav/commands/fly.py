@@ -116,7 +116,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "from the vehicle not signed with it are dropped (docs/security.md)",
     )
     p.add_argument(
-        "--allow-real-vehicle", action="store_true", help="fly a vehicle that has no SIM_* parameters (a real one)"
+        "--allow-real-vehicle",
+        action="store_true",
+        help=(
+            "fly a vehicle not recognised as a simulator (none of the SIM_/SIH_ parameters of "
+            "ArduPilot SITL, PX4 SITL / SIH or sim_vehicle answers within 2.5 s): a real one"
+        ),
     )
     p.add_argument(
         "--link-lost", type=positive_float, default=10.0, metavar="S", help="wall s without telemetry = link lost"

@@ -39,8 +39,11 @@ COPTER_TYPES = frozenset(
         mav.MAV_TYPE_DECAROTOR,
     }
 )
-SIM_PARAMS = ("SIM_SPEEDUP", "SIM_SEED")
-"""One of them answers on a simulated ArduPilot (SITL) or on ``sim_vehicle``."""
+SIM_PARAMS = ("SIM_SPEEDUP", "SIM_SEED", "SIH_VEHICLE_TYPE", "SIM_BAT_DRAIN")
+"""Parameters only a simulator has: ArduPilot SITL and ``sim_vehicle`` (SIM_*), PX4's SIH
+simulator (SIH_*) and PX4 SITL's simulated battery (SIM_BAT_DRAIN). One answer is enough."""
+SIM_GUARD_S = 2.5
+"""Wall seconds the real-vehicle guard waits for any of them (asked all at once, twice)."""
 EXIT_MODES = {"hold": mav.COPTER_MODE_LOITER, "land": mav.COPTER_MODE_LAND, "rtl": mav.COPTER_MODE_RTL}
 ALTITUDE_TOLERANCE_M = 1.0
 TAKEOFF_VEHICLE_S_PER_M = 2.0
@@ -105,8 +108,8 @@ def check_supported(vehicle: VehicleIdentity | None) -> VehicleIdentity:
 
 
 def is_simulated(session: Session) -> bool:
-    """True if the vehicle has one of :data:`SIM_PARAMS`."""
-    return any(session.param(name) is not None for name in SIM_PARAMS)
+    """True if the vehicle answers for one of :data:`SIM_PARAMS` within :data:`SIM_GUARD_S`."""
+    return session.first_param(SIM_PARAMS, SIM_GUARD_S) is not None
 
 
 def guard_real_vehicle(session: Session, allow_real_vehicle: bool) -> bool:
@@ -114,8 +117,9 @@ def guard_real_vehicle(session: Session, allow_real_vehicle: bool) -> bool:
     simulated = is_simulated(session)
     if not simulated and not allow_real_vehicle:
         raise UnsupportedVehicle(
-            "this vehicle has no SIM_* parameters: it looks like a real aircraft. "
-            "Refusing to fly it; pass --allow-real-vehicle if you mean it"
+            f"this vehicle answered for none of {', '.join(SIM_PARAMS)} within {SIM_GUARD_S:g} s: it looks "
+            "like a real aircraft (or the link drops its answers, or it signs its frames and no "
+            "--signing-key-file was given). Refusing to fly it; pass --allow-real-vehicle if you mean it"
         )
     return simulated
 
@@ -159,14 +163,23 @@ def set_mode(session: Session, custom_mode: int) -> None:
 def wait_ready(session: Session, within_vehicle_s: float = 120.0, poll_s: float = 0.5) -> None:
     """Wait (vehicle time) until the vehicle is armable: STANDBY, a local position, and the
     PREARM_CHECK health bit where SYS_STATUS reports it (ArduPilot SITL sets its EKF origin about
-    40 s after start)."""
+    40 s after start).
+
+    PX4 after a flight that ended in LAND stays disarmed in OFFBOARD (or LAND) and reports
+    STANDBY again only once back in Hold: such a vehicle is put in Hold (AUTO.LOITER) first.
+    """
     tel = session.telemetry
     start = tel.t_s
+    put_in_hold = False
     while True:
         v = tel.vehicle
         standby = v is not None and v.system_status in (mav.MAV_STATE_STANDBY, mav.MAV_STATE_ACTIVE)
         if standby and tel.own is not None and tel.prearm_ok is not False:
             return
+        if v is not None and not standby and not put_in_hold and is_px4(v) and not v.armed:
+            if px4_mode(v.custom_mode) != PX4_EXIT_MODES["hold"]:
+                set_px4_mode(session, *PX4_EXIT_MODES["hold"])
+            put_in_hold = True
         if tel.t_s - start > within_vehicle_s:
             raise CommandRefused(
                 f"vehicle not ready to arm after {within_vehicle_s:.0f} s of vehicle time (status "

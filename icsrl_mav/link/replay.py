@@ -384,6 +384,8 @@ class ResultBuilder:
             self.result.waypoints = self.threats.referee.world.h_waypoints[0]
             self.encoder = mav.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=0)
         self._started = False
+        self._logged_start: dict[str, float] = {}
+        """``st_n_m``/``st_e_m`` of fly's referee (SimThreats.start_at); absent in older logs: 0."""
         self._ticks = False
         """True once the log shows fly's loop ticks (our setpoints, records): the referee is then
         given the own state once a tick, where fly gave it; else at every own-state update."""
@@ -408,6 +410,10 @@ class ResultBuilder:
                     self._decide(decision)
                 return
             if self.threats is not None and kind in ("ADSB_VEHICLE", "NAMED_VALUE_FLOAT"):
+                if kind == "NAMED_VALUE_FLOAT" and not self._started:
+                    name = msg.name.decode() if isinstance(msg.name, bytes) else msg.name
+                    if name.rstrip("\x00") in ("st_n_m", "st_e_m"):  # where fly's referee started
+                        self._logged_start[name.rstrip("\x00")] = float(msg.value)
                 return  # a referee runs here: the flight's own logged threats would be a second one
         t_ms = getattr(msg, "time_boot_ms", None)
         if self.pending and t_ms is not None and msg.get_srcSystem() != GCS_SYSTEM_ID:
@@ -505,6 +511,8 @@ class ResultBuilder:
         t_s = recorded.t_s
         if self.threats is not None and not self._started:
             self._started = True
+            start = self._logged_start
+            self.threats.start_at(start.get("st_n_m", 0.0), start.get("st_e_m", 0.0))
             # the referee's clock starts with the mission, as in fly: at the own state the first decision sees
             self._place_target()
             self._report(tel.own.t_s if tel.own is not None else t_s)

@@ -26,6 +26,7 @@ import contextlib
 import select
 import socket
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -125,7 +126,21 @@ class Session:
         """The vehicle's parameter ``name`` (decoded by its reported type), or None if it has none by
         that name. Its type is remembered in :attr:`param_types` for :meth:`set_param`."""
         self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
-        return self._decoded(self._param_answer(name))
+        return self._decoded(self._param_answer(frozenset({name}), PARAM_TIMEOUT_S))
+
+    def first_param(self, names: tuple[str, ...], within_s: float, tries: int = 2) -> str | None:
+        """Ask for all of ``names`` at once (again ``tries`` times within ``within_s``, for a lossy
+        link); the first of them the vehicle has, or None. One wait for all, however many names a
+        vehicle lacks (PX4 answers nothing for a name it does not have)."""
+        wanted = frozenset(names)
+        for _ in range(tries):
+            for name in names:
+                self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+            found = self._param_answer(wanted, within_s / tries)
+            if found is not None:
+                self._decoded(found)
+                return _param_id(found)
+        return None
 
     def set_param(self, name: str, value: float) -> float | None:
         """PARAM_SET ``name`` to ``value``; returns the value the vehicle echoes in PARAM_VALUE
@@ -143,7 +158,7 @@ class Session:
             param_type = self.param_types[name]
         field = encode_value(name, value, param_type, self.bytewise_params)
         self.conn.mav.param_set_send(*self.target, name.encode(), field, param_type)
-        return self._decoded(self._param_answer(name))
+        return self._decoded(self._param_answer(frozenset({name}), PARAM_TIMEOUT_S))
 
     def _decoded(self, msg: mav.MAVLink_message | None) -> float | None:
         """The value a PARAM_VALUE carries, by its type and the vehicle's encoding; its type remembered."""
@@ -152,8 +167,10 @@ class Session:
         self.param_types[_param_id(msg)] = int(msg.param_type)
         return decode_value(msg.param_value, int(msg.param_type), self.bytewise_params)
 
-    def _param_answer(self, name: str) -> mav.MAVLink_message | None:
-        """The PARAM_VALUE of ``name`` that answers a request just sent (None: no answer)."""
+    def _param_answer(self, names: frozenset[str], timeout_s: float) -> mav.MAVLink_message | None:
+        """The PARAM_VALUE of one of ``names`` that answers a request just sent (None: no answer
+        within ``timeout_s`` of wall time, or, in lockstep, in the step the request was sent in).
+        Every frame read meanwhile is taken (logged and decoded), none dropped."""
         raise NotImplementedError
 
     def advance(self, duration_s: float) -> None:
@@ -228,7 +245,7 @@ class LockstepSession(Session):
             self.take(msg)
         return result.messages[-1]
 
-    def _param_answer(self, name: str) -> mav.MAVLink_message | None:
+    def _param_answer(self, names: frozenset[str], timeout_s: float) -> mav.MAVLink_message | None:
         if self.stale:
             raise LinkError("link down (reconnecting)")
         try:
@@ -238,7 +255,7 @@ class LockstepSession(Session):
         found = None
         for msg in result.messages:
             self.take(msg)
-            if msg.get_type() == "PARAM_VALUE" and _param_id(msg) == name:
+            if found is None and msg.get_type() == "PARAM_VALUE" and _param_id(msg) in names:
                 found = msg
         return found
 
@@ -340,7 +357,11 @@ class RealtimeSession(Session):
             self.last_rx_wall = time.monotonic()
             self.stale = False
 
-    def _read(self, until_wall: float, want_ack: int | None = None) -> mav.MAVLink_message | None:
+    def _read(
+        self, until_wall: float, want: Callable[[mav.MAVLink_message], bool] | None = None
+    ) -> mav.MAVLink_message | None:
+        """Take every frame that arrives until ``until_wall``; with ``want``, return the first frame
+        it accepts as soon as it arrives (None if none came)."""
         while True:
             now = time.monotonic()
             if now - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S:
@@ -368,7 +389,7 @@ class RealtimeSession(Session):
             self.last_rx_wall = now
             self.stale = False
             self.take(msg)
-            if want_ack is not None and msg.get_type() == "COMMAND_ACK" and msg.command == want_ack:
+            if want is not None and want(msg):
                 return msg
 
     _last_heartbeat_wall = 0.0
@@ -413,24 +434,21 @@ class RealtimeSession(Session):
 
     _next_tick_wall = -1e18
 
-    def _param_answer(self, name: str) -> mav.MAVLink_message | None:
-        deadline = time.monotonic() + PARAM_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                msg = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
-            except (OSError, ConnectionError) as exc:
-                raise LinkError(f"link failed: {exc}") from exc
-            if msg is not None:
-                self.take(msg)
-                if _param_id(msg) == name:
-                    return msg
-        return None
+    def _param_answer(self, names: frozenset[str], timeout_s: float) -> mav.MAVLink_message | None:
+        def answers(msg: mav.MAVLink_message) -> bool:
+            return msg.get_type() == "PARAM_VALUE" and _param_id(msg) in names
+
+        return self._read(time.monotonic() + timeout_s, want=answers)
 
     def command(self, command: int, *params: float) -> mav.MAVLink_message:
         p = [*params, *[0.0] * (7 - len(params))]
-        for _ in range(3):  # COMMAND_LONG may be lost on UDP: resend with confirmation + 1
-            self.conn.mav.command_long_send(*self.target, command, 0, *p)
-            ack = self._read(time.monotonic() + COMMAND_TIMEOUT_S / 3, want_ack=command)
+
+        def acks(msg: mav.MAVLink_message) -> bool:
+            return msg.get_type() == "COMMAND_ACK" and msg.command == command
+
+        for confirmation in range(3):  # COMMAND_LONG may be lost on UDP: resend, confirmation + 1
+            self.conn.mav.command_long_send(*self.target, command, confirmation, *p)
+            ack = self._read(time.monotonic() + COMMAND_TIMEOUT_S / 3, want=acks)
             if ack is not None:
                 return ack
         raise LinkError(f"no COMMAND_ACK for command {command} within {COMMAND_TIMEOUT_S} s")

@@ -163,8 +163,11 @@ class Telemetry:
 
     # --- decoders ---------------------------------------------------------------------------
     def _sys_status(self, msg: mav.MAVLink_message) -> None:
+        # Only where the bit is marked present: PX4 leaves PREARM_CHECK out of `present` (its
+        # health bit is set regardless), so there it stays unknown and arming readiness is STANDBY.
         bit = mav.MAV_SYS_STATUS_PREARM_CHECK
-        self.prearm_ok = bool(msg.onboard_control_sensors_present & bit and msg.onboard_control_sensors_health & bit)
+        if msg.onboard_control_sensors_present & bit:
+            self.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
 
     def _heartbeat(self, msg: mav.MAVLink_message) -> None:
         self.vehicle = VehicleIdentity(
