@@ -1,17 +1,21 @@
 #!/usr/bin/env bash
 # Container set-up, without any image registry: Debian's docker.io, a dockerd started here when none
-# runs, a base image made by debootstrap, a wheelhouse built on the host, and the three images.
+# runs, a base image made by debootstrap, a wheelhouse built on the host, the three images, and the
+# ArduCopter SITL image where a build of it is found.
 #
 #   bash scripts/containers.sh prepare   every step below, in order (scripts/test.sh runs this)
-#   bash scripts/containers.sh STEP      one step: install | daemon | base | wheels | images
+#   bash scripts/containers.sh STEP      one step: install | daemon | base | wheels | images | arducopter
 #   bash scripts/containers.sh up        fly the compose stack (docker/compose.yaml) on the built images
+#   bash scripts/containers.sh up arducopter   the same against ArduCopter SITL (docker/compose.arducopter.yaml)
 #   bash scripts/containers.sh report    print how long the set-up and tests/test_containers.py took
 #
 # Each step prints what it did and its wall time. `prepare` writes build/containers/prepare.json,
 # which tests/test_containers.py reads: docker cannot start here -> {"available": false, "reason"}
 # (the tests skip with that reason; exit 0); a later step fails -> {"available": true,
-# "failed_step", "reason"} (the tests fail naming the step; exit 1). Cached between runs: the base
-# rootfs tarball and the wheelhouse in ~/.cache/icsrl-mav/ (ICSRL_CACHE), docker's layers.
+# "failed_step", "reason"} (the tests fail naming the step; exit 1). No ArduCopter SITL build here
+# (sitl.find_arducopter: ICSRL_ARDUCOPTER_SITL, or the bundle in ICSRL_SITL_BUNDLES) -> no
+# arducopter image and {"arducopter_missing": reason} (its tests skip with it). Cached between
+# runs: the base rootfs tarball and the wheelhouse in ~/.cache/icsrl-mav/ (ICSRL_CACHE), docker's layers.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,6 +28,9 @@ BASE_TARBALL=$CACHE/base-$SUITE.tar.gz
 VEHICLE_IMAGE=icsrl-mav/vehicle:local
 POLICY_IMAGE=icsrl-mav/policy:local
 BROKER_IMAGE=icsrl-mav/broker:local
+ARDUCOPTER_IMAGE=icsrl-mav/arducopter:local
+# The arducopter image's build context: the binary and copter.parm, copied here (git-ignored build/).
+ARDUCOPTER_CONTEXT=build/arducopter-sitl
 # The wheelhouse: outside the build context (the images never copy it), served to the builds over
 # loopback HTTP on this port (another free one if it is taken; the port is part of the dependency
 # layers' cache key, so a fixed one keeps them cached from run to run). Below Linux's ephemeral
@@ -235,13 +242,14 @@ stop_wheels_server() {
   WHEELS_SERVER_PID=""
 }
 
+# build NAME DOCKERFILE TAG [--build-arg ...]: from the repo root, or from $CONTEXT if set.
 build() {
-  local name=$1 dockerfile=$2 tag=$3 start
+  local name=$1 dockerfile=$2 tag=$3 context=${CONTEXT:-.} start
   shift 3
   start=$(date +%s.%N)
   # The classic builder: Debian's dockerd 20.10 with a newer client has no buildx.
   # Host networking: the build reaches the wheelhouse on the host's loopback (and the broker's apt the mirror).
-  if ! DOCKER_BUILDKIT=0 docker build --network host -f "$dockerfile" -t "$tag" --build-arg BASE_IMAGE="$BASE_IMAGE" "$@" . \
+  if ! DOCKER_BUILDKIT=0 docker build --network host -f "$dockerfile" -t "$tag" --build-arg BASE_IMAGE="$BASE_IMAGE" "$@" "$context" \
     >"$STATE/build-$name.log" 2>&1; then
     fail "images: docker build $dockerfile failed: $(tail -n 3 "$STATE/build-$name.log" | tr '\n' ' ')" || return 1
   fi
@@ -267,6 +275,39 @@ step_images() {
   build broker docker/broker.Dockerfile "$BROKER_IMAGE" || return 1
 }
 
+# ArduCopter SITL: the build icsrl_mav/sitl.py finds (ICSRL_ARDUCOPTER_SITL, or the bundle in
+# ICSRL_SITL_BUNDLES, unpacked once into its cache), its binary and copter.parm copied into
+# $ARDUCOPTER_CONTEXT, the image built from there. None found: no image, the reason in
+# $STATE/arducopter.missing (prepare.json's arducopter_missing; the tests skip with it).
+step_arducopter() {
+  rm -f "$STATE/arducopter.missing"
+  local found
+  found=$("$PYTHON" -c '
+from icsrl_mav import sitl
+build = sitl.find_arducopter()
+if isinstance(build, sitl.Missing):
+    print("missing", build.reason, sep="\t")
+else:
+    print("build", build.path, build.defaults, build.source, sep="\t")
+' 2>"$STATE/arducopter-find.log") ||
+    fail "arducopter: looking for the ArduCopter SITL build failed: $(tail -n 2 "$STATE/arducopter-find.log" | tr '\n' ' ')" ||
+    return 1
+  local kind binary defaults source
+  IFS=$'\t' read -r kind binary defaults source <<<"$found"
+  if [ "$kind" = missing ]; then
+    echo "$binary" >"$STATE/arducopter.missing"
+    say "arducopter: no image: $binary"
+    return 0
+  fi
+  rm -rf "$ARDUCOPTER_CONTEXT"
+  mkdir -p "$ARDUCOPTER_CONTEXT"
+  install -m 0755 "$binary" "$ARDUCOPTER_CONTEXT/arducopter" &&
+    install -m 0644 "$defaults" "$ARDUCOPTER_CONTEXT/copter.parm" ||
+    fail "arducopter: cannot copy $binary and $defaults into $ARDUCOPTER_CONTEXT" || return 1
+  say "arducopter: $binary ($source) and its copter.parm copied into $ARDUCOPTER_CONTEXT"
+  CONTEXT=$ARDUCOPTER_CONTEXT build arducopter docker/arducopter.Dockerfile "$ARDUCOPTER_IMAGE" || return 1
+}
+
 write_status() {
   "$PYTHON" - "$STATE/prepare.json" "$@" <<'EOF'
 import json, pathlib, sys
@@ -274,7 +315,13 @@ path, available, failed_step, reason, seconds = sys.argv[1:6]
 status = {"available": available == "1", "failed_step": failed_step or None, "reason": reason or None}
 status["seconds"] = {k: float(v) for k, v in (item.split("=") for item in seconds.split())}
 status["images"] = {"vehicle": "icsrl-mav/vehicle:local", "policy": "icsrl-mav/policy:local",
-                    "broker": "icsrl-mav/broker:local", "base": "icsrl-mav/base:bookworm"}
+                    "broker": "icsrl-mav/broker:local", "base": "icsrl-mav/base:bookworm",
+                    "arducopter": "icsrl-mav/arducopter:local"}
+# no ArduCopter SITL build found: no arducopter image, and why (the step arducopter)
+missing = pathlib.Path(path).with_name("arducopter.missing")
+status["arducopter_missing"] = missing.read_text().strip() if missing.exists() else None
+if status["arducopter_missing"]:
+    status["images"]["arducopter"] = None
 # each image's build: wall seconds and size (scripts/containers.sh build)
 builds = pathlib.Path(path).with_name("images.txt")
 if builds.exists():
@@ -290,8 +337,8 @@ prepare() {
   # One set-up at a time (two test runs at once share the wheelhouse, the tags and the status).
   exec 9>"$STATE/prepare.lock"
   flock -w 3600 9 || fail "prepare: another set-up holds $STATE/prepare.lock" || return 1
-  rm -f "$STATE/prepare.json" "$STATE/reason" "$STATE/tests.json" "$STATE/images.txt"
-  for step in install daemon base wheels images; do
+  rm -f "$STATE/prepare.json" "$STATE/reason" "$STATE/tests.json" "$STATE/images.txt" "$STATE/arducopter.missing"
+  for step in install daemon base wheels images arducopter; do
     start=$(date +%s.%N)
     if ! "step_$step"; then
       local reason
@@ -311,14 +358,27 @@ prepare() {
   say "prepare: ready in $((SECONDS - total_start)) s (${seconds# })"
 }
 
+# up [arducopter]: the stack on sim_vehicle (docker/compose.yaml), or on ArduCopter SITL.
 up() {
   docker_up || fail "up: dockerd does not answer (bash scripts/containers.sh prepare)" || return 1
   export ICSRL_VEHICLE_IMAGE=$VEHICLE_IMAGE ICSRL_POLICY_IMAGE=$POLICY_IMAGE ICSRL_BROKER_IMAGE=$BROKER_IMAGE
+  export ICSRL_ARDUCOPTER_IMAGE=$ARDUCOPTER_IMAGE
   export ICSRL_OUT=${ICSRL_OUT:-$PWD/$STATE/out}
+  local file=docker/compose.yaml project=icsrl-mav
+  case "${1:-}" in
+    "") ;;
+    arducopter)
+      file=docker/compose.arducopter.yaml project=icsrl-ardu
+      docker image inspect "$ARDUCOPTER_IMAGE" >/dev/null 2>&1 ||
+        fail "up: no $ARDUCOPTER_IMAGE (bash scripts/containers.sh arducopter, with ICSRL_SITL_BUNDLES or ICSRL_ARDUCOPTER_SITL set)" ||
+        return 1
+      ;;
+    *) fail "up: unknown stack '$1' (none for sim_vehicle, or arducopter)" || return 1 ;;
+  esac
   mkdir -p "$ICSRL_OUT" && chmod 0777 "$ICSRL_OUT"
   local rc=0
-  compose -f docker/compose.yaml -p icsrl-mav up --no-build --exit-code-from policy || rc=$?
-  compose -f docker/compose.yaml -p icsrl-mav down --volumes >/dev/null 2>&1 || true
+  compose -f "$file" -p "$project" up --no-build --exit-code-from policy || rc=$?
+  compose -f "$file" -p "$project" down --volumes >/dev/null 2>&1 || true
   say "up: the policy container exited $rc; its logs are in $ICSRL_OUT"
   return "$rc"
 }
@@ -348,12 +408,12 @@ EOF
 
 case "${1:-}" in
   prepare) prepare ;;
-  install | daemon | base | wheels | images) "step_$1" ;;
-  up) up ;;
+  install | daemon | base | wheels | images | arducopter) "step_$1" ;;
+  up) up "${2:-}" ;;
   report) report ;;
   -h | --help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0" ;;
   *)
-    echo "containers: unknown command '${1:-}' (one of prepare, install, daemon, base, wheels, images, up, report; --help)" >&2
+    echo "containers: unknown command '${1:-}' (one of prepare, install, daemon, base, wheels, images, arducopter, up, report; --help)" >&2
     exit 2
     ;;
 esac

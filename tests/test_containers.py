@@ -1,10 +1,13 @@
-"""The container stack, for real: compose flies a whole mission; the policy image flies a host vehicle.
+"""The container stack, for real: compose flies a whole mission, on sim_vehicle and on ArduCopter SITL;
+the policy image flies a host vehicle.
 
 The images are built without any registry by ``scripts/containers.sh prepare`` (Debian's docker.io,
 a dockerd started here, a debootstrapped base image, a host-built wheelhouse installed with
 ``--no-index``). ``scripts/test.sh`` runs it before pytest and sets ``ICSRL_CONTAINERS_PREPARED=1``;
 run alone, the ``stack`` fixture runs it itself. Where docker cannot start the tests skip with the
-reason the set-up found; a later set-up step that fails fails the tests, naming the step.
+reason the set-up found; a later set-up step that fails fails the tests, naming the step. The
+ArduCopter SITL image is built where ``icsrl_mav.sitl.find_arducopter`` finds a build (the bundle in
+``ICSRL_SITL_BUNDLES``, or ``ICSRL_ARDUCOPTER_SITL``); elsewhere its tests skip with what was looked for.
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 STATE = Path(os.environ.get("ICSRL_CONTAINERS_STATE", ROOT / "build" / "containers"))
 """Where ``scripts/containers.sh prepare`` writes ``prepare.json`` (the same variable moves both)."""
 COMPOSE_FILE = ROOT / "docker" / "compose.yaml"
+ARDUCOPTER_COMPOSE_FILE = ROOT / "docker" / "compose.arducopter.yaml"
+ARDUCOPTER_SEED = 4711
+"""The hostiles' seed of the ArduCopter mission (--threats sim:SEED): the shipped policy succeeds on it."""
 PREPARE_WALL_S = 1800
 SET_UP_TIMEOUT = pytest.mark.timeout(PREPARE_WALL_S + 900)
 """The first test that uses ``stack`` may run a cold set-up (about 4 min here at load 4) inside its timeout."""
@@ -48,6 +54,9 @@ class Stack:
     policy: str
     broker: str
     compose: list[str]
+    arducopter: str | None = None
+    arducopter_missing: str = ""
+    """Why there is no ArduCopter image (no SITL build found); empty where there is one."""
 
 
 _seconds: dict[str, float] = {}
@@ -68,7 +77,18 @@ def _stack_from_status(status: dict) -> Stack:
     if status["failed_step"]:
         pytest.fail(f"container set-up step {status['failed_step']!r} failed: {status['reason']}")
     images = status["images"]
-    return Stack(images["vehicle"], images["policy"], images["broker"], _compose_command())
+    arducopter = images.get("arducopter")
+    missing = status.get("arducopter_missing") or ""
+    if not arducopter and not missing:  # a prepare.json from before the arducopter step
+        missing = "the set-up built no ArduCopter image (run bash scripts/containers.sh prepare again)"
+    return Stack(images["vehicle"], images["policy"], images["broker"], _compose_command(), arducopter, missing)
+
+
+def _arducopter_image(stack: Stack) -> str:
+    """The ArduCopter SITL image, or a skip saying why the set-up built none."""
+    if not stack.arducopter:
+        pytest.skip(f"no ArduCopter SITL image: {stack.arducopter_missing}")
+    return stack.arducopter
 
 
 @pytest.fixture(scope="session")
@@ -144,6 +164,125 @@ def test_compose_stack_flies_a_whole_mission_and_the_policy_exits_0(stack: Stack
     # the policy streamed its decisions to the stack's broker (--publish mqtt://broker:1883/icsrl)
     publish = json.loads((out / "summary.json").read_text())["mqtt"]["publish"]
     assert publish["connects"] >= 1 and publish["published"] > 100, publish
+
+
+def _tlog_autopilots(tlog: Path) -> set[int]:
+    """The MAV_AUTOPILOT values of the vehicle's (system 1's) HEARTBEATs in a tlog."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog))
+    autopilots: set[int] = set()
+    while (msg := log.recv_match(type="HEARTBEAT")) is not None:
+        if msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
+            autopilots.add(msg.autopilot)
+    return autopilots
+
+
+@SET_UP_TIMEOUT
+def test_compose_stack_on_arducopter_sitl_flies_a_mission_and_the_policy_exits_0(stack: Stack, tmp_path: Path) -> None:
+    arducopter = _arducopter_image(stack)
+    out = _log_folder(tmp_path)
+    project = f"icsrl-ardu-test-{os.getpid()}"
+    env = {
+        **os.environ,
+        "ICSRL_ARDUCOPTER_IMAGE": arducopter,
+        "ICSRL_POLICY_IMAGE": stack.policy,
+        "ICSRL_BROKER_IMAGE": stack.broker,
+        "ICSRL_OUT": str(out),
+        "ICSRL_SEED": str(ARDUCOPTER_SEED),
+        "ICSRL_SCENARIO": "static",
+        "ICSRL_SPEEDUP": "5",
+    }
+    compose = [*stack.compose, "-f", str(ARDUCOPTER_COMPOSE_FILE), "-p", project]
+    start = time.monotonic()
+    try:
+        done = subprocess.run(
+            [*compose, "up", "--no-build", "--exit-code-from", "policy"],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=MISSION_WALL_S,
+        )
+    finally:
+        subprocess.run([*compose, "down", "--volumes", "--timeout", "5"], capture_output=True, env=env, timeout=120)
+    _seconds["compose mission on ArduCopter"] = time.monotonic() - start
+    output = done.stdout + done.stderr
+    assert done.returncode == 0, f"policy container exited {done.returncode}:\n{output[-6000:]}"
+    # what the policy container printed: the mission's outcome line (icsrl fly, docs/fly.md)
+    outcome = [line for line in output.splitlines() if "fly: outcome:" in line]
+    assert len(outcome) == 1 and "fly: outcome: success after" in outcome[0], output[-6000:]
+    # ArduPilot's own start-up lines: the autopilot served the policy's connection
+    assert "Starting sketch 'ArduCopter'" in output and "Connection on serial port 5760" in output, output[-6000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "success" and summary["exit_code"] == 0, summary
+    assert summary["connect"] == "tcp:arducopter:5760" and summary["lockstep"] is False, summary
+    # the mission is flown scaled to what ArduCopter flies (WPNAV_SPEED over the scenario's v_max)
+    assert 0 < summary["scale"] < 1, summary
+    records = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    assert len(records) == summary["decisions"] > 100, (len(records), summary)
+    assert [r["step"] for r in records] == list(range(len(records))), "decision steps not consecutive"
+    # the vehicle in the flight log is ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA = 3), not sim_vehicle
+    assert _tlog_autopilots(out / "flight.tlog") == {3}
+    publish = summary["mqtt"]["publish"]
+    assert publish["connects"] >= 1 and publish["published"] > 100, publish
+
+
+def _image_size(image: str) -> int:
+    inspect = ["docker", "image", "inspect", "--format", "{{.Size}}", image]
+    return int(subprocess.run(inspect, capture_output=True, text=True, check=True).stdout)
+
+
+@SET_UP_TIMEOUT
+def test_arducopter_image_holds_the_autopilot_on_the_base_and_nothing_else(stack: Stack) -> None:
+    arducopter = _arducopter_image(stack)
+    script = (
+        "ls /opt/arducopter; /opt/arducopter/arducopter --help >/dev/null && echo runs; "
+        "[ -e /opt/venv ] || echo no-venv; id -u; pwd"
+    )
+    done = subprocess.run(
+        ["docker", "run", "--rm", "--entrypoint", "/bin/sh", arducopter, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["arducopter", "copter.parm", "runs", "no-venv", "10003", "/var/lib/arducopter"]
+    # the base's layers, then only the autopilot's: the binary (4.3 MB), its defaults and its user
+    base = "icsrl-mav/base:bookworm"
+    layers, base_layers = _layers(arducopter), _layers(base)
+    assert layers[: len(base_layers)] == base_layers
+    added_mb = (_image_size(arducopter) - _image_size(base)) / 1e6
+    assert 4 < added_mb < 10, f"the ArduCopter image adds {added_mb:.1f} MB to its base"
+
+
+@SET_UP_TIMEOUT
+def test_arducopter_turns_healthy_without_a_connection_then_serves_mavlink_and_stops_on_sigterm(stack: Stack) -> None:
+    from pymavlink import mavutil
+
+    arducopter = _arducopter_image(stack)
+    run = ["docker", "run", "-d", "--rm", "-p", "127.0.0.1::5760", arducopter]
+    started = subprocess.run(run, capture_output=True, text=True, timeout=120)
+    assert started.returncode == 0, started.stderr
+    container = started.stdout.strip()
+    try:
+        status = _wait_healthy(container)
+        log = subprocess.run(["docker", "logs", container], capture_output=True, text=True).stdout
+        assert status == "healthy", f"health {status!r}; its log: {log[-2000:]}"
+        # the health check connects to nothing: the simulation still waits for its first client
+        assert "Waiting for connection" in log and "Connection on serial port" not in log, log
+        port = subprocess.run(["docker", "port", container, "5760"], capture_output=True, text=True).stdout
+        link = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port.split(':')[-1].strip()}", source_system=250)
+        try:
+            heartbeat = link.wait_heartbeat(timeout=30)
+        finally:
+            link.close()
+        assert heartbeat is not None and heartbeat.autopilot == 3, heartbeat  # MAV_AUTOPILOT_ARDUPILOTMEGA
+        assert _wait_healthy(container) == "healthy"
+        start = time.monotonic()
+        stop = subprocess.run(["docker", "stop", "--time", "20", container], capture_output=True, timeout=60)
+        assert stop.returncode == 0 and time.monotonic() - start < 10, "ArduCopter did not stop on SIGTERM"
+    finally:
+        subprocess.run(["docker", "rm", "-f", container], capture_output=True, timeout=120)
 
 
 @SET_UP_TIMEOUT
@@ -272,6 +411,19 @@ def test_set_up_reports_a_daemon_it_cannot_reach_as_the_reason_to_skip(tmp_path:
         _stack_from_status(status)
     with pytest.raises(pytest.fail.Exception, match="step 'images' failed: images: docker build"):
         _stack_from_status({**status, "available": True, "failed_step": "images", "reason": "images: docker build"})
+
+
+def test_set_up_without_an_arducopter_build_gives_the_reason_to_skip(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("ICSRL_SITL_BUNDLES", "ICSRL_ARDUCOPTER_SITL")}
+    env.update({"ICSRL_CONTAINERS_STATE": str(tmp_path), "PYTHON": sys.executable})
+    script = ["bash", str(ROOT / "scripts" / "containers.sh"), "arducopter"]
+    done = subprocess.run(script, capture_output=True, text=True, env=env, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr  # no image, no failure: its tests skip
+    reason = (tmp_path / "arducopter.missing").read_text().strip()
+    assert reason.startswith("no ArduCopter SITL: ICSRL_ARDUCOPTER_SITL is not set"), reason
+    assert "ICSRL_SITL_BUNDLES" in reason and reason in done.stdout
+    with pytest.raises(pytest.skip.Exception, match="no ArduCopter SITL image: no ArduCopter SITL"):
+        _arducopter_image(Stack("vehicle", "policy", "broker", [], None, reason))
 
 
 # --- the image helpers on the host (no docker needed) ------------------------------------------
