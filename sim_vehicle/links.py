@@ -20,12 +20,13 @@ anyone else's, and never stalls the vehicle. A TCP client's kernel send buffer i
 from __future__ import annotations
 
 import socket
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError, LinkError
+from sim_vehicle.limits import EVENTS_BURST, EVENTS_PER_S, PARAM_SET_BURST, PARAM_SET_PER_S, RateLimit
 
 MAX_QUEUED_FRAMES = 1000
 """Frames queued per link; beyond this the oldest are dropped (about 5 s of default telemetry)."""
@@ -98,6 +99,14 @@ class Link:
         self.dropped_frames = 0
         self.sent_frames = 0
         self.closed = False
+        self.authenticated = False
+        """It sent a frame the vehicle accepted (signed with the key, when signing is on)."""
+        self.param_sets = RateLimit(PARAM_SET_PER_S, PARAM_SET_BURST)
+        self.events = RateLimit(EVENTS_PER_S, EVENTS_BURST)
+        """What this link may handle, and cause on the other links (:mod:`sim_vehicle.limits`)."""
+        self.limited: Counter[str] = Counter()
+        """What of this link the limits dropped, by reason."""
+        self.last_limit_warning = -float("inf")
 
     def fileno(self) -> int:
         return self.sock.fileno()

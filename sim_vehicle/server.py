@@ -12,7 +12,8 @@ Two clocks:
 Each link (a TCP client, a UDP socket) is a vehicle channel (:mod:`sim_vehicle.channel`):
 replies go back to the link that asked, stream rates are per link, and each link has its own
 bounded queue (:mod:`sim_vehicle.links`). With a signing key, frames are checked and signed
-here (:mod:`sim_vehicle.signing`) before the vehicle sees them.
+here (:mod:`sim_vehicle.signing`) before the vehicle sees them. What one link may make the
+vehicle do, and send to the other links, is limited per link (:mod:`sim_vehicle.limits`).
 
 Everything received (valid frames, accepted) and sent (on every link) is written to the tlog
 when one is given.
@@ -25,13 +26,16 @@ import select
 import struct
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.link.tlog import TlogWriter
-from sim_vehicle.links import Endpoint, Link, TcpListener, new_parser, open_udp
+from sim_vehicle import telemetry as tm
+from sim_vehicle.limits import EVENTS_DROPPED, PARAM_SET_DROPPED, WARN_INTERVAL_S
+from sim_vehicle.links import Endpoint, Link, TcpClientLink, TcpListener, new_parser, open_udp
 from sim_vehicle.signing import Signing
 from sim_vehicle.vehicle import DEFAULT_CHANNEL, Vehicle
 
@@ -42,7 +46,9 @@ MAX_CATCHUP_S = 0.5
 """Real time: at most this much vehicle time is flown between two socket polls."""
 IDLE_HEARTBEAT_WALL_S = 1.0
 MAX_TCP_CLIENTS = 16
-"""More TCP clients than this at once are refused (each costs a channel's telemetry)."""
+"""TCP clients at once (each costs a channel's telemetry). One more closes the oldest client that
+has not yet sent a frame the vehicle accepted (with signing on: none signed with the key), so
+clients without the key cannot hold every slot; if every client has, the newcomer is refused."""
 STATS_INTERVAL_WALL_S = 10.0
 """With ``-v``: link statistics (frames dropped for slow readers, frames refused) this often."""
 
@@ -70,18 +76,24 @@ class SimServer:
         self.listeners: list[TcpListener] = []
         self.links: list[Link] = []
         self.tlog: TlogWriter | None = None
-        self.signing = Signing(signing_key)
+        self.signing = Signing(signing_key, own=(vehicle.config.system_id, vehicle.config.component_id))
         self.stop_event = threading.Event()
         self.frames_in = 0
         self.frames_out = 0
         self.bad_frames = 0
         self.handler_errors = 0
         self.refused_clients = 0
+        self.evicted_clients = 0
+        """TCP clients closed to make room (they had sent nothing the vehicle accepted)."""
+        self.limited_closed: Counter[str] = Counter()
+        """What the per-link limits dropped on links that have since closed, by reason."""
+        self._by_channel: dict[int, Link] = {}
         self.dropped_closed = 0
         """Frames dropped for slow readers on links that have since closed."""
         self._next_stats_wall = time.monotonic() + STATS_INTERVAL_WALL_S
         self._stats_logged: tuple[int, ...] = ()
         vehicle.output_hook = self.flush
+        vehicle.event_gate = self._event_allowed
 
     # ------------------------------------------------------------------------------------
     def open(self) -> SimServer:
@@ -107,13 +119,25 @@ class SimServer:
         """Frames dropped for slow readers, on every link so far."""
         return self.dropped_closed + sum(lk.dropped_frames for lk in self.links)
 
+    @property
+    def limited(self) -> Counter[str]:
+        """What the per-link limits dropped so far (:mod:`sim_vehicle.limits`), by reason."""
+        total = Counter(self.limited_closed)
+        for link in self.links:
+            total.update(link.limited)
+        return total
+
     def _add_link(self, link: Link) -> None:
         link.channel = self.vehicle.open_channel()
         link.encoder = mav.MAVLink(None, self.vehicle.config.system_id, self.vehicle.config.component_id)
         self.links.append(link)
+        self._by_channel[link.channel] = link
 
     def _drop_link(self, link: Link) -> None:
         self.vehicle.close_channel(link.channel)
+        self.signing.forget_link(link.channel)
+        self._by_channel.pop(link.channel, None)
+        self.limited_closed.update(link.limited)
         self.dropped_closed += link.dropped_frames
         if link.dropped_frames:
             log.info("%s closed: %d frames dropped (slow reader)", link.name, link.dropped_frames)
@@ -183,13 +207,18 @@ class SimServer:
                 self.bad_frames += 1
                 continue
             frame = bytes(msg.get_msgbuf())
-            if self.signing.accept(frame, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent()) is not None:
-                continue  # unsigned, wrongly signed or replayed while signing is on: counted, never read
+            why = self.signing.accept(frame, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent(), link.channel)
+            if why is not None:
+                continue  # unsigned, wrongly signed, reflected or replayed while signing is on: counted, never read
+            link.authenticated = True
             self.frames_in += 1
             if self.tlog is not None:
                 self.tlog.write(self._unix_us(), frame)
             if msg.get_type() == "SETUP_SIGNING":
                 self._setup_signing(msg)
+                continue
+            if msg.get_type() == "PARAM_SET" and not link.param_sets.take():
+                self._limited(link, PARAM_SET_DROPPED)
                 continue
             before = self.vehicle.t_s
             try:
@@ -200,6 +229,25 @@ class SimServer:
             stepped |= self.vehicle.t_s != before
         self.flush()
         return stepped
+
+    def _event_allowed(self, channel: int) -> bool:
+        """The vehicle's event gate: may an event caused by ``channel`` go to the other links?"""
+        link = self._by_channel.get(channel)
+        if link is None or link.events.take():
+            return True
+        self._limited(link, EVENTS_DROPPED)
+        return False
+
+    def _limited(self, link: Link, reason: str) -> None:
+        """Count what a limit dropped of ``link``; tell it (STATUSTEXT) at most once per WARN_INTERVAL_S."""
+        link.limited[reason] += 1
+        now = time.monotonic()
+        if now - link.last_limit_warning < WARN_INTERVAL_S:
+            return
+        link.last_limit_warning = now
+        counts = ", ".join(f"{n} {why}" for why, n in sorted(link.limited.items()))
+        self.vehicle.send_to(link.channel, [tm.statustext(mav.MAV_SEVERITY_WARNING, f"Rate limit: dropped {counts}")])
+        log.warning("%s over its rate limits: %s so far", link.name, counts)
 
     def _setup_signing(self, msg: mav.MAVLink_message) -> None:
         """SETUP_SIGNING addressed to us: it got here, so signing is off or it was signed with the key."""
@@ -229,7 +277,7 @@ class SimServer:
                 link = r.accept()
                 if link is None:
                     continue
-                if sum(isinstance(lk, type(link)) for lk in self.links) >= MAX_TCP_CLIENTS:
+                if not self._room_for(link):
                     self.refused_clients += 1
                     log.warning("refused %s: %d TCP clients already", link.name, MAX_TCP_CLIENTS)
                     link.close()
@@ -247,6 +295,23 @@ class SimServer:
         self._log_stats()
         return stepped
 
+    def _room_for(self, link: Link) -> bool:
+        """Whether ``link`` may join; at MAX_TCP_CLIENTS, closes the oldest unauthenticated TCP client."""
+        if not isinstance(link, TcpClientLink):
+            return True
+        tcp = [lk for lk in self.links if isinstance(lk, TcpClientLink) and not lk.closed]
+        if len(tcp) < MAX_TCP_CLIENTS:
+            return True
+        idle = next((lk for lk in tcp if not lk.authenticated), None)  # self.links is oldest first
+        if idle is None:
+            return False
+        log.warning("closed %s to make room for %s: it sent nothing accepted", idle.name, link.name)
+        self.evicted_clients += 1
+        idle.close()
+        self._drop_link(idle)
+        self.links.remove(idle)
+        return True
+
     def _log_stats(self) -> None:
         """With -v: per-link drops and refused frames, every STATS_INTERVAL_WALL_S when they changed."""
         now = time.monotonic()
@@ -254,7 +319,15 @@ class SimServer:
             return
         self._next_stats_wall = now + STATS_INTERVAL_WALL_S
         rejected = self.signing.rejected
-        key = (self.dropped_frames, self.bad_frames, sum(rejected.values()), self.refused_clients)
+        limited = self.limited
+        key = (
+            self.dropped_frames,
+            self.bad_frames,
+            sum(rejected.values()),
+            self.refused_clients,
+            self.evicted_clients,
+            sum(limited.values()),
+        )
         if key == self._stats_logged:
             return
         self._stats_logged = key
@@ -263,11 +336,15 @@ class SimServer:
                 log.info("%s: %d frames dropped (slow reader)", link.name, link.dropped_frames)
         refused = ", ".join(f"{n} {why}" for why, n in sorted(rejected.items())) or "none"
         log.info(
-            "frames in %d, out %d, bad %d; refused by signing: %s",
+            "frames in %d, out %d, bad %d; refused by signing: %s; rate-limited: %s; "
+            "clients refused %d, closed for room %d",
             self.frames_in,
             self.frames_out,
             self.bad_frames,
             refused,
+            ", ".join(f"{n} {why}" for why, n in sorted(limited.items())) or "none",
+            self.refused_clients,
+            self.evicted_clients,
         )
 
     def serve(self, duration_wall_s: float | None = None) -> None:

@@ -93,6 +93,11 @@ class Vehicle:
         self._next_channel = DEFAULT_CHANNEL + 1
         self._reply_channel: int | None = None
         """The channel of the message being handled (replies go there); None: to every channel."""
+        self._event_source: int | None = None
+        """The channel whose message is being handled, outside physics ticks: the events it causes."""
+        self.event_gate: Callable[[int], bool] | None = None
+        """Asked before an event caused by a message from channel ``c`` goes to the other channels;
+        False: it goes to ``c`` only (the server's per-link limit, :mod:`sim_vehicle.limits`)."""
         self.gcs_last_seen_s: float | None = None
         """Vehicle time of the last HEARTBEAT from the ground station (SYSID_MYGCS); None: never."""
         self.gcs_failsafe = False
@@ -190,7 +195,12 @@ class Vehicle:
         self.channels.pop(channel, None)
 
     def send(self, msg: mav.MAVLink_message) -> None:
-        """Queue ``msg`` on every channel (events, STATUSTEXT, a changed parameter)."""
+        """Queue ``msg`` on every channel (events, STATUSTEXT, a changed parameter); an event a
+        message caused goes to the other channels only if :attr:`event_gate` allows it."""
+        source = self._event_source
+        if source is not None and self.event_gate is not None and not self.event_gate(source):
+            self.send_to(source, [msg])
+            return
         for ch in self.channels.values():
             ch.outbox.append(msg)
 
@@ -436,11 +446,11 @@ class Vehicle:
             return
         if getattr(msg, "target_component", 0) not in (0, self.config.component_id):
             return
-        self._reply_channel = channel
+        self._reply_channel = self._event_source = channel
         try:
             handler(msg)
         finally:
-            self._reply_channel = None
+            self._reply_channel = self._event_source = None
 
     def _on_heartbeat(self, msg: mav.MAVLink_message) -> None:
         if msg.get_srcSystem() != round(self.params["SYSID_MYGCS"]):
@@ -679,8 +689,12 @@ class Vehicle:
         if steps * step_s > MAX_STEP_REQUEST_S:
             self.text(SEV_WARNING, f"Step: {steps} x {step_s:g} s exceeds {MAX_STEP_REQUEST_S:g} s")
             return mav.MAV_RESULT_DENIED
-        for _ in range(steps):
-            self.advance(step_s)
+        source, self._event_source = self._event_source, None  # what the ticks report is the world's news
+        try:
+            for _ in range(steps):
+                self.advance(step_s)
+        finally:
+            self._event_source = source
         self.ack(msg, LOCKSTEP_STEP_CMD, mav.MAV_RESULT_ACCEPTED, result_param2=self.time_boot_ms)
         return None
 

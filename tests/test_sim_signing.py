@@ -1,6 +1,10 @@
 """MAVLink2 signing on the vehicle, as ArduPilot does it: with a key set, only frames signed with
 it are obeyed (unsigned, wrongly signed and replayed ones are dropped and counted), the vehicle
 signs what it sends, and SETUP_SIGNING is taken only while signing is off or over a signed frame.
+Clients without the key cannot lock a keyed station out: a frame the vehicle signed and a client
+echoes back is refused as a reflection and takes no stream slot, the stream table retires its
+least recently used stream instead of refusing a new one, and a new TCP client closes the oldest
+one that never sent an accepted frame rather than being refused.
 
 Each test reads the parameter it tried to change back over a correctly signed link, so "not
 applied" is the vehicle's own answer, not a missing reply.
@@ -20,10 +24,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.link.lockstep import LockstepClient
 from icsrl_mav.link.mavlink import GCS_COMPONENT_ID, GCS_SYSTEM_ID, connect
+from icsrl_mav.link.session import LockstepSession
 from icsrl_mav.link.signing_key import read_signing_key
+from icsrl_mav.runtime import open_session
 from sim_vehicle.config import VehicleConfig
 from sim_vehicle.params import initial_values
-from sim_vehicle.signing import BAD_SIGNATURE, REPLAY, UNSIGNED, Signing
+from sim_vehicle.server import MAX_TCP_CLIENTS
+from sim_vehicle.signing import BAD_SIGNATURE, MAX_STREAMS, REFLECTED, REPLAY, UNSIGNED, Signing
 from sim_vehicle.testing import SimThread, VehicleProcess
 
 KEY = hashlib.sha256(b"icsrl test key").digest()
@@ -240,3 +247,123 @@ def test_icsrl_fly_flies_a_whole_mission_over_a_signed_link(tmp_path: Path) -> N
         )
     assert done.returncode == 0, done.stdout + done.stderr
     assert '"outcome": "success"' in (tmp_path / "s.json").read_text()
+
+
+KEYLESS_CLIENTS = 20
+"""More than MAX_TCP_CLIENTS and than the stream table (16 each)."""
+
+
+def echo_one_vehicle_frame(sim: SimThread) -> socket.socket:
+    """A client without the key: connect, read the first frame the vehicle signed (the HEARTBEAT a
+    lockstep vehicle sends a new client) and send it back unchanged (valid signature, fresh
+    timestamp, the vehicle's own system id and this link's ``link_id``)."""
+    sock = raw_client(sim)
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    deadline = time.monotonic() + WALL_CAP_S
+    while time.monotonic() < deadline:
+        data = sock.recv(4096)
+        assert data, "the vehicle closed a new client before its first frame"
+        for msg in parser.parse_buffer(data) or []:
+            if msg.get_type() != "BAD_DATA":
+                frame = bytes(msg.get_msgbuf())
+                assert frame[2] & mav.MAVLINK_IFLAG_SIGNED, f"the vehicle sent an unsigned {msg.get_type()}"
+                sock.sendall(frame)
+                return sock
+    raise AssertionError(f"no frame from the vehicle within {WALL_CAP_S} s (wall)")
+
+
+def keyless_echoes(sim: SimThread, count: int, keep_open: bool) -> list[socket.socket]:
+    """``count`` keyless clients that each echo one vehicle-signed frame (each one refused before
+    the next connects); closed at once unless ``keep_open``."""
+    start = sim.server.signing.rejected[REFLECTED]
+    socks = []
+    for i in range(count):
+        sock = echo_one_vehicle_frame(sim)
+        wait_rejected(sim, REFLECTED, start + i + 1)
+        if keep_open:
+            socks.append(sock)
+        else:
+            sock.close()
+    return socks
+
+
+def assert_keyed_station_works(sim: SimThread) -> None:
+    """A ground station with the key connects now and gets HEARTBEAT, telemetry, a COMMAND_ACK
+    and its PARAM_SET applied."""
+    fc = LockstepClient(connect(sim.address, signing_key=KEY))
+    try:
+        frames = fc.step(10, 0.1)  # the step request is a COMMAND_LONG: step() returns on its ACK
+        kinds = {m.get_type() for m in frames.messages}
+        assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= kinds, f"keyed station got only {sorted(kinds)}"
+        assert frames.time_boot_ms > 0, "no COMMAND_ACK with the vehicle time"
+        fc.conn.mav.param_set_send(1, 1, PARAM, 11.0, REAL32)
+        assert read_param(fc) == 11.0, "the keyed station's PARAM_SET was not applied"
+    finally:
+        fc.close()
+
+
+def test_keyless_clients_echoing_vehicle_frames_cannot_lock_out_a_keyed_station() -> None:
+    """Issue 24: 16 keyless clients that each echoed one vehicle-signed frame filled the 16-entry
+    stream table for good, and every keyed station connecting afterwards got nothing."""
+    with SimThread(signing_key=KEY) as sim:
+        keyless_echoes(sim, KEYLESS_CLIENTS, keep_open=False)
+        assert not sim.server.signing.streams, f"a reflected frame took a stream slot: {sim.server.signing.streams}"
+        assert_keyed_station_works(sim)
+
+        # The same with the keyless clients still connected: more than MAX_TCP_CLIENTS of them.
+        held = keyless_echoes(sim, KEYLESS_CLIENTS, keep_open=True)
+        try:
+            assert sim.server.signing.rejected[REFLECTED] == 2 * KEYLESS_CLIENTS
+            assert sim.server.evicted_clients == KEYLESS_CLIENTS - MAX_TCP_CLIENTS
+            assert_keyed_station_works(sim)
+            assert sim.server.refused_clients == 0, "a keyed station was refused for the keyless ones"
+            assert sim.server.evicted_clients == KEYLESS_CLIENTS - MAX_TCP_CLIENTS + 1
+        finally:
+            for sock in held:
+                sock.close()
+
+
+def test_a_keyed_session_opened_after_keyless_echoes_flies() -> None:
+    """What ``icsrl fly`` does first (runtime.open_session: connect, check the vehicle, find
+    lockstep, read and set parameters), after more keyless echoing clients than table slots; it
+    exited 2 on this before the fix."""
+    with SimThread(signing_key=KEY) as sim:
+        keyless_echoes(sim, KEYLESS_CLIENTS, keep_open=False)
+        session = open_session(sim.address, signing_key=KEY, heartbeat_wall_s=WALL_CAP_S)
+        try:
+            assert isinstance(session, LockstepSession), type(session)
+            assert session.set_param("SIM_SPD_XY_MS", 8.0) == 8.0
+            ack = session.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION)
+            assert ack.result == mav.MAV_RESULT_ACCEPTED, ack
+            session.advance(1.0)
+        finally:
+            session.close()
+        assert not sim.server.signing.rejected.keys() - {REFLECTED}, dict(sim.server.signing.rejected)
+
+
+def heartbeat_frame(enc: mav.MAVLink) -> bytes:
+    return mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(enc)
+
+
+def test_the_stream_table_retires_its_least_recently_used_stream_and_keeps_its_replay_floor() -> None:
+    now = int((time.time() - 1_420_070_400) * 100_000)
+    signing = Signing(KEY, clock=lambda: now, own=(1, 1))
+    stations = [signed_encoder(KEY, link_id=i) for i in range(MAX_STREAMS + 4)]
+    first = [heartbeat_frame(enc) for enc in stations]
+    for i, frame in enumerate(first):
+        assert signing.accept(frame, 0, GCS_SYSTEM_ID, GCS_COMPONENT_ID, link=i) is None, f"station {i} refused"
+    assert len(signing.streams) == MAX_STREAMS, "the table grew past MAX_STREAMS"
+    assert signing.accept(first[0], 0, GCS_SYSTEM_ID, GCS_COMPONENT_ID, link=99) == REPLAY, "retired stream replayed"
+    assert signing.accept(heartbeat_frame(stations[0]), 0, GCS_SYSTEM_ID, GCS_COMPONENT_ID, link=0) is None
+
+    signing.forget_link(0)  # station 0's connection closed: its stream goes, its floor stays
+    assert (0, GCS_SYSTEM_ID, GCS_COMPONENT_ID) not in signing.streams
+    assert signing.accept(first[0], 0, GCS_SYSTEM_ID, GCS_COMPONENT_ID, link=5) == REPLAY
+
+    vehicle = signed_encoder(KEY, link_id=3)
+    vehicle.srcSystem = vehicle.srcComponent = 1
+    reflected = heartbeat_frame(vehicle)
+    before = dict(signing.streams)
+    assert signing.accept(reflected, 0, 1, 1, link=3) == REFLECTED
+    assert signing.streams == before, "a reflected frame changed the stream table"
