@@ -159,3 +159,152 @@ def test_crowded_untagged_association_equals_the_pair_by_pair_greedy_walk(n: int
         snap = next(s for s in prior if s.track_id == track_id)
         x, _ = batched.update(snap.state, snap.covariance, dets[i], config.r_position)
         np.testing.assert_allclose(after[track_id].state, x, rtol=1e-9, atol=1e-9)
+
+
+# --- issue 24: bounded association, bad arguments, id namespaces --------------------------------
+
+
+def test_a_crowd_at_one_point_is_bounded_by_the_pair_budget_and_refused_by_name() -> None:
+    """10,000 detections at one point against 10,000 tracks there: the association takes the
+    untagged detections whose candidates fit MAX_GATE_PAIRS and refuses the rest, by name
+    (timing and memory: ``python bench/tracker_scale.py``)."""
+    from icsrl_mav.tracking import manager as manager_module
+
+    n = 10_000
+    config = TrackerConfig(use_velocity=False, max_detections_per_scan=n, max_tracks=n)
+    manager = TrackManager(config)
+    assert len(manager.step(0.0, [Detection(0.0, 0.0)] * n).born) == n
+    result = manager.step(1.0, [Detection(0.0, 0.0)] * n)
+    fit = manager_module.MAX_GATE_PAIRS // n  # each detection is a candidate of every track
+    crowded = [r for r in result.rejections if "MAX_GATE_PAIRS" in r.reason]
+    assert [r.index for r in crowded] == list(range(fit, n))
+    assert result.accepted and not result.born
+    assert sum(t.updates == 2 for t in result.tracks) == fit  # the ones it took were associated
+    with pytest.raises(TrackingError, match="MAX_GATE_PAIRS"):
+        manager.step(2.0, [Detection(0.0, 0.0)] * n, strict=True)
+    assert manager.t_s == 1.0
+
+
+def test_the_pair_budget_never_builds_more_pairs_than_the_cap(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Structural bound: with a small cap the candidate pairs built never exceed it."""
+    from icsrl_mav.tracking import manager as manager_module
+
+    monkeypatch.setattr(manager_module, "MAX_GATE_PAIRS", 5_000)
+    built: list[int] = []
+    original = TrackManager._candidate_pairs
+
+    def spy(self: TrackManager, *args: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        det, trk = original(self, *args)
+        built.append(det.size)
+        return det, trk
+
+    monkeypatch.setattr(TrackManager, "_candidate_pairs", spy)
+    manager = TrackManager(TrackerConfig(use_velocity=False, max_detections_per_scan=500, max_tracks=500))
+    manager.step(0.0, [Detection(float(i % 7), 0.0) for i in range(500)])
+    result = manager.step(1.0, [Detection(float(i % 5), 1.0) for i in range(500)])
+    assert built and max(built) <= 5_000
+    assert [r.index for r in result.rejections] == list(range(10, 500))  # 10 x 500 candidates fit
+
+
+def test_a_crowd_under_the_budget_still_equals_the_pair_by_pair_walk() -> None:
+    """Ties everywhere (all tracks and detections at one point): the rounds hand over to the walk,
+    and the matching is still the walk's (detection i -> the i-th track by id)."""
+    n = 600
+    manager = TrackManager(TrackerConfig(use_velocity=False, max_detections_per_scan=n, max_tracks=n))
+    manager.step(0.0, [Detection(0.0, 0.0)] * n)
+    result = manager.step(1.0, [Detection(float(i) * 1e-3, 0.0) for i in range(n)])
+    assert not result.born and not result.rejections and all(t.updates == 2 for t in result.tracks)
+
+
+def test_greedy_walk_fallback_equals_the_rounds() -> None:
+    from icsrl_mav.tracking.manager import _greedy
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        det, trk = rng.integers(0, 80, 8_000), rng.integers(0, 80, 8_000)
+        det, trk = det[np.argsort(rng.random(8_000))], trk
+        expected, dfree, tfree = [], set(), set()
+        for i, j in zip(det.tolist(), trk.tolist(), strict=True):
+            if i not in dfree and j not in tfree:
+                dfree.add(i)
+                tfree.add(j)
+                expected.append((i, j))
+        assert sorted(_greedy(det, trk)) == sorted(expected)
+
+
+@pytest.mark.parametrize("t_s", [None, "abc", [1], True, float("nan"), {"t": 1}])
+def test_a_scan_time_that_is_not_a_number_is_refused_by_name(t_s: object) -> None:
+    manager = TrackManager()
+    manager.step(0.0, [Detection(0.0, 0.0, track_id="A")])
+    result = manager.step(t_s, [Detection(1.0, 0.0, track_id="A")])  # type: ignore[arg-type]
+    assert not result.accepted and "t_s=" in result.rejections[0].reason
+    assert np.isnan(result.rejections[0].t_s) or result.rejections[0].t_s == t_s
+    assert manager.t_s == 0.0 and manager.tracks()[0].updates == 1
+    with pytest.raises(TrackingError, match="t_s="):
+        manager.step(t_s, [], strict=True)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("detections", [None, 5, 2.5, "abc", b"xy", object()])
+def test_detections_that_are_not_a_sequence_are_refused_by_name(detections: object) -> None:
+    manager = TrackManager()
+    manager.step(0.0, [Detection(0.0, 0.0, track_id="A")])
+    result = manager.step(1.0, detections)  # type: ignore[arg-type]
+    assert not result.accepted and "detections must be" in result.rejections[0].reason
+    assert manager.t_s == 0.0
+    with pytest.raises(TrackingError, match="detections must be"):
+        manager.step(1.0, detections, strict=True)  # type: ignore[arg-type]
+
+
+def test_an_endless_iterator_of_detections_is_read_no_further_than_the_cap() -> None:
+    import itertools
+
+    manager = TrackManager(TrackerConfig(max_detections_per_scan=50))
+    endless = (Detection(float(i) * 1e3, 0.0, track_id=f"T{i}") for i in itertools.count())
+    result = manager.step(0.0, endless)
+    assert len(result.born) == 50 and [r.index for r in result.rejections] == [50]
+    assert "more than 50 detections (the rest unread)" in result.rejections[0].reason
+    assert next(endless).track_id == "T51"  # 50 taken and one looked at, no more
+
+
+def test_a_tagged_id_in_the_automatic_namespace_cannot_take_over_a_track() -> None:
+    manager = TrackManager()
+    first = manager.step(0.0, [Detection(0.0, 0.0)])
+    assert first.born == ("#0001",)
+    result = manager.step(1.0, [Detection(870.0, 0.0, track_id="#0001"), Detection(0.0, 1.0, track_id="#0002")])
+    assert [r.index for r in result.rejections] == [0, 1] and "automatic ids" in result.rejections[0].reason
+    track = result.by_id()["#0001"]
+    assert track.coasting and abs(track.state[0]) < 1.0  # not moved 870 m
+    assert manager.step(2.0, [Detection(2.0, 0.0)]).born == ()  # the untagged detection still gates to it
+    assert manager.step(3.0, [Detection(5e3, 0.0)]).born == ("#0002",)  # the next automatic id is free
+
+
+def test_normal_scans_give_the_same_tracks_as_before_the_bounds() -> None:
+    """A mixed scan sequence (tagged, untagged, crowded under the cap): reproducible numbers."""
+    rng = np.random.default_rng(11)
+    manager = TrackManager()
+    truth = rng.normal(0, 500.0, (40, 2))
+    for t in range(6):
+        pos = truth + t * 15.0 + rng.normal(0, 5.0, truth.shape)
+        dets = [Detection(*p, track_id=f"A{i}" if i < 10 else None) for i, p in enumerate(pos.tolist())]
+        result = manager.step(float(t), dets)
+        assert not result.rejections
+    assert len(result.tracks) == 40 and all(s.updates == 6 for s in result.tracks)
+
+
+def test_batch_tracker_refuses_a_restart_mask_of_the_wrong_shape() -> None:
+    from icsrl_mav.errors import InputError
+    from icsrl_mav.tracking import BatchTracker
+
+    for n in (1, 3):
+        tracker = BatchTracker(n, 4)
+        pos, valid = np.zeros((n, 4, 2)), np.ones((n, 4), dtype=bool)
+        tracker.update(np.zeros(n), pos, None, valid)
+        for bad in (np.ones((n, 5), bool), np.ones(4, bool), True, "x", np.ones((n, 4), float), [[object()] * 4] * n):
+            with pytest.raises(InputError, match="restart"):
+                tracker.update(np.ones(n), pos, None, valid, restart=bad)
+        assert (tracker.t_s == 0.0).all()
+        tracker.update(np.ones(n), pos, None, valid, restart=np.eye(n, 4, dtype=bool).tolist())
+        with pytest.raises(InputError, match="reset: mask"):
+            tracker.reset(np.ones(n + 1, bool))
+        with pytest.raises(InputError, match="drop: mask"):
+            tracker.drop(np.ones((n, 3), bool))

@@ -70,7 +70,7 @@ class BatchTracker:
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget every track in the worlds where ``mask`` is true (all worlds if None)."""
-        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        rows = slice(None) if mask is None else self._mask(mask, (self.n,), "reset: mask")
         self.x[rows] = 0.0
         self.p[rows] = 0.0
         self.live[rows] = False
@@ -79,6 +79,7 @@ class BatchTracker:
 
     def drop(self, mask: np.ndarray) -> None:
         """End the tracks in the slots where ``mask`` ``(N, K)`` is true (e.g. a slot given to another id)."""
+        mask = self._mask(mask, (self.n, self.k), "drop: mask")
         self.live &= ~mask
         self.x[mask] = 0.0
         self.p[mask] = 0.0
@@ -112,6 +113,8 @@ class BatchTracker:
             vel_m_s = np.asarray(vel_m_s, dtype=float)
         if vel_m_s is not None and vel_m_s.shape != (n, k, 2):
             raise InputError(f"BatchTracker.update: vel_m_s must be ({n}, {k}, 2), got {np.shape(vel_m_s)}")
+        if restart is not None:
+            restart = self._mask(restart, (n, k), "update: restart")
         if n == 1:
             return self._update_one(t_s, pos_m, vel_m_s, valid, restart)
         dt = t_s - self.t_s
@@ -214,6 +217,22 @@ class BatchTracker:
         self.last_update_s = np.array([last])
         self.t_s = np.array([t])
         return self._result(np.array([measured]), np.array([born]), np.array([deleted]), np.array([rejected]))
+
+    @staticmethod
+    def _mask(mask: object, shape: tuple[int, ...], what: str) -> np.ndarray:
+        """``mask`` as a boolean array of ``shape``, else :class:`InputError` naming it (no broadcast:
+        a mask of another shape would silently reach other worlds or slots)."""
+        if isinstance(mask, np.ndarray) and mask.dtype == bool and mask.shape == shape:
+            return mask
+        try:
+            out = np.asarray(mask)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"BatchTracker.{what} must be a boolean array of shape {shape}: {exc}") from None
+        if out.shape != shape or not (out.dtype == bool or np.issubdtype(out.dtype, np.integer)):
+            raise InputError(
+                f"BatchTracker.{what} must be a boolean array of shape {shape}, got {out.dtype} {out.shape}"
+            )
+        return out.astype(bool)
 
     def _result(self, measured: np.ndarray, born: np.ndarray, deleted: np.ndarray, rejected: np.ndarray) -> BatchUpdate:
         """The :class:`BatchUpdate` of the scan just made (copies of the tracker's state)."""

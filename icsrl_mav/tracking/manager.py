@@ -2,20 +2,29 @@
 
 Roles, in the order :meth:`TrackManager.step` applies them to one scan at ``t_s``:
 
-1. *validate* (before anything changes): the scan time must be finite, later than the previous
-   scan (dt is always ``t_s - previous t_s``, never assumed) and at most ``max_scan_gap_s`` after
-   it; each detection must be a :class:`Detection` with a string id or none, finite, inside the
-   envelope (``max_abs_position_m``, ``max_speed_m_s``), and the scan at most
-   ``max_detections_per_scan`` long. A refused scan becomes one :class:`Rejection` with
-   ``index=None`` and changes nothing; a refused detection becomes a :class:`Rejection` with its
-   index and the rest of the scan is applied (with ``strict=True`` the first rejection raises
-   :class:`~icsrl_mav.errors.TrackingError` instead, before any state changes).
+1. *validate* (before anything changes): the scan time ``t_s`` must be a finite number, later
+   than the previous scan (dt is always ``t_s - previous t_s``, never assumed) and at most
+   ``max_scan_gap_s`` after it; ``detections`` must be an iterable (a list, a tuple, ...); each
+   detection must be a :class:`Detection` with a string id or none (not starting with ``#``:
+   those are the automatic ids of untagged tracks, so a tagged detection can never take one
+   over), finite, inside the envelope (``max_abs_position_m``, ``max_speed_m_s``), and the scan
+   at most ``max_detections_per_scan`` long (an iterator is read no further than that). A
+   refused scan becomes one :class:`Rejection` with ``index=None`` naming the argument and
+   changes nothing (its ``t_s`` is NaN when ``t_s`` was not a number); a refused detection
+   becomes a :class:`Rejection` with its index and the rest of the scan is applied (with
+   ``strict=True`` the first rejection raises :class:`~icsrl_mav.errors.TrackingError` instead,
+   before any state changes).
 2. *delete* tracks unseen for longer than ``coast_timeout_s``: no track is ever predicted further.
 3. *predict* every live track to ``t_s`` with the NCV model.
 4. *associate*: a detection with an id (an ADS-B ICAO address) goes to the track of that id;
    one without an id goes to the nearest unassigned track inside a chi-square gate on the
    Mahalanobis distance of its innovation (greedy, smallest distance first; all pairs at once,
-   with a k-d tree pre-gate on position for large scans).
+   with a k-d tree pre-gate on position for large scans). The work is bounded: at most
+   :data:`MAX_GATE_PAIRS` candidate detection-track pairs are scored per scan (counted on the
+   k-d trees before any pair is built); in a crowd that would make more (thousands of detections
+   at one point, inside thousands of gates), the untagged detections are taken in scan order
+   while their candidates fit and the rest are refused, with a reason naming the cap. With the
+   default caps (1,000 detections, 1,000 tracks) a scan never reaches it.
 5. *update* matched tracks (position, or position and velocity when the detection has both);
    *initiate* a track from every unmatched detection, while fewer than ``max_tracks`` live.
 6. *coast* tracks that got no detection.
@@ -27,9 +36,10 @@ Callers receive :class:`TrackSnapshot` values: frozen copies that later scans ne
 
 from __future__ import annotations
 
+import itertools
 import math
 import numbers
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +58,14 @@ DENSE_GATE_PAIRS = 4096
 the pairs a k-d tree finds within each track's gate radius."""
 PAIR_CHUNK = 65_536
 """Gated pairs are scored in chunks of this many (bounds memory)."""
+MAX_GATE_PAIRS = 1_000_000
+"""Most candidate (detection, track) pairs one scan's association scores: the default caps'
+worst case (1,000 untagged detections each inside the gates of 1,000 tracks). Bounds a scan's
+association to ~100 MB and well under a second whatever the caps; untagged detections past it
+are refused (module docstring, step 4)."""
+ANONYMOUS_PREFIX = "#"
+"""Automatic ids of untagged tracks are ``#0001``, ``#0002``, ...; a detection's own id may not
+start with it (it would take over the automatic track of that id without any gating)."""
 
 
 @dataclass(frozen=True)
@@ -183,10 +201,15 @@ class TrackManager:
         being returned (a refused scan or detection then changes nothing).
         """
         scan_problem = self._check_time(t_s)
+        if scan_problem is None and (isinstance(detections, str | bytes) or not isinstance(detections, Iterable)):
+            scan_problem = (
+                f"detections must be an iterable of Detection (a list or tuple), got {type(detections).__name__}"
+            )
         if scan_problem is not None:
             if strict:
                 raise TrackingError(scan_problem)
-            return ScanResult(t_s=float(t_s), tracks=self.tracks(), rejections=(Rejection(float(t_s), scan_problem),))
+            when = float(t_s) if _is_number(t_s) else math.nan
+            return ScanResult(t_s=when, tracks=self.tracks(), rejections=(Rejection(when, scan_problem),))
         t_s = float(t_s)
         accepted, rejections, over_cap = self._validate(t_s, detections, strict)
         c = self.config
@@ -216,8 +239,22 @@ class TrackManager:
             free = np.ones(len(ids), dtype=bool)
             free[target[target >= 0]] = False
             rows = np.array(untagged)
-            target[rows] = self._associate(accepted, rows, x, p, ids, np.flatnonzero(free))
-        births = tagged_births + [a for a in untagged if target[a] < 0]
+            free_slots = np.flatnonzero(free)
+            fits = self._within_pair_budget(accepted.pos[rows], x[free_slots], p[free_slots])
+            if not fits.all():
+                reason = (
+                    f"crowded scan: its untagged detections have more than MAX_GATE_PAIRS={MAX_GATE_PAIRS:,} candidate "
+                    f"detection-track pairs; detections past the first {int(fits.sum())} untagged are refused"
+                )
+                if strict:
+                    raise TrackingError(f"scan at t={t_s} s: {reason}")
+                for a in rows[~fits].tolist():
+                    rejections.append(Rejection(t_s, reason, accepted.index[a], None))
+                target[rows[~fits]] = _REFUSED
+                untagged = rows[fits].tolist()
+                rows = rows[fits]
+            target[rows] = self._associate(accepted, rows, x, p, ids, free_slots)
+        births = tagged_births + [a for a in untagged if target[a] == -1]
         room = max(c.max_tracks - len(ids), 0)
         for a in births[room:]:
             reason = f"track limit reached: {len(ids)} live tracks, max_tracks={c.max_tracks}"
@@ -227,7 +264,7 @@ class TrackManager:
         births = births[:room]
 
         # Commit: updates, births, bookkeeping.
-        matched = np.flatnonzero(target >= 0)
+        matched = np.flatnonzero(target >= 0)  # not the refused (_REFUSED) nor the unmatched (-1)
         use_vel = accepted.has_vel & c.use_velocity
         for group in (matched[use_vel[matched]], matched[~use_vel[matched]]):
             if group.size:
@@ -301,8 +338,8 @@ class TrackManager:
         )
 
     def _check_time(self, t_s: float) -> str | None:
-        if isinstance(t_s, bool) or not isinstance(t_s, numbers.Real) or not math.isfinite(t_s):
-            return f"scan time {t_s!r} is not a finite number"
+        if not _is_number(t_s) or not math.isfinite(t_s):
+            return f"scan time t_s={_short(t_s)} is not a finite number"
         if self._t_s is None:
             return None
         if t_s == self._t_s:
@@ -322,8 +359,10 @@ class TrackManager:
         """Check every detection before anything is applied: (accepted, rejections, the excess over
         the cap, refused unread)."""
         cap = self.config.max_detections_per_scan
-        if not isinstance(detections, Sequence):
-            detections = list(detections)
+        unread = False
+        if not isinstance(detections, Sequence):  # an iterator (maybe endless): read no more than the cap and one
+            detections = list(itertools.islice(detections, cap + 1))
+            unread = len(detections) > cap
         n_total = len(detections)
         rejections: list[Rejection] = []
         over_cap: list[Rejection] = []
@@ -346,7 +385,8 @@ class TrackManager:
             accepted.index.append(i)
             accepted.ids.append(det.track_id)
         if n_total > cap:
-            reason = f"scan has {n_total} detections; max_detections_per_scan={cap}"
+            count = f"more than {cap} detections (the rest unread)" if unread else f"{n_total} detections"
+            reason = f"scan has {count}; max_detections_per_scan={cap}"
             if strict:
                 raise TrackingError(f"scan at t={t_s} s: {reason}")
             over_cap = [Rejection(t_s, reason, i) for i in range(cap, n_total)]
@@ -359,7 +399,12 @@ class TrackManager:
         if not isinstance(det, Detection):
             return f"not a Detection: {type(det).__name__}"
         if det.track_id is not None and not isinstance(det.track_id, str):
-            return f"track_id must be a string or None, got {type(det.track_id).__name__} {det.track_id!r}"
+            return f"track_id must be a string or None, got {type(det.track_id).__name__} {_short(det.track_id)}"
+        if det.track_id is not None and det.track_id.startswith(ANONYMOUS_PREFIX):
+            return (
+                f"track_id {_short(det.track_id)} starts with {ANONYMOUS_PREFIX!r}, the prefix of the automatic ids "
+                "of untagged tracks"
+            )
         values = [det.north_m, det.east_m]
         if (det.vn_m_s is None) != (det.ve_m_s is None):
             return "velocity must have both components or neither"
@@ -368,7 +413,7 @@ class TrackManager:
         try:
             floats = [float(v) for v in values]  # type: ignore[arg-type]
         except (TypeError, ValueError, OverflowError):
-            return f"measurement is not numeric: {values!r}"
+            return f"measurement is not numeric: {_short(values)}"
         if not all(math.isfinite(v) for v in floats):
             return f"non-finite measurement {values!r}"
         c = self.config
@@ -419,23 +464,56 @@ class TrackManager:
             out[i] = free[j]
         return out
 
+    def _gate_radius(self, p: np.ndarray) -> np.ndarray:
+        """Per track, a distance from its predicted position beyond which no detection is in its gate.
+
+        d2 = y' S^-1 y >= |y_pos|^2 / lambda_max(S) >= |y_pos|^2 / trace(S): a detection farther
+        than sqrt(gate * trace(S)) from a track's predicted position cannot be inside its gate."""
+        trace = np.trace(p, axis1=1, axis2=2) + np.trace(self._r_pos_vel)
+        return np.sqrt(max(self._gate.values()) * trace)
+
+    def _within_pair_budget(self, det_pos: np.ndarray, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Which untagged detections (a prefix, in scan order) the association takes: those whose
+        candidate pairs (:meth:`_candidate_pairs`' upper bound, tracks within the largest gate
+        radius) add up to at most :data:`MAX_GATE_PAIRS`. Counted on k-d trees (O(detections)
+        memory), no pair is built."""
+        n_det, n_trk = det_pos.shape[0], x.shape[0]
+        fits = np.ones(n_det, dtype=bool)
+        if n_det * n_trk <= MAX_GATE_PAIRS or n_trk == 0:
+            return fits
+        radius = float(self._gate_radius(p).max())
+        counts = cKDTree(x[:, :2]).query_ball_point(det_pos, radius, return_length=True)
+        fits &= np.cumsum(counts) <= MAX_GATE_PAIRS
+        return fits
+
     def _candidate_pairs(self, det_pos: np.ndarray, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(detection, track) index pairs that may lie inside the gate."""
         n_det, n_trk = det_pos.shape[0], x.shape[0]
         if n_det * n_trk <= DENSE_GATE_PAIRS:
             return np.repeat(np.arange(n_det), n_trk), np.tile(np.arange(n_trk), n_det)
-        # d2 = y' S^-1 y >= |y_pos|^2 / lambda_max(S) >= |y_pos|^2 / trace(S): a detection farther
-        # than sqrt(gate * trace(S)) from a track's predicted position cannot be inside its gate.
-        trace = np.trace(p, axis1=1, axis2=2) + np.trace(self._r_pos_vel)
-        radius = np.sqrt(max(self._gate.values()) * trace)
+        radius = self._gate_radius(p)
         found = cKDTree(x[:, :2]).sparse_distance_matrix(cKDTree(det_pos), float(radius.max()), output_type="ndarray")
         near = found["v"] <= radius[found["i"]]
         return found["j"][near].astype(np.int64), found["i"][near].astype(np.int64)
 
     def _new_anonymous_id(self) -> str:
-        track_id = f"#{self._next_anon:04d}"
+        track_id = f"{ANONYMOUS_PREFIX}{self._next_anon:04d}"
         self._next_anon += 1
         return track_id
+
+
+_REFUSED = -2
+"""``target`` of an untagged detection refused for the pair budget (neither matched nor born)."""
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _short(value: object, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a rejection never carries a huge input whole)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
 
 
 def _greedy(det: np.ndarray, trk: np.ndarray) -> list[tuple[int, int]]:
@@ -444,7 +522,8 @@ def _greedy(det: np.ndarray, trk: np.ndarray) -> list[tuple[int, int]]:
     Equal to walking the list and taking each pair whose detection and track are both still
     free, but in rounds of array operations: a pair that comes first for its detection and
     first for its track among the pairs left is one the walk takes, and each round takes at
-    least the best pair left.
+    least the best pair left. A round that takes few pairs for the work left (ties in a crowd:
+    one pair a round) hands the rest to that walk itself, so the time stays linear in the pairs.
     """
     taken: list[tuple[int, int]] = []
     if det.size == 0:
@@ -463,4 +542,25 @@ def _greedy(det: np.ndarray, trk: np.ndarray) -> list[tuple[int, int]]:
         trk_free[trk[both]] = False
         left = det_free[det] & trk_free[trk]
         det, trk = det[left], trk[left]
+        if det.size > WALK_AFTER_PAIRS and int(both.sum()) * WALK_RATIO < det.size:
+            return taken + _walk(det, trk, det_free, trk_free)
+    return taken
+
+
+WALK_AFTER_PAIRS = 4096
+WALK_RATIO = 16
+""":func:`_greedy` walks the pairs left one by one when a round took fewer than 1 in this many."""
+
+
+def _walk(det: np.ndarray, trk: np.ndarray, det_free: np.ndarray, trk_free: np.ndarray) -> list[tuple[int, int]]:
+    """The greedy walk over pairs listed best first (``*_free``: who is still unmatched)."""
+    taken: list[tuple[int, int]] = []
+    dfree, tfree = det_free.tolist(), trk_free.tolist()
+    room = min(sum(dfree), sum(tfree))
+    for i, j in zip(det.tolist(), trk.tolist(), strict=True):
+        if dfree[i] and tfree[j]:
+            dfree[i] = tfree[j] = False
+            taken.append((i, j))
+            if len(taken) == room:
+                break
     return taken
