@@ -16,6 +16,7 @@ import sys
 from typing import Any
 
 from icsrl_mav import commands
+from icsrl_mav.commands._common import positive_int
 from icsrl_mav.errors import IcsrlError
 
 
@@ -49,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="icsrl",
         description="ICS-RL UAV infiltration: evaluate, train and fly policies over MAVLink.",
     )
-    parser.add_argument("--torch-threads", type=int, default=1, metavar="N", help=TORCH_THREADS_HELP)
+    parser.add_argument("--torch-threads", type=positive_int, default=1, metavar="N", help=TORCH_THREADS_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=Parser)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):  # shared helpers, not commands
@@ -63,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument(
             *flags,
             dest="torch_threads",
-            type=int,
+            type=positive_int,
             default=argparse.SUPPRESS,
             metavar="N",
             help="as icsrl --torch-threads N, given after the command (default: 1)",
@@ -82,8 +83,6 @@ def set_torch_threads(n: int) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.torch_threads < 1:
-        parser.error(f"--torch-threads must be >= 1 (got {args.torch_threads})")
     set_torch_threads(args.torch_threads)
     try:
         return int(args.func(args) or 0)

@@ -35,6 +35,8 @@ MAX_EPOCH_UNIX_S = 4_102_444_800.0
 """2100-01-01 UTC."""
 GCS_FAILSAFE_ACTIONS = {"off": 0, "rtl": 1, "land": 5, "brake": 7}
 """--gcs-failsafe -> FS_GCS_ENABLE (ArduCopter's values)."""
+MIN_SPEEDUP = 0.01
+"""--speedup's least K: 100 s of wall time per s of vehicle time (below it a run would not end)."""
 DEFAULT_TCP = Endpoint("tcpin", "127.0.0.1", 5760)
 
 
@@ -100,9 +102,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--speedup",
-        type=float_in(0.0, 1000.0, low_open=True),
+        type=float_in(MIN_SPEEDUP, 1000.0),
         default=1.0,
-        help="real time x K (0 < K <= 1000; default 1)",
+        help=f"real time x K ({MIN_SPEEDUP:g} <= K <= 1000; default 1)",
     )
     p.add_argument(
         "--lockstep",

@@ -120,7 +120,7 @@ def test_every_option_shows_its_default_in_help() -> None:
         (["evaluate", "--torch-threads", "2"], "torch_threads", 2),
         (["--torch-threads", "2", "evaluate"], "torch_threads", 2),
         (["evaluate"], "torch_threads", 1),
-        (["replay", "f.tlog", "--checkpoint", "p"], "policy", Path("p")),
+        (["replay", str(REPO_ROOT / "tests/data/mavproxy_straight.tlog"), "--checkpoint", "p"], "policy", Path("p")),
     ],
 )
 def test_one_name_per_concept_the_old_spellings_kept(argv: list[str], dest: str, value: object) -> None:

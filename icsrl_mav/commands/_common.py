@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import ipaddress
 import json
 import math
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -51,20 +53,12 @@ def outcome_text(outcome: str | None) -> str:
 
 
 def check_writable(path: Path | None, flag: str) -> None:
-    """Fail before any work if ``path`` (an output file) cannot be written: its folder must exist
-    (a typo is an error, not a new folder), and a probe file is created and removed there (the
-    only check that holds for root, read-only mounts and pseudo file systems such as /proc)."""
+    """:func:`output_file` after parsing, for a command whose bad values return exit code 2 instead of
+    ending in argparse (``icsrl evaluate --json``): :class:`ConfigError` naming ``flag``."""
     if path is None:
         return
-    folder = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
-        raise ConfigError(f"{flag} {path}: is a directory")
-    if folder.exists() and not folder.is_dir():
-        raise ConfigError(f"{flag} {path}: cannot write under {folder} (not a folder)")
-    if not folder.is_dir():
-        raise ConfigError(f"{flag} {path}: folder {str(folder)!r} does not exist (it is not created)")
     try:
-        _probe_writable(path, str(path))
+        output_file(str(path))
     except argparse.ArgumentTypeError as exc:
         raise ConfigError(f"{flag} {exc}") from None
 
@@ -92,6 +86,12 @@ def add_policy_argument(parser: Any, default_text: str) -> None:
 
 
 # --- argument validators (argparse type=) -------------------------------------------------------
+# The one validation layer of both command lines: each option's value is checked by its type= here,
+# at parse time, before any work starts and before anything is created (tests/test_cli_bad_input.py).
+MAX_SEED = 2**63 - 1
+"""Seeds: 0..2^63 - 1 (what NumPy's SeedSequence, torch and EvaluationConfig take alike)."""
+
+
 def _number(text: str, kind: type) -> Any:
     try:
         value = kind(text)
@@ -116,17 +116,26 @@ def int_in(low: int, high: int) -> Callable[[str], int]:
 
 
 def nonnegative_int(text: str) -> int:
-    """An integer >= 0 (seeds, counts)."""
+    """An integer >= 0 (an index, a count that may be zero)."""
     value = _number(text, int)
     if value < 0:
         raise argparse.ArgumentTypeError(f"{value} is negative (must be >= 0)")
     return value
 
 
+def seed(text: str) -> int:
+    """A seed: an integer in 0..2^63 - 1."""
+    value = nonnegative_int(text)
+    if value > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{value} is too large for a seed (at most 2**63 - 1)")
+    return value
+
+
 def positive_int(text: str) -> int:
+    """A count: an integer >= 1."""
     value = _number(text, int)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} must be > 0")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
     return value
 
 
@@ -156,6 +165,112 @@ def float_in(low: float, high: float, *, low_open: bool = False) -> Callable[[st
     return parse
 
 
+def number_pair(flag: str) -> Callable[[str], tuple[float, float]]:
+    """``"N,E"`` -> (N, E): two finite numbers separated by a comma (the message names ``flag``)."""
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = text.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            a, b = (float(v) for v in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{flag} {text!r}: expected two numbers separated by a comma, e.g. 1500,-300"
+            ) from None
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: the numbers must be finite")
+        return a, b
+
+    parse.__name__ = "N,E"
+    return parse
+
+
+def latlon(flag: str) -> Callable[[str], tuple[float, float]]:
+    """``"LAT,LON"`` in degrees -> (lat, lon), -90 <= LAT <= 90 and -180 <= LON <= 180."""
+    pair = number_pair(flag)
+
+    def parse(text: str) -> tuple[float, float]:
+        lat, lon = pair(text)
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: need -90 <= LAT <= 90 and -180 <= LON <= 180 (degrees)")
+        return lat, lon
+
+    parse.__name__ = "LAT,LON"
+    return parse
+
+
+def sim_seed(text: str) -> int:
+    """``sim:SEED`` -> SEED (the referee's seed of ``--threats sim:SEED``)."""
+    kind, _, value = text.partition(":")
+    if kind != "sim" or not value.strip().isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected sim:SEED (e.g. sim:3)")
+    return seed(value.strip())
+
+
+def sim_threats(text: str) -> str:
+    """``--threats sim:SEED`` (checked, kept as given)."""
+    sim_seed(text)
+    return text
+
+
+_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
+
+
+def check_host(host: str) -> None:
+    """A host of a connection string: a dotted IPv4 address (each number 0..255) or a DNS name of
+    letters, digits and hyphens (not resolved here: no wait on a name server at parse time)."""
+    if not host:
+        raise argparse.ArgumentTypeError("no host")
+    if re.fullmatch(r"[0-9.]+", host):
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"host {host!r} is not an IPv4 address") from None
+        return
+    if len(host) > 253 or not all(_HOST_LABEL.fullmatch(label) for label in host.rstrip(".").split(".")):
+        raise argparse.ArgumentTypeError(f"host {host!r} is not a host name or IPv4 address")
+
+
+def connection(kinds: tuple[str, ...] | None = None) -> Callable[[str], str]:
+    """A MAVLink connection string (``icsrl_mav.link.mavlink.parse_connection``: ``KIND:HOST:PORT``, a
+    serial device, a .tlog), its host well formed, a .tlog an existing file; with ``kinds`` only those
+    kinds. Kept as given (the commands open it as written)."""
+
+    def parse(text: str) -> str:
+        from icsrl_mav.errors import LinkError
+        from icsrl_mav.link.mavlink import NETWORK_KINDS, parse_connection
+
+        try:
+            spec = parse_connection(text)
+        except LinkError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        if kinds is not None and spec.kind not in kinds:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {' or '.join(f'{k}:HOST:PORT' for k in kinds)}")
+        if spec.kind in NETWORK_KINDS:
+            try:
+                check_host(spec.address)
+            except argparse.ArgumentTypeError as exc:
+                raise argparse.ArgumentTypeError(f"connection {text!r}: {exc}") from None
+        elif spec.kind == "tlog":
+            input_file(spec.address)
+        return text
+
+    parse.__name__ = "connection string"
+    return parse
+
+
+def mqtt_url(text: str) -> str:
+    """An ``mqtt://`` / ``mqtts://`` broker URL (``MqttConfig.from_url``), kept as given."""
+    from icsrl_mav.link.mqtt import MqttConfig
+
+    try:
+        MqttConfig.from_url(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def output_file(text: str) -> Path:
     """A file to write: not a folder, in an existing folder that we may write to (nothing is
     created here, so a typo in the folder is an error, not a new folder)."""
@@ -165,8 +280,10 @@ def output_file(text: str) -> Path:
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text}: is a folder, expected a file")
     folder = path.parent
+    if folder.exists() and not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: cannot write under {str(folder)!r} (not a folder)")
     if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: folder {str(folder)!r} does not exist")
+        raise argparse.ArgumentTypeError(f"{text}: folder {str(folder)!r} does not exist (it is not created)")
     _probe_writable(path, text)
     return path
 
@@ -186,15 +303,23 @@ def _probe_writable(path: Path, text: str) -> None:
 
 
 def output_dir(text: str) -> Path:
-    """A folder to write into: an existing writable folder, or a new one (parents included) under
-    the nearest existing folder, which must be writable."""
+    """A folder to write into: an existing folder we may write to, or a new one whose parent exists
+    and may be written to (only the last part is created, later, by the command: a typo in the
+    parent is an error, not a tree of new folders)."""
     path = Path(text)
     if not text.strip():
         raise argparse.ArgumentTypeError("empty path")
-    existing = next(p for p in [path, *path.parents] if p.exists() or p == Path(p.anchor or "."))
-    if not existing.is_dir():
-        raise argparse.ArgumentTypeError(f"{text}: {str(existing)!r} exists and is not a folder")
-    _probe_writable(existing / ".icsrl-probe", text)
+    if path.exists():
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text}: exists and is not a folder")
+        _probe_writable(path / ".icsrl-probe", text)
+        return path
+    parent = path.parent
+    if parent.exists() and not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: {str(parent)!r} exists and is not a folder")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: folder {str(parent)!r} does not exist (it is not created)")
+    _probe_writable(path, text)
     return path
 
 

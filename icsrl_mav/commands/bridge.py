@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from icsrl_mav.commands._common import connection, mqtt_url, positive_float
+
 EXIT_CODES = "exit codes: 0 ended (--duration, SIGINT/SIGTERM), 2 bad arguments, 3 MAVLink or broker link lost"
 
 
@@ -19,22 +21,31 @@ def register(sub: argparse._SubParsersAction) -> None:
         f"{EXIT_CODES}.",
     )
     p.add_argument(
-        "--connect", required=True, metavar="STRING", help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial"
+        "--connect",
+        required=True,
+        type=connection(),
+        metavar="STRING",
+        help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial",
     )
     p.add_argument(
         "--broker",
         required=True,
+        type=mqtt_url,
         metavar="mqtt://[USER[:PASS]@]HOST:PORT/PREFIX",
         help="the MQTT broker (mqtts:// for TLS; ?ca=FILE&cert=FILE&key=FILE); a password may come from "
         "$ICSRL_MQTT_PASSWORD",
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S wall seconds (default: run)")
+    p.add_argument(
+        "--duration", type=positive_float, default=None, metavar="S", help="stop after S wall seconds (default: run)"
+    )
     p.add_argument(
         "--no-stream-requests",
         action="store_true",
         help="do not ask the vehicle for stream rates (a passive tap: take what the link sends)",
     )
-    p.add_argument("--link-lost", type=float, default=10.0, metavar="S", help="wall s without MAVLink = link lost")
+    p.add_argument(
+        "--link-lost", type=positive_float, default=10.0, metavar="S", help="wall s without MAVLink = link lost"
+    )
     p.set_defaults(func=run)
 
 
@@ -53,8 +64,6 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         config = MqttConfig.from_url(args.broker)
-        if args.duration is not None and not args.duration > 0:
-            raise ConfigError(f"--duration must be > 0, got {args.duration}")
         publisher = MqttPublisher.open(config, role="bridge")
     except ConfigError as exc:
         print(f"icsrl bridge: error: {exc}", file=sys.stderr)

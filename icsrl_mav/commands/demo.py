@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import add_method_arguments
+from icsrl_mav.commands._common import add_method_arguments, int_in, output_dir
 from icsrl_mav.scenario import SCENARIOS
+from sim_vehicle.cli import MAX_SEED as MAX_SIM_SEED
 
 DEFAULT_METHOD = "ics"
 """Until the ICS-RL policy ships; then ``ics``."""
@@ -23,9 +24,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         "exposures), OUT/decisions.jsonl, OUT/flight.tlog (ours) and OUT/vehicle.tlog (the vehicle's).",
     )
     add_method_arguments(p, DEFAULT_METHOD)
-    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scenario and method seed (default: %(default)s)")
+    p.add_argument(
+        "--seed",
+        type=int_in(0, MAX_SIM_SEED),
+        default=DEFAULT_SEED,
+        help=f"scenario and method seed, the vehicle's SIM_SEED (0..{MAX_SIM_SEED}; default: %(default)s)",
+    )
     p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario")
-    p.add_argument("--out", type=Path, default=Path("demo"), metavar="DIR", help="output folder (default: demo/)")
+    p.add_argument(
+        "--out",
+        type=output_dir,
+        default=Path("demo"),
+        metavar="DIR",
+        help="output folder, its parent must exist (default: demo/)",
+    )
     p.set_defaults(func=run)
 
 

@@ -82,10 +82,12 @@ def run(args: argparse.Namespace) -> int:
 
     ev = EvaluationConfig(method=args.method, scenario=args.scenario, episodes=args.episodes, seed=args.seed)
     check_writable(args.json, "--json")
-    build = get_method(ev.method).builder(args.policy)
-    config = get_scenario(ev.scenario)
+    if args.compare and not args.via_mavlink:
+        raise ConfigError("--compare compares a --via-mavlink run with the in-process one: give --via-mavlink too")
     if args.ray is not None and args.via_mavlink:
         raise ConfigError("--ray and --via-mavlink cannot be combined: a MAVLink run flies on this machine")
+    build = get_method(ev.method).builder(args.policy)
+    config = get_scenario(ev.scenario)
     if args.ray is not None:
         from icsrl_mav.scale import RayConfig, evaluate_on_ray
 

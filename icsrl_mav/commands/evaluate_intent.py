@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from icsrl_mav.commands._common import output_file, positive_float, positive_int, seed
 from icsrl_mav.intent.metrics import PA_HORIZON_S, PA_RADIUS_M
 from icsrl_mav.scenario import SCENARIOS
 
@@ -34,20 +35,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="the intent model's checkpoint folder",
     )
-    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation episodes (default: %(default)s)")
+    p.add_argument("--episodes", type=positive_int, default=100, help="evaluation episodes (default: %(default)s)")
+    p.add_argument("--seed", type=seed, default=1000, help="seed of the evaluation episodes (default: %(default)s)")
     p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument(
         "--coverage", default=COVERAGE[0], choices=COVERAGE, help="which hostiles are measured (default: %(default)s)"
     )
     p.add_argument(
-        "--horizon", type=float, default=PA_HORIZON_S, metavar="SECONDS", help="PA/FDE horizon H (default: %(default)s)"
+        "--horizon",
+        type=positive_float,
+        default=PA_HORIZON_S,
+        metavar="SECONDS",
+        help="PA/FDE horizon H (default: %(default)s)",
     )
     p.add_argument(
-        "--radius", type=float, default=PA_RADIUS_M, metavar="METRES", help="PA radius r (default: %(default)s)"
+        "--radius",
+        type=positive_float,
+        default=PA_RADIUS_M,
+        metavar="METRES",
+        help="PA radius r (default: %(default)s)",
     )
-    p.add_argument("--q", type=float, default=None, help="tracker q in m^2/s^3 (default: the checkpoint's)")
-    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the result as JSON to PATH")
+    p.add_argument("--q", type=positive_float, default=None, help="tracker q in m^2/s^3 (default: the checkpoint's)")
+    p.add_argument("--json", type=output_file, default=None, metavar="PATH", help="write the result as JSON to PATH")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -70,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from icsrl_mav.checkpoint import read_meta
-    from icsrl_mav.commands._common import check_writable, write_json
+    from icsrl_mav.commands._common import write_json
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.intent.dataset import RolloutConfig, collect
     from icsrl_mav.intent.evaluate import prediction_errors, summarise
@@ -78,11 +87,6 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.scenario import get_scenario
     from icsrl_mav.tracking import TrackerConfig
 
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    if not args.radius > 0:
-        raise ConfigError(f"--radius must be positive, got {args.radius}")
-    check_writable(args.json, "--json")
     torch.set_num_threads(args.torch_threads)
     predictor = IntentPredictor.load(args.policy)
     predictor.layout.horizon_index(args.horizon)  # fail early on a horizon the model does not predict

@@ -7,12 +7,17 @@ from pathlib import Path
 
 from icsrl_mav.commands._common import (
     add_method_arguments,
+    connection,
     float_in,
-    nonnegative_int,
+    latlon,
+    mqtt_url,
+    number_pair,
     output_dir,
     output_file,
     positive_float,
+    seed,
     signing_key_file,
+    sim_seed,
 )
 from icsrl_mav.scenario import SCENARIOS
 
@@ -35,11 +40,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         f"See docs/fly.md. {EXIT_CODES}.",
     )
     p.add_argument(
-        "--connect", required=True, metavar="STRING", help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial"
+        "--connect",
+        required=True,
+        type=connection(),
+        metavar="STRING",
+        help="tcp:HOST:PORT, udpin:HOST:PORT, udpout:..., serial",
     )
     add_method_arguments(p, DEFAULT_METHOD)
     p.add_argument(
         "--threats",
+        type=threats,
         default="mavlink",
         metavar="mavlink|sim:SEED|mqtt://...",
         help="mavlink: hostiles from ADSB_VEHICLE and the scenario from the vehicle (sim_vehicle); "
@@ -49,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--publish",
+        type=mqtt_url,
         default=None,
         metavar="mqtt://...",
         help="also publish decisions and vehicle state to this MQTT broker (PREFIX/decisions, PREFIX/vehicle); "
@@ -62,6 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--scale",
+        type=scale,
         default=None,
         metavar="K|measure",
         help="fly every distance and speed x K, times unchanged; with --threats sim:SEED only (default: what the "
@@ -72,6 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     target = p.add_mutually_exclusive_group()
     target.add_argument(
         "--target-ne",
+        type=number_pair("--target-ne"),
         default=None,
         metavar="N,E",
         help="with --threats sim:SEED: the target N m north and E m east of home, as the vehicle flies "
@@ -79,6 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     target.add_argument(
         "--target-latlon",
+        type=latlon("--target-latlon"),
         default=None,
         metavar="LAT,LON",
         help="with --threats sim:SEED: the target at this latitude, longitude (degrees), placed about the "
@@ -86,6 +100,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--set-params",
+        type=set_params,
         default=None,
         metavar="NAME=VALUE,...",
         help="set these vehicle parameters before the flight (e.g. WPNAV_SPEED=1500 on ArduCopter, SIM_SPD_XY_MS=14 "
@@ -102,7 +117,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="take-off altitude (default 50 m)",
     )
     p.add_argument("--on-exit", default="hold", choices=["hold", "land", "rtl"], help="mode at the end (default: hold)")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the method (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the method (default 0)")
     p.add_argument(
         "--log", type=output_dir, default=None, metavar="DIR", help="write decisions.jsonl and flight.tlog here"
     )
@@ -129,32 +144,44 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def parse_threats(text: str) -> int | None:
-    """``mavlink`` -> None; ``sim:SEED`` -> SEED."""
-    from icsrl_mav.errors import ConfigError
-
+def threats(text: str) -> str:
+    """``--threats``: ``mavlink``, ``sim:SEED`` or an MQTT broker URL (checked, kept as given)."""
     if text == "mavlink":
-        return None
-    kind, _, seed = text.partition(":")
-    if kind == "sim" and seed.strip().isdigit():
-        return int(seed)
-    raise ConfigError(f"--threats {text!r}: expected mavlink, sim:SEED (e.g. sim:3) or mqtt://HOST:PORT/PREFIX")
+        return text
+    if text.startswith(("mqtt://", "mqtts://")):
+        return mqtt_url(text)
+    try:
+        sim_seed(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected mavlink, sim:SEED (e.g. sim:3) or mqtt://HOST:PORT/PREFIX"
+        ) from None
+    return text
 
 
-def parse_pair(text: str, flag: str) -> tuple[float, float]:
-    """``"N,E"`` -> (N, E), finite numbers; :class:`ConfigError` naming the flag otherwise."""
-    import math
+def parse_threats(text: str) -> int | None:
+    """``mavlink`` (or an MQTT URL) -> None; ``sim:SEED`` -> SEED (a value :func:`threats` took)."""
+    return None if text == "mavlink" or text.startswith(("mqtt://", "mqtts://")) else sim_seed(text)
 
+
+def scale(text: str) -> float | str:
+    """``--scale``: ``measure`` or a finite number K > 0."""
+    if text == "measure":
+        return text
+    try:
+        return positive_float(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}: expected a number K > 0 or 'measure'") from None
+
+
+def set_params(text: str) -> dict[str, float]:
+    """``--set-params`` through :func:`parse_params`."""
     from icsrl_mav.errors import ConfigError
 
-    parts = text.split(",")
     try:
-        a, b = (float(v) for v in parts)
-    except ValueError:
-        raise ConfigError(f"{flag} {text!r}: expected two numbers separated by a comma, e.g. 1500,-300") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise ConfigError(f"{flag} {text!r}: the numbers must be finite")
-    return a, b
+        return parse_params(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def parse_params(text: str) -> dict[str, float]:
@@ -232,10 +259,10 @@ def _restore_params(session: object, old: dict[str, float]) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from icsrl_mav.commands._common import check_writable, outcome_text, plural, write_json
+    from icsrl_mav.commands._common import outcome_text, plural, write_json
     from icsrl_mav.errors import ConfigError, LinkError
     from icsrl_mav.link.autopilot import CommandRefused, UnsupportedVehicle
-    from icsrl_mav.link.mqtt import is_mqtt_url, open_mqtt
+    from icsrl_mav.link.mqtt import open_mqtt
     from icsrl_mav.methods import get_method
     from icsrl_mav.pipeline import format_expert_usage
     from icsrl_mav.runtime import (
@@ -250,20 +277,13 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.scenario import get_scenario
 
     try:
-        threats_seed = None if is_mqtt_url(args.threats) else parse_threats(args.threats)
+        # Every value was checked by its type= (icsrl_mav.commands._common); here only how they combine.
+        threats_seed = parse_threats(args.threats)
         measure = args.scale == "measure"
-        if args.scale is not None and not measure:
-            try:
-                args.scale = float(args.scale)
-            except ValueError:
-                raise ConfigError(f"--scale {args.scale!r}: expected a number K > 0 or 'measure'") from None
-            if not 0 < args.scale < float("inf"):
-                raise ConfigError(f"--scale must be > 0, got {args.scale}")
         if threats_seed is None and args.scale not in (None, 1.0):
             raise ConfigError(
                 "--scale needs --threats sim:SEED: with --threats mavlink the vehicle plays the scenario at full scale"
             )
-        check_writable(args.json, "--json")
         config = get_scenario(args.scenario)
         options = MissionOptions(
             config,
@@ -273,11 +293,11 @@ def run(args: argparse.Namespace) -> int:
             on_exit=args.on_exit,
             takeoff_alt_m=args.takeoff_alt,
             link_lost_s=args.link_lost,
-            target_ne_m=None if args.target_ne is None else parse_pair(args.target_ne, "--target-ne"),
-            target_latlon=None if args.target_latlon is None else parse_pair(args.target_latlon, "--target-latlon"),
+            target_ne_m=args.target_ne,
+            target_latlon=args.target_latlon,
             measure_scale=measure,
         )
-        wanted_params = parse_params(args.set_params) if args.set_params else {}
+        wanted_params = args.set_params or {}
         # Checked here (files only); loaded once connected, so that a refused connection is said at once.
         build_method = get_method(args.method).builder(args.policy)
     except ConfigError as exc:

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import add_method_arguments, default
+from icsrl_mav.commands._common import (
+    add_method_arguments,
+    default,
+    nonnegative_int,
+    output_file,
+    positive_int,
+    seed,
+)
 from icsrl_mav.evaluate import EvaluationConfig
 from icsrl_mav.scenario import SCENARIOS
 
@@ -22,15 +29,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     d = {name: default(EvaluationConfig, name) for name in ("method", "scenario", "episodes", "seed")}
     add_method_arguments(p, d["method"])
     p.add_argument("--scenario", default=d["scenario"], choices=list(SCENARIOS), help="scenario (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=d["seed"], help="evaluation seed (default: %(default)s)")
-    p.add_argument("--episode", type=int, default=0, help="episode index within the evaluation (default: 0)")
+    p.add_argument("--seed", type=seed, default=d["seed"], help="evaluation seed (default: %(default)s)")
+    p.add_argument(
+        "--episode", type=nonnegative_int, default=0, help="episode index within the evaluation (default: 0)"
+    )
     p.add_argument(
         "--episodes",
-        type=int,
+        type=positive_int,
         default=d["episodes"],
         help="episode count of the evaluation the episode belongs to (default: %(default)s, as `icsrl evaluate`)",
     )
-    p.add_argument("--out", type=Path, default=Path("episode.png"), help="output PNG (default: episode.png)")
+    p.add_argument(
+        "--out",
+        type=output_file,
+        default=Path("episode.png"),
+        help="output PNG, in an existing folder (default: episode.png)",
+    )
     p.set_defaults(func=run)
 
 
@@ -74,7 +88,6 @@ def run(args: argparse.Namespace) -> int:
         color="0.4",
     )
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=120)
     print(f"wrote {args.out} (outcome: {OUTCOMES[traj.outcome]})")
     return 0

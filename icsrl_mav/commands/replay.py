@@ -6,7 +6,19 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from icsrl_mav.commands._common import add_policy_argument
+from icsrl_mav.commands._common import (
+    add_policy_argument,
+    connection,
+    finite_float,
+    input_file,
+    latlon,
+    number_pair,
+    output_file,
+    positive_float,
+    seed,
+    sim_seed,
+    sim_threats,
+)
 from icsrl_mav.methods import METHODS
 from icsrl_mav.scenario import SCENARIOS
 
@@ -25,25 +37,26 @@ def register(sub: argparse._SubParsersAction) -> None:
         "time first. A truncated or corrupt log is replayed up to the damage and reported with its byte offset "
         "(exit 2). See docs/fly.md.",
     )
-    p.add_argument("file", type=Path, metavar="FILE", help="a .tlog or an ArduPilot dataflash .bin")
+    p.add_argument("file", type=input_file, metavar="FILE", help="a .tlog or an ArduPilot dataflash .bin")
     p.add_argument("--method", default=None, choices=list(METHODS), help="method to re-run (default: the log's)")
     add_policy_argument(p, "default: the method's shipped policy under policies/")
-    p.add_argument("--seed", type=int, default=None, help="method seed (default: the log's, else 0)")
+    p.add_argument("--seed", type=seed, default=None, help="method seed (default: the log's, else 0)")
     p.add_argument(
         "--scenario", default=None, choices=list(SCENARIOS), help="scenario (default: the log's, else static)"
     )
     p.add_argument(
-        "--scale", type=float, default=None, metavar="K", help="mission scale K (default: the log's, else 1)"
+        "--scale", type=positive_float, default=None, metavar="K", help="mission scale K (default: the log's, else 1)"
     )
     p.add_argument(
         "--decisions",
-        type=Path,
+        type=input_file,
         default=None,
         metavar="JSONL",
         help="decisions.jsonl of icsrl fly for this flight: re-run the pipeline at its decision times",
     )
     p.add_argument(
         "--threats",
+        type=sim_threats,
         default=None,
         metavar="sim:SEED",
         help="run the scenario's hostiles and referee against the logged flight from its first decision on "
@@ -52,29 +65,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     target = p.add_mutually_exclusive_group()
     target.add_argument(
         "--target-ne",
+        type=number_pair("--target-ne"),
         default=None,
         metavar="N,E",
         help="with --threats: the target as fly --target-ne placed it (N m north, E m east of home, vehicle scale)",
     )
     target.add_argument(
-        "--target-latlon", default=None, metavar="LAT,LON", help="with --threats: as fly --target-latlon placed it"
+        "--target-latlon",
+        type=latlon("--target-latlon"),
+        default=None,
+        metavar="LAT,LON",
+        help="with --threats: as fly --target-latlon placed it",
     )
-    p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the report as JSON")
-    p.add_argument("--plot", type=Path, default=None, metavar="PNG", help="draw the replayed flight")
+    p.add_argument("--json", type=output_file, default=None, metavar="PATH", help="write the report as JSON")
+    p.add_argument("--plot", type=output_file, default=None, metavar="PNG", help="draw the replayed flight")
     p.add_argument(
         "--publish",
+        type=connection(("udpout",)),
         default=None,
         metavar="udpout:HOST:PORT",
         help="first re-send the log's frames there, paced like the flight (pymavlink's mavplayback)",
     )
-    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="--publish at X times real time (default 1)")
+    p.add_argument(
+        "--speed", type=finite_float, default=1.0, metavar="X", help="--publish at X times real time (default 1)"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from icsrl_mav.commands._common import check_writable, plural, write_json
+    from icsrl_mav.commands._common import plural, write_json
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.link.replay import (
         check_has_frames,
@@ -87,26 +108,19 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 
-    check_writable(args.json, "--json")
-    check_writable(args.plot, "--plot")
-    if not args.file.is_file():
-        raise ConfigError(f"replay: no such file {args.file}")
-    if args.scale is not None and not args.scale > 0:
-        raise ConfigError(f"--scale must be > 0, got {args.scale}")
-    threats_seed = _parse_threats(args.threats)
-    from icsrl_mav.commands.fly import parse_pair
-
+    # Every value was checked by its type= (icsrl_mav.commands._common); here only how they combine.
+    threats_seed = None if args.threats is None else sim_seed(args.threats)
     target = None
     if args.target_ne is not None:
-        target = ("ne", parse_pair(args.target_ne, "--target-ne"))
+        target = ("ne", args.target_ne)
     elif args.target_latlon is not None:
-        target = ("latlon", parse_pair(args.target_latlon, "--target-latlon"))
+        target = ("latlon", args.target_latlon)
     if target is not None and threats_seed is None:
         raise ConfigError("--target-ne/--target-latlon move the referee's target: give --threats sim:SEED too")
     if args.publish is None and args.speed != 1.0:
         raise ConfigError("--speed paces --publish: give --publish udpout:HOST:PORT too")
     if args.publish is not None:
-        check_publish(args.publish, args.speed)
+        check_publish(args.publish, args.speed)  # --speed > 0
     check_has_frames(args.file)
     header = read_header(args.file)
     decisions, logged_scale = load_decisions(args.decisions) if args.decisions is not None else (None, None)
@@ -159,17 +173,6 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
     return 0
-
-
-def _parse_threats(text: str | None) -> int | None:
-    from icsrl_mav.errors import ConfigError
-
-    if text is None:
-        return None
-    kind, _, seed = text.partition(":")
-    if kind == "sim" and seed.strip().isdigit():
-        return int(seed)
-    raise ConfigError(f"--threats {text!r}: expected sim:SEED (e.g. sim:3); without it the log's hostiles are used")
 
 
 def _say(result: Any, method: str | None, seed: int) -> None:

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from icsrl_mav.commands._common import default
+from icsrl_mav.commands._common import default, output_dir, positive_int, seed
 from icsrl_mav.methods import METHODS
 from icsrl_mav.report.data import ReportConfig
 from icsrl_mav.scale import add_ray_argument
@@ -22,18 +21,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     d = {f: default(ReportConfig, f) for f in ("episodes", "seed", "out_dir", "scenarios", "jobs")}
     p.add_argument(
-        "--episodes", type=int, default=d["episodes"], help="episodes per method and scenario (default: %(default)s)"
+        "--episodes",
+        type=positive_int,
+        default=d["episodes"],
+        help="episodes per method and scenario (default: %(default)s)",
     )
     p.add_argument(
-        "--seed", type=int, default=d["seed"], help="seed of the episode layouts and the methods (default: %(default)s)"
+        "--seed",
+        type=seed,
+        default=d["seed"],
+        help="seed of the episode layouts and the methods (default: %(default)s)",
     )
-    p.add_argument("--out", type=Path, default=d["out_dir"], help="output folder (default: %(default)s)")
+    p.add_argument(
+        "--out",
+        type=output_dir,
+        default=d["out_dir"],
+        help="output folder, its parent must exist (default: %(default)s)",
+    )
     p.add_argument("--methods", nargs="+", choices=list(METHODS), default=None, help="methods (default: all available)")
     p.add_argument(
         "--scenarios", nargs="+", choices=list(SCENARIOS), default=list(d["scenarios"]), help="scenarios (default: all)"
     )
     p.add_argument(
-        "--jobs", type=int, default=d["jobs"], help="worker processes, one (scenario, method) cell each (default: 1)"
+        "--jobs",
+        type=positive_int,
+        default=d["jobs"],
+        help="worker processes, one (scenario, method) cell each (default: 1)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     add_ray_argument(p, "every cell's batches (instead of --jobs)")

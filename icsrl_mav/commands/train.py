@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from icsrl_mav.commands._common import output_dir, seed
 from icsrl_mav.scale import add_ray_argument
 from icsrl_mav.scenario import MIXES, SCENARIOS
 
@@ -47,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="scenario (default: %(default)s); 'all' trains one policy across static, dynamic and contested: the "
         "worlds split evenly among them, observed with one shared range scale, monitored on each",
     )
-    p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="training seed (default: %(default)s)")
     p.add_argument(
         "--seeds",
         type=parse_seeds,
@@ -55,7 +56,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S1,S2,...",
         help="a sweep: one run per seed, each into OUT/seed_<S> (instead of --seed; with --ray, in parallel)",
     )
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="policy folder to write")
+    p.add_argument(
+        "--out",
+        type=output_dir,
+        required=True,
+        metavar="DIR",
+        help="policy folder to write (its parent folder must exist)",
+    )
     p.add_argument("--preset", default="fast", help="DQNConfig preset: fast, paper, ci (default: %(default)s)")
     p.add_argument(
         "--set",
@@ -73,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--tensorboard",
-        type=Path,
+        type=output_dir,
         default=None,
         metavar="DIR",
         help="TensorBoard log folder (default: OUT/tensorboard when the tensorboard package is installed)",
@@ -94,10 +101,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def parse_seeds(text: str) -> tuple[int, ...]:
     """``"0,1,2"`` -> ``(0, 1, 2)``: distinct seeds >= 0."""
     try:
-        seeds = tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: need comma-separated integers, e.g. 0,1,2") from None
-    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        seeds = tuple(seed(v) for v in text.split(",") if v.strip())
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"{text!r}: need distinct seeds >= 0, e.g. 0,1,2") from None
+    if not seeds or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"{text!r}: need distinct seeds >= 0, e.g. 0,1,2")
     return seeds
 
@@ -114,12 +121,15 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
         if not sep or name not in defaults:
             raise ConfigError(f"--set {pair!r}: need FIELD=VALUE with FIELD one of {sorted(defaults)}")
         kind = type(defaults[name])
-        if kind is tuple:
-            out[name] = tuple(int(v) for v in text.split(",") if v)
-        elif kind is bool:
-            out[name] = text.lower() in ("1", "true", "yes")
-        else:
-            out[name] = kind(float(text)) if kind is int else kind(text)
+        try:
+            if kind is tuple:
+                out[name] = tuple(int(v) for v in text.split(",") if v)
+            elif kind is bool:
+                out[name] = text.lower() in ("1", "true", "yes")
+            else:
+                out[name] = kind(float(text)) if kind is int else kind(text)
+        except (ValueError, OverflowError):
+            raise ConfigError(f"--set {pair!r}: {text!r} is not a {kind.__name__} (the type of {name})") from None
     return out
 
 
@@ -151,6 +161,11 @@ def run(args: argparse.Namespace) -> int:
     seeds = args.seeds or (args.seed,)
     if args.init is not None:
         check_init(args.init, args.method)
+    if args.tensorboard is not None and args.ray is None:
+        from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
+
+        if not tensorboard_available():
+            raise ConfigError(f"--tensorboard {args.tensorboard}: {TENSORBOARD_HINT}")
     init = str(args.init) if args.init is not None else None
     runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command, init) for s in seeds]
     out: Path = args.out

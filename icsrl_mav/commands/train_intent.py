@@ -12,7 +12,7 @@ from icsrl_mav.scenario import SCENARIOS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from icsrl_mav.commands._common import default
+    from icsrl_mav.commands._common import default, nonnegative_int, output_dir, positive_float, positive_int, seed
     from icsrl_mav.intent.config import IntentModelConfig, TrainConfig
     from icsrl_mav.intent.features import IntentLayout
 
@@ -25,52 +25,67 @@ def register(sub: argparse._SubParsersAction) -> None:
         "write OUT/checkpoint.json + OUT/model.safetensors. Optionally evaluates on held-out seeds (at the PA "
         "defaults H and r) and stores the metrics in the checkpoint.",
     )
-    p.add_argument("--episodes", type=int, default=500, help="training episodes (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the rollouts and of training (default: %(default)s)")
-    p.add_argument("--out", type=Path, default=Path("policies/intent"), help="checkpoint directory")
+    p.add_argument("--episodes", type=positive_int, default=500, help="training episodes (default: %(default)s)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the rollouts and of training (default: %(default)s)")
+    p.add_argument(
+        "--out", type=output_dir, default=Path("policies/intent"), help="checkpoint directory (its parent must exist)"
+    )
     p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario (default: %(default)s)")
     p.add_argument(
         "--window",
-        type=int,
+        type=positive_int,
         default=default(IntentLayout, "window_steps"),
         help="history window L in decision steps (default: %(default)s)",
     )
     p.add_argument(
         "--horizon-steps",
-        type=int,
+        type=positive_int,
         default=default(IntentLayout, "horizon_steps"),
         help="predicted leads K (default: %(default)s)",
     )
     p.add_argument(
         "--hidden-size",
-        type=int,
+        type=positive_int,
         default=default(IntentModelConfig, "hidden_size"),
         help="LSTM hidden units (default: %(default)s)",
     )
     p.add_argument(
         "--layers",
-        type=int,
+        type=positive_int,
         default=default(IntentModelConfig, "num_layers"),
         help="LSTM layers (default: %(default)s)",
     )
     p.add_argument(
-        "--steps", type=int, default=default(TrainConfig, "steps"), help="gradient steps (default: %(default)s)"
+        "--steps",
+        type=positive_int,
+        default=default(TrainConfig, "steps"),
+        help="gradient steps (default: %(default)s)",
     )
     p.add_argument(
-        "--batch-size", type=int, default=default(TrainConfig, "batch_size"), help="batch size (default: %(default)s)"
+        "--batch-size",
+        type=positive_int,
+        default=default(TrainConfig, "batch_size"),
+        help="batch size (default: %(default)s)",
     )
     p.add_argument(
-        "--lr", type=float, default=default(TrainConfig, "lr"), help="Adam learning rate (default: %(default)s)"
+        "--lr",
+        type=positive_float,
+        default=default(TrainConfig, "lr"),
+        help="Adam learning rate (default: %(default)s)",
     )
-    p.add_argument("--stride", type=int, default=1, help="keep every stride-th prediction time (default: %(default)s)")
-    p.add_argument("--q", type=float, default=None, help="tracker process noise q in m^2/s^3 (default: tracker's)")
+    p.add_argument(
+        "--stride", type=positive_int, default=1, help="keep every stride-th prediction time (default: %(default)s)"
+    )
+    p.add_argument(
+        "--q", type=positive_float, default=None, help="tracker process noise q in m^2/s^3 (default: tracker's)"
+    )
     p.add_argument(
         "--eval-episodes",
-        type=int,
+        type=nonnegative_int,
         default=0,
         help="also evaluate on this many held-out episodes (default: %(default)s)",
     )
-    p.add_argument("--eval-seed", type=int, default=None, help="seed of the held-out episodes (default: seed + 1000)")
+    p.add_argument("--eval-seed", type=seed, default=None, help="seed of the held-out episodes (default: seed + 1000)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=run)
 
@@ -81,7 +96,6 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
-    from icsrl_mav.errors import ConfigError
     from icsrl_mav.intent.dataset import RolloutConfig, collect
     from icsrl_mav.intent.evaluate import prediction_errors, summarise
     from icsrl_mav.intent.features import IntentLayout
@@ -92,8 +106,6 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.scenario import get_scenario
     from icsrl_mav.tracking import TrackerConfig
 
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
     torch.set_num_threads(args.torch_threads)
     started = time.perf_counter()
     config = get_scenario(args.scenario)
