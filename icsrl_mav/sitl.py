@@ -205,7 +205,26 @@ class _Instance:
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
             )
+        try:
+            self._wait_for(self.READY_TEXT, self.READY_TIMEOUT_S)
+        except BaseException:
+            self.__exit__()
+            raise
         return self
+
+    READY_TEXT = ""
+    READY_TIMEOUT_S = 30.0
+
+    def _wait_for(self, text: str, timeout_s: float) -> None:
+        """Until the autopilot prints ``text``: RuntimeError with its output if it exits or times out."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if text in self.output():
+                return
+            if self.proc is not None and self.proc.poll() is not None:
+                raise RuntimeError(f"{self.kind} exited with {self.proc.returncode}:\n{self.output()[-2000:]}")
+            time.sleep(0.1)
+        raise RuntimeError(f"{self.kind}: no {text!r} within {timeout_s:.0f} s:\n{self.output()[-2000:]}")
 
     def __exit__(self, *exc: object) -> None:
         proc = self.proc
@@ -226,10 +245,12 @@ class ArduCopterSitl(_Instance):
     """``arducopter --model + --speedup K -I N`` in a scratch folder; MAVLink on TCP 5760 + 10 N.
 
     The simulation starts when the first client connects; the EKF has its origin after about
-    40 s of simulated time (``icsrl fly`` waits for it).
+    40 s of simulated time (``icsrl fly`` waits for it). Entering returns once the port listens.
     """
 
     kind = "arducopter"
+    READY_TEXT = "Waiting for connection"
+    """Printed once its MAVLink TCP port listens."""
 
     def __init__(self, build: Build, *, speedup: float = 5.0, home: str = CANBERRA_HOME, **kw: object) -> None:
         super().__init__(build, speedup=speedup, **kw)  # type: ignore[arg-type]
@@ -268,9 +289,13 @@ class ArduCopterSitl(_Instance):
 class Px4Sih(_Instance):
     """PX4 SITL with the SIH quadrotor (airframe 10040) as instance N: its offboard link sends to
     ``127.0.0.1:14540 + N`` (connect with ``udpin:``). ``params`` are set at start-up (PX4's
-    ``PX4_PARAM_<NAME>`` variables); the logger is off unless ``params`` say otherwise."""
+    ``PX4_PARAM_<NAME>`` variables); the logger is off unless ``params`` say otherwise. Entering
+    returns once PX4 is ready for take-off."""
 
     kind = "px4"
+    READY_TEXT = "Ready for takeoff"
+    """Printed about 5 s after start, once the estimator has settled."""
+    READY_TIMEOUT_S = 60.0
 
     def __init__(
         self, build: Build, *, speedup: float = 5.0, params: dict[str, str] | None = None, **kw: object
@@ -301,14 +326,3 @@ class Px4Sih(_Instance):
     @property
     def address(self) -> str:
         return f"udpin:127.0.0.1:{14540 + self.instance}"
-
-    def wait_ready(self, timeout_s: float = 60.0) -> None:
-        """Until PX4 says "Ready for takeoff" (about 5 s after start): RuntimeError if it exits first."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if "Ready for takeoff" in self.output():
-                return
-            if self.proc is not None and self.proc.poll() is not None:
-                raise RuntimeError(f"PX4 exited with {self.proc.returncode}:\n{self.output()[-2000:]}")
-            time.sleep(0.2)
-        raise RuntimeError(f"PX4 not ready for take-off within {timeout_s:.0f} s:\n{self.output()[-2000:]}")

@@ -43,6 +43,8 @@ TELEMETRY_TIMEOUT_S = 1.0
 """No telemetry for longer than this (wall time) and the link is stale: setpoints stop."""
 COMMAND_TIMEOUT_S = 5.0
 PARAM_TIMEOUT_S = 2.0
+PARAM_TRIES = 3
+"""A parameter read is asked up to 3 times, 2 s (wall) apart; a name the vehicle lacks costs 6 s."""
 RECONNECT_FIRST_S = 0.5
 RECONNECT_MAX_S = 4.0
 """A stale link is reopened after 0.5 s, then 1, 2, 4, 4, ... s (each try waits that long for a HEARTBEAT)."""
@@ -64,6 +66,7 @@ class Session:
     """The common part: telemetry, the tlog, the GCS heartbeat, commands."""
 
     lockstep = False
+    param_tries = PARAM_TRIES
 
     def __init__(self, conn: mavutil.mavfile, tlog_path: Path | None = None) -> None:
         self.conn = conn
@@ -76,6 +79,9 @@ class Session:
         self.param_types: dict[str, int] = {}
         """MAV_PARAM_TYPE of each parameter the vehicle has reported, by name."""
         self._next_heartbeat_s = 0.0
+        self.mirror: Callable[[mav.MAVLink_message, bool], None] | None = None
+        """Called with every frame received (True) and every frame of our own logged (False):
+        ``icsrl fly --gcs`` (:class:`~icsrl_mav.link.gcs.GcsForwarder`)."""
         conn.mav.set_send_callback(self._on_send)
 
     # --- logging ------------------------------------------------------------------------------
@@ -87,6 +93,8 @@ class Session:
         """Pack ``msg`` with our ids and write it to the tlog without sending it (decision records)."""
         msg.pack(self.conn.mav)
         self.log(msg)
+        if self.mirror is not None:
+            self.mirror(msg, False)
 
     def _on_send(self, msg: mav.MAVLink_message) -> None:
         self.sent += 1
@@ -98,6 +106,8 @@ class Session:
             return
         self.received += 1
         self.log(msg)
+        if self.mirror is not None:
+            self.mirror(msg, True)
         self.telemetry.update(msg)
 
     # --- sending ------------------------------------------------------------------------------
@@ -125,8 +135,12 @@ class Session:
     def param(self, name: str) -> float | None:
         """The vehicle's parameter ``name`` (decoded by its reported type), or None if it has none by
         that name. Its type is remembered in :attr:`param_types` for :meth:`set_param`."""
-        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
-        return self._decoded(self._param_answer(frozenset({name}), PARAM_TIMEOUT_S))
+        for _ in range(self.param_tries):  # a request or its answer may be lost, or wait behind a busy link
+            self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+            answer = self._param_answer(frozenset({name}), PARAM_TIMEOUT_S)
+            if answer is not None:
+                return self._decoded(answer)
+        return None
 
     def first_param(self, names: tuple[str, ...], within_s: float, tries: int = 2) -> str | None:
         """Ask for all of ``names`` at once (again ``tries`` times within ``within_s``, for a lossy
@@ -212,6 +226,7 @@ class LockstepSession(Session):
     """
 
     lockstep = True
+    param_tries = 1  # a lockstep vehicle answers within the step, or has no such parameter
 
     def __init__(
         self,

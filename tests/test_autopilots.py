@@ -1,0 +1,191 @@
+"""Whole ``icsrl fly`` missions against the real autopilots: ArduCopter SITL and PX4 SITL with its
+SIH quadrotor, the same binaries a user runs (icsrl_mav/sitl.py finds them: ``ICSRL_ARDUCOPTER_SITL``
+/ ``ICSRL_PX4_SITL``, or the bundles in ``ICSRL_SITL_BUNDLES``, unpacked into a cache once).
+
+Every mission is the ``ics`` policy with ``--threats sim:SEED`` (the scenario's hostiles and
+referee in the fly process; the autopilot flies the vehicle), at a simulator speed-up that keeps
+it near a minute of wall time. Each checks the exit code against the outcome and replays the
+tlog with the same ``--threats sim:SEED``: every decision must come out bit for bit, and the
+outcome as flown. What a mission's outcome is depends on the autopilot's flight, which differs
+in its last bits between machines, so the tests accept any outcome but a link or argument exit.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from icsrl_mav import sitl
+from icsrl_mav.link import autopilot
+from icsrl_mav.runtime import open_session
+
+FLY = [sys.executable, "-m", "icsrl_mav", "fly", "--method", "ics"]
+REPLAY = [sys.executable, "-m", "icsrl_mav", "replay"]
+EXIT_OF = {"success": 0, "shot_down": 1, "out_of_area": 1, "timeout": 1}
+MISSION_WALL_S = 240
+"""A whole mission's wall-time limit (they take about 60-75 s here at speed-up 5)."""
+SPEEDUP = 5.0
+
+
+def _build(find: object) -> sitl.Build:
+    build = find()  # type: ignore[operator]
+    if isinstance(build, sitl.Missing):
+        pytest.skip(build.reason)
+    return build
+
+
+@pytest.fixture(scope="module")
+def arducopter_build() -> sitl.Build:
+    return _build(sitl.find_arducopter)
+
+
+@pytest.fixture(scope="module")
+def px4_build() -> sitl.Build:
+    return _build(sitl.find_px4)
+
+
+@pytest.fixture
+def arducopter(arducopter_build: sitl.Build, tmp_path: Path) -> Iterator[sitl.ArduCopterSitl]:
+    with sitl.ArduCopterSitl(arducopter_build, speedup=SPEEDUP, run_dir=tmp_path / "arducopter") as vehicle:
+        yield vehicle
+
+
+@pytest.fixture(scope="module")
+def px4(px4_build: sitl.Build, tmp_path_factory: pytest.TempPathFactory) -> Iterator[sitl.Px4Sih]:
+    """One PX4 instance for the module: its missions fly one after another on it, as a user's do."""
+    with sitl.Px4Sih(px4_build, speedup=SPEEDUP, run_dir=tmp_path_factory.mktemp("px4")) as vehicle:
+        yield vehicle
+
+
+def _fly(address: str, out: Path, *args: str, vehicle: sitl._Instance) -> tuple[dict, str]:
+    """``icsrl fly`` a whole mission; its summary and what it printed. Checks exit code = outcome."""
+    out.mkdir(parents=True)
+    started = time.monotonic()
+    done = subprocess.run(
+        [*FLY, "--connect", address, "--log", str(out), "--json", str(out / "summary.json"), *args],
+        capture_output=True,
+        text=True,
+        timeout=MISSION_WALL_S,
+    )
+    wall_s = time.monotonic() - started
+    said = done.stdout + done.stderr
+    assert "Traceback" not in said, said[-3000:]
+    assert done.returncode in (0, 1), (
+        f"exit {done.returncode}:\n{said[-3000:]}\n--- autopilot:\n{vehicle.output()[-2000:]}"
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exit_code"] == done.returncode == EXIT_OF[summary["outcome"]], summary
+    assert summary["decisions"] > 100 and summary["link_drops"] == 0, summary
+    print(f"{address}: {summary['outcome']} after {summary['mission_time_s']} s, {summary['decisions']} decisions, "
+          f"{summary['exposure_events']} exposures, {wall_s:.1f} s wall")  # fmt: skip
+    return summary, said
+
+
+def _replays_bit_for_bit(out: Path, threats: str, summary: dict) -> None:
+    """The tlog of a mission replayed with the same referee: every decision bit for bit, the outcome as flown."""
+    done = subprocess.run(
+        [*REPLAY, str(out / "flight.tlog"), "--threats", threats, "--json", str(out / "replay.json")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    replay = json.loads((out / "replay.json").read_text())
+    assert replay["decisions"] == summary["decisions"] and replay["matched"] == replay["decisions"], replay["flight"]
+    assert replay["outcome"] == summary["outcome"]
+    assert replay["exposure_events"] == summary["exposure_events"]
+
+
+@pytest.mark.parametrize("scenario", ["static", "contested"])
+def test_arducopter_sitl_flies_a_whole_ics_mission_and_its_tlog_replays_bit_for_bit(
+    arducopter: sitl.ArduCopterSitl, tmp_path: Path, scenario: str
+) -> None:
+    out = tmp_path / "flight"
+    summary, _ = _fly(arducopter.address, out, "--scenario", scenario, "--threats", "sim:4711", vehicle=arducopter)
+    assert not summary["lockstep"] and 0.0 < summary["scale"] < 1.0, summary  # flown scaled, in real time
+    _replays_bit_for_bit(out, "sim:4711", summary)
+
+
+def test_arducopter_sitl_through_a_lossy_link_flies_on_and_never_ends_with_a_link_or_argument_exit(
+    arducopter: sitl.ArduCopterSitl, tmp_path: Path
+) -> None:
+    """5% of the frames lost both ways, 1% duplicated, 1% reordered (tests/faultproxy.py)."""
+    from faultproxy import FaultProxy, Faults  # tests/faultproxy.py
+
+    port = int(arducopter.address.rsplit(":", 1)[1])
+    with FaultProxy(port, Faults(loss=0.05, duplicate=0.01, reorder=0.01), seed=3) as proxy:
+        summary, _ = _fly(proxy.address, tmp_path / "flight", "--scenario", "static", "--threats", "sim:4711",
+                          vehicle=arducopter)  # fmt: skip
+    assert proxy.stats.dropped > 200, proxy.stats
+    print(f"5% loss: {summary['outcome']}, {proxy.stats}")
+
+
+def test_the_guard_knows_both_autopilots_for_simulators_without_waiting_for_absent_parameters(
+    arducopter: sitl.ArduCopterSitl, px4: sitl.Px4Sih
+) -> None:
+    for vehicle in (arducopter, px4):
+        session = open_session(vehicle.address)  # allow_real_vehicle=False: raises if not recognised
+        try:
+            started = time.monotonic()
+            found = session.first_param(autopilot.SIM_PARAMS, autopilot.SIM_GUARD_S)
+            print(f"{vehicle.kind}: {found} answered in {time.monotonic() - started:.3f} s")
+        finally:
+            session.close()
+        assert found == ("SIM_SPEEDUP" if vehicle.kind == "arducopter" else "SIH_VEHICLE_TYPE")
+
+
+def _px4_param(px4: sitl.Px4Sih, name: str) -> tuple[float, int]:
+    """A parameter of the PX4 instance read over its offboard link (no fly running): value, type."""
+    conn = mavutil.mavlink_connection(px4.address, source_system=254)
+    try:
+        conn.wait_heartbeat(timeout=10)
+        for _ in range(5):
+            conn.mav.param_request_read_send(conn.target_system, conn.target_component, name.encode(), -1)
+            msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+            if msg is not None and msg.param_id == name:
+                import struct
+
+                raw = struct.pack("<f", msg.param_value)
+                value = struct.unpack("<i", raw)[0] if msg.param_type == 6 else msg.param_value
+                return float(value), int(msg.param_type)
+    finally:
+        conn.close()
+    raise AssertionError(f"PX4 did not answer for {name}")
+
+
+def test_px4_sih_flies_two_ics_missions_in_a_row_the_second_after_a_land(px4: sitl.Px4Sih, tmp_path: Path) -> None:
+    """Contested first, ending in LAND with an INT32 parameter set for the flight and restored; then a
+    static mission on the same instance, from where the first one landed."""
+    before, kind = _px4_param(px4, "COM_OBL_RC_ACT")
+    assert kind == 6, "COM_OBL_RC_ACT is INT32 on PX4"
+    new = 1.0 if before != 1.0 else 2.0
+    first, said = _fly(
+        px4.address,
+        tmp_path / "first",
+        "--scenario",
+        "contested",
+        "--threats",
+        "sim:7",
+        "--on-exit",
+        "land",
+        "--set-params",
+        f"COM_OBL_RC_ACT={new:g}",
+        vehicle=px4,
+    )
+    assert f"fly: set COM_OBL_RC_ACT = {new:g}" in said and f"fly: restored COM_OBL_RC_ACT = {before:g}" in said, said
+    assert "PX4 in OFFBOARD" in said and "vehicle left in LAND" in said
+    _replays_bit_for_bit(tmp_path / "first", "sim:7", first)
+    assert _px4_param(px4, "COM_OBL_RC_ACT") == (before, 6)
+
+    second, said = _fly(px4.address, tmp_path / "second", "--scenario", "static", "--threats", "sim:7", vehicle=px4)
+    assert "took off to 50 m" in said and "PX4 in OFFBOARD" in said, said
+    # it flew its own mission from where it stood, not a finished one: the target was not at hand
+    assert second["mission_time_s"] > 60 and second["decisions"] > 60, second
+    _replays_bit_for_bit(tmp_path / "second", "sim:7", second)
