@@ -21,6 +21,9 @@ same :class:`~icsrl_mav.link.telemetry.Telemetry` as a ``.tlog``:
 
 ``time_boot_ms`` is the log's ``TimeUS`` (the same boot clock as the vehicle's MAVLink stream),
 and each frame is stamped with it (microseconds) as its record time.
+
+The reader streams: it reads the file :data:`CHUNK_BYTES` at a time and holds at most one chunk,
+one message more and the formats (at most 256), about 2 MiB whatever the size of the log.
 """
 
 from __future__ import annotations
@@ -54,6 +57,10 @@ VEHICLE_TYPES = {
 }
 """The vehicle type from the firmware name in the log's first MSG (``ArduCopter V4.7.0``)."""
 REPLAYED_TYPES = frozenset({"XKF1", "ATT", "POS", "ORGN", "MODE", "EV", "MSG"})
+CHUNK_BYTES = 1 << 20
+"""The reader reads the file this many bytes at a time."""
+MAX_MESSAGE_BYTES = 255
+"""The longest message a FMT can declare (its length is one byte)."""
 
 
 def is_dataflash(path: Path | str) -> bool:
@@ -118,48 +125,69 @@ def read_dataflash(path: Path | str, names: frozenset[str] | None = None) -> Ite
 
     Raises, after every readable message has been yielded, :class:`DataflashTruncated` if the
     file ends inside a message, and :class:`LinkError` naming the byte offset where no message
-    starts (corruption) or a message type no FMT declared.
+    starts (corruption) or a message type no FMT declared. Streamed: at most
+    :data:`CHUNK_BYTES` + :data:`MAX_MESSAGE_BYTES` of the file in memory.
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        f = path.open("rb")
     except OSError as exc:
         raise LinkError(f"cannot read dataflash log {path}: {exc}") from exc
     formats: dict[int, _Format | None] = {FMT_TYPE: None}
     lengths = {FMT_TYPE: FMT_LENGTH}
-    offset, size = 0, len(data)
-    while offset < size:
-        if size - offset < 3:
-            raise DataflashTruncated(path, offset, size)
-        if data[offset : offset + 2] != HEAD:
-            raise LinkError(
-                f"dataflash log {path}: byte {offset}: 0x{data[offset]:02x} 0x{data[offset + 1]:02x} starts no "
-                "message (expected 0xa3 0x95)"
-            )
-        type_id = data[offset + 2]
-        length = lengths.get(type_id)
-        if length is None:
-            raise LinkError(f"dataflash log {path}: byte {offset}: message type {type_id} has no FMT before it")
-        if offset + length > size:
-            raise DataflashTruncated(path, offset, size)
-        body = data[offset + 3 : offset + length]
-        if type_id == FMT_TYPE:
-            new_type, new_length, name, fmt, columns = FMT_STRUCT.unpack(body)
-            try:
-                formats[new_type] = _Format(
-                    new_type, name.decode(errors="replace"), new_length, _text(fmt), _text(columns)
-                )
-            except Exception as exc:  # DFFormat raises a bare Exception on a format char it does not know
-                raise LinkError(f"dataflash log {path}: byte {offset}: unusable FMT: {exc}") from None
-            lengths[new_type] = new_length
-            if names is None or "FMT" in names:
-                yield DataflashMessage(offset, "FMT", {"Type": new_type, "Length": new_length, "Name": _text(name)})
-        else:
-            fmt_of = formats[type_id]
-            assert fmt_of is not None
-            if names is None or fmt_of.name in names:
-                yield DataflashMessage(offset, fmt_of.name, fmt_of.decode(body))
-        offset += length
+    with f:
+        buf, base, pos, eof = b"", 0, 0, False  # buf[pos] is byte base + pos of the file
+        while True:
+            if not eof and len(buf) - pos < MAX_MESSAGE_BYTES:
+                try:
+                    chunk = f.read(CHUNK_BYTES)
+                except OSError as exc:
+                    raise LinkError(f"cannot read dataflash log {path}: {exc}") from exc
+                eof = not chunk
+                buf, base, pos = buf[pos:] + chunk, base + pos, 0
+                continue
+            size = len(buf)
+            if pos >= size:
+                return
+            while pos < size and (eof or size - pos >= MAX_MESSAGE_BYTES):
+                offset = base + pos
+                if size - pos < 3:
+                    raise DataflashTruncated(path, offset, base + size)
+                if buf[pos] != 0xA3 or buf[pos + 1] != 0x95:
+                    raise LinkError(
+                        f"dataflash log {path}: byte {offset}: 0x{buf[pos]:02x} 0x{buf[pos + 1]:02x} starts no "
+                        "message (expected 0xa3 0x95)"
+                    )
+                type_id = buf[pos + 2]
+                length = lengths.get(type_id)
+                if length is None:
+                    raise LinkError(f"dataflash log {path}: byte {offset}: message type {type_id} has no FMT before it")
+                if pos + length > size:
+                    raise DataflashTruncated(path, offset, base + size)
+                if type_id == FMT_TYPE:
+                    new_type, new_length, name, fmt, columns = FMT_STRUCT.unpack_from(buf, pos + 3)
+                    if new_type == FMT_TYPE and new_length != FMT_LENGTH:
+                        raise LinkError(
+                            f"dataflash log {path}: byte {offset}: unusable FMT: it redeclares FMT as "
+                            f"{new_length} bytes (FMT is {FMT_LENGTH})"
+                        )
+                    try:
+                        formats[new_type] = _Format(
+                            new_type, name.decode(errors="replace"), new_length, _text(fmt), _text(columns)
+                        )
+                    except Exception as exc:  # DFFormat raises a bare Exception on a format char it does not know
+                        raise LinkError(f"dataflash log {path}: byte {offset}: unusable FMT: {exc}") from None
+                    lengths[new_type] = new_length
+                    if names is None or "FMT" in names:
+                        yield DataflashMessage(
+                            offset, "FMT", {"Type": new_type, "Length": new_length, "Name": _text(name)}
+                        )
+                else:
+                    fmt_of = formats[type_id]
+                    assert fmt_of is not None
+                    if names is None or fmt_of.name in names:
+                        yield DataflashMessage(offset, fmt_of.name, fmt_of.decode(buf[pos + 3 : pos + length]))
+                pos += length
 
 
 def _text(raw: bytes) -> str:

@@ -2,8 +2,11 @@
 
 Logs read (:func:`log_records`): a ``.tlog`` (ours, MAVProxy's, QGroundControl's, any ground
 station's) and an ArduPilot dataflash ``.bin`` (:mod:`icsrl_mav.link.dataflash` turns it into
-the frames the vehicle streamed). Our own tlogs (``icsrl fly``, ``icsrl demo``) also hold two
-kinds of records logged but never sent (source system 255):
+the frames the vehicle streamed). The format comes from the file's first bytes, never its name
+(:func:`detect_format`); the readers stream, so memory does not grow with the log.
+
+Our own tlogs (``icsrl fly``, ``icsrl demo``) also hold two kinds of records logged but never
+sent (source system 255):
 
 - a STATUSTEXT ``icsrl fly: METHOD seed S SCENARIO K=SCALE`` at the mission start;
 - one MEMORY_VECT per decision (``DECISION_RECORD_TYPE``): vehicle time, a, w, expert as
@@ -26,6 +29,12 @@ scenario's referee run here against the log's own state from the first decision 
 ``icsrl fly --threats sim:SEED`` runs it (an autopilot's own log knows no hostiles). A log cut
 short or corrupt ends the replay with the reader's error (its byte offset) in
 :attr:`ReplayResult.error`, after replaying what was readable.
+
+A log whose vehicle clock restarts (the vehicle rebooted mid-log, or two logs concatenated) is
+replayed up to the restart and stops there cleanly with :class:`ClockRestart` in
+:attr:`ReplayResult.error`, naming the byte offset of the first record whose time went back: the
+own state, the tracks and the decisions of one boot cannot continue into another (a second
+flight is replayed from its own log, or cut off with ``tests/data/cut_tlog.py``).
 """
 
 from __future__ import annotations
@@ -41,10 +50,19 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import ConfigError, InputError, LinkError
 from icsrl_mav.link.autopilot import mode_name
-from icsrl_mav.link.dataflash import DataflashTruncated, dataflash_frames, is_dataflash
+from icsrl_mav.link.dataflash import FMT_TYPE, HEAD, DataflashTruncated, dataflash_frames
 from icsrl_mav.link.mavlink import GCS_SYSTEM_ID, ConnectionSpec
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
-from icsrl_mav.link.tlog import TlogRecord, TlogTruncated, read_tlog_records
+from icsrl_mav.link.tlog import (
+    MAGIC_V1,
+    MAGIC_V2,
+    STAMP,
+    V2_SIGNED_FLAG,
+    TlogRecord,
+    TlogTruncated,
+    frame_length,
+    read_tlog_records,
+)
 from icsrl_mav.methods import Method
 from icsrl_mav.pipeline import DecisionPipeline, DecisionRecord, OwnState, PipelineConfig
 from icsrl_mav.scenario import ScenarioConfig
@@ -121,10 +139,94 @@ def load_decisions(path: Path | str) -> tuple[list[RecordedDecision], float | No
     return out, scale
 
 
+SNIFF_BYTES = 1024
+"""How much of a file's start :func:`detect_format` reads (room for three tlog records)."""
+
+
+def _looks_dataflash(head: bytes) -> bool:
+    """A dataflash log starts with its first FMT message: 0xA3 0x95 0x80."""
+    return head.startswith(HEAD + bytes([FMT_TYPE]))
+
+
+def _looks_tlog(head: bytes) -> bool:
+    """A tlog starts with an 8-byte timestamp and a MAVLink frame (0xFE, or 0xFD with no
+    incompatibility flag but signing); so do the next records, up to three, that ``head`` holds
+    (random bytes pass each check with a chance of about 1/128, 1/16,000 for a v2 frame)."""
+    offset = 0
+    for _ in range(3):
+        start = offset + STAMP.size
+        if start + 2 >= len(head):
+            return offset > 0
+        magic = head[start]
+        if magic not in (MAGIC_V1, MAGIC_V2) or (magic == MAGIC_V2 and head[start + 2] & ~V2_SIGNED_FLAG):
+            return False
+        offset = start + (frame_length(head, start) or 0)
+    return True
+
+
+LOG_FORMATS: dict[str, tuple[Callable[[bytes], bool], Callable[[Path], Iterator[tuple[int, TlogRecord]]]]] = {
+    "dataflash": (_looks_dataflash, dataflash_frames),
+    "tlog": (_looks_tlog, read_tlog_records),
+}
+"""The log formats replay reads, in the order :func:`detect_format` tries them: name -> (a test
+of the file's first :data:`SNIFF_BYTES` bytes, the reader of ``(byte offset, record)``). A third
+format (PX4 ULog: ``ULog\x01\x12\x35``) adds its entry here."""
+
+
+def detect_format(path: Path | str) -> str | None:
+    """The format of the log at ``path`` from its content (:data:`LOG_FORMATS`): ``"tlog"``,
+    ``"dataflash"``, or None for anything else (an empty file included). The file name's
+    extension plays no part. :class:`InputError` if it cannot be read."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            head = f.read(SNIFF_BYTES)
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc}") from None
+    return next((name for name, (test, _) in LOG_FORMATS.items() if test(head)), None)
+
+
+def _unknown_format(path: Path) -> InputError:
+    try:
+        with path.open("rb") as f:
+            head = f.read(16)
+    except OSError as exc:
+        return InputError(f"cannot read {path}: {exc}")
+    if not head:
+        return InputError(f"{path} holds no MAVLink frames (the file is empty); expected a .tlog or a dataflash .bin")
+    shown = " ".join(f"{b:02x}" for b in head)
+    return InputError(
+        f"{path} is not a tlog or dataflash log: it starts {shown} (a tlog starts with an 8-byte timestamp and "
+        "0xfd or 0xfe, a dataflash log with a3 95 80)"
+    )
+
+
 def log_records(path: Path | str) -> Iterator[tuple[int, TlogRecord]]:
-    """``(byte offset, record)`` of every frame of a ``.tlog`` or of a dataflash ``.bin``, then the
-    reader's error for a log cut short or corrupt (its byte offset)."""
-    return dataflash_frames(path) if is_dataflash(path) else read_tlog_records(path)
+    """``(byte offset, record)`` of every frame of a ``.tlog`` or of a dataflash ``.bin`` (the
+    format from the content: :func:`detect_format`), then the reader's error for a log cut short or
+    corrupt (its byte offset). :class:`InputError` (at once) for a file in neither format."""
+    path = Path(path)
+    kind = detect_format(path)
+    if kind is None:
+        raise _unknown_format(path)
+    return LOG_FORMATS[kind][1](path)
+
+
+class ClockRestart(LinkError):
+    """The log's vehicle time went back (a reboot, or logs concatenated): ``offset`` is the byte
+    where the record that went back starts; the replay stops before it (module docstring)."""
+
+    def __init__(self, path: Path | str, offset: int, what: str, before_s: float, after_s: float) -> None:
+        super().__init__(
+            f"{path}: vehicle time went back at byte {offset}: {what} at t={after_s:.3f} s after t={before_s:.3f} s "
+            "(the vehicle rebooted or logs were joined); the replay stops there"
+        )
+        self.path, self.offset, self.before_s, self.after_s = path, offset, before_s, after_s
+
+
+CLOCK_RESTART_S = 5.0
+"""A sender's ``time_boot_ms`` going back more than this below the latest it sent is a clock
+restart (streams of one sender interleave by well under a second)."""
 
 
 @dataclass
@@ -254,6 +356,7 @@ class ReplayResult:
     def summary(self) -> dict[str, Any]:
         n = len(self.decisions)
         cut = self.error.offset if isinstance(self.error, TlogTruncated | DataflashTruncated) else None
+        restart = self.error.offset if isinstance(self.error, ClockRestart) else None
         return {
             "decisions": n,
             "matched": self.matched,
@@ -269,6 +372,7 @@ class ReplayResult:
             "flight": self.flight.summary(),
             "error": None if self.error is None else str(self.error),
             "truncated_at_byte": cut,
+            "clock_restart_at_byte": restart,
             "per_decision": [d.to_json() for d in self.decisions],
         }
 
@@ -277,11 +381,12 @@ def check_has_frames(path: Path | str) -> None:
     """Raise :class:`InputError` unless ``path`` holds at least one MAVLink message (an empty file,
     random text, a file in another format): replaying such a file reports nothing."""
     path = Path(path)
+    records = log_records(path)  # InputError: empty, or in no format replay reads
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     try:
-        for _, record in log_records(path):
-            if any(msg.get_type() != "BAD_DATA" for msg in parser.parse_buffer(record.frame) or []):
+        for _, record in records:
+            if any(msg.get_type() != "BAD_DATA" for msg in _messages(parser, record.frame)):
                 return
     except LinkError as exc:
         why = f"it stops being a log at its start: {exc}"
@@ -293,13 +398,13 @@ def check_has_frames(path: Path | str) -> None:
 
 def read_header(path: Path | str) -> MissionHeader | None:
     """The mission header of one of our tlogs (None if it has none, or for a dataflash log)."""
-    if is_dataflash(path):
+    if detect_format(path) != "tlog":
         return None
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
     try:
         for _, record in read_tlog_records(path):
-            for msg in parser.parse_buffer(record.frame) or []:
+            for msg in _messages(parser, record.frame):
                 if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == GCS_SYSTEM_ID:
                     header = parse_header(_text(msg))
                     if header is not None:
@@ -307,6 +412,24 @@ def read_header(path: Path | str) -> MissionHeader | None:
     except LinkError:
         return None
     return None
+
+
+def _messages(parser: mav.MAVLink, frame: bytes) -> list[mav.MAVLink_message]:
+    """What ``parser.parse_buffer(frame)`` returns (BAD_DATA included), for one record's frame.
+
+    A well-formed frame on an empty parser buffer is decoded at once (the same ``decode``
+    ``parse_buffer`` calls, without its byte-by-byte state machine: most of a replay's parsing
+    time); anything else takes ``parse_buffer`` itself, so damaged frames read exactly as before."""
+    if parser.buf_len() == 0 and len(frame) > 2 and (frame[0] == MAGIC_V1 or not frame[2] & ~V2_SIGNED_FLAG):
+        try:
+            msg = parser.decode(bytearray(frame))
+        except mav.MAVError:
+            pass
+        else:
+            parser.total_bytes_received += len(frame)
+            parser.total_packets_received += 1
+            return [msg]
+    return parser.parse_buffer(frame) or []
 
 
 def _text(msg: mav.MAVLink_message) -> str:
@@ -333,10 +456,12 @@ def replay_log(
     builder = ResultBuilder(make_method, config, scale, decisions, threats_seed, target)
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
+    clock = _ClockWatch(path)
     try:
-        for _, record in log_records(path):
-            for msg in parser.parse_buffer(record.frame) or []:
+        for offset, record in log_records(path):
+            for msg in _messages(parser, record.frame):
                 if msg.get_type() != "BAD_DATA":
+                    clock.check(offset, msg)
                     builder.take(msg)
         builder.finish()
     except LinkError as exc:
@@ -351,6 +476,34 @@ def replay_log(
 
 replay_tlog = replay_log
 """The name of :func:`replay_log` from when it read our tlogs only."""
+
+
+class _ClockWatch:
+    """Raises :class:`ClockRestart` at the first message whose sender's clock went back: its
+    ``time_boot_ms`` more than :data:`CLOCK_RESTART_S` below the latest of that sender (system,
+    component), or one of our decision records earlier than the previous one (the pipeline
+    decides forward in time only)."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = path
+        self.latest_ms: dict[tuple[int, int], int] = {}
+        self.decision_s: float | None = None
+
+    def check(self, offset: int, msg: mav.MAVLink_message) -> None:
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if isinstance(t_ms, int):
+            key = (msg.get_srcSystem(), msg.get_srcComponent())
+            latest = self.latest_ms.get(key)
+            if latest is None or t_ms > latest:
+                self.latest_ms[key] = t_ms
+            elif latest - t_ms > CLOCK_RESTART_S * 1000:
+                raise ClockRestart(self.path, offset, msg.get_type(), latest / 1000, t_ms / 1000)
+        elif msg.get_srcSystem() == GCS_SYSTEM_ID and msg.get_type() == "MEMORY_VECT":
+            decision = decode_decision(msg)
+            if decision is not None:
+                if self.decision_s is not None and decision.t_s < self.decision_s:
+                    raise ClockRestart(self.path, offset, "a decision record", self.decision_s, decision.t_s)
+                self.decision_s = decision.t_s
 
 
 class ResultBuilder:

@@ -7,6 +7,10 @@ no header and no record length, so the reader takes each frame's length from its
 No sockets here: ``sim_vehicle`` writes its log with :class:`TlogWriter` (timestamps
 ``epoch + vehicle time``, so a lockstep log is reproducible), replay reads with
 :func:`read_tlog` (raw records) or :func:`decode_tlog` (pymavlink messages).
+
+The readers stream: they read the file :data:`CHUNK_BYTES` at a time and hold at most one
+chunk and one record more (about 2 MiB, whatever the size of the log), so a log of any size
+replays in constant memory.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ V1_OVERHEAD = 8  # magic, len, seq, sysid, compid, msgid, 2 CRC bytes
 V2_OVERHEAD = 12  # magic, len, incompat, compat, seq, sysid, compid, 3 msgid bytes, 2 CRC bytes
 V2_SIGNATURE = 13
 V2_SIGNED_FLAG = mav.MAVLINK_IFLAG_SIGNED
+CHUNK_BYTES = 1 << 20
+"""The readers read the file this many bytes at a time."""
+MAX_RECORD_BYTES = STAMP.size + V2_OVERHEAD + 255 + V2_SIGNATURE
+"""The longest record: a stamp and a signed v2 frame with a 255-byte payload."""
 
 
 @dataclass(frozen=True)
@@ -91,28 +99,16 @@ def frame_length(data: bytes, offset: int) -> int | None:
 
 
 def read_tlog(path: Path | str) -> Iterator[TlogRecord]:
-    """Every record of the log, in file order.
+    """Every record of the log, in file order (streamed: module docstring).
 
     A record cut short at the end of the file (a writer killed mid-write) ends the log; a
     record that starts no MAVLink frame raises :class:`LinkError` naming the file and offset.
     """
-    path = Path(path)
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise LinkError(f"cannot read tlog {path}: {exc}") from exc
-    offset = 0
-    while offset + STAMP.size < len(data):
-        (unix_us,) = STAMP.unpack_from(data, offset)
-        start = offset + STAMP.size
-        try:
-            length = frame_length(data, start)
-        except LinkError as exc:
-            raise LinkError(f"tlog {path}: {exc} (record at byte {offset})") from None
-        if length is None or start + length > len(data):
-            return
-        yield TlogRecord(unix_us, data[start : start + length])
-        offset = start + length
+        for _, record in read_tlog_records(path):
+            yield record
+    except TlogTruncated:
+        return
 
 
 def decode_tlog(path: Path | str) -> Iterator[tuple[float, mav.MAVLink_message]]:
@@ -136,23 +132,49 @@ class TlogTruncated(LinkError):
 def read_tlog_records(path: Path | str) -> Iterator[tuple[int, TlogRecord]]:
     """``(byte offset, record)`` for every complete record, then :class:`TlogTruncated` if the
     file ends inside one (after every readable record has been yielded); :class:`LinkError` with
-    the offset for a record that starts no MAVLink frame."""
+    the offset for a record that starts no MAVLink frame.
+
+    Streamed: at most :data:`CHUNK_BYTES` + :data:`MAX_RECORD_BYTES` of the file in memory."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        f = path.open("rb")
     except OSError as exc:
         raise LinkError(f"cannot read tlog {path}: {exc}") from exc
-    offset = 0
-    while offset < len(data):
-        start = offset + STAMP.size
-        if start >= len(data):
-            raise TlogTruncated(path, offset, len(data))
-        (unix_us,) = STAMP.unpack_from(data, offset)
-        try:
-            length = frame_length(data, start)
-        except LinkError as exc:
-            raise LinkError(f"tlog {path}: {exc} (record at byte {offset})") from None
-        if length is None or start + length > len(data):
-            raise TlogTruncated(path, offset, len(data))
-        yield offset, TlogRecord(unix_us, data[start : start + length])
-        offset = start + length
+    with f:
+        buf, base, pos, eof = b"", 0, 0, False  # buf[pos] is byte base + pos of the file
+        while True:
+            if not eof and len(buf) - pos < MAX_RECORD_BYTES:
+                try:
+                    chunk = f.read(CHUNK_BYTES)
+                except OSError as exc:
+                    raise LinkError(f"cannot read tlog {path}: {exc}") from exc
+                eof = not chunk
+                buf, base, pos = buf[pos:] + chunk, base + pos, 0
+                continue
+            n = len(buf)
+            if pos >= n:
+                return
+            while pos < n and (eof or n - pos >= MAX_RECORD_BYTES):
+                start = pos + STAMP.size
+                if start >= n:
+                    raise TlogTruncated(path, base + pos, base + n)
+                (unix_us,) = STAMP.unpack_from(buf, pos)
+                magic = buf[start]
+                if magic == MAGIC_V2:
+                    if start + 2 >= n:
+                        raise TlogTruncated(path, base + pos, base + n)
+                    signed = buf[start + 2] & V2_SIGNED_FLAG
+                    length = V2_OVERHEAD + buf[start + 1] + (V2_SIGNATURE if signed else 0)
+                elif magic == MAGIC_V1:
+                    if start + 1 >= n:
+                        raise TlogTruncated(path, base + pos, base + n)
+                    length = V1_OVERHEAD + buf[start + 1]
+                else:
+                    raise LinkError(
+                        f"tlog {path}: byte {base + start}: 0x{magic:02x} starts no MAVLink frame "
+                        f"(record at byte {base + pos})"
+                    )
+                if start + length > n:
+                    raise TlogTruncated(path, base + pos, base + n)
+                yield base + pos, TlogRecord(unix_us, buf[start : start + length])
+                pos = start + length
