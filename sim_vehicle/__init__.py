@@ -4,8 +4,8 @@ Run it with ``python -m sim_vehicle`` or ``icsrl sim``; see ``docs/sim_vehicle.m
 
 Layers, outermost first:
 
-- ``server``, ``links``, ``signing``: sockets (one bounded queue per link), MAVLink2 signing,
-  the real-time / lockstep clock, the tlog (the only I/O).
+- ``server``, ``links``, ``signing``, ``limits``: sockets (one bounded queue per link), MAVLink2
+  signing, per-link rate limits, the real-time / lockstep clock, the tlog (the only I/O).
 - ``channel``: one link's view of the vehicle (its stream rates, its queue of replies).
 - ``vehicle``: the autopilot: decodes nothing itself, takes pymavlink messages and vehicle
   time, keeps modes/arming/setpoints, emits messages. Deterministic for a seed.
@@ -18,7 +18,7 @@ position; it steps the hostiles, reports scenario events and the hostiles the se
 tlog format from :mod:`icsrl_mav.link.tlog`. ``testing`` runs the vehicle for tests and
 benchmarks (in a thread or a subprocess); the ground-station side is :mod:`icsrl_mav.link`.
 The vehicle imports no policy (agents, intent, tracking) and no ground-station code. Security
-(signing, per-link routing, failsafes): ``docs/security.md``.
+(signing, per-link routing and rate limits, failsafes): ``docs/security.md``.
 """
 
 from __future__ import annotations

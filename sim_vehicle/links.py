@@ -107,6 +107,8 @@ class Link:
         self.limited: Counter[str] = Counter()
         """What of this link the limits dropped, by reason."""
         self.last_limit_warning = -float("inf")
+        self.limited_warned = 0
+        """Sum of :attr:`limited` when this link was last told."""
 
     def fileno(self) -> int:
         return self.sock.fileno()

@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.link.tlog import TlogWriter
 from sim_vehicle import telemetry as tm
-from sim_vehicle.limits import EVENTS_DROPPED, PARAM_SET_DROPPED, WARN_INTERVAL_S
+from sim_vehicle.limits import EVENTS_DROPPED, PARAM_SET_UNANSWERED, WARN_INTERVAL_S
 from sim_vehicle.links import Endpoint, Link, TcpClientLink, TcpListener, new_parser, open_udp
 from sim_vehicle.signing import Signing
 from sim_vehicle.vehicle import DEFAULT_CHANNEL, Vehicle
@@ -217,9 +217,9 @@ class SimServer:
             if msg.get_type() == "SETUP_SIGNING":
                 self._setup_signing(msg)
                 continue
-            if msg.get_type() == "PARAM_SET" and not link.param_sets.take():
-                self._limited(link, PARAM_SET_DROPPED)
-                continue
+            channel = self.vehicle.channels.get(link.channel)
+            unanswered = msg.get_type() == "PARAM_SET" and not link.param_sets.take()
+            queued = 0 if channel is None else len(channel.outbox)
             before = self.vehicle.t_s
             try:
                 self.vehicle.handle(msg, link.channel)
@@ -227,6 +227,10 @@ class SimServer:
                 self.handler_errors += 1
                 log.exception("handling %s from %s", msg.get_type(), link.name)
             stepped |= self.vehicle.t_s != before
+            if unanswered and channel is not None:  # applied, but over the limit: not answered
+                del channel.outbox[queued:]
+                link.limited[PARAM_SET_UNANSWERED] += 1
+            self._warn_limited(link)
         self.flush()
         return stepped
 
@@ -235,18 +239,22 @@ class SimServer:
         link = self._by_channel.get(channel)
         if link is None or link.events.take():
             return True
-        self._limited(link, EVENTS_DROPPED)
+        link.limited[EVENTS_DROPPED] += 1
         return False
 
-    def _limited(self, link: Link, reason: str) -> None:
-        """Count what a limit dropped of ``link``; tell it (STATUSTEXT) at most once per WARN_INTERVAL_S."""
-        link.limited[reason] += 1
+    def _warn_limited(self, link: Link) -> None:
+        """Tell ``link`` (STATUSTEXT) what the limits dropped of it since the last time, at most once
+        per WARN_INTERVAL_S."""
+        total = sum(link.limited.values())
         now = time.monotonic()
-        if now - link.last_limit_warning < WARN_INTERVAL_S:
+        if total == link.limited_warned or now - link.last_limit_warning < WARN_INTERVAL_S:
             return
-        link.last_limit_warning = now
+        link.last_limit_warning, link.limited_warned = now, total
         counts = ", ".join(f"{n} {why}" for why, n in sorted(link.limited.items()))
-        self.vehicle.send_to(link.channel, [tm.statustext(mav.MAV_SEVERITY_WARNING, f"Rate limit: dropped {counts}")])
+        text = (
+            f"Rate limit: {link.limited[PARAM_SET_UNANSWERED]} PARAM_SET, {link.limited[EVENTS_DROPPED]} events dropped"
+        )
+        self.vehicle.send_to(link.channel, [tm.statustext(mav.MAV_SEVERITY_WARNING, text)])  # <= 50 characters
         log.warning("%s over its rate limits: %s so far", link.name, counts)
 
     def _setup_signing(self, msg: mav.MAVLink_message) -> None:

@@ -1,5 +1,6 @@
 """Per-link rate limits (``sim_vehicle/limits.py``): one client flooding PARAM_SET must not drown
-the other clients (issue 24: 64,600 PARAM_VALUE frames pushed to another client in 10 s).
+the other clients (issue 24: 64,600 PARAM_VALUE frames pushed to another client in 10 s). Every
+PARAM_SET is still applied; what is limited is what it makes the vehicle send.
 
 Real sockets, a real-time vehicle, pymavlink on both clients. Bounds are counted in frames: the
 events another client may get are at most the burst plus the steady rate times the wall time the
@@ -8,6 +9,7 @@ flood lasted (the limit's own clock), and its telemetry is counted per second of
 
 from __future__ import annotations
 
+import select
 import socket
 import threading
 import time
@@ -24,8 +26,8 @@ from sim_vehicle.limits import (
     EVENTS_DROPPED,
     EVENTS_PER_S,
     PARAM_SET_BURST,
-    PARAM_SET_DROPPED,
     PARAM_SET_PER_S,
+    PARAM_SET_UNANSWERED,
     RateLimit,
 )
 from sim_vehicle.params import SPECS, initial_values
@@ -41,7 +43,6 @@ class Recorder:
 
     def __init__(self, port: int) -> None:
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=WALL_CAP_S)
-        self.sock.settimeout(0.1)
         self.counts: Counter[str] = Counter()
         self.position_ms: list[int] = []
         self.texts: list[str] = []
@@ -55,10 +56,11 @@ class Recorder:
         parser.robust_parsing = True
         while not self._stop.is_set():
             try:
+                ready, _, _ = select.select([self.sock], [], [], 0.1)
+                if not ready:
+                    continue
                 data = self.sock.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
+            except (OSError, ValueError):  # closed under us
                 return
             if not data:
                 return
@@ -105,12 +107,12 @@ def test_a_param_set_flood_from_one_client_does_not_drown_another() -> None:
             start = time.monotonic()
             while time.monotonic() - start < FLOOD_WALL_S:
                 # every one a change: a new speed limit and a new scenario seed (a new episode each)
-                flooder.send(param_set(enc, "SIM_SPD_XY_MS", 5.0 + sent % 2))
-                flooder.send(param_set(enc, "SIM_SEED", float(sent % 1000 + 1)))
+                speed, seed = 5.0 + sent // 2 % 2, float(sent // 2 % 1000 + 1)
+                flooder.send(param_set(enc, "SIM_SPD_XY_MS", speed) + param_set(enc, "SIM_SEED", seed))
                 sent += 2
-            wait_for(lambda: sim.server.frames_in >= sent, "the whole flood read by the vehicle")
-            time.sleep(0.5)  # what the last frames caused reaches the victim
+            time.sleep(0.5)  # what the frames read by now caused reaches the victim
             victim.recording.clear()
+            flooder.recording.clear()
             window_s = time.monotonic() - start
         finally:
             victim.close()
@@ -122,10 +124,12 @@ def test_a_param_set_flood_from_one_client_does_not_drown_another() -> None:
             f"the other client got {events} PARAM_VALUE/STATUSTEXT in {window_s:.1f} s (cap {cap:.0f})"
         )
         assert events > 0, "the other client heard none of the changes"
-        assert limited[PARAM_SET_DROPPED] > 0 and limited[EVENTS_DROPPED] > 0, dict(limited)
+        assert limited[PARAM_SET_UNANSWERED] > 0 and limited[EVENTS_DROPPED] > 0, dict(limited)
         answered = flooder.counts["PARAM_VALUE"]
         assert answered <= PARAM_SET_BURST + PARAM_SET_PER_S * window_s, f"{answered} PARAM_SET answered"
-        assert any(t.startswith("Rate limit: dropped") for t in flooder.texts), "the flooder was not told"
+        assert any(t.startswith("Rate limit: ") and t.endswith(" events dropped") for t in flooder.texts), (
+            "the flooder was not told"
+        )
         warnings = sum(t.startswith("Rate limit") for t in flooder.texts)
         assert warnings <= window_s + 1, f"{warnings} rate-limit warnings in {window_s:.1f} s"
         assert not any(t.startswith("Rate limit") for t in victim.texts), "the other client got the warning"
@@ -136,6 +140,31 @@ def test_a_param_set_flood_from_one_client_does_not_drown_another() -> None:
         assert span_s >= 1.0, f"only {span_s:.1f} s of vehicle time seen"
         assert len(times) >= rate * span_s - 1, f"{len(times)} LOCAL_POSITION_NED in {span_s:.1f} vehicle s"
         assert len(times) <= rate * span_s + 2, f"{len(times)} LOCAL_POSITION_NED in {span_s:.1f} vehicle s"
+
+
+def test_param_set_beyond_the_limit_is_applied_but_not_answered() -> None:
+    """Every PARAM_SET is applied in order (the value in force is the last one written); only the
+    answers beyond the limit are dropped."""
+    count = 3 * PARAM_SET_BURST
+    with SimThread(lockstep=True) as sim:
+        setter = Recorder(sim.port)
+        try:
+            wait_for(lambda: len(sim.server.links) == 1, "the client connected")
+            setter.recording.set()
+            enc = mav.MAVLink(None, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+            start = time.monotonic()
+            setter.send(b"".join(param_set(enc, "SIM_SPD_XY_MS", 1.0 + i / 10) for i in range(count)))
+            wait_for(
+                lambda: setter.counts["PARAM_VALUE"] + sim.server.limited[PARAM_SET_UNANSWERED] >= count,
+                "every PARAM_SET answered or counted",
+            )
+            wall_s = time.monotonic() - start
+        finally:
+            setter.close()
+        assert sim.vehicle.params["SIM_SPD_XY_MS"] == pytest.approx(1.0 + (count - 1) / 10, rel=1e-6)
+        answered = setter.counts["PARAM_VALUE"]
+        assert PARAM_SET_BURST <= answered <= PARAM_SET_BURST + PARAM_SET_PER_S * wall_s, answered
+        assert sim.server.limited[PARAM_SET_UNANSWERED] == count - answered, dict(sim.server.limited)
 
 
 def test_a_whole_parameter_file_at_once_is_not_limited() -> None:
