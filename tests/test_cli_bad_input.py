@@ -209,3 +209,29 @@ def test_a_bad_value_ends_the_command_with_one_error_line_and_nothing_done(
         assert word in line, f"{line!r} does not say {word!r}"
     assert out.strip() == "", f"work started: {out!r}"
     assert _tree(tmp_path) == before, "something was created for a bad command line"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [*FLY[:1], "--connect", "tcp:arducopter:5760"],
+        [*FLY[:1], "--connect", "tcp:host.docker.internal:5760"],
+        [*FLY[:1], "--connect", "tcp:icsrl_vehicle_1:5760"],
+        [*FLY[:1], "--connect", "udpin:0.0.0.0:14540"],
+        [*FLY[:1], "--connect", TLOG],
+        [*FLY, "--target-latlon=-35.36,149.17", "--threats", "sim:3", "--scale", "measure"],
+        [*FLY, "--target-ne=-800,300", "--set-params", "WPNAV_SPEED=1500,GUID_TIMEOUT=3", "--log", "{tmp}/new"],
+        [*FLY, "--threats", "mqtt://127.0.0.1:1883/icsrl", "--publish", "mqtts://u:p@h:8883/x"],
+        [*TRAIN[:-1], "{tmp}", "--seeds", "0,1", "--tensorboard", "{tmp}/tb"],
+        ["replay", TLOG, "--publish", "udpout:127.0.0.1:14550", "--speed", "4", "--json", "{tmp}/r.json"],
+        ["demo", "--out", "{tmp}/demo", "--seed", "16777215"],
+        ["report", "--out", "{tmp}/a-new-report", "--episodes", "1"],
+    ],
+    ids=_id,
+)
+def test_good_values_still_parse(argv: list[str], tmp_path: Path) -> None:
+    """The layer refuses only what is wrong: the spellings of the docs and the tests parse, and a new
+    output folder under an existing one is fine."""
+    (tmp_path / "a-file").write_text("")
+    icsrl_cli.build_parser().parse_args([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]

@@ -214,12 +214,13 @@ def sim_threats(text: str) -> str:
     return text
 
 
-_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
+_HOST_LABEL = re.compile(r"(?!-)[A-Za-z0-9_-]{1,63}(?<!-)")
+"""One label of a host name (an underscore allowed, as container names have them)."""
 
 
 def check_host(host: str) -> None:
     """A host of a connection string: a dotted IPv4 address (each number 0..255) or a DNS name of
-    letters, digits and hyphens (not resolved here: no wait on a name server at parse time)."""
+    letters, digits, hyphens and underscores (not resolved here: no wait on a name server at parse time)."""
     if not host:
         raise argparse.ArgumentTypeError("no host")
     if re.fullmatch(r"[0-9.]+", host):
