@@ -5,8 +5,9 @@ ArduCopter SITL and PX4 SITL with SIH (``icsrl_mav/sitl.py`` finds the builds: `
 ``ICSRL_PX4_SITL`` or the bundles in ``ICSRL_SITL_BUNDLES``), and, as the reference, ``sim_vehicle``
 in real time at the same speed-up. From the mission's own logs:
 
-- decision intervals (vehicle time between consecutive decisions; the decision step is 1 s):
-  p50 / p99 / max and the share within 5% of the step ("on time");
+- decision lateness (vehicle time from a decision step's time to the decision: fly decides on the
+  first own fix at or after it) p50 / p99 / max, the share within 0.15 s ("on time"), and steps
+  with no decision at all;
 - setpoint gaps (wall time between consecutive setpoints fly sent, from the tlog's stamps) p50 /
   p99 / max, and the largest gap in the vehicle's time (x speed-up) beside its setpoint
   time-out (ArduCopter's GUID_TIMEOUT 3 s; PX4's offboard loss COM_OF_LOSS_T, 1 s x speed-up);
@@ -36,6 +37,9 @@ from icsrl_mav.link.tlog import decode_tlog
 from sim_vehicle.testing import VehicleProcess
 
 DECISION_STEP_S = 1.0
+ON_TIME_S = 0.15
+"""A decision within this much vehicle time of its step counts as on time (one 10 Hz fix interval
+and a half: fly decides on the first fix at or after the step's time)."""
 SEED = {"arducopter": "sim:4711", "px4": "sim:7", "sim_vehicle": "sim:4711"}
 
 
@@ -51,7 +55,11 @@ def fly(address: str, out: Path, scenario: str, threats: str) -> dict[str, Any]:
     if not (out / "summary.json").is_file():
         return {"error": (done.stdout + done.stderr)[-800:], "exit_code": done.returncode, "wall_s": wall_s}
     summary = json.loads((out / "summary.json").read_text())
-    decisions = [json.loads(line)["t_s"] for line in (out / "decisions.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    decisions = [r["t_s"] for r in rows]
+    # lateness: a decision's time past its step's (first decision + step x 1 s); fly decides on the
+    # first own fix at or after that time, so up to one fix interval (0.1 s at 10 Hz) is on time
+    late = [r["t_s"] - (rows[0]["t_s"] + (r["step"] - rows[0]["step"]) * DECISION_STEP_S) for r in rows]
     sent = [
         t_s
         for t_s, m in decode_tlog(out / "flight.tlog")
@@ -68,7 +76,9 @@ def fly(address: str, out: Path, scenario: str, threats: str) -> dict[str, Any]:
         "scale": summary["scale"],
         "wall_s": round(wall_s, 1),
         "decision_interval": percentiles(intervals, "s"),
-        "decisions_on_time": float(np.mean(np.abs(intervals - DECISION_STEP_S) <= 0.05 * DECISION_STEP_S)),
+        "decision_late": percentiles(late, "s"),
+        "decisions_on_time": float(np.mean(np.asarray(late) <= ON_TIME_S)),
+        "steps_skipped": int(rows[-1]["step"] - rows[0]["step"] + 1 - len(rows)),
         "setpoint_gap": percentiles(gaps, "ms"),
     }
 
@@ -95,7 +105,7 @@ def main() -> None:
     vehicles.append(
         ("sim_vehicle", lambda: VehicleProcess([sys.executable, "-m", "sim_vehicle"], "--speedup", f"{args.speedup:g}"))
     )
-    print(f"{'vehicle':12} {'scenario':10} {'outcome':9} {'wall s':>7} {'on time':>8} {'dec. p99 s':>10} "
+    print(f"{'vehicle':12} {'scenario':10} {'outcome':9} {'wall s':>7} {'on time':>8} {'late p99 s':>10} "
           f"{'gap p50 ms':>10} {'gap p99 ms':>10} {'gap max ms':>10} {'drops':>5}")  # fmt: skip
     for kind, start in vehicles:
         for scenario in args.scenarios.split(","):
@@ -106,9 +116,9 @@ def main() -> None:
             if "error" in run:
                 print(f"{kind:12} {scenario:10} failed (exit {run['exit_code']}): {run['error'][-200:]}")
                 continue
-            gap, dec = run["setpoint_gap"], run["decision_interval"]
+            gap, late = run["setpoint_gap"], run["decision_late"]
             print(f"{kind:12} {scenario:10} {run['outcome']:9} {run['wall_s']:7.1f} {run['decisions_on_time']:8.1%} "
-                  f"{dec['p99_s']:10.3f} {gap['p50_ms']:10.1f} {gap['p99_ms']:10.1f} {gap['max_ms']:10.1f} "
+                  f"{late['p99_s']:10.3f} {gap['p50_ms']:10.1f} {gap['p99_ms']:10.1f} {gap['max_ms']:10.1f} "
                   f"{run['link_drops']:5d}")  # fmt: skip
     write_json(args.json, results)
 

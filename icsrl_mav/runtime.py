@@ -406,11 +406,31 @@ class ThreatFeed(Protocol):
 
 
 class MissionPublisher(Protocol):
-    """Decisions and vehicle state also go here (``--publish mqtt://``, link.mqtt.MqttPublisher)."""
+    """Decisions and vehicle state also go here (``--publish mqtt://``, link.mqtt.MqttPublisher;
+    ``--gcs``, link.gcs.GcsForwarder)."""
 
     def decision(self, record: DecisionRecord) -> None: ...
 
     def vehicle(self, session: Session) -> None: ...
+
+
+class _FanOut:
+    def __init__(self, publishers: list[MissionPublisher]) -> None:
+        self.publishers = publishers
+
+    def decision(self, record: DecisionRecord) -> None:
+        for p in self.publishers:
+            p.decision(record)
+
+    def vehicle(self, session: Session) -> None:
+        for p in self.publishers:
+            p.vehicle(session)
+
+
+def fan_out(*publishers: MissionPublisher | None) -> MissionPublisher | None:
+    """One publisher for those given (None for none, the one itself for one)."""
+    given = [p for p in publishers if p is not None]
+    return None if not given else given[0] if len(given) == 1 else _FanOut(given)
 
 
 def fly_mission(

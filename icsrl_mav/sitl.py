@@ -298,10 +298,55 @@ class Px4Sih(_Instance):
     READY_TIMEOUT_S = 60.0
 
     def __init__(
-        self, build: Build, *, speedup: float = 5.0, params: dict[str, str] | None = None, **kw: object
+        self,
+        build: Build,
+        *,
+        speedup: float = 5.0,
+        params: dict[str, str] | None = None,
+        log_topics: dict[str, int] | None = None,
+        **kw: object,
     ) -> None:
         super().__init__(build, speedup=speedup, **kw)  # type: ignore[arg-type]
-        self.params = {"SDLOG_MODE": "-1", **(params or {})}
+        logging = {"SDLOG_MODE": "-1"} if log_topics is None else {"SDLOG_MODE": "0"}  # 0: armed to disarmed
+        self.params = {**logging, **(params or {})}
+        self.log_topics = log_topics
+        """With topics (name -> interval in ms), PX4's logger writes only those (its
+        ``etc/logging/logger_topics.txt``) to ``log/*/*.ulg`` while armed: a small ULog."""
+
+    def _private_etc(self) -> None:
+        """The run folder's own ``etc-private``: links to the build's ``etc``, but for ``logging/logger_topics.txt``
+        (PX4 reads the topic list there and would otherwise take the build's shared folder)."""
+        etc = self.run_dir / "etc-private"  # PX4 links the run folder's etc to the folder it is given
+        etc.mkdir(parents=True, exist_ok=True)
+        source = self.build.path / "etc"
+        for entry in source.iterdir():
+            if entry.name != "logging" and not (etc / entry.name).exists():
+                (etc / entry.name).symlink_to(entry)
+        logging = etc / "logging"
+        logging.mkdir(exist_ok=True)
+        if (source / "logging").is_dir():
+            for entry in (source / "logging").iterdir():
+                if not (logging / entry.name).exists():
+                    (logging / entry.name).symlink_to(entry)
+        topics = "".join(f"{name} {interval_ms}\n" for name, interval_ms in (self.log_topics or {}).items())
+        (logging / "logger_topics.txt").write_text(topics)
+
+    def __enter__(self) -> Px4Sih:
+        if self.log_topics is not None:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self._private_etc()
+        super().__enter__()
+        return self
+
+    def argv(self) -> list[str]:
+        if self.log_topics is not None:  # the run folder's own etc (_private_etc)
+            etc = self.run_dir / "etc-private"
+            return [str(self.build.path / "bin" / "px4"), "-d", str(etc), "-i", str(self.instance)]
+        return [str(self.build.path / "bin" / "px4"), "-d", str(self.build.path / "etc"), "-i", str(self.instance)]
+
+    def logs(self) -> list[Path]:
+        """The ULogs PX4 wrote, oldest first."""
+        return sorted((self.run_dir / "log").rglob("*.ulg"))
 
     def _instance_free(self, n: int) -> bool:
         import socket
@@ -312,9 +357,6 @@ class Px4Sih(_Instance):
             except OSError:
                 return False
         return True
-
-    def argv(self) -> list[str]:
-        return [str(self.build.path / "bin" / "px4"), "-d", str(self.build.path / "etc"), "-i", str(self.instance)]
 
     def env(self) -> dict[str, str]:
         env = super().env()

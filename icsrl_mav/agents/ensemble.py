@@ -10,7 +10,9 @@ dueling head that is identifiable and hence comparable across networks.
 
 Rules (:data:`SWITCH_RULES`): ``max_advantage`` (the paper's), ``max_q`` (argmax over experts
 and actions of Q), ``mean_q`` (argmax of the experts' mean Q; the reported expert is the one with
-the largest advantage on that action), and each expert alone (its own argmax Q).
+the largest advantage on that action), ``scaled_advantage`` (the max over each expert's
+advantages divided by their spread over actions at that state), and each expert alone (its own
+argmax Q).
 
 :class:`EnsemblePolicy` is a :class:`~icsrl_mav.methods.Method`: it receives the *measured*
 hostiles of each decision step (``World.decision_input()`` or the live pipeline's equivalent)
@@ -48,8 +50,12 @@ from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
 
-SWITCH_RULES = ("max_advantage", "max_q", "mean_q")
+SWITCH_RULES = ("max_advantage", "max_q", "mean_q", "scaled_advantage")
 """Combination rules over all experts; an expert's name is also a rule (that expert alone)."""
+SCALED_EPS = 1e-6
+"""``scaled_advantage``: A_k / (std over actions of A_k + eps), so an expert whose rewards are
+larger does not win every state by its scale alone (issue 25's lever, measured beside the paper's
+plain max in docs/training.md)."""
 PA_LEAD_STEPS = 5
 """Decision steps of the lead scored by :meth:`EnsemblePolicy.intent_metrics` (``PA_HORIZON_S`` at 1 s steps)."""
 INTENT_LEADS = (5, 10)
@@ -72,8 +78,10 @@ def switch(q: np.ndarray, value: np.ndarray, rule: str = "max_advantage", names:
     """
     n, e, a = q.shape
     advantage = q - value[:, :, None]
-    if rule in ("max_advantage", "max_q"):
-        score = advantage if rule == "max_advantage" else q
+    if rule in ("max_advantage", "max_q", "scaled_advantage"):
+        score = q if rule == "max_q" else advantage
+        if rule == "scaled_advantage":  # each expert's advantages in units of their spread over actions
+            score = advantage / (advantage.std(axis=2, keepdims=True) + SCALED_EPS)
         flat = score.reshape(n, e * a).argmax(axis=1)
         return SwitchResult(action=flat % a, expert=flat // a)
     if rule == "mean_q":

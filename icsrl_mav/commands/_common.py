@@ -63,6 +63,24 @@ def check_writable(path: Path | None, flag: str) -> None:
         raise ConfigError(f"{flag} {exc}") from None
 
 
+def add_gcs_arguments(parser: Any) -> None:
+    """``--gcs ADDRESS`` and ``--gcs-commands`` (fly and demo): a ground station sees the mission."""
+    parser.add_argument(
+        "--gcs",
+        type=connection(("udpout", "udpin", "tcp")),
+        default=None,
+        metavar="ADDRESS",
+        help="also send a ground station (MAVProxy, QGroundControl) the vehicle's frames, the hostiles as "
+        "ADSB_VEHICLE and each decision as NAMED_VALUE_FLOAT (ics_a, ics_w, ics_exp) with a STATUSTEXT at each "
+        "expert switch and exposure; e.g. udpout:127.0.0.1:14550 for QGroundControl (docs/fly.md)",
+    )
+    parser.add_argument(
+        "--gcs-commands",
+        action="store_true",
+        help="forward what the --gcs ground station sends (commands, mode changes) to the vehicle (default: dropped)",
+    )
+
+
 def add_method_arguments(parser: Any, default_method: str) -> None:
     """``--method NAME`` (any registered method) and ``--policy DIR`` (a learned method's checkpoint)."""
     from icsrl_mav.methods import METHODS

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from icsrl_mav.commands._common import add_method_arguments, int_in, output_dir
+from icsrl_mav.commands._common import add_gcs_arguments, add_method_arguments, int_in, output_dir
 from icsrl_mav.scenario import SCENARIOS
 from sim_vehicle.cli import MAX_SEED as MAX_SIM_SEED
 
@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"scenario and method seed, the vehicle's SIM_SEED (0..{MAX_SIM_SEED}; default: %(default)s)",
     )
     p.add_argument("--scenario", default="static", choices=list(SCENARIOS), help="scenario")
+    add_gcs_arguments(p)
     p.add_argument(
         "--out",
         type=output_dir,
@@ -51,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
 
     from icsrl_mav.commands._common import outcome_text, plural, write_json
+    from icsrl_mav.link.gcs import open_gcs
     from icsrl_mav.methods import get_method
     from icsrl_mav.pipeline import format_expert_usage
     from icsrl_mav.plotting import draw_mission
@@ -69,13 +71,19 @@ def run(args: argparse.Namespace) -> int:
     print(f"demo: {args.method} on sim_vehicle (lockstep, scenario {args.scenario}, seed {args.seed})")
     with VehicleProcess(sim) as vehicle:
         session = open_session(vehicle.address, tlog_path=out / "flight.tlog")
+        gcs = None
         try:
+            gcs = open_gcs(args, session, prefix="demo")
             with (out / "decisions.jsonl").open("w") as log, stop_on_signals() as stop:
                 options = MissionOptions(config, on_exit="land")
                 header = f"{args.method} seed {args.seed} {args.scenario} K=1"
-                result = fly_mission(session, method, options, decision_log=log, stop=stop, say=print, header=header)
+                result = fly_mission(
+                    session, method, options, decision_log=log, stop=stop, say=print, header=header, publisher=gcs
+                )
         finally:
             session.close()
+            if gcs is not None:
+                gcs.close()
     waypoints = World(config, n=1, seed=args.seed).h_waypoints[0]  # the vehicle's world: same seed
     fig, ax = plt.subplots(figsize=(6.4, 7.8))  # the legend goes under the map
     title = f"{get_method(args.method).label} over MAVLink, seed {args.seed}"

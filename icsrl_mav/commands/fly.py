@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from icsrl_mav.commands._common import (
+    add_gcs_arguments,
     add_method_arguments,
     connection,
     float_in,
@@ -65,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also publish decisions and vehicle state to this MQTT broker (PREFIX/decisions, PREFIX/vehicle); "
         "a password may come from $ICSRL_MQTT_PASSWORD",
     )
+    add_gcs_arguments(p)
     p.add_argument(
         "--scenario",
         default="static",
@@ -262,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.commands._common import outcome_text, plural, write_json
     from icsrl_mav.errors import ConfigError, LinkError
     from icsrl_mav.link.autopilot import CommandRefused, UnsupportedVehicle
+    from icsrl_mav.link.gcs import open_gcs
     from icsrl_mav.link.mqtt import open_mqtt
     from icsrl_mav.methods import get_method
     from icsrl_mav.pipeline import format_expert_usage
@@ -270,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
         EXIT_LINK_LOST,
         EXIT_MISSION_FAILED,
         MissionOptions,
+        fan_out,
         fly_mission,
         open_session,
         stop_on_signals,
@@ -328,6 +332,13 @@ def run(args: argparse.Namespace) -> int:
     old_params: dict[str, float] = {}
     decision_log = None
     try:
+        gcs = open_gcs(args, session)
+    except LinkError as exc:
+        session.close()
+        mqtt.close()
+        print(f"icsrl fly: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_ARGS
+    try:
         method = build_method(config, args.seed)
         try:
             old_params = _set_params(session, wanted_params)
@@ -367,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
                     say=print,
                     header=header,
                     feed=mqtt.feed,
-                    publisher=mqtt.publisher,
+                    publisher=fan_out(mqtt.publisher, gcs),
                 )
             except LinkError as exc:
                 print(f"icsrl fly: link lost: {exc}", file=sys.stderr)
@@ -384,9 +395,13 @@ def run(args: argparse.Namespace) -> int:
         _restore_params(session, old_params)
         session.close()
         mqtt.close()
+        if gcs is not None:
+            gcs.close()
     summary = {"method": args.method, "scenario": args.scenario, "connect": args.connect, **result.summary()}
     if mqtt.active:
         summary["mqtt"] = mqtt.summary()
+    if gcs is not None:
+        summary["gcs"] = gcs.summary()
     print(
         f"fly: {outcome_text(result.outcome)} after {result.mission_time_s:.0f} s of mission time, "
         f"{plural(result.decisions, 'decision')}, {plural(result.setpoints_sent, 'setpoint')}, "

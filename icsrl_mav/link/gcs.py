@@ -131,3 +131,22 @@ class GcsForwarder:
 
     def close(self) -> None:
         self.conn.close()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "address": self.address,
+            "forwarded": self.forwarded,
+            "from_gcs": self.from_gcs,
+            "dropped_from_gcs": self.dropped_from_gcs,
+        }
+
+
+def open_gcs(args: Any, session: Any, prefix: str = "fly") -> GcsForwarder | None:
+    """The forwarder of ``--gcs`` (None without it), attached to ``session``."""
+    if getattr(args, "gcs", None) is None:
+        return None
+    gcs = GcsForwarder(args.gcs, forward_commands=args.gcs_commands)
+    gcs.attach(session)
+    commands = " (its commands go to the vehicle)" if args.gcs_commands else ""
+    print(f"{prefix}: ground station at {args.gcs}{commands}")
+    return gcs
