@@ -322,6 +322,10 @@ class SimThreats:
         if self.referee.steps != self.last_step or self.last_step < 0:
             self.last_step = self.referee.steps
             tel.scenario_sources = frozenset({session.conn.mav.srcSystem})
+            if not tel.scenario_exclusive:  # a vehicle's own scenario (sim_vehicle's) is not this mission's
+                tel.scenario_exclusive = True
+                tel.hostiles.clear()
+                tel.scenario.clear()
             frame = NedFrame(tel.home) if tel.home is not None else None
             for msg in self.frames(frame, tel.time_boot_ms):
                 session.log_only(msg)  # packs it with our system id

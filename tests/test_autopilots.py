@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from gcs_station import MavproxyStation, assert_sees_the_mission  # tests/gcs_station.py
 from pymavlink import mavutil
 
 from icsrl_mav import sitl
@@ -57,10 +58,24 @@ def arducopter(arducopter_build: sitl.Build, tmp_path: Path) -> Iterator[sitl.Ar
         yield vehicle
 
 
+ULOG_TOPICS = {
+    "vehicle_local_position": 100,
+    "vehicle_attitude": 100,
+    "vehicle_global_position": 200,
+    "home_position": 1000,
+    "vehicle_status": 200,
+    "trajectory_setpoint": 200,
+}
+"""What PX4's logger writes (topic -> interval in ms): what ``icsrl replay`` reads of a ULog, about
+1 MB for a mission instead of PX4's default 20-90 MB."""
+
+
 @pytest.fixture(scope="module")
 def px4(px4_build: sitl.Build, tmp_path_factory: pytest.TempPathFactory) -> Iterator[sitl.Px4Sih]:
-    """One PX4 instance for the module: its missions fly one after another on it, as a user's do."""
-    with sitl.Px4Sih(px4_build, speedup=SPEEDUP, run_dir=tmp_path_factory.mktemp("px4")) as vehicle:
+    """One PX4 instance for the module: its missions fly one after another on it, as a user's do.
+    Its logger writes a small ULog of each flight, armed to disarmed."""
+    run_dir = tmp_path_factory.mktemp("px4")
+    with sitl.Px4Sih(px4_build, speedup=SPEEDUP, run_dir=run_dir, log_topics=ULOG_TOPICS) as vehicle:
         yield vehicle
 
 
@@ -160,9 +175,18 @@ def _px4_param(px4: sitl.Px4Sih, name: str) -> tuple[float, int]:
     raise AssertionError(f"PX4 did not answer for {name}")
 
 
-def test_px4_sih_flies_two_ics_missions_in_a_row_the_second_after_a_land(px4: sitl.Px4Sih, tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def px4_flights(px4: sitl.Px4Sih, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The two PX4 missions' log folders (each with its summary), flown by the test below."""
+    return {"root": tmp_path_factory.mktemp("px4-flights")}
+
+
+def test_px4_sih_flies_two_ics_missions_in_a_row_the_second_after_a_land(
+    px4: sitl.Px4Sih, px4_flights: dict[str, Path]
+) -> None:
     """Contested first, ending in LAND with an INT32 parameter set for the flight and restored; then a
     static mission on the same instance, from where the first one landed."""
+    tmp_path = px4_flights["root"]
     before, kind = _px4_param(px4, "COM_OBL_RC_ACT")
     assert kind == 6, "COM_OBL_RC_ACT is INT32 on PX4"
     new = 1.0 if before != 1.0 else 2.0
@@ -184,8 +208,68 @@ def test_px4_sih_flies_two_ics_missions_in_a_row_the_second_after_a_land(px4: si
     _replays_bit_for_bit(tmp_path / "first", "sim:7", first)
     assert _px4_param(px4, "COM_OBL_RC_ACT") == (before, 6)
 
-    second, said = _fly(px4.address, tmp_path / "second", "--scenario", "static", "--threats", "sim:7", vehicle=px4)
+    with MavproxyStation(tmp_path) as gcs:  # watched from MAVProxy (--gcs): hostiles and decisions
+        second, said = _fly(
+            px4.address, tmp_path / "second", "--scenario", "static", "--threats", "sim:7", "--gcs", gcs.address,
+            vehicle=px4,
+        )  # fmt: skip
+        gcs.ask_what_it_sees()
+        time.sleep(3.0)
+        assert_sees_the_mission(gcs.output())
     assert "took off to 50 m" in said and "PX4 in OFFBOARD" in said, said
     # it flew its own mission from where it stood, not a finished one: the target was not at hand
     assert second["mission_time_s"] > 60 and second["decisions"] > 60, second
     _replays_bit_for_bit(tmp_path / "second", "sim:7", second)
+    px4_flights["first"], px4_flights["second"] = tmp_path / "first", tmp_path / "second"
+
+
+def _first_flight_ulog(px4: sitl.Px4Sih, px4_flights: dict[str, Path]) -> tuple[Path, Path]:
+    """The ULog PX4 wrote of the first mission (closed when it disarmed after its LAND) and the
+    mission's log folder."""
+    if "first" not in px4_flights:
+        pytest.skip("the PX4 missions were not flown (test_px4_sih_flies_two_ics_missions_in_a_row... failed)")
+    logs = px4.logs()
+    assert logs, f"PX4 wrote no ULog:\n{px4.output()[-2000:]}"
+    return logs[0], px4_flights["first"]
+
+
+def _replay_json(*args: str) -> tuple[int, dict | None, str]:
+    out = Path(args[0]).with_suffix(".replay.json")
+    done = subprocess.run([*REPLAY, *args, "--json", str(out)], capture_output=True, text=True, timeout=120)
+    return done.returncode, json.loads(out.read_text()) if out.is_file() else None, done.stdout + done.stderr
+
+
+def test_a_px4_ulog_replays_with_the_decisions_re_run_and_the_outcome_as_flown(
+    px4: sitl.Px4Sih, px4_flights: dict[str, Path], tmp_path: Path
+) -> None:
+    ulog, flight = _first_flight_ulog(px4, px4_flights)
+    copy = tmp_path / "flight.ulg"
+    copy.write_bytes(ulog.read_bytes())
+    summary = json.loads((flight / "summary.json").read_text())
+    code, replay, said = _replay_json(
+        str(copy), "--decisions", str(flight / "decisions.jsonl"), "--threats", "sim:7", "--scenario", "contested"
+    )
+    assert code == 0 and replay is not None, said
+    print(f"ULog {ulog.stat().st_size} bytes: {replay['frames']} frames, {replay['matched']} of {replay['decisions']} "
+          f"bit for bit, {replay['close']} close, outcome {replay['outcome']}")  # fmt: skip
+    assert replay["decisions"] == summary["decisions"], replay
+    assert replay["outcome"] == summary["outcome"], (replay["outcome"], summary["outcome"])
+    # PX4 logs other samples of its state than it streams: most decisions come out close, not all exact
+    assert replay["close"] >= 0.5 * replay["decisions"], replay["command_error"]
+    assert "OFFBOARD" in said and "LAND" in said, said  # the modes, from vehicle_status
+
+
+def test_a_cut_px4_ulog_is_replayed_to_the_damage_and_named_by_byte_offset(
+    px4: sitl.Px4Sih, px4_flights: dict[str, Path], tmp_path: Path
+) -> None:
+    ulog, _ = _first_flight_ulog(px4, px4_flights)
+    data = ulog.read_bytes()
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(data[: len(data) * 2 // 3 + 1])
+    code, replay, said = _replay_json(str(cut))
+    assert code == 2 and "truncated" in said and "at byte" in said, said
+    assert replay is not None and replay["truncated_at_byte"] is not None and replay["frames"] > 1000, replay
+    not_a_log = tmp_path / "random.ulg"
+    not_a_log.write_bytes(bytes(range(256)) * 8)
+    code, _, said = _replay_json(str(not_a_log))
+    assert code == 2 and "Traceback" not in said and "not a" in said, said

@@ -524,7 +524,10 @@ class ResultBuilder:
             )
         self.target = target
         self.make_method, self.config, self.scale = make_method, config, scale
-        self.telemetry = Telemetry(scenario_sources=frozenset({GCS_SYSTEM_ID}))
+        # with a referee here, the vehicle's own scenario frames (sim_vehicle's) are not the mission's, as in fly
+        self.telemetry = Telemetry(
+            scenario_sources=frozenset({GCS_SYSTEM_ID}), scenario_exclusive=threats_seed is not None
+        )
         self.pipeline: DecisionPipeline | None = None
         self.result = ReplayResult()
         self.pending = list(reversed(decisions)) if decisions is not None else None

@@ -93,6 +93,10 @@ class Telemetry:
     scenario_sources: frozenset[int] = frozenset()
     """Other systems whose ADSB_VEHICLE and NAMED_VALUE_FLOAT count (replay: the hostiles and
     scenario state ``icsrl fly --threats sim:SEED`` logged as the ground station, system 255)."""
+    scenario_exclusive: bool = False
+    """Only :attr:`scenario_sources` give ADSB_VEHICLE and NAMED_VALUE_FLOAT, not the vehicle:
+    ``--threats sim:SEED`` against a vehicle that plays a scenario of its own (``sim_vehicle``),
+    whose hostiles and outcome are not the mission's."""
     check_sequence: bool = False
     """Ignore a vehicle frame that repeats or trails its sender's newest (a live link: the session
     sets it; a log's frames, e.g. a dataflash log's, need not be numbered)."""
@@ -126,9 +130,12 @@ class Telemetry:
                 return  # another ground station, or a companion computer
             if self.target_system is None:
                 self.target_system = src
-        scenario_frame = src in self.scenario_sources and kind in ("ADSB_VEHICLE", "NAMED_VALUE_FLOAT")
+        scenario_kind = kind in ("ADSB_VEHICLE", "NAMED_VALUE_FLOAT")
+        scenario_frame = src in self.scenario_sources and scenario_kind
         if self.target_system is not None and src != self.target_system and not scenario_frame:
             return
+        if self.scenario_exclusive and scenario_kind and not scenario_frame:
+            return  # the vehicle's own scenario: not this mission's
         if self.check_sequence and src == self.target_system and self._behind(msg):  # not our own scenario's
             self.out_of_order += 1
             return
