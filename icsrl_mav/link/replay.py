@@ -63,6 +63,8 @@ from icsrl_mav.link.tlog import (
     frame_length,
     read_tlog_records,
 )
+from icsrl_mav.link.ulog import MAGIC as ULOG_MAGIC
+from icsrl_mav.link.ulog import UlogTruncated, ulog_frames
 from icsrl_mav.methods import Method
 from icsrl_mav.pipeline import DecisionPipeline, DecisionRecord, OwnState, PipelineConfig
 from icsrl_mav.scenario import ScenarioConfig
@@ -164,8 +166,14 @@ def _looks_tlog(head: bytes) -> bool:
     return True
 
 
+def _looks_ulog(head: bytes) -> bool:
+    """A PX4 ULog starts with its magic, ``ULog\x01\x12\x35``."""
+    return head.startswith(ULOG_MAGIC)
+
+
 LOG_FORMATS: dict[str, tuple[Callable[[bytes], bool], Callable[[Path], Iterator[tuple[int, TlogRecord]]]]] = {
     "dataflash": (_looks_dataflash, dataflash_frames),
+    "ulog": (_looks_ulog, ulog_frames),
     "tlog": (_looks_tlog, read_tlog_records),
 }
 """The log formats replay reads, in the order :func:`detect_format` tries them: name -> (a test
@@ -193,11 +201,13 @@ def _unknown_format(path: Path) -> InputError:
     except OSError as exc:
         return InputError(f"cannot read {path}: {exc}")
     if not head:
-        return InputError(f"{path} holds no MAVLink frames (the file is empty); expected a .tlog or a dataflash .bin")
+        return InputError(
+            f"{path} holds no MAVLink frames (the file is empty); expected a .tlog, a dataflash .bin or a .ulg"
+        )
     shown = " ".join(f"{b:02x}" for b in head)
     return InputError(
-        f"{path} is not a tlog or dataflash log: it starts {shown} (a tlog starts with an 8-byte timestamp and "
-        "0xfd or 0xfe, a dataflash log with a3 95 80)"
+        f"{path} is not a tlog or dataflash log: it starts {shown} (a tlog starts with an 8-byte timestamp "
+        "and 0xfd or 0xfe, a dataflash log with a3 95 80; nor a PX4 ULog, 55 4c 6f 67 01 12 35)"
     )
 
 
@@ -355,7 +365,7 @@ class ReplayResult:
 
     def summary(self) -> dict[str, Any]:
         n = len(self.decisions)
-        cut = self.error.offset if isinstance(self.error, TlogTruncated | DataflashTruncated) else None
+        cut = self.error.offset if isinstance(self.error, TlogTruncated | DataflashTruncated | UlogTruncated) else None
         restart = self.error.offset if isinstance(self.error, ClockRestart) else None
         return {
             "decisions": n,
