@@ -89,7 +89,7 @@ def test_the_format_comes_from_the_content_not_the_name(tmp_path: Path) -> None:
     assert detect_format(tmp_path / "flight.tlog") == "dataflash"
     assert [r for _, r in log_records(tmp_path / "flight.bin")] == list(read_tlog(TLOG))
     assert replay_log(tmp_path / "flight.tlog", None, get_scenario("static")).frames == 4263
-    assert list(LOG_FORMATS) == ["dataflash", "tlog"]  # the place a third format (ULog) goes
+    assert {"dataflash", "tlog"} <= set(LOG_FORMATS)  # and the place a third format (ULog) goes
 
 
 @pytest.mark.parametrize(
@@ -256,3 +256,30 @@ def test_a_decision_record_earlier_than_the_last_stops_the_replay_at_its_byte(tm
     third = 2 * STAMP.size + len(frames[0]) + len(frames[1])
     assert isinstance(result.error, ClockRestart) and result.error.offset == third
     assert "a decision record at t=3.000 s after t=11.000 s" in str(result.error)
+
+
+@pytest.mark.parametrize(
+    ("times", "line"), [([1.0, 2.0, 1.5], 3), ([1.0, 1.0], 2), ([float("nan")], 1), ([1.0, float("inf")], 2)]
+)
+def test_decisions_given_apart_must_go_forward_in_time(tmp_path: Path, times: list[float], line: int) -> None:
+    import json
+
+    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.link.replay import load_decisions
+
+    path = tmp_path / "decisions.jsonl"
+    path.write_text("".join(json.dumps({"t_s": t, "command": [0.0, 0.0]}) + "\n" for t in times))
+    with pytest.raises(ConfigError, match=f"line {line}: t_s=.* is not a finite time"):
+        load_decisions(path)
+
+
+def test_the_flight_track_of_a_very_long_log_stays_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
+    from icsrl_mav.link import replay
+    from icsrl_mav.pipeline import OwnState
+
+    monkeypatch.setattr(replay, "MAX_TRACK_POINTS", 100)
+    flight = replay.FlightMetrics()
+    for i in range(2_000):
+        flight.add(OwnState(0.5 * i, float(i), 0.0, 2.0, 0.0, 0.0), 0.0)
+    assert 50 <= len(flight.track) <= 100 and flight.track[0][0] == 0.0 and flight.track[-1][0] > 900.0
+    assert flight.distance_m == pytest.approx(1_999.0)

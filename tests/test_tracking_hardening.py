@@ -308,3 +308,18 @@ def test_batch_tracker_refuses_a_restart_mask_of_the_wrong_shape() -> None:
             tracker.reset(np.ones(n + 1, bool))
         with pytest.raises(InputError, match="drop: mask"):
             tracker.drop(np.ones((n, 3), bool))
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_batch_tracker_refuses_arguments_that_are_not_numeric_arrays_by_name(n: int) -> None:
+    from icsrl_mav.errors import InputError
+    from icsrl_mav.tracking import BatchTracker
+
+    tracker = BatchTracker(n, 2)
+    pos, valid = np.zeros((n, 2, 2)), np.ones((n, 2), dtype=bool)
+    for t_s, p, v in ((["abc"] * n, pos, None), (np.zeros(n), [[["x", 1]] * 2] * n, None), (np.zeros(n), pos, "v")):
+        with pytest.raises(InputError, match=r"BatchTracker\.update"):
+            tracker.update(t_s, p, v, valid)
+    with pytest.raises(InputError, match="t_s"):
+        tracker.update(None, pos, None, valid)  # type: ignore[arg-type]
+    assert np.isnan(tracker.t_s).all()

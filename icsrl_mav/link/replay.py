@@ -115,7 +115,8 @@ def decode_decision(msg: mav.MAVLink_message) -> RecordedDecision | None:
 def load_decisions(path: Path | str) -> tuple[list[RecordedDecision], float | None]:
     """The decisions of an ``icsrl fly`` decision log (``decisions.jsonl``) and its scale K.
 
-    Raises :class:`ConfigError` naming the file and line of anything that is not one.
+    Raises :class:`ConfigError` naming the file and line of anything that is not one, or of a
+    decision whose time is not finite or not after the one before (the pipeline decides forward).
     """
     import json
 
@@ -136,6 +137,10 @@ def load_decisions(path: Path | str) -> tuple[list[RecordedDecision], float | No
             scale = float(row.get("scale", 1.0)) if scale is None else scale
         except (ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"--decisions {path}, line {number}: not an icsrl fly decision ({exc!r})") from None
+        t_s = out[-1].t_s
+        if not math.isfinite(t_s) or (len(out) > 1 and not t_s > out[-2].t_s):
+            before = f" after the previous decision's t_s={out[-2].t_s}" if len(out) > 1 else ""
+            raise ConfigError(f"--decisions {path}, line {number}: t_s={t_s} is not a finite time{before}")
     if not out:
         raise ConfigError(f"--decisions {path}: no decisions in it")
     return out, scale
@@ -282,8 +287,10 @@ class FlightMetrics:
     mode_names: list[str] = field(default_factory=list)
     """Their names (``GUIDED``, ``OFFBOARD``, ..., :func:`~icsrl_mav.link.autopilot.mode_name`)."""
     track: list[tuple[float, float, float]] = field(default_factory=list)
-    """``(t_s, north_m, east_m)`` local NED, at most every :data:`TRACK_EVERY_S`."""
+    """``(t_s, north_m, east_m)`` local NED, at most every :data:`TRACK_EVERY_S`; at most
+    :data:`MAX_TRACK_POINTS` (a longer flight keeps every other point and doubles the spacing)."""
     _last: OwnState | None = None
+    _track_every_s: float | None = None
 
     def add(self, own: OwnState, down_m: float) -> None:
         if self._last is not None and own.t_s <= self._last.t_s:
@@ -294,8 +301,11 @@ class FlightMetrics:
                 self.distance_m += step_m  # a faster jump is a change of frame (home arriving after a fix)
         if self.first_t_s is None:
             self.first_t_s = own.t_s
-        if not self.track or own.t_s - self.track[-1][0] >= TRACK_EVERY_S:
+        every = self._track_every_s or TRACK_EVERY_S
+        if not self.track or own.t_s - self.track[-1][0] >= every:
             self.track.append((own.t_s, own.north_m, own.east_m))
+            if len(self.track) > MAX_TRACK_POINTS:
+                self.track, self._track_every_s = self.track[::2], 2 * every
         self.last_t_s = own.t_s
         self.max_speed_m_s = max(self.max_speed_m_s, own.speed_m_s)
         self.max_altitude_m = max(self.max_altitude_m, -down_m)
@@ -320,6 +330,8 @@ class FlightMetrics:
 
 
 TRACK_EVERY_S = 0.5
+MAX_TRACK_POINTS = 100_000
+"""The drawn track's bound: 14 hours of flight at :data:`TRACK_EVERY_S` (memory stays bounded)."""
 MAX_FLOWN_SPEED_M_S = 150.0
 """A position jump faster than this is not flown (a log that starts mid-flight converts its first
 GLOBAL_POSITION_INT about that fix until HOME_POSITION arrives)."""
@@ -491,7 +503,7 @@ replay_tlog = replay_log
 class _ClockWatch:
     """Raises :class:`ClockRestart` at the first message whose sender's clock went back: its
     ``time_boot_ms`` more than :data:`CLOCK_RESTART_S` below the latest of that sender (system,
-    component), or one of our decision records earlier than the previous one (the pipeline
+    component), or one of our decision records not later than the previous one (the pipeline
     decides forward in time only)."""
 
     def __init__(self, path: Path | str) -> None:
@@ -511,7 +523,7 @@ class _ClockWatch:
         elif msg.get_srcSystem() == GCS_SYSTEM_ID and msg.get_type() == "MEMORY_VECT":
             decision = decode_decision(msg)
             if decision is not None:
-                if self.decision_s is not None and decision.t_s < self.decision_s:
+                if self.decision_s is not None and not decision.t_s > self.decision_s:  # NaN too
                     raise ClockRestart(self.path, offset, "a decision record", self.decision_s, decision.t_s)
                 self.decision_s = decision.t_s
 

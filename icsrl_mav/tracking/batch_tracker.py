@@ -101,16 +101,21 @@ class BatchTracker:
         than the world's previous scan (nothing is changed then).
         """
         n, k, c = self.n, self.k, self.config
-        t_s = np.asarray(t_s, dtype=float)
-        pos_m = np.asarray(pos_m, dtype=float)
-        valid = np.asarray(valid, dtype=bool)
+        try:
+            t_s = np.asarray(t_s, dtype=float)
+            pos_m = np.asarray(pos_m, dtype=float)
+            valid = np.asarray(valid, dtype=bool)
+            if vel_m_s is not None:
+                vel_m_s = np.asarray(vel_m_s, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError(
+                f"BatchTracker.update: t_s, pos_m, vel_m_s and valid must be numeric arrays: {exc}"
+            ) from None
         if t_s.shape != (n,) or np.shape(pos_m) != (n, k, 2) or valid.shape != (n, k):
             raise InputError(
                 f"BatchTracker.update: need t_s ({n},), pos_m ({n}, {k}, 2), valid ({n}, {k}); "
                 f"got {t_s.shape}, {np.shape(pos_m)}, {valid.shape}"
             )
-        if vel_m_s is not None:
-            vel_m_s = np.asarray(vel_m_s, dtype=float)
         if vel_m_s is not None and vel_m_s.shape != (n, k, 2):
             raise InputError(f"BatchTracker.update: vel_m_s must be ({n}, {k}, 2), got {np.shape(vel_m_s)}")
         if restart is not None:
