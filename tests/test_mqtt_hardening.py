@@ -6,6 +6,9 @@
   tracks kept, each forgotten ``track_ttl_s`` after its last report, newcomers beyond the cap
   refused (``too_many_tracks``), the parsing per loop tick bounded, the inbox dropping its oldest.
 
+- publishing from several threads while the MQTT thread drains (issue 26: the outbox raised
+  "deque mutated during iteration"): the outbox is behind a lock, nothing lost or raised.
+
 The pure cases first, then the same through a real Mosquitto (tests/mosquitto.py, loopback).
 """
 
@@ -14,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import json
 import random
+import sys
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -245,3 +249,41 @@ def test_a_flood_of_distinct_icaos_stays_bounded_and_real_tracks_come_through(br
     assert ages[-1] < 1.0, f"a real track's latest report was {ages[-1]:.2f} s old (limit 1 s)"
     assert max_ms < 150.0, f"report() took {max_ms:.0f} ms in one tick (limit 150 ms; budget 20 ms)"
     assert MAX_MESSAGES_PER_TICK * 20 >= FLOOD_RATE_HZ  # the loop can parse the flood's rate
+
+
+HAMMER_THREADS = 4
+HAMMER_EACH = 3_000
+
+
+def _hammer(link: MqttLink, qos: int, n: int, errors: list[BaseException]) -> None:
+    try:
+        for i in range(n):
+            link.publish(f"icsrl/tracks/{i % 0x1000:06X}", b"{}", qos=qos)
+    except BaseException as exc:  # what the old outbox raised on the caller's thread
+        errors.append(exc)
+
+
+def test_publish_from_threads_while_the_loop_drains_loses_nothing_and_raises_nothing(broker: Mosquitto) -> None:
+    """Issue 26: ``publish()`` scanned and deleted from the outbox by index on the caller's thread
+    while the MQTT thread popped from it ("deque mutated during iteration"). QoS 1 messages at the
+    head make the scan long; a short switch interval lets the threads cut into each other often."""
+    link = MqttLink(MqttConfig.from_url(broker.url("icsrl"), outbox_size=200), role="test-hammer").start()
+    errors: list[BaseException] = []
+    threads = [threading.Thread(target=_hammer, args=(link, 1, HAMMER_EACH // 10, errors))]
+    threads += [threading.Thread(target=_hammer, args=(link, 0, HAMMER_EACH, errors)) for _ in range(HAMMER_THREADS)]
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    try:
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60.0)
+    finally:
+        sys.setswitchinterval(interval)
+        link.close()
+    queued = HAMMER_EACH // 10 + HAMMER_THREADS * HAMMER_EACH
+    assert not errors, f"publish() raised on its caller's thread: {errors[0]!r} ({len(errors)} threads)"
+    assert link.sent + link.dropped_outgoing + len(link._outbox) == queued, (
+        f"{link.sent} sent + {link.dropped_outgoing} dropped + {len(link._outbox)} left != {queued} queued"
+    )
+    assert link.dropped_outgoing > 0, "the outbox never filled: the test did not race publish() against the loop"

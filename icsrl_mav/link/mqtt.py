@@ -7,8 +7,9 @@ loop and hands messages over through thread-safe queues:
 
 - received messages (topic, payload, wall time) wait in a bounded inbox for :meth:`MqttLink.drain`,
   which drops its oldest message when full (counted in :attr:`MqttLink.dropped_incoming`);
-- :meth:`MqttLink.publish` queues a message; QoS 0 streams drop their oldest message when the
-  outbox is full (a broker that is away must not grow our memory);
+- :meth:`MqttLink.publish` queues a message (from any thread: the outbox is behind a lock); QoS 0
+  streams drop their oldest message when the outbox is full (a broker that is away must not grow
+  our memory);
 - a retained status topic ``PREFIX/status/<client id>`` says ``online`` on every connect; the
   broker publishes the Last Will, ``offline`` (retained), when we vanish, and :meth:`MqttLink.close`
   says ``offline`` itself; QoS 1 for it, QoS 0 for tracks, decisions and vehicle state;
@@ -253,6 +254,11 @@ class MqttLink:
         self._inbox: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=config.inbox_size)
         self._priority: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=PRIORITY_INBOX_SIZE)
         self._outbox: collections.deque[_Outgoing] = collections.deque()
+        self._outbox_lock = threading.Lock()
+        """Guards :attr:`_outbox`: :meth:`publish` (any thread) scans and deletes in it while the
+        MQTT thread takes from its head (issue 26: "deque mutated during iteration")."""
+        self.sent = 0
+        """Messages handed to the broker connection (each counted once, after its send)."""
         self._events: collections.deque[str] = collections.deque(maxlen=100)
         self._error: str | None = None
         self._fatal = threading.Event()
@@ -284,15 +290,22 @@ class MqttLink:
         return self
 
     def publish(self, topic: str, payload: bytes, qos: int = QOS_STREAM, retain: bool = False) -> None:
-        """Queue a message (never blocks); the oldest queued QoS 0 message goes when the outbox is full."""
-        if len(self._outbox) >= self.config.outbox_size:
-            for i, item in enumerate(self._outbox):
-                if item.qos == 0:
-                    del self._outbox[i]
-                    self.dropped_outgoing += 1
-                    break
-        self._outbox.append(_Outgoing(topic, payload, qos, retain))
+        """Queue a message (never blocks for long; safe from any thread); the oldest queued QoS 0
+        message goes when the outbox is full."""
+        item = _Outgoing(topic, payload, qos, retain)
+        with self._outbox_lock:
+            if len(self._outbox) >= self.config.outbox_size:
+                self._drop_oldest_stream_message()
+            self._outbox.append(item)
         self._call(lambda: self._wake.set() if self._wake is not None else None)
+
+    def _drop_oldest_stream_message(self) -> None:
+        """With :attr:`_outbox_lock` held: drop the oldest QoS 0 message queued, if any."""
+        for i, queued in enumerate(self._outbox):
+            if queued.qos == QOS_STREAM:
+                del self._outbox[i]
+                self.dropped_outgoing += 1
+                return
 
     def drain(self, max_messages: int | None = None) -> list[tuple[str, bytes, float]]:
         """The messages received since the last call, oldest first, at most ``max_messages``:
@@ -430,11 +443,20 @@ class MqttLink:
             await self._flush(client)
 
     async def _flush(self, client: Any) -> None:
-        while self._outbox:
-            item = self._outbox[0]
-            await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
-            if self._outbox and self._outbox[0] is item:
-                self._outbox.popleft()
+        """Send the outbox, oldest first. The message in flight is out of the outbox (no other
+        thread can drop it meanwhile) and goes back to its head when the send fails."""
+        while True:
+            with self._outbox_lock:
+                if not self._outbox:
+                    return
+                item = self._outbox.popleft()
+            try:
+                await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
+            except BaseException:  # lost broker, or close(): sent after the reconnect, or by close's flush
+                with self._outbox_lock:
+                    self._outbox.appendleft(item)
+                raise
+            self.sent += 1
 
     def _lost(self, why: str, fatal: bool = False) -> None:
         self.connected.clear()
