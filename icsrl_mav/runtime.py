@@ -507,10 +507,15 @@ def fly_mission(
                 threats.report(session)
             origin = tel.origin_ne_m()
         if tel.own is None or tel.mission() is None or origin is None:
-            raise autopilot.UnsupportedVehicle(
-                "no own state or no scenario state from the vehicle within 5 s: --threats mavlink needs sim_vehicle's "
-                "scenario telemetry; fly other autopilots with --threats sim:SEED"
+            got = (("own position", tel.own), ("target", tel.mission()), ("origin", origin))
+            missing = ", ".join(name for name, value in got if value is None)
+            hint = (
+                "the vehicle sends no LOCAL_POSITION_NED"
+                if threats is not None
+                else "--threats mavlink needs sim_vehicle's scenario telemetry; "
+                "fly other autopilots with --threats sim:SEED"
             )
+            raise autopilot.UnsupportedVehicle(f"no {missing} within 5 s of vehicle time: {hint}")
         result.origin_ne_m = origin
         pipeline = DecisionPipeline(PipelineConfig(c, origin, scale=options.scale, icao_base=SIM_ICAO_BASE), method)
         integrator = CommandIntegrator(c, options.scale)

@@ -86,3 +86,32 @@ def test_what_the_ground_station_sends_reaches_the_vehicle_only_with_gcs_command
         else:
             assert result["gcs"]["dropped_from_gcs"] >= 1 and "not forwarded to the vehicle" in text, text[-2000:]
             assert result["outcome"] in ("interrupted", "success", "shot_down", "timeout", "out_of_area"), result
+
+
+def test_forwarding_our_own_frames_leaves_them_as_the_session_packed_them() -> None:
+    """The forwarder re-packs our frames as the vehicle's for the ground station, on a copy: the
+    session decodes the buffer it packed (sim threats' scenario frames are known by our system id;
+    when the forwarder re-packed them in place, PX4 + ``--threats sim:SEED`` + ``--gcs`` ended with
+    "no target, origin within 5 s")."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from icsrl_mav.link.gcs import GcsForwarder
+
+    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    station.bind(("127.0.0.1", 0))
+    station.settimeout(5.0)
+    forwarder = GcsForwarder(f"udpout:127.0.0.1:{station.getsockname()[1]}", say=lambda _: None)
+    try:
+        ours = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        msg = mav.MAVLink_named_value_float_message(1000, b"tgt_n_m", 12.5)
+        packed = bytes(msg.pack(ours))
+        forwarder.mirror(msg, False)
+        assert bytes(msg.get_msgbuf()) == packed and msg.get_srcSystem() == 255
+        got = mav.MAVLink(None).decode(bytearray(station.recv(512)))
+        assert (got.get_type(), got.name, got.value) == ("NAMED_VALUE_FLOAT", "tgt_n_m", 12.5)
+        assert got.get_srcSystem() == 1  # as the vehicle's (none attached: system 1)
+    finally:
+        forwarder.close()
+        station.close()

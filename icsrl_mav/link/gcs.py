@@ -18,6 +18,7 @@ ground station sends (its HEARTBEAT, commands, parameter requests) goes to the v
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Any
 
@@ -78,7 +79,8 @@ class GcsForwarder:
         v = None if self._session is None else self._session.telemetry.vehicle
         if v is not None:
             self.encoder.srcSystem = v.system_id
-        self._write(bytes(msg.pack(self.encoder)))
+        # Packed as a copy: ``msg`` is the session's (its buffer is what the session decodes and logs).
+        self._write(bytes(copy.copy(msg).pack(self.encoder)))
 
     def _t_ms(self) -> int:
         return 0 if self._session is None else int(self._session.telemetry.time_boot_ms)
