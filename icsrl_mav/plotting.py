@@ -66,8 +66,12 @@ def draw_trajectory(
     )
     ax.plot([last_t[1]], [last_t[0]], marker="*", color="tab:green", markersize=9, linestyle="none", label="target")
 
+    # each kind of mark is labelled once, on the first hostile that has it (none: a log without them)
+    first_loop = next((k for k, w in enumerate(trajectory.waypoints) if np.isfinite(w).all()), None)
+    seen = np.isfinite(trajectory.hostiles[..., 0]).any(axis=0)
+    first_seen = int(np.argmax(seen)) if seen.any() else None
     for k in range(trajectory.hostiles.shape[1]):
-        first = k == 0
+        first = k == first_seen
         loop = trajectory.waypoints[k][:, ::-1]  # (4, 2) as (east, north)
         if np.isfinite(loop).all():
             ax.add_patch(
@@ -78,12 +82,12 @@ def draw_trajectory(
                     edgecolor="tab:orange",
                     linestyle=":",
                     linewidth=0.8,
-                    label="patrol loop" if first else None,
+                    label="patrol loop" if k == first_loop else None,
                 )
             )
         track = trajectory.hostiles[:, k]
         ax.plot(track[:, 1], track[:, 0], color="tab:orange", linewidth=0.9, label="hostile track" if first else None)
-        end = track[-1]
+        end = track[np.flatnonzero(np.isfinite(track[:, 0]))[-1]] if seen[k] else track[-1]  # a flight: last seen
         label = "hostile at the end" if first else None
         ax.plot([end[1]], [end[0]], marker="^", color="tab:orange", markersize=5, linestyle="none", label=label)
         if circles:
@@ -277,3 +281,84 @@ def draw_track(ax: Any, track: list[tuple[float, float, float]], *, title: str |
     ax.plot([east[-1]], [north[-1]], marker="X", color="black", markersize=8, linestyle="none", label="end")
     ax.set_title(f"{title + ': ' if title else ''}{t[-1] - t[0]:.0f} s of vehicle time", fontsize=9)
     ax.legend(loc="lower right", fontsize=7)
+
+
+def exposed_spans(t_s: np.ndarray, exposed: np.ndarray, step_s: float) -> list[tuple[float, float]]:
+    """``(start, end)`` of each run of consecutive exposed decisions at times ``t_s``, a run ending
+    one decision step (``step_s``) after its last exposed decision."""
+    spans: list[tuple[float, float]] = []
+    for i in np.flatnonzero(exposed):
+        if spans and i > 0 and exposed[i - 1]:
+            spans[-1] = (spans[-1][0], float(t_s[i]) + step_s)
+        else:
+            spans.append((float(t_s[i]), float(t_s[i]) + step_s))
+    return spans
+
+
+def draw_profile(
+    ax_speed: Any,
+    ax_altitude: Any,
+    profile: Sequence[tuple[float, float, float]],
+    *,
+    t0_s: float,
+    exposed_s: Sequence[tuple[float, float]] = (),
+    decisions_s: tuple[float, float] | None = None,
+) -> None:
+    """Speed and altitude over time: ``profile`` is ``(t_s, speed_m_s, altitude_m)`` in vehicle time
+    (horizontal ground speed, height above home), drawn against ``t_s - t0_s``. ``exposed_s``
+    (vehicle-time spans inside a detection radius) are shaded red on both; ``decisions_s`` (the first
+    and last decision's times) marks the mission flown by the method."""
+    if not profile:
+        ax_speed.set_title("no position in the log", fontsize=9)
+        return
+    t, speed, altitude = (np.array(v) for v in zip(*profile, strict=True))
+    ax_speed.plot(t - t0_s, speed, color="tab:blue", linewidth=1.0, label="ground speed")
+    ax_altitude.plot(t - t0_s, altitude, color="tab:brown", linewidth=1.0, label="altitude above home")
+    for ax in (ax_speed, ax_altitude):
+        labelled = ax is ax_speed  # one legend, on the speed panel: the marks are the same on both
+        for k, (start, end) in enumerate(exposed_s):
+            label = "exposed (inside a detection radius)" if labelled and k == 0 else None
+            ax.axvspan(start - t0_s, end - t0_s, color="tab:red", alpha=0.2, linewidth=0, label=label)
+        if decisions_s is not None:
+            for k, at in enumerate(decisions_s):
+                label = "first and last decision" if labelled and k == 0 else None
+                ax.axvline(at - t0_s, color="gray", linestyle="--", linewidth=0.8, label=label)
+        ax.grid(True, linewidth=0.3)
+        ax.ticklabel_format(axis="y", useOffset=False)  # a steady cruise reads as its value, not +2.5e1
+    # from zero, so that a steady value reads as steady; a log that starts in the air shows it
+    ax_speed.set_ylim(0.0, max(1.0, 1.25 * float(speed.max())))
+    ax_altitude.set_ylim(min(0.0, float(altitude.min())), max(1.0, 1.15 * float(altitude.max())))
+    ax_speed.legend(loc="lower center", ncol=3, fontsize=7)
+    ax_speed.set_ylabel("speed (m/s)")
+    ax_altitude.set_ylabel("altitude (m)")
+    ax_altitude.set_xlabel("vehicle time since the log's first position (s)")
+    ax_speed.tick_params(labelbottom=False)
+
+
+def draw_replay(fig: Any, result: Any, config: ScenarioConfig, *, title: str) -> tuple[Any, Any, Any]:
+    """The picture of ``icsrl replay --plot`` on ``fig``, any log format
+    (``icsrl_mav.link.replay.ReplayResult``): the map as :func:`draw_mission` draws a flown mission
+    (``fly``, ``demo``), or :func:`draw_track` for a log without decisions, over the speed and
+    altitude of the whole log against time (:func:`draw_profile`, exposures shaded). Returns the
+    axes: map, speed, altitude."""
+    grid = fig.add_gridspec(3, 1, height_ratios=(5.0, 1.0, 1.0))
+    ax_map = fig.add_subplot(grid[0])
+    ax_speed = fig.add_subplot(grid[1])
+    ax_altitude = fig.add_subplot(grid[2], sharex=ax_speed)
+    flight = result.flight
+    exposed_s: list[tuple[float, float]] = []
+    decisions_s = None
+    if result.records:
+        draw_mission(
+            ax_map, result.records, config, result.outcome, result.waypoints, title=title,
+            duration_s=result.mission_time_s,
+        )  # fmt: skip
+        t_s = np.array([r.t_s for r in result.records])
+        exposed = flight_from_records(result.records, config, 0, result.waypoints)[2]
+        exposed_s = exposed_spans(t_s, exposed, config.dt_s)
+        decisions_s = (float(t_s[0]), float(t_s[-1]))
+    else:
+        draw_track(ax_map, flight.track, title=title)
+    t0_s = flight.first_t_s if flight.first_t_s is not None else 0.0
+    draw_profile(ax_speed, ax_altitude, flight.profile, t0_s=t0_s, exposed_s=exposed_s, decisions_s=decisions_s)
+    return ax_map, ax_speed, ax_altitude

@@ -136,3 +136,50 @@ def test_expert_usage_is_counted_by_the_experts_names() -> None:
     assert usage[method.names[records[0].expert]] >= 1
     assert format_expert_usage(usage) == " / ".join(f"{n} {usage[n]}" for n in usage) + " decisions"
     assert summarise_experts([]) == {} and format_expert_usage({}) == "none"
+
+
+def test_exposed_runs_become_time_spans_one_decision_step_long_past_their_last() -> None:
+    from icsrl_mav.plotting import exposed_spans
+
+    t = np.array([10.0, 11.0, 12.0, 13.0, 14.0, 15.0])
+    assert exposed_spans(t, np.array([False, True, True, False, True, False]), 1.0) == [(11.0, 13.0), (14.0, 15.0)]
+    assert exposed_spans(t, np.array([True, False, False, False, False, True]), 0.5) == [(10.0, 10.5), (15.0, 15.5)]
+    assert exposed_spans(t, np.zeros(6, dtype=bool), 1.0) == []
+
+
+def test_a_hostile_is_marked_where_last_seen_and_unseen_ones_get_no_legend_entry() -> None:
+    config = get_scenario("static")
+    trajectory = _flight(config)
+    trajectory.hostiles[:, 0] = np.nan
+    trajectory.hostiles[1:3, 2] = [[3000.0, 2500.0], [3100.0, 2600.0]]  # hostile 2 seen twice, then lost
+    fig, ax = plt.subplots()
+    draw_flight(ax, trajectory, config)
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    end = [line for line in ax.get_lines() if line.get_label() == "hostile at the end"]
+    plt.close(fig)
+    assert len(end) == 1 and (end[0].get_xdata()[0], end[0].get_ydata()[0]) == (2600.0, 3100.0)  # east, north
+    assert texts.count("hostile track") == 1, texts
+    hidden = ", ".join(str(k) for k in range(config.n_hostiles) if k != 2)
+    assert f"hostiles {hidden}: never seen, so not drawn" in texts, texts
+
+    trajectory.hostiles[:] = np.nan  # none seen: no hostile marks in the legend at all
+    fig, ax = plt.subplots()
+    draw_flight(ax, trajectory, config)
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    plt.close(fig)
+    assert not {"hostile track", "hostile at the end"} & set(texts), texts
+
+
+def test_the_drawn_speed_and_altitude_stay_paired_with_the_track_when_a_long_flight_is_thinned(
+    monkeypatch: Any,
+) -> None:
+    from icsrl_mav.link import replay
+
+    monkeypatch.setattr(replay, "MAX_TRACK_POINTS", 8)
+    flight = replay.FlightMetrics()
+    for i in range(40):  # 20 s at 2 m/s north, climbing 1 m/s: a point every TRACK_EVERY_S, then fewer
+        t = i * replay.TRACK_EVERY_S
+        flight.add(OwnState(t, 2.0 * t, 0.0, 2.0, 0.0, 0.0), -t)
+    assert 4 <= len(flight.track) <= 8 and len(flight.profile) == len(flight.track)
+    for (t, north, _), (t2, speed, altitude) in zip(flight.track, flight.profile, strict=True):
+        assert t2 == t and speed == 2.0 and altitude == t and north == 2.0 * t

@@ -68,6 +68,25 @@ def test_replay_of_our_own_tlog_is_bit_exact(flights: dict[str, Path], name: str
     assert (folder / "r.png").stat().st_size > 0
 
 
+def test_the_plot_of_our_tlog_draws_the_mission_and_its_take_off_over_time(flights: dict[str, Path]) -> None:
+    """``--plot`` draws what the log holds (tests/replay_figure.py): the pso mission against the
+    vehicle's hostiles as the demo picture draws it, and the climb to the take-off height."""
+    from replay_figure import check_replay_figure  # tests/replay_figure.py
+
+    from icsrl_mav.link.replay import replay_log
+    from icsrl_mav.methods import get_method
+    from icsrl_mav.scenario import get_scenario
+
+    config = get_scenario("static")
+    build = get_method("pso").builder(None)
+    result = replay_log(flights["mavlink"] / "flight.tlog", lambda: build(config, 4), config)
+    assert len(result.records) == json.loads((flights["mavlink"] / "s.json").read_text())["decisions"]
+    drawn = check_replay_figure(result, config)
+    altitude = [a for _, _, a in result.flight.profile]
+    assert altitude[0] < 5.0 and max(altitude) > 40.0, (altitude[0], max(altitude))  # from the ground up
+    assert drawn["axes"][0].get_xlim() == (0.0, config.area_m)  # the mission in the area frame
+
+
 def test_replaying_another_method_shows_where_it_would_have_decided_otherwise(flights: dict[str, Path]) -> None:
     folder = flights["mavlink"]
     done = icsrl("replay", str(folder / "flight.tlog"), "--method", "straight", "--json", str(folder / "o.json"))

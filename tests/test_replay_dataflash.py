@@ -100,6 +100,26 @@ def test_a_bin_without_decisions_reports_the_flight_and_plots_it(tmp_path: Path)
     assert (tmp_path / "r.png").stat().st_size > 0
 
 
+def test_the_plot_of_the_bin_draws_its_decisions_exposure_speed_and_altitude_over_time() -> None:
+    """``--plot`` of the .bin with its decisions and referee, and without: what is drawn is the log's
+    (tests/replay_figure.py): the mission as the demo draws it, the EKF's speed and height over time."""
+    from replay_figure import check_replay_figure  # tests/replay_figure.py
+
+    from icsrl_mav.link.replay import load_decisions, replay_log
+    from icsrl_mav.methods import get_method
+    from icsrl_mav.scenario import get_scenario
+
+    config = get_scenario("static")
+    decisions, scale = load_decisions(DECISIONS)
+    build = get_method("pso").builder(None)
+    result = replay_log(BIN, lambda: build(config, 0), config, scale or 1.0, decisions=decisions, threats_seed=4)
+    drawn = check_replay_figure(result, config)
+    assert result.exposure_events == 1 and len(drawn["spans"]) >= 1, drawn["spans"]  # the one exposure, shaded
+    cruise = [a for t, _, a in result.flight.profile if drawn["spans"][0][0] <= t <= drawn["spans"][0][1]]
+    assert min(cruise) > 24.0 and max(cruise) < 26.0, cruise  # exposed while cruising at --takeoff-alt 25
+    check_replay_figure(replay_log(BIN, None, config), config)
+
+
 def test_a_cut_bin_is_replayed_up_to_the_cut_and_names_its_byte_offset(tmp_path: Path) -> None:
     data = BIN.read_bytes()
     offsets = [m.offset for m in read_dataflash(BIN)]

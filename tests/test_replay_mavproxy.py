@@ -56,6 +56,27 @@ def test_without_decisions_the_flight_is_reported(tmp_path: Path) -> None:
     assert (tmp_path / "r.png").stat().st_size > 0
 
 
+def test_the_plot_of_mavproxys_log_draws_the_flight_from_it() -> None:
+    """``--plot`` of another station's tlog, with the flight's decisions and without: what is drawn
+    is the log's (tests/replay_figure.py); the window is a cruise at 25 m/s, 50 m up."""
+    from replay_figure import check_replay_figure  # tests/replay_figure.py
+
+    from icsrl_mav.link.replay import load_decisions, replay_log
+    from icsrl_mav.methods import get_method
+    from icsrl_mav.scenario import get_scenario
+
+    config = get_scenario("static")
+    decisions, scale = load_decisions(DECISIONS)
+    build = get_method("straight").builder(None)
+    result = replay_log(TLOG, lambda: build(config, 2), config, scale or 1.0, decisions=decisions)
+    assert len(result.records) == 67
+    check_replay_figure(result, config)
+    bare = replay_log(TLOG, None, config)
+    check_replay_figure(bare, config)
+    _, speed, altitude = zip(*bare.flight.profile, strict=True)
+    assert min(speed[1:]) > 24.0 and max(speed) < 26.0 and min(altitude) > 49.0 and max(altitude) < 51.0
+
+
 def test_rerunning_a_method_needs_the_decision_times() -> None:
     done = icsrl("replay", str(TLOG), "--method", "pso")
     assert done.returncode == 2 and "give --decisions" in done.stderr, done.stderr

@@ -212,22 +212,10 @@ def _plot(path: Path, result: Any, config: Any, method: str | None, scale: float
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from icsrl_mav.plotting import draw_mission, draw_track
+    from icsrl_mav.plotting import draw_replay
 
-    fig, ax = plt.subplots(figsize=(6.4, 7.8))  # the legend goes under the map
-    if result.records:
-        draw_mission(
-            ax,
-            result.records,
-            config,
-            result.outcome,
-            result.waypoints,
-            title=f"replay ({method})",
-            duration_s=result.mission_time_s,
-        )
-    else:
-        draw_track(ax, result.flight.track, title="replay (no decisions)")
-    fig.tight_layout()
+    fig = plt.figure(figsize=(6.4, 10.4), layout="constrained")  # the map's legend goes under it
+    draw_replay(fig, result, config, title=f"replay ({method})" if result.records else "replay (no decisions)")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -289,6 +289,9 @@ class FlightMetrics:
     track: list[tuple[float, float, float]] = field(default_factory=list)
     """``(t_s, north_m, east_m)`` local NED, at most every :data:`TRACK_EVERY_S`; at most
     :data:`MAX_TRACK_POINTS` (a longer flight keeps every other point and doubles the spacing)."""
+    profile: list[tuple[float, float, float]] = field(default_factory=list)
+    """``(t_s, speed_m_s, altitude_m)`` at the times of :attr:`track`: horizontal ground speed and
+    height above home (the local frame's origin)."""
     _last: OwnState | None = None
     _track_every_s: float | None = None
 
@@ -304,8 +307,10 @@ class FlightMetrics:
         every = self._track_every_s or TRACK_EVERY_S
         if not self.track or own.t_s - self.track[-1][0] >= every:
             self.track.append((own.t_s, own.north_m, own.east_m))
+            self.profile.append((own.t_s, own.speed_m_s, -down_m))
             if len(self.track) > MAX_TRACK_POINTS:
                 self.track, self._track_every_s = self.track[::2], 2 * every
+                self.profile = self.profile[::2]
         self.last_t_s = own.t_s
         self.max_speed_m_s = max(self.max_speed_m_s, own.speed_m_s)
         self.max_altitude_m = max(self.max_altitude_m, -down_m)
