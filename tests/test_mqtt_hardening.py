@@ -4,8 +4,7 @@
   on a track topic, ``command`` on ``PREFIX/command``;
 - a flood of distinct ICAO addresses (state grew without bound): at most ``FeedLimits.max_tracks``
   tracks kept, each forgotten ``track_ttl_s`` after its last report, newcomers beyond the cap
-  refused (``too_many_tracks``), the parsing per loop tick bounded, the inbox dropping its oldest.
-
+  refused (``too_many_tracks``), the parsing per loop tick bounded, the inbox dropping its oldest;
 - publishing from several threads while the MQTT thread drains (issue 26: the outbox raised
   "deque mutated during iteration"): the outbox is behind a lock, nothing lost or raised.
 

@@ -81,6 +81,8 @@ MAX_PARSE_S_PER_TICK = 0.02
 PARSE_BATCH = 25
 PRIORITY_INBOX_SIZE = 100
 """Messages of :attr:`MqttLink.priority_topics` (commands) waiting at most, in their own inbox."""
+FLUSH_BATCH = 200
+"""QoS 0 messages sent at once by the MQTT thread (their writes shared; see :meth:`MqttLink._take_batch`)."""
 LOGGER = logging.getLogger(__name__)
 """paho's and aiomqtt's log (silent unless configured): what matters is said through :meth:`MqttLink.events`."""
 LOGGER.addHandler(logging.NullHandler())
@@ -296,8 +298,10 @@ class MqttLink:
         with self._outbox_lock:
             if len(self._outbox) >= self.config.outbox_size:
                 self._drop_oldest_stream_message()
+            was_empty = not self._outbox
             self._outbox.append(item)
-        self._call(lambda: self._wake.set() if self._wake is not None else None)
+        if was_empty:  # else the MQTT thread has not taken the earlier ones yet: it will take this too
+            self._call(lambda: self._wake.set() if self._wake is not None else None)
 
     def _drop_oldest_stream_message(self) -> None:
         """With :attr:`_outbox_lock` held: drop the oldest QoS 0 message queued, if any."""
@@ -437,26 +441,50 @@ class MqttLink:
 
     async def _send(self, client: Any) -> None:
         assert self._wake is not None
-        while True:
-            await self._wake.wait()
+        while True:  # first what waited for this connection; then on each wake (publish() into an empty outbox)
             self._wake.clear()
             await self._flush(client)
+            await self._wake.wait()
 
     async def _flush(self, client: Any) -> None:
-        """Send the outbox, oldest first. The message in flight is out of the outbox (no other
-        thread can drop it meanwhile) and goes back to its head when the send fails."""
-        while True:
-            with self._outbox_lock:
-                if not self._outbox:
-                    return
-                item = self._outbox.popleft()
+        """Send the outbox, oldest first, in batches (:meth:`_take_batch`). Messages in flight are
+        out of the outbox (no other thread can drop them meanwhile); those not yet handed to the
+        connection when the send fails or is cancelled go back to its head, in order."""
+        while batch := self._take_batch():
+            handed = [False] * len(batch)
             try:
-                await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
-            except BaseException:  # lost broker, or close(): sent after the reconnect, or by close's flush
-                with self._outbox_lock:
-                    self._outbox.appendleft(item)
+                results = await asyncio.gather(
+                    *(_hand_over(client, m, handed, i) for i, m in enumerate(batch)), return_exceptions=True
+                )
+            except BaseException:  # cancelled: close() (its flush sends the rest), or the receiver's error
+                stream = batch[0].qos == QOS_STREAM  # a QoS 1 message goes back even when handed: it must arrive
+                self._put_back([m for m, h in zip(batch, handed, strict=True) if not (h and stream)])
+                self.sent += sum(handed) if stream else 0
                 raise
-            self.sent += 1
+            failed = [m for m, r in zip(batch, results, strict=True) if isinstance(r, BaseException)]
+            self.sent += len(batch) - len(failed)
+            if failed:  # a lost broker: sent after the reconnect
+                self._put_back(failed)
+                raise next(r for r in results if isinstance(r, BaseException))
+
+    def _take_batch(self) -> list[_Outgoing]:
+        """The outbox's head: up to :data:`FLUSH_BATCH` QoS 0 messages in a row, or one QoS 1.
+
+        Awaited one at a time, each send waits for its own socket write: an MqttLink published
+        ~900 msg/s on a loaded 2-core machine, below a 2,000 msg/s feed; together they share writes."""
+        with self._outbox_lock:
+            if not self._outbox:
+                return []
+            if self._outbox[0].qos != QOS_STREAM:
+                return [self._outbox.popleft()]
+            batch = []
+            while self._outbox and self._outbox[0].qos == QOS_STREAM and len(batch) < FLUSH_BATCH:
+                batch.append(self._outbox.popleft())
+            return batch
+
+    def _put_back(self, items: list[_Outgoing]) -> None:
+        with self._outbox_lock:
+            self._outbox.extendleft(reversed(items))
 
     def _lost(self, why: str, fatal: bool = False) -> None:
         self.connected.clear()
@@ -469,6 +497,13 @@ class MqttLink:
             self._lost_at = time.monotonic()
             self.drops += 1
             self._events.append(f"broker connection lost ({why}); retrying with backoff")
+
+
+async def _hand_over(client: Any, item: _Outgoing, handed: list[bool], i: int) -> None:
+    """Publish ``item``, marking ``handed[i]``: ``client.publish`` hands the message to the
+    connection before its first await, so a marked message is on its way even if cancelled."""
+    handed[i] = True
+    await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
 
 
 def _code(rc: Any) -> int:
