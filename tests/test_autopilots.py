@@ -246,8 +246,9 @@ def test_a_px4_ulog_replays_with_the_decisions_re_run_and_the_outcome_as_flown(
     copy = tmp_path / "flight.ulg"
     copy.write_bytes(ulog.read_bytes())
     summary = json.loads((flight / "summary.json").read_text())
+    decisions = str(flight / "decisions.jsonl")  # a ULog carries no fly header: the method is named
     code, replay, said = _replay_json(
-        str(copy), "--decisions", str(flight / "decisions.jsonl"), "--threats", "sim:7", "--scenario", "contested"
+        str(copy), "--method", "ics", "--decisions", decisions, "--threats", "sim:7", "--scenario", "contested"
     )
     assert code == 0 and replay is not None, said
     print(f"ULog {ulog.stat().st_size} bytes: {replay['frames']} frames, {replay['matched']} of {replay['decisions']} "
