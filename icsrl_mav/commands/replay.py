@@ -26,18 +26,20 @@ from icsrl_mav.scenario import SCENARIOS
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "replay",
-        help="replay a flight log (.tlog or ArduPilot .bin): rebuild telemetry, re-run the decisions, report",
+        help="replay a flight log (.tlog, ArduPilot .bin, PX4 .ulg): rebuild telemetry, re-run the decisions, report",
         description="Read a flight log: a .tlog (ours from icsrl fly / icsrl demo, or any ground station's, e.g. "
-        "MAVProxy's) or an ArduPilot dataflash .bin. Rebuild the own state and the hostiles over time and re-run "
+        "MAVProxy's), an ArduPilot dataflash .bin or a PX4 ULog .ulg (told apart by their content, not the "
+        "name). Rebuild the own state and the hostiles over time and re-run "
         "the pipeline at each recorded decision time: decisions recorded in our own tlogs (bit-exact), or given "
-        "with --decisions (the decisions.jsonl of the same flight, for a .bin or another station's tlog). The "
+        "with --decisions (the decisions.jsonl of the same flight, for a .bin, a .ulg or another station's "
+        "tlog, with --method). The "
         "method, seed and scenario come from our log's header unless given. Without decisions it reports the "
         "flight's metrics. --threats sim:SEED runs the scenario's referee against the logged flight (a log "
         "that holds no hostiles). --publish re-sends the log's frames to a ground station at --speed times real "
         "time first. A truncated or corrupt log is replayed up to the damage and reported with its byte offset "
         "(exit 2). See docs/fly.md.",
     )
-    p.add_argument("file", type=input_file, metavar="FILE", help="a .tlog or an ArduPilot dataflash .bin")
+    p.add_argument("file", type=input_file, metavar="FILE", help="a .tlog, an ArduPilot dataflash .bin or a PX4 .ulg")
     p.add_argument("--method", default=None, choices=list(METHODS), help="method to re-run (default: the log's)")
     add_policy_argument(p, "default: the method's shipped policy under policies/")
     p.add_argument("--seed", type=seed, default=None, help="method seed (default: the log's, else 0)")
