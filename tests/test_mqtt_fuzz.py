@@ -1,7 +1,7 @@
 """A seeded fuzz of ``icsrl fly --threats mqtt://`` while it flies ``sim_vehicle`` (issue 24, item 6).
 
 Real parts on loopback: a Mosquitto (tests/mosquitto.py), ``sim_vehicle`` (real time x 2, its own
-process), ``icsrl fly --method ics --threats URL --publish URL`` (its own process). Three real
+process), ``icsrl fly --method ics --threats URL --publish URL`` (its own process). Five real
 tracks (``SIM_ICAO_BASE + k``, 10 Hz) are known to the policy first; then the :class:`Fuzzer`:
 
 1. every kind of hostile message once or more, at QoS 1 (counted exactly): malformed bytes,
@@ -45,7 +45,8 @@ SIM = [sys.executable, "-m", "sim_vehicle"]
 PREFIX = "icsrl"
 COMMAND_TOPIC = f"{PREFIX}/command"
 SEED = 2426
-REAL_ICAOS = tuple(SIM_ICAO_BASE + k for k in range(3))
+REAL_ICAOS = tuple(SIM_ICAO_BASE + k for k in range(5))
+"""As many as the policy has slots (K = 5): the flood's tracks, kept by the feed, find no free slot."""
 REAL_PERIOD_S = 0.1
 FUZZ_ICAO = 0x0F0F0F
 """The address of the duplicate and out-of-order reports (never a flood or real one)."""
@@ -167,7 +168,7 @@ class Fuzzer:
 
 
 class RealTracks:
-    """Three hostiles 2-3 km from home, each reported every :data:`REAL_PERIOD_S` until :meth:`stop`."""
+    """:data:`REAL_ICAOS`: hostiles 2-4 km from home, each reported every :data:`REAL_PERIOD_S` until :meth:`stop`."""
 
     def __init__(self, link: MqttLink) -> None:
         self.link = link
@@ -391,7 +392,7 @@ def test_fly_under_a_seeded_mqtt_fuzz_and_flood_ends_normally_counts_rejections_
     seeing = [d for d in flood_decisions if {h["icao"] for h in d["hostiles"]} >= set(REAL_ICAOS)]
     assert len(flood_decisions) >= 5, f"only {len(flood_decisions)} decisions published during the flood"
     assert len(seeing) >= 0.8 * len(flood_decisions), (
-        f"{len(seeing)} of {len(flood_decisions)} decisions in the flood saw all three real tracks"
+        f"{len(seeing)} of {len(flood_decisions)} decisions in the flood saw all five real tracks"
     )
 
 

@@ -44,6 +44,7 @@ from urllib.parse import parse_qs, unquote, urlsplit
 from icsrl_mav.errors import ConfigError, LinkError
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.link.mqtt_schema import (
+    TRACKS_LEVEL,
     FeedLimits,
     FeedStats,
     Rejection,
@@ -596,6 +597,10 @@ class MqttThreats:
         """One message: kept as its track's latest report (None), or counted and returned as rejected."""
         if telemetry.home is not None and (self.frame is None or self.frame.home != telemetry.home):
             self.frame = NedFrame(telemetry.home)
+        newcomer = self.refuse_newcomer(topic, now_unix_s)
+        if newcomer is not None:
+            self.stats.reject(newcomer)
+            return newcomer
         item = parse_track(topic, payload, now_unix_s, self.limits)
         if isinstance(item, TrackReport) and item.geodetic and self.frame is None:
             item = Rejection(topic, "not_placeable", "lat/lon before the vehicle reported its home")
@@ -610,6 +615,24 @@ class MqttThreats:
             item = refused
         self.stats.reject(item)
         return item
+
+    def refuse_newcomer(self, topic: str, now_unix_s: float) -> Rejection | None:
+        """``too_many_tracks`` for a message on the topic of a new address while
+        :attr:`FeedLimits.max_tracks` are kept (after forgetting the stale ones), judged from the
+        topic alone: a flood of new addresses costs a topic split per message, not a JSON parse
+        (70 us a message at load 11 on 2 cores, a third of fly's loop tick at 2,000 msg/s)."""
+        kept = self.order.last
+        if len(kept) < self.limits.max_tracks:
+            return None
+        icao = _topic_icao(topic)
+        if icao is None or icao in kept:
+            return None  # not a track topic (parse_track says why), or a kept track's report
+        self.expire(now_unix_s)
+        if len(kept) < self.limits.max_tracks:
+            return None
+        return Rejection(
+            topic, "too_many_tracks", f"a new track while {len(kept)} are kept (limit {self.limits.max_tracks})"
+        )
 
     def hostiles_at(self, t_s: float) -> list[HostileMeasurement]:
         """Every track's latest report, in local NED, stamped on the vehicle clock (decision time ``t_s``)."""
@@ -629,6 +652,17 @@ class MqttThreats:
     def close(self) -> None:
         if self.link is not None:
             self.link.close()
+
+
+def _topic_icao(topic: str) -> int | None:
+    """The ICAO address of a ``.../tracks/<ICAO hex>`` topic, None for any other topic."""
+    parts = topic.rsplit("/", 2)
+    if len(parts) < 2 or parts[-2] != TRACKS_LEVEL:
+        return None
+    try:
+        return int(parts[-1], 16)
+    except ValueError:
+        return None
 
 
 # --- decisions and vehicle state out --------------------------------------------------------------
