@@ -13,7 +13,8 @@ Four measurements, one run, torch on one thread:
    the first window-fill steps of a pass are not timed. A busy-wait as long as the median
    call, timed the same way (``busy_wait_same_length``), shows what the shared machine's
    scheduler alone adds to the tail.
-2. **TrackManager.step, 5 tagged detections**: the id-associating manager the live link feeds.
+2. **TrackManager.step, 5 tagged detections**: the id-associating manager (the library's tracker for
+   untagged detections and the tests' reference; fly and evaluation feed ``BatchTracker``).
 3. **S_aug for 256 worlds**: one ``IntentStage`` call with N = 256, K = 5 (1,280 full windows
    through the LSTM in one batch).
 4. **A crowded scan**: ``TrackManager.step`` with 10,000 untagged detections against 10,000

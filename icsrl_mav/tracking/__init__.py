@@ -3,8 +3,11 @@
 - :mod:`~icsrl_mav.tracking.model`: the motion model (F, Q, H);
 - :mod:`~icsrl_mav.tracking.batched`: the filter equations over arrays of tracks;
 - :class:`TrackManager`: tracks with ids from scans of :class:`Detection` values (association,
-  gating, birth, coasting, deletion, rejections), one world;
-- :class:`BatchTracker`: one track per hostile slot in ``N`` worlds at once (in-process use).
+  gating, birth, coasting, deletion, rejections), one world: for detections without ids (another
+  sensor's), and the reference the tests hold :class:`BatchTracker` to; fly, replay and evaluation
+  do not use it;
+- :class:`BatchTracker`: one track per hostile slot in ``N`` worlds at once: what fly, replay and
+  evaluation feed (the ids come with the reports).
 """
 
 from __future__ import annotations
