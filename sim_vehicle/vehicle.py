@@ -18,12 +18,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.referee import FriendlyFix, Referee
-from sim_vehicle import px4
 from sim_vehicle import telemetry as tm
+from sim_vehicle.ardupilot import ArduPilot
 from sim_vehicle.channel import Channel
 from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
-from sim_vehicle.params import ParamStore, initial_values, specs_for
+from sim_vehicle.params import ParamStore, initial_values
+from sim_vehicle.personality import Autopilot
+from sim_vehicle.px4 import Px4
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
 
 # ArduCopter custom modes we fly.
@@ -51,6 +53,9 @@ GCS_FAILSAFE_MODES = {4: LAND, 5: LAND, 7: BRAKE}
 """FS_GCS_ENABLE -> mode (ArduCopter's numbering: 4 "SmartRTL or LAND" and 5 LAND land, 7 "BRAKE or
 LAND" brakes; 1, 2, 3 and 6, RTL and its SmartRTL / mission variants, are RTL here)."""
 
+PERSONALITIES: dict[str, type[ArduPilot] | type[Px4]] = {"ardupilot": ArduPilot, "px4": Px4}
+"""``VehicleConfig.autopilot`` -> its personality (:mod:`sim_vehicle.personality`)."""
+
 # MAVFTP opcodes and error codes used to refuse file access.
 FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
 
@@ -62,7 +67,8 @@ class Vehicle:
         self.config = config
         self.lockstep = lockstep
         self.frame = NedFrame(config.home)
-        self.params = ParamStore(initial_values(config), specs_for(config.autopilot))
+        personality = PERSONALITIES[config.autopilot]
+        self.params = ParamStore(initial_values(config), personality.param_specs)
         self.t_s = 0.0
         self._tick_count = 0
         self.state = KinematicState()
@@ -76,12 +82,8 @@ class Vehicle:
         self.rtl_phase = ""
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
-        self.px4 = config.autopilot == "px4"
-        """PX4 personality (``sim_vehicle/px4.py``): PX4 modes over the same internal ones."""
-        self.px4_takeoff = False
-        self._stream_start_s: float | None = None
-        self._last_setpoint_rx_s = -math.inf
-        self._pending_setpoint: Decoded | None = None
+        self.autopilot: Autopilot = personality(self)
+        """The personality (ArduPilot or PX4): what the vehicle looks like on the wire where they differ."""
         self.referee = self._new_referee(config.seed)
         """The scenario world the vehicle flies in (scores its trajectory while armed)."""
         self._limits: Limits | None = None
@@ -282,7 +284,7 @@ class Vehicle:
 
     def _active_setpoint(self) -> Setpoint:
         if self.mode == GUIDED:
-            timeout_s = self.params["COM_OF_LOSS_T" if self.px4 else "GUID_TIMEOUT"]
+            timeout_s = self.params[self.autopilot.setpoint_timeout_param]
             if (
                 not self.timed_out
                 and self.setpoint.uses_velocity_or_accel
@@ -290,10 +292,7 @@ class Vehicle:
             ):
                 self.timed_out = True
                 self.setpoint = self._stopping_point()
-                if self.px4 and not self.px4_takeoff:
-                    self._px4_offboard_loss()
-                else:
-                    self.text(SEV_WARNING, "Guided: setpoint timeout, holding position")
+                self.autopilot.setpoint_lost()
             return self.setpoint
         if self.mode == LAND:
             n, e, _ = self.setpoint.hold_ned_m
@@ -334,9 +333,7 @@ class Vehicle:
         if taking_off and -s.down_m >= self.takeoff_alt_m - 0.5:
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
             self.takeoff_alt_m = None
-            if self.px4_takeoff:  # PX4: AUTO.TAKEOFF ends in AUTO.LOITER
-                self.px4_takeoff = False
-                self.set_mode(LOITER)
+            self.autopilot.takeoff_reached()
         landing = self.mode == LAND or (self.mode == RTL and self.rtl_phase == "land")
         if self.armed and not self.landed and landing:
             self.landed_state = mav.MAV_LANDED_STATE_LANDING
@@ -360,61 +357,9 @@ class Vehicle:
                 self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
         return True
 
-    def px4_mode(self) -> tuple[int, int]:
-        """The PX4 (main, sub) mode the vehicle reports."""
-        if self.px4_takeoff:
-            return (px4.AUTO, px4.SUB_TAKEOFF)
-        return px4.FROM_INTERNAL[self.mode]
-
-    def offboard_stream_ok(self) -> bool:
-        """Setpoints streaming above 2 Hz for at least 1 s, the last one fresh (PX4's condition)."""
-        start = self._stream_start_s
-        fresh = self.t_s - self._last_setpoint_rx_s <= px4.OFFBOARD_MAX_GAP_S
-        return start is not None and fresh and self.t_s - start >= px4.OFFBOARD_STREAM_S - 1e-9
-
-    def _px4_stream(self, decoded: Decoded) -> bool:
-        """Count a setpoint into PX4's offboard stream; True if it is to be flown now (OFFBOARD)."""
-        if self.t_s - self._last_setpoint_rx_s > px4.OFFBOARD_MAX_GAP_S:
-            self._stream_start_s = self.t_s
-        self._last_setpoint_rx_s = self.t_s
-        self._pending_setpoint = decoded
-        return self.mode == GUIDED and not self.px4_takeoff
-
-    def _px4_offboard_loss(self) -> None:
-        """PX4's offboard loss: leave OFFBOARD for the mode COM_OBL_RC_ACT names."""
-        action = int(self.params["COM_OBL_RC_ACT"])
-        main, sub = px4.OBL_RC_ACT_MODES[action]
-        self.text(SEV_WARNING, f"Failsafe: offboard lost, {px4.NAMES[(main, sub)]}")  # 50 characters at most
-        self.set_mode(px4.TO_INTERNAL[(main, sub)])
-
-    def _px4_set_mode(self, main: int, sub: int) -> int:
-        internal = px4.TO_INTERNAL.get((main, sub))
-        if internal is None:
-            self.text(SEV_WARNING, f"Mode change rejected: unsupported mode {main}/{sub}")
-            return mav.MAV_RESULT_FAILED
-        if main == px4.OFFBOARD and not self.offboard_stream_ok():
-            self.text(SEV_CRITICAL, "Switching to Offboard rejected: no setpoint stream (> 2 Hz for 1 s)")
-            return mav.MAV_RESULT_FAILED
-        self.px4_takeoff = False
-        self.set_mode(internal)
-        if main == px4.OFFBOARD and self._pending_setpoint is not None:
-            self.accept_setpoint(self._pending_setpoint)
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _px4_takeoff(self, p: tuple[float, ...]) -> int:
-        """NAV_TAKEOFF on PX4: param7 is the altitude AMSL (NaN: 2.5 m above home); armed, landed."""
-        alt_amsl = p[6]
-        alt = 2.5 if not math.isfinite(alt_amsl) else alt_amsl - self.frame.home.alt_m
-        if not self.armed or not self.landed or not 0.0 < alt <= 1000.0:
-            self.text(SEV_WARNING, "Takeoff rejected: needs armed, landed, a valid altitude")
-            return mav.MAV_RESULT_FAILED
-        self.set_mode(GUIDED)
-        self.px4_takeoff = True
-        return self._begin_takeoff(alt)
-
     def accept_setpoint(self, decoded: Decoded) -> None:
-        if self.px4 and decoded is not self._pending_setpoint and not self._px4_stream(decoded):
-            return  # outside OFFBOARD a setpoint only feeds the stream PX4 wants before OFFBOARD
+        if not self.autopilot.admits_setpoint(decoded):
+            return  # PX4: outside OFFBOARD a setpoint only feeds the stream PX4 wants before OFFBOARD
         if self.mode != GUIDED or not self.armed or self.landed:
             return  # ArduCopter ignores guided targets unless flying in GUIDED
         self.setpoint = decoded.setpoint
@@ -496,13 +441,9 @@ class Vehicle:
             self.reject_setpoint(result.reason)
 
     def _on_set_mode(self, msg: mav.MAVLink_message) -> None:
-        if self.px4:
-            result = self._px4_set_mode(*px4.decode(int(msg.custom_mode)))
-            self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, result)
-            return
-        ok = self.set_mode(int(msg.custom_mode))
-        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id.
-        self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED)
+        result = self.autopilot.set_custom_mode(int(msg.custom_mode))
+        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id (PX4 too).
+        self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, result)
 
     def _on_command_long(self, msg: mav.MAVLink_message) -> None:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -543,9 +484,7 @@ class Vehicle:
     def _cmd_set_mode(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
         if not math.isfinite(p[0]) or not math.isfinite(p[1]) or not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mav.MAV_RESULT_DENIED
-        if self.px4:
-            return self._px4_set_mode(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
-        return self._mode_result(int(p[1]))
+        return self.autopilot.set_mode_command(p)
 
     def _cmd_arm(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
         if p[0] == 1.0:
@@ -587,27 +526,18 @@ class Vehicle:
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_takeoff(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if self.px4:
-            return self._px4_takeoff(p)
-        alt = p[6]
-        if self.mode != GUIDED or not self.armed:
-            self.text(SEV_WARNING, "Takeoff: needs GUIDED and armed")
-            return mav.MAV_RESULT_FAILED
-        if not math.isfinite(alt) or alt <= 0.0 or alt > 1000.0:
-            return mav.MAV_RESULT_DENIED
-        if not self.landed:
-            return mav.MAV_RESULT_FAILED  # ArduCopter refuses a takeoff when already flying
-        return self._begin_takeoff(alt)
+        return self.autopilot.takeoff(p)
 
-    def _begin_takeoff(self, alt: float) -> int:
-        """Climb to ``alt`` m above home from where the vehicle stands (both autopilots' take-off)."""
+    def begin_takeoff(self, alt_m: float) -> int:
+        """Climb to ``alt_m`` above home from where the vehicle stands (both personalities' take-off,
+        once they accepted the command)."""
         s = self.state
-        self.takeoff_alt_m = alt
+        self.takeoff_alt_m = alt_m
         self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
-        self.setpoint = hold_at((s.north_m, s.east_m, -alt))
+        self.setpoint = hold_at((s.north_m, s.east_m, -alt_m))
         self.setpoint_time_s = self.t_s
         self.timed_out = False
-        self.text(SEV_INFO, f"Takeoff to {alt:.1f} m")
+        self.text(SEV_INFO, f"Takeoff to {alt_m:.1f} m")
         return mav.MAV_RESULT_ACCEPTED
 
     def _cmd_reposition(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
@@ -702,9 +632,7 @@ class Vehicle:
     def _param_value(self, name: str) -> mav.MAVLink_message:
         index, spec = self.params.index(name), self.params.spec(name)
         param_type = mav.MAV_PARAM_TYPE_REAL32 if spec is None else spec.param_type
-        field = self.params[name]
-        if self.px4 and param_type == mav.MAV_PARAM_TYPE_INT32:
-            field = px4.int32_to_field(int(field))  # PX4: the int's bytes in the float field
+        field = self.autopilot.param_field(param_type, self.params[name])
         return mav.MAVLink_param_value_message(
             name.encode(), field, param_type, len(self.params), -1 if index is None else index
         )
@@ -721,13 +649,9 @@ class Vehicle:
     def _on_param_set(self, msg: mav.MAVLink_message) -> None:
         name = _param_name(msg.param_id)
         spec = self.params.spec(name)
-        wanted = float(msg.param_value)
-        if self.px4 and spec is not None:
-            if msg.param_type != spec.param_type:  # PX4 answers a mismatch with a text, no PARAM_VALUE
-                self.text(SEV_INFO, f"[pm] param types mismatch param: {name}")
-                return
-            if spec.param_type == mav.MAV_PARAM_TYPE_INT32:
-                wanted = float(px4.field_to_int32(msg.param_value))
+        wanted = self.autopilot.param_set_value(name, spec, msg)
+        if wanted is None:
+            return  # refused by the personality (PX4: a PARAM_SET of the wrong type)
         value = self.params.clipped(name, wanted)
         if value is None:
             if self.params.index(name) is not None:
@@ -804,10 +728,8 @@ class Vehicle:
 
     def heartbeat(self) -> mav.MAVLink_message:
         guided_like = self.mode in (GUIDED, RTL, LAND)
-        if self.px4:
-            mode = px4.encode(*self.px4_mode())
-            return tm.heartbeat(mode, self.armed, guided_like, self.system_status(), mav.MAV_AUTOPILOT_PX4)
-        return tm.heartbeat(self.mode, self.armed, guided_like, self.system_status())
+        custom_mode, autopilot = self.autopilot.heartbeat_mode()
+        return tm.heartbeat(custom_mode, self.armed, guided_like, self.system_status(), autopilot)
 
     def _build(self, name: str) -> list[mav.MAVLink_message]:
         """The message(s) of stream ``name`` now (none where it has nothing to say)."""
