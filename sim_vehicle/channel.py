@@ -2,13 +2,15 @@
 
 Each channel has its own telemetry stream rates (SET_MESSAGE_INTERVAL on a link changes that
 link's streams only) and its own queue of messages to send. Replies to a request go to the
-channel it came in on; events (STATUSTEXT, a changed parameter) go to every channel. No
-sockets here: the server drains :attr:`Channel.outbox` onto its link.
+channel it came in on; events (STATUSTEXT, a changed parameter) go to every channel
+(:class:`Router`). No sockets here: the server drains :attr:`Channel.outbox` onto its link.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -64,3 +66,86 @@ class Channel:
         active = [self.next_due_s[n] for n, i in self.intervals_s.items() if i > 0.0]
         self._next_any_due_s = min(active) - 1e-6 if active else math.inf
         return names
+
+
+DEFAULT_CHANNEL = 0
+"""The channel a router starts with (its queue is :attr:`Router.outbox`); a server replaces it
+with one channel per link."""
+
+
+class Router:
+    """The vehicle's channels, and where each message goes: a reply to the channel that asked, an
+    event to every channel (or, as :attr:`event_gate` decides, to its cause's channel only)."""
+
+    def __init__(self, rates_hz: dict[str, float]) -> None:
+        self.rates_hz = rates_hz
+        self.channels: dict[int, Channel] = {DEFAULT_CHANNEL: Channel(rates_hz, 0.0)}
+        """Per-link stream rates and queues, by channel id."""
+        self._next_channel = DEFAULT_CHANNEL + 1
+        self.reply_channel: int | None = None
+        """The channel of the message being handled (replies go there); None: to every channel."""
+        self.event_source: int | None = None
+        """The channel whose message is being handled, outside physics ticks: the events it causes."""
+        self.event_gate: Callable[[int], bool] | None = None
+        """Asked before an event caused by a message from channel ``c`` goes to the other channels;
+        False: it goes to ``c`` only (the server's per-link limit, :mod:`sim_vehicle.limits`)."""
+
+    @property
+    def outbox(self) -> list[mav.MAVLink_message]:
+        """The queue of :data:`DEFAULT_CHANNEL` (a vehicle driven without a server)."""
+        return self.channels[DEFAULT_CHANNEL].outbox
+
+    def open_channel(self, t_s: float) -> int:
+        """A new channel (a link connected at vehicle time ``t_s``) with the configured stream rates."""
+        channel = self._next_channel
+        self._next_channel += 1
+        self.channels[channel] = Channel(self.rates_hz, t_s)
+        return channel
+
+    def close_channel(self, channel: int) -> None:
+        self.channels.pop(channel, None)
+
+    def send(self, msg: mav.MAVLink_message) -> None:
+        """Queue ``msg`` on every channel (events, STATUSTEXT, a changed parameter); an event a
+        message caused goes to the other channels only if :attr:`event_gate` allows it."""
+        source = self.event_source
+        if source is not None and self.event_gate is not None and not self.event_gate(source):
+            self.send_to(source, [msg])
+            return
+        for ch in self.channels.values():
+            ch.outbox.append(msg)
+
+    def send_to(self, channel: int, msgs: list[mav.MAVLink_message]) -> None:
+        ch = self.channels.get(channel)
+        if ch is not None:
+            ch.outbox.extend(msgs)
+
+    def reply(self, msg: mav.MAVLink_message) -> None:
+        """Queue ``msg`` on the channel that asked (every channel outside a handled message)."""
+        if self.reply_channel is None:
+            self.send(msg)
+        else:
+            self.send_to(self.reply_channel, [msg])
+
+    def asking_channel(self) -> Channel | None:
+        """The channel that asked (:data:`DEFAULT_CHANNEL` outside a handled message)."""
+        return self.channels.get(DEFAULT_CHANNEL if self.reply_channel is None else self.reply_channel)
+
+    @contextmanager
+    def handling(self, channel: int) -> Iterator[None]:
+        """While a message from ``channel`` is handled: replies and the events it causes are its."""
+        self.reply_channel = self.event_source = channel
+        try:
+            yield
+        finally:
+            self.reply_channel = self.event_source = None
+
+    @contextmanager
+    def world_news(self) -> Iterator[None]:
+        """While physics ticks run inside a handled message (a lockstep step): what they report is
+        nobody's reply, so it goes to every channel."""
+        source, self.event_source = self.event_source, None
+        try:
+            yield
+        finally:
+            self.event_source = source

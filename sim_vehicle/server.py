@@ -34,10 +34,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.link.tlog import TlogWriter
 from sim_vehicle import telemetry as tm
+from sim_vehicle.channel import DEFAULT_CHANNEL
 from sim_vehicle.limits import EVENTS_DROPPED, PARAM_SET_UNANSWERED, WARN_INTERVAL_S
 from sim_vehicle.links import Endpoint, Link, TcpClientLink, TcpListener, new_parser, open_udp
 from sim_vehicle.signing import Signing
-from sim_vehicle.vehicle import DEFAULT_CHANNEL, Vehicle
+from sim_vehicle.vehicle import Vehicle
 
 log = logging.getLogger("sim_vehicle")
 
@@ -93,7 +94,7 @@ class SimServer:
         self._next_stats_wall = time.monotonic() + STATS_INTERVAL_WALL_S
         self._stats_logged: tuple[int, ...] = ()
         vehicle.output_hook = self.flush
-        vehicle.event_gate = self._event_allowed
+        vehicle.router.event_gate = self._event_allowed
 
     # ------------------------------------------------------------------------------------
     def open(self) -> SimServer:
@@ -102,7 +103,7 @@ class SimServer:
                 self.listeners.append(TcpListener(ep))
             for ep in self._out_endpoints:
                 self._add_link(open_udp(ep))
-            self.vehicle.close_channel(DEFAULT_CHANNEL)  # one channel per link from here on
+            self.vehicle.router.close_channel(DEFAULT_CHANNEL)  # one channel per link from here on
             if self._tlog_path is not None:
                 self.tlog = TlogWriter(self._tlog_path)
         except Exception:
@@ -128,13 +129,13 @@ class SimServer:
         return total
 
     def _add_link(self, link: Link) -> None:
-        link.channel = self.vehicle.open_channel()
+        link.channel = self.vehicle.router.open_channel(self.vehicle.t_s)
         link.encoder = mav.MAVLink(None, self.vehicle.config.system_id, self.vehicle.config.component_id)
         self.links.append(link)
         self._by_channel[link.channel] = link
 
     def _drop_link(self, link: Link) -> None:
-        self.vehicle.close_channel(link.channel)
+        self.vehicle.router.close_channel(link.channel)
         self.signing.forget_link(link.channel)
         self._by_channel.pop(link.channel, None)
         self.limited_closed.update(link.limited)
@@ -166,7 +167,7 @@ class SimServer:
         queue it on that link and send what its socket takes now."""
         stamp = self._unix_us()
         for link in self.links:
-            channel = self.vehicle.channels.get(link.channel)
+            channel = self.vehicle.router.channels.get(link.channel)
             if channel is None or not channel.outbox:
                 if link.queue or link.partial:
                     link.pump()
@@ -217,7 +218,7 @@ class SimServer:
             if msg.get_type() == "SETUP_SIGNING":
                 self._setup_signing(msg)
                 continue
-            channel = self.vehicle.channels.get(link.channel)
+            channel = self.vehicle.router.channels.get(link.channel)
             unanswered = msg.get_type() == "PARAM_SET" and not link.param_sets.take()
             queued = 0 if channel is None else len(channel.outbox)
             before = self.vehicle.t_s
@@ -254,7 +255,7 @@ class SimServer:
         text = (
             f"Rate limit: {link.limited[PARAM_SET_UNANSWERED]} PARAM_SET, {link.limited[EVENTS_DROPPED]} events dropped"
         )
-        self.vehicle.send_to(link.channel, [tm.statustext(mav.MAV_SEVERITY_WARNING, text)])  # <= 50 characters
+        self.vehicle.router.send_to(link.channel, [tm.statustext(mav.MAV_SEVERITY_WARNING, text)])  # <= 50 characters
         log.warning("%s over its rate limits: %s so far", link.name, counts)
 
     def _setup_signing(self, msg: mav.MAVLink_message) -> None:
@@ -293,7 +294,7 @@ class SimServer:
                 self._add_link(link)
                 log.info("client connected: %s", link.name)
                 if self.vehicle.lockstep:  # let it find the vehicle now, not at the next idle HEARTBEAT
-                    self.vehicle.send_to(link.channel, [self.vehicle.heartbeat()])
+                    self.vehicle.router.send_to(link.channel, [self.vehicle.heartbeat()])
                     self.flush()
             else:
                 stepped |= self._receive(r)

@@ -6,6 +6,12 @@ send is appended to the channels' outboxes (:mod:`sim_vehicle.channel`, drained 
 a reply to the asking channel, an event to all, each channel's streams at its own rates.
 A vehicle driven without a server has one channel, :data:`DEFAULT_CHANNEL`, whose queue is
 :attr:`Vehicle.outbox`. Same seed, same inputs -> same outputs.
+
+The vehicle is composed of parts, each made once here: the :class:`~sim_vehicle.channel.Router`
+(where messages go), the personality (:mod:`sim_vehicle.personality`: ArduPilot or PX4, chosen
+from ``VehicleConfig.autopilot``), the protocol services (:mod:`sim_vehicle.services`:
+parameters, mission, MAVFTP, TIMESYNC) and the telemetry streams (:mod:`sim_vehicle.streams`).
+What stays here is the autopilot proper: modes, arming, take-off, setpoints, failsafes, physics.
 """
 
 from __future__ import annotations
@@ -20,13 +26,18 @@ from icsrl_mav.geo import NedFrame
 from icsrl_mav.referee import FriendlyFix, Referee
 from sim_vehicle import telemetry as tm
 from sim_vehicle.ardupilot import ArduPilot
-from sim_vehicle.channel import Channel
-from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
+from sim_vehicle.channel import DEFAULT_CHANNEL as DEFAULT_CHANNEL
+from sim_vehicle.channel import Router
+from sim_vehicle.config import LOCKSTEP_STEP_CMD, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
 from sim_vehicle.params import ParamStore, initial_values
 from sim_vehicle.personality import Autopilot
 from sim_vehicle.px4 import Px4
+from sim_vehicle.services import LinkServices, MissionService, ParamService
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
+from sim_vehicle.streams import STREAM_BY_ID as STREAM_BY_ID
+from sim_vehicle.streams import STREAM_IDS as STREAM_IDS
+from sim_vehicle.streams import CommandHandler, Streams
 
 # ArduCopter custom modes we fly.
 STABILIZE, GUIDED, LOITER = mav.COPTER_MODE_STABILIZE, mav.COPTER_MODE_GUIDED, mav.COPTER_MODE_LOITER
@@ -37,27 +48,18 @@ NOT_ARMABLE = {RTL, LAND}
 ARM_FORCE_MAGIC = 2989
 DISARM_FORCE_MAGIC = 21196
 
-STREAM_IDS: dict[str, int] = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
-STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
-
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = mav.MAV_SEVERITY_CRITICAL, mav.MAV_SEVERITY_WARNING, mav.MAV_SEVERITY_INFO
 CLIP_REPORT_INTERVAL_S = 5.0
 OUTPUT_BATCH = 16
 MAX_STEP_REQUEST_S = 600.0
 """Longest vehicle time one lockstep request may ask for."""
 
-DEFAULT_CHANNEL = 0
-"""The channel a vehicle starts with (its queue is :attr:`Vehicle.outbox`); a server replaces it
-with one channel per link."""
 GCS_FAILSAFE_MODES = {4: LAND, 5: LAND, 7: BRAKE}
 """FS_GCS_ENABLE -> mode (ArduCopter's numbering: 4 "SmartRTL or LAND" and 5 LAND land, 7 "BRAKE or
 LAND" brakes; 1, 2, 3 and 6, RTL and its SmartRTL / mission variants, are RTL here)."""
 
 PERSONALITIES: dict[str, type[ArduPilot] | type[Px4]] = {"ardupilot": ArduPilot, "px4": Px4}
 """``VehicleConfig.autopilot`` -> its personality (:mod:`sim_vehicle.personality`)."""
-
-# MAVFTP opcodes and error codes used to refuse file access.
-FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
 
 
 class Vehicle:
@@ -82,44 +84,32 @@ class Vehicle:
         self.rtl_phase = ""
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
-        self.autopilot: Autopilot = personality(self)
-        """The personality (ArduPilot or PX4): what the vehicle looks like on the wire where they differ."""
         self.referee = self._new_referee(config.seed)
         """The scenario world the vehicle flies in (scores its trajectory while armed)."""
         self._limits: Limits | None = None
         self.output_hook: Callable[[], None] | None = None
         """Called after a physics tick that left ``OUTPUT_BATCH`` or more messages queued (the server
         sends them at once, so a client reads telemetry while a long lockstep step is still flown)."""
-        self.channels: dict[int, Channel] = {DEFAULT_CHANNEL: Channel(config.rates_hz, 0.0)}
-        """Per-link stream rates and queues, by channel id."""
-        self._next_channel = DEFAULT_CHANNEL + 1
-        self._reply_channel: int | None = None
-        """The channel of the message being handled (replies go there); None: to every channel."""
-        self._event_source: int | None = None
-        """The channel whose message is being handled, outside physics ticks: the events it causes."""
-        self.event_gate: Callable[[int], bool] | None = None
-        """Asked before an event caused by a message from channel ``c`` goes to the other channels;
-        False: it goes to ``c`` only (the server's per-link limit, :mod:`sim_vehicle.limits`)."""
         self.gcs_last_seen_s: float | None = None
         """Vehicle time of the last HEARTBEAT from the ground station (SYSID_MYGCS); None: never."""
         self.gcs_failsafe = False
+        # The parts, made once: where messages go, the personality, the protocol services, telemetry.
+        self.router = Router(config.rates_hz)
+        """The channels (one per link) and where each message goes."""
+        self.autopilot: Autopilot = personality(self)
+        """The personality (ArduPilot or PX4): what the vehicle looks like on the wire where they differ."""
+        self.param_service = ParamService(self.params, self.autopilot, self.router, self)
+        self.streams = Streams(self, self.router)
         self._dispatch: dict[str, Callable[[mav.MAVLink_message], None]] = {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
             "SET_MODE": self._on_set_mode,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_local_target,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_target,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "MISSION_REQUEST_INT": self._on_mission_request_item,
-            "MISSION_REQUEST": self._on_mission_request_item,
-            "TIMESYNC": self._on_timesync,
-            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             "HEARTBEAT": self._on_heartbeat,
+            **self.param_service.handlers(),
+            **MissionService(self.router).handlers(),
+            **LinkServices(self.router, lambda: self.t_s).handlers(),
         }
         if config.airborne_alt_m is not None:
             self._start_airborne(config.airborne_alt_m)
@@ -184,45 +174,17 @@ class Vehicle:
     @property
     def outbox(self) -> list[mav.MAVLink_message]:
         """The queue of :data:`DEFAULT_CHANNEL` (a vehicle driven without a server)."""
-        return self.channels[DEFAULT_CHANNEL].outbox
-
-    def open_channel(self) -> int:
-        """A new channel (a link connected) with the configured stream rates; returns its id."""
-        channel = self._next_channel
-        self._next_channel += 1
-        self.channels[channel] = Channel(self.config.rates_hz, self.t_s)
-        return channel
-
-    def close_channel(self, channel: int) -> None:
-        self.channels.pop(channel, None)
+        return self.router.outbox
 
     def send(self, msg: mav.MAVLink_message) -> None:
-        """Queue ``msg`` on every channel (events, STATUSTEXT, a changed parameter); an event a
-        message caused goes to the other channels only if :attr:`event_gate` allows it."""
-        source = self._event_source
-        if source is not None and self.event_gate is not None and not self.event_gate(source):
-            self.send_to(source, [msg])
-            return
-        for ch in self.channels.values():
-            ch.outbox.append(msg)
-
-    def send_to(self, channel: int, msgs: list[mav.MAVLink_message]) -> None:
-        ch = self.channels.get(channel)
-        if ch is not None:
-            ch.outbox.extend(msgs)
-
-    def reply(self, msg: mav.MAVLink_message) -> None:
-        """Queue ``msg`` on the channel that asked (every channel outside :meth:`handle`)."""
-        if self._reply_channel is None:
-            self.send(msg)
-        else:
-            self.send_to(self._reply_channel, [msg])
+        """Queue ``msg`` on every channel (:meth:`Router.send <sim_vehicle.channel.Router.send>`)."""
+        self.router.send(msg)
 
     def text(self, severity: int, text: str) -> None:
-        self.send(tm.statustext(severity, text))
+        self.router.send(tm.statustext(severity, text))
 
     def ack(self, src: mav.MAVLink_message, command: int, result: int, result_param2: int = 0) -> None:
-        self.reply(
+        self.router.reply(
             mav.MAVLink_command_ack_message(
                 command, result, 0, result_param2, src.get_srcSystem(), src.get_srcComponent()
             )
@@ -250,8 +212,8 @@ class Vehicle:
         self._update_flight_phase()
         self._check_gcs_failsafe()
         self._report_to_referee()
-        self._stream_telemetry()
-        if self.output_hook is not None and any(len(ch.outbox) >= OUTPUT_BATCH for ch in self.channels.values()):
+        self.streams.stream()
+        if self.output_hook is not None and any(len(ch.outbox) >= OUTPUT_BATCH for ch in self.router.channels.values()):
             self.output_hook()
 
     def _fix(self) -> FriendlyFix:
@@ -391,11 +353,8 @@ class Vehicle:
             return
         if getattr(msg, "target_component", 0) not in (0, self.config.component_id):
             return
-        self._reply_channel = self._event_source = channel
-        try:
+        with self.router.handling(channel):
             handler(msg)
-        finally:
-            self._reply_channel = self._event_source = None
 
     def _on_heartbeat(self, msg: mav.MAVLink_message) -> None:
         if msg.get_srcSystem() != round(self.params["SYSID_MYGCS"]):
@@ -454,19 +413,13 @@ class Vehicle:
         self._command(msg, int(msg.command), params)
 
     def _command(self, msg: mav.MAVLink_message, command: int, p: tuple[float, ...]) -> None:
-        handlers: dict[int, Callable[[tuple[float, ...], mav.MAVLink_message], int | None]] = {
+        handlers: dict[int, CommandHandler] = {
             mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
             mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
             mav.MAV_CMD_NAV_LAND: lambda p, m: self._mode_result(LAND),
             mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, m: self._mode_result(RTL),
-            mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
-            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, m: self._send_requested(
-                mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-            ),
-            mav.MAV_CMD_GET_HOME_POSITION: lambda p, m: self._send_requested(mav.MAVLINK_MSG_ID_HOME_POSITION),
+            **self.streams.command_handlers(),
             mav.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
             LOCKSTEP_STEP_CMD: self._cmd_step,
         }
@@ -570,45 +523,6 @@ class Vehicle:
         self.timed_out = False
         return mav.MAV_RESULT_ACCEPTED
 
-    def _cmd_request_message(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if not math.isfinite(p[0]):
-            return mav.MAV_RESULT_DENIED
-        return self._send_requested(int(p[0]))
-
-    def _send_requested(self, msg_id: int) -> int:
-        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.reply(tm.autopilot_version(uid=self.config.system_id))
-            return mav.MAV_RESULT_ACCEPTED
-        name = STREAM_BY_ID.get(msg_id)
-        if name is None:
-            return mav.MAV_RESULT_DENIED
-        for m in self._build(name):
-            self.reply(m)
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _asking_channel(self) -> Channel | None:
-        channel = DEFAULT_CHANNEL if self._reply_channel is None else self._reply_channel
-        return self.channels.get(channel)
-
-    def _cmd_set_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-            return mav.MAV_RESULT_DENIED
-        name = STREAM_BY_ID.get(int(p[0]))
-        channel = self._asking_channel()
-        if name is None or channel is None:
-            return mav.MAV_RESULT_DENIED
-        channel.set_interval_us(name, p[1], self.t_s, self.config.physics_dt_s)  # this link's stream only
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _cmd_get_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        name = STREAM_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
-        channel = self._asking_channel()
-        if name is None or channel is None:
-            return mav.MAV_RESULT_DENIED
-        interval = channel.intervals_s[name]
-        self.reply(mav.MAVLink_message_interval_message(int(p[0]), int(interval * 1e6) if interval else -1))
-        return mav.MAV_RESULT_ACCEPTED
-
     def _cmd_step(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int | None:
         """Lockstep: advance ``p1`` steps (default 1) of ``p2`` seconds (default scenario dt_s)."""
         if not self.lockstep:
@@ -619,154 +533,35 @@ class Vehicle:
         if steps * step_s > MAX_STEP_REQUEST_S:
             self.text(SEV_WARNING, f"Step: {steps} x {step_s:g} s exceeds {MAX_STEP_REQUEST_S:g} s")
             return mav.MAV_RESULT_DENIED
-        source, self._event_source = self._event_source, None  # what the ticks report is the world's news
-        try:
+        with self.router.world_news():  # what the ticks report is nobody's reply
             for _ in range(steps):
                 self.advance(step_s)
-        finally:
-            self._event_source = source
         self.ack(msg, LOCKSTEP_STEP_CMD, mav.MAV_RESULT_ACCEPTED, result_param2=self.time_boot_ms)
         return None
 
-    # --- parameters -----------------------------------------------------------------------
-    def _param_value(self, name: str) -> mav.MAVLink_message:
-        index, spec = self.params.index(name), self.params.spec(name)
-        param_type = mav.MAV_PARAM_TYPE_REAL32 if spec is None else spec.param_type
-        field = self.autopilot.param_field(param_type, self.params[name])
-        return mav.MAVLink_param_value_message(
-            name.encode(), field, param_type, len(self.params), -1 if index is None else index
-        )
+    # --- parameters (:class:`~sim_vehicle.services.ParamService` asks) ----------------------
+    def param_changing(self, name: str, value: float) -> bool:
+        """A new SIM_SEED starts a new episode (disarmed only)."""
+        if name != "SIM_SEED":
+            return True
+        if self.armed:
+            self.text(SEV_WARNING, "SIM_SEED: disarm first")
+            return False
+        self.referee = self._new_referee(int(value))
+        self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
+        return True
 
-    def _on_param_request_list(self, msg: mav.MAVLink_message) -> None:
-        for spec in self.params.specs:
-            self.reply(self._param_value(spec.name))
-
-    def _on_param_request_read(self, msg: mav.MAVLink_message) -> None:
-        name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else _param_name(msg.param_id)
-        if name is not None and self.params.index(name) is not None:
-            self.reply(self._param_value(name))
-
-    def _on_param_set(self, msg: mav.MAVLink_message) -> None:
-        name = _param_name(msg.param_id)
-        spec = self.params.spec(name)
-        wanted = self.autopilot.param_set_value(name, spec, msg)
-        if wanted is None:
-            return  # refused by the personality (PX4: a PARAM_SET of the wrong type)
-        value = self.params.clipped(name, wanted)
-        if value is None:
-            if self.params.index(name) is not None:
-                self.reply(self._param_value(name))  # non-finite value: echo the unchanged one
-            return
-        if name == "SIM_SEED" and value != self.params[name]:
-            if self.armed:
-                self.text(SEV_WARNING, "SIM_SEED: disarm first")
-                self.reply(self._param_value(name))
-                return
-            self.referee = self._new_referee(int(value))
-            self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
-        changed = value != self.params[name]
-        self.params.values[name] = value
+    def param_changed(self, name: str) -> None:
         self._limits = None
-        # As ArduPilot: a changed value is announced on every link (their parameter lists stay
-        # true), an unchanged one only answers the asking link.
-        (self.send if changed else self.reply)(self._param_value(name))
-
-    # --- mission protocol (always empty) ----------------------------------------------------
-    def _on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
-        self.reply(
-            mav.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-            )
-        )
-
-    def _mission_ack(self, msg: mav.MAVLink_message, result: int) -> None:
-        self.reply(
-            mav.MAVLink_mission_ack_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0)
-            )
-        )
-
-    def _on_mission_count(self, msg: mav.MAVLink_message) -> None:
-        self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED if msg.count == 0 else mav.MAV_MISSION_NO_SPACE)
-
-    def _on_mission_clear_all(self, msg: mav.MAVLink_message) -> None:
-        self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)
-
-    def _on_mission_request_item(self, msg: mav.MAVLink_message) -> None:
-        self._mission_ack(msg, mav.MAV_MISSION_INVALID_SEQUENCE)
-
-    def _on_ftp(self, msg: mav.MAVLink_message) -> None:
-        """No file system: NAK every MAVFTP request at once, so clients (MAVProxy's parameter
-        download) fall back to the plain protocols instead of waiting for a timeout."""
-        req = bytes(msg.payload)
-        if len(req) < 12:
-            return
-        seq = (req[0] | req[1] << 8) + 1
-        opcode = req[3]
-        reply = bytearray(251)
-        reply[0], reply[1], reply[2] = seq & 0xFF, (seq >> 8) & 0xFF, req[2]
-        reply[5] = opcode
-        if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
-            reply[3], reply[4] = FTP_ACK, 0
-        else:
-            reply[3], reply[4], reply[12] = FTP_NAK, 1, FTP_ERR_FILE_NOT_FOUND
-        self.reply(
-            mav.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply))
-        )
-
-    def _on_timesync(self, msg: mav.MAVLink_message) -> None:
-        if msg.tc1 == 0:
-            self.reply(mav.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
 
     # ------------------------------------------------------------------------------------
-    # telemetry
+    # telemetry (:class:`~sim_vehicle.streams.Streams` reads)
     # ------------------------------------------------------------------------------------
-    def _stream_telemetry(self) -> None:
-        for channel in self.channels.values():
-            for name in channel.due(self.t_s):
-                channel.outbox.extend(self._build(name))
+    def guided_target(self) -> Setpoint | None:
+        """The setpoint flown in GUIDED, its timeout checked now; None unless armed in GUIDED."""
+        return self._active_setpoint() if self.mode == GUIDED and self.armed else None
 
     def heartbeat(self) -> mav.MAVLink_message:
         guided_like = self.mode in (GUIDED, RTL, LAND)
         custom_mode, autopilot = self.autopilot.heartbeat_mode()
         return tm.heartbeat(custom_mode, self.armed, guided_like, self.system_status(), autopilot)
-
-    def _build(self, name: str) -> list[mav.MAVLink_message]:
-        """The message(s) of stream ``name`` now (none where it has nothing to say)."""
-        s, t_ms = self.state, self.time_boot_ms
-        if name == "HEARTBEAT":
-            return [self.heartbeat()]
-        if name == "SYS_STATUS":
-            return [tm.sys_status(self.ready, max(0, 100 - int(self.referee.episode_time_s / 12)))]
-        if name == "SYSTEM_TIME":
-            return [tm.system_time(self.config.epoch_unix_s, self.t_s)]
-        if name == "GPS_RAW_INT":
-            return [tm.gps_raw_int(self.frame, s, self.t_s, self.ready)]
-        if name == "GLOBAL_POSITION_INT":
-            return [tm.global_position_int(self.frame, s, t_ms)]
-        if name == "LOCAL_POSITION_NED":
-            return [tm.local_position_ned(s, t_ms)]
-        if name == "ATTITUDE":
-            return [tm.attitude(s, t_ms)]
-        if name == "VFR_HUD":
-            return [tm.vfr_hud(self.frame, s, self.armed)]
-        if name == "HOME_POSITION":
-            return [tm.home_position(self.frame, self.t_s)] if self.ready else []
-        if name == "EXTENDED_SYS_STATE":
-            return [tm.extended_sys_state(self.landed_state)]
-        if name == "POSITION_TARGET_LOCAL_NED":
-            if self.mode == GUIDED and self.armed:
-                return [tm.position_target_local_ned(self._active_setpoint(), t_ms)]
-            return []
-        if name == "NAMED_VALUE_FLOAT":
-            return list(tm.scenario_values(self.referee, t_ms))
-        if name == "ADSB_VEHICLE":
-            alt = self.params["SIM_ADSB_ALT_M"]
-            return [tm.adsb_vehicle(self.frame, h, alt) for h in self.referee.visible_hostiles()]
-        return []
-
-
-def _param_name(raw: str | bytes) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", errors="replace")
-    return raw.split("\x00", 1)[0].strip()
