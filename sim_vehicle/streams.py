@@ -9,7 +9,6 @@ that link's streams only).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -18,15 +17,13 @@ from icsrl_mav.geo import NedFrame
 from icsrl_mav.referee import Referee
 from sim_vehicle import telemetry as tm
 from sim_vehicle.channel import Router
+from sim_vehicle.commands import CommandHandler
 from sim_vehicle.config import DEFAULT_RATES_HZ, VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Setpoint
 from sim_vehicle.params import ParamStore
 
 STREAM_IDS: dict[str, int] = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
-
-CommandHandler = Callable[[tuple[float, ...], mav.MAVLink_message], "int | None"]
-"""A MAV_CMD handler: (its seven params, the message) -> MAV_RESULT to acknowledge (None: acknowledged)."""
 
 
 class Observed(Protocol):

@@ -28,7 +28,10 @@ from sim_vehicle import telemetry as tm
 from sim_vehicle.ardupilot import ArduPilot
 from sim_vehicle.channel import DEFAULT_CHANNEL as DEFAULT_CHANNEL
 from sim_vehicle.channel import Router
-from sim_vehicle.config import LOCKSTEP_STEP_CMD, VehicleConfig
+from sim_vehicle.commands import ARM_FORCE_MAGIC as ARM_FORCE_MAGIC
+from sim_vehicle.commands import DISARM_FORCE_MAGIC as DISARM_FORCE_MAGIC
+from sim_vehicle.commands import CommandService
+from sim_vehicle.config import VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
 from sim_vehicle.params import ParamStore, initial_values
 from sim_vehicle.personality import Autopilot
@@ -37,7 +40,7 @@ from sim_vehicle.services import LinkServices, MissionService, ParamService
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
 from sim_vehicle.streams import STREAM_BY_ID as STREAM_BY_ID
 from sim_vehicle.streams import STREAM_IDS as STREAM_IDS
-from sim_vehicle.streams import CommandHandler, Streams
+from sim_vehicle.streams import Streams
 
 # ArduCopter custom modes we fly.
 STABILIZE, GUIDED, LOITER = mav.COPTER_MODE_STABILIZE, mav.COPTER_MODE_GUIDED, mav.COPTER_MODE_LOITER
@@ -45,14 +48,9 @@ RTL, LAND, BRAKE = mav.COPTER_MODE_RTL, mav.COPTER_MODE_LAND, mav.COPTER_MODE_BR
 MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
 NOT_ARMABLE = {RTL, LAND}
 
-ARM_FORCE_MAGIC = 2989
-DISARM_FORCE_MAGIC = 21196
-
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = mav.MAV_SEVERITY_CRITICAL, mav.MAV_SEVERITY_WARNING, mav.MAV_SEVERITY_INFO
 CLIP_REPORT_INTERVAL_S = 5.0
 OUTPUT_BATCH = 16
-MAX_STEP_REQUEST_S = 600.0
-"""Longest vehicle time one lockstep request may ask for."""
 
 GCS_FAILSAFE_MODES = {4: LAND, 5: LAND, 7: BRAKE}
 """FS_GCS_ENABLE -> mode (ArduCopter's numbering: 4 "SmartRTL or LAND" and 5 LAND land, 7 "BRAKE or
@@ -100,10 +98,9 @@ class Vehicle:
         """The personality (ArduPilot or PX4): what the vehicle looks like on the wire where they differ."""
         self.param_service = ParamService(self.params, self.autopilot, self.router, self)
         self.streams = Streams(self, self.router)
+        commands = CommandService(self, self.router, self.streams.command_handlers())
         self._dispatch: dict[str, Callable[[mav.MAVLink_message], None]] = {
-            "COMMAND_LONG": self._on_command_long,
-            "COMMAND_INT": self._on_command_int,
-            "SET_MODE": self._on_set_mode,
+            **commands.handlers(),
             "SET_POSITION_TARGET_LOCAL_NED": self._on_local_target,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_target,
             "HEARTBEAT": self._on_heartbeat,
@@ -182,13 +179,6 @@ class Vehicle:
 
     def text(self, severity: int, text: str) -> None:
         self.router.send(tm.statustext(severity, text))
-
-    def ack(self, src: mav.MAVLink_message, command: int, result: int, result_param2: int = 0) -> None:
-        self.router.reply(
-            mav.MAVLink_command_ack_message(
-                command, result, 0, result_param2, src.get_srcSystem(), src.get_srcComponent()
-            )
-        )
 
     # ------------------------------------------------------------------------------------
     # time
@@ -399,53 +389,6 @@ class Vehicle:
         else:
             self.reject_setpoint(result.reason)
 
-    def _on_set_mode(self, msg: mav.MAVLink_message) -> None:
-        result = self.autopilot.set_custom_mode(int(msg.custom_mode))
-        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id (PX4 too).
-        self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, result)
-
-    def _on_command_long(self, msg: mav.MAVLink_message) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        self._command(msg, int(msg.command), params)
-
-    def _on_command_int(self, msg: mav.MAVLink_message) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-        self._command(msg, int(msg.command), params)
-
-    def _command(self, msg: mav.MAVLink_message, command: int, p: tuple[float, ...]) -> None:
-        handlers: dict[int, CommandHandler] = {
-            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
-            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            mav.MAV_CMD_NAV_LAND: lambda p, m: self._mode_result(LAND),
-            mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, m: self._mode_result(RTL),
-            **self.streams.command_handlers(),
-            mav.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
-            LOCKSTEP_STEP_CMD: self._cmd_step,
-        }
-        handler = handlers.get(command)
-        if handler is None:
-            self.ack(msg, command, mav.MAV_RESULT_UNSUPPORTED)
-            return
-        result = handler(p, msg)
-        if result is not None:
-            self.ack(msg, command, result)
-
-    def _mode_result(self, mode: int) -> int:
-        return mav.MAV_RESULT_ACCEPTED if self.set_mode(mode) else mav.MAV_RESULT_FAILED
-
-    def _cmd_set_mode(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if not math.isfinite(p[0]) or not math.isfinite(p[1]) or not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return mav.MAV_RESULT_DENIED
-        return self.autopilot.set_mode_command(p)
-
-    def _cmd_arm(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if p[0] == 1.0:
-            return self.arm(force=p[1] == ARM_FORCE_MAGIC)
-        if p[0] == 0.0:
-            return self.disarm(force=p[1] == DISARM_FORCE_MAGIC)
-        return mav.MAV_RESULT_DENIED
-
     def arm(self, force: bool = False) -> int:
         if self.armed:
             return mav.MAV_RESULT_ACCEPTED
@@ -478,9 +421,6 @@ class Vehicle:
         self.text(SEV_INFO, "Disarming motors")
         return mav.MAV_RESULT_ACCEPTED
 
-    def _cmd_takeoff(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        return self.autopilot.takeoff(p)
-
     def begin_takeoff(self, alt_m: float) -> int:
         """Climb to ``alt_m`` above home from where the vehicle stands (both personalities' take-off,
         once they accepted the command)."""
@@ -493,51 +433,24 @@ class Vehicle:
         self.text(SEV_INFO, f"Takeoff to {alt_m:.1f} m")
         return mav.MAV_RESULT_ACCEPTED
 
-    def _cmd_reposition(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        """DO_REPOSITION (a ground station's "go here"): fly to lat/lon/alt in GUIDED, as ArduCopter.
-
-        COMMAND_INT carries degE7 in x/y and its frame; COMMAND_LONG degrees, altitude relative.
-        """
-        if msg.get_type() == "COMMAND_INT":
-            lat, lon, frame = p[4] * 1e-7, p[5] * 1e-7, int(msg.frame)
-        else:
-            lat, lon, frame = p[4], p[5], mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
-            return mav.MAV_RESULT_DENIED
-        if math.isfinite(p[1]) and int(p[1]) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
-            self.set_mode(GUIDED)
+    def fly_to(self, lat_deg: float, lon_deg: float, alt_m: float, amsl: bool, yaw_deg: float) -> int:
+        """Fly to a point in GUIDED, armed and flying (DO_REPOSITION): ``alt_m`` above home, or AMSL
+        if ``amsl`` (NaN: the present altitude); ``yaw_deg`` from north (NaN: any); a MAV_RESULT."""
         if self.mode != GUIDED or not self.armed or self.landed:
             return mav.MAV_RESULT_FAILED
         s = self.state
-        n, e, _ = self.frame.to_ned(lat, lon, self.config.home.alt_m)
-        alt = p[6]
-        if not math.isfinite(alt):
+        n, e, _ = self.frame.to_ned(lat_deg, lon_deg, self.config.home.alt_m)
+        if not math.isfinite(alt_m):
             down = s.down_m
-        elif frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
-            down = -(alt - self.config.home.alt_m)
+        elif amsl:
+            down = -(alt_m - self.config.home.alt_m)
         else:
-            down = -alt
-        yaw = math.radians(p[3]) if math.isfinite(p[3]) else None
+            down = -alt_m
+        yaw = math.radians(yaw_deg) if math.isfinite(yaw_deg) else None
         self.setpoint = Setpoint(pos_ned_m=(n, e, min(down, 0.0)), yaw_rad=yaw, hold_ned_m=s.pos)
         self.setpoint_time_s = self.t_s
         self.timed_out = False
         return mav.MAV_RESULT_ACCEPTED
-
-    def _cmd_step(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int | None:
-        """Lockstep: advance ``p1`` steps (default 1) of ``p2`` seconds (default scenario dt_s)."""
-        if not self.lockstep:
-            self.text(SEV_WARNING, "Step: vehicle not in lockstep")
-            return mav.MAV_RESULT_DENIED
-        steps = int(p[0]) if math.isfinite(p[0]) and p[0] >= 1 else 1
-        step_s = p[1] if math.isfinite(p[1]) and p[1] > 0 else self.config.scenario.dt_s
-        if steps * step_s > MAX_STEP_REQUEST_S:
-            self.text(SEV_WARNING, f"Step: {steps} x {step_s:g} s exceeds {MAX_STEP_REQUEST_S:g} s")
-            return mav.MAV_RESULT_DENIED
-        with self.router.world_news():  # what the ticks report is nobody's reply
-            for _ in range(steps):
-                self.advance(step_s)
-        self.ack(msg, LOCKSTEP_STEP_CMD, mav.MAV_RESULT_ACCEPTED, result_param2=self.time_boot_ms)
-        return None
 
     # --- parameters (:class:`~sim_vehicle.services.ParamService` asks) ----------------------
     def param_changing(self, name: str, value: float) -> bool:
