@@ -15,17 +15,10 @@ import sys
 import time
 from collections.abc import Callable
 
-from icsrl_mav.commands._common import (
-    float_in,
-    int_in,
-    nonnegative_int,
-    output_file,
-    positive_float,
-    signing_key_file,
-)
 from icsrl_mav.errors import ConfigError, IcsrlError
 from icsrl_mav.geo import GeoPoint
 from icsrl_mav.scenario import SCENARIOS, get_scenario
+from icsrl_mav.validate import float_in, int_in, nonnegative_int, output_file, positive_float, signing_key_file
 from sim_vehicle.config import DEFAULT_HOME, VehicleConfig
 from sim_vehicle.links import Endpoint, parse_endpoint
 

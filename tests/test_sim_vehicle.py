@@ -491,8 +491,9 @@ def test_scenario_state_is_streamed_as_named_values() -> None:
 
 
 def test_the_vehicle_imports_no_policy_and_no_ground_station() -> None:
-    """sim_vehicle may use the referee, the tlog and key file formats and the command lines' argument
-    validators; only its test harness acts as a ground station."""
+    """sim_vehicle may use the referee, the tlog and key file formats and the argument validators that
+    know no command (icsrl_mav.validate, not the command line); only its test harness acts as a ground
+    station."""
     allowed = (
         "icsrl_mav.errors",
         "icsrl_mav.geo",
@@ -500,7 +501,7 @@ def test_the_vehicle_imports_no_policy_and_no_ground_station() -> None:
         "icsrl_mav.referee",
         "icsrl_mav.link.tlog",
         "icsrl_mav.link.signing_key",  # the key file format, shared with the ground station like the tlog's
-        "icsrl_mav.commands._common",  # argument validators: its command line is also `icsrl sim`
+        "icsrl_mav.validate",  # argument validators that know no command (shared with `icsrl`'s command line)
     )
     for path in sorted(SIM_VEHICLE_DIR.glob("*.py")):
         if path.name == "testing.py":
