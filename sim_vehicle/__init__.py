@@ -8,7 +8,9 @@ Layers, outermost first:
   signing, per-link rate limits, the real-time / lockstep clock, the tlog (the only I/O).
 - ``channel``: one link's view of the vehicle (its stream rates, its queue of replies).
 - ``vehicle``: the autopilot: decodes nothing itself, takes pymavlink messages and vehicle
-  time, keeps modes/arming/setpoints, emits messages. Deterministic for a seed.
+  time, keeps modes/arming/setpoints, emits messages. Deterministic for a seed. Composed of
+  ``commands`` (the command protocol), ``services`` (parameters, mission, MAVFTP, TIMESYNC),
+  ``streams`` (telemetry) and a personality chosen once (``personality``: ``ardupilot`` or ``px4``).
 - ``dynamics``: multicopter point-mass model tracking position/velocity/acceleration setpoints
   under speed, acceleration and yaw-rate limits (pure math).
 - ``setpoints``, ``telemetry``, ``params``, ``config``: the wire in, the wire out, parameters.
