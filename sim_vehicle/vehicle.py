@@ -1,4 +1,4 @@
-"""The autopilot: ArduCopter-like modes, arming, commands, guided setpoints, telemetry scheduling.
+"""The autopilot: ArduCopter-like modes, arming, take-off, guided setpoints, failsafes, physics.
 
 No sockets and no wall clock: :meth:`Vehicle.handle` takes a decoded pymavlink message and
 the channel (link) it came in on, :meth:`Vehicle.advance` moves vehicle time, and everything to
@@ -9,9 +9,10 @@ A vehicle driven without a server has one channel, :data:`DEFAULT_CHANNEL`, whos
 
 The vehicle is composed of parts, each made once here: the :class:`~sim_vehicle.channel.Router`
 (where messages go), the personality (:mod:`sim_vehicle.personality`: ArduPilot or PX4, chosen
-from ``VehicleConfig.autopilot``), the protocol services (:mod:`sim_vehicle.services`:
-parameters, mission, MAVFTP, TIMESYNC) and the telemetry streams (:mod:`sim_vehicle.streams`).
-What stays here is the autopilot proper: modes, arming, take-off, setpoints, failsafes, physics.
+from ``VehicleConfig.autopilot`` in :data:`PERSONALITIES`), the command protocol
+(:mod:`sim_vehicle.commands`), the protocol services (:mod:`sim_vehicle.services`: parameters,
+mission, MAVFTP, TIMESYNC) and the telemetry streams (:mod:`sim_vehicle.streams`). Each sees the
+vehicle through a small protocol of its own, so none imports this module.
 """
 
 from __future__ import annotations
