@@ -1,12 +1,12 @@
 """The vehicle's parameter set: a few real parameters that take effect when set.
 
-Each personality has its own set (:func:`specs_for`): the ArduPilot one (:data:`SPECS`, every
-value a MAVLink REAL32, as ArduPilot reports them) and the PX4 one (:data:`PX4_SPECS`: the same
-but GUID_TIMEOUT, plus PX4's own offboard-loss pair ``COM_OF_LOSS_T`` (FLOAT) and
-``COM_OBL_RC_ACT`` (INT32, sent byte-wise: ``sim_vehicle/px4.py``)). Each parameter has a range;
-PARAM_SET outside it is clipped to the range (and the clipped value is echoed in PARAM_VALUE, as
-ArduPilot does for bounded parameters). The vehicle reads its limits from here on every physics
-tick, so a change acts at once.
+Each personality has its own set (its ``param_specs``, :mod:`sim_vehicle.personality`): the
+ArduPilot one (:data:`SPECS`, every value a MAVLink REAL32, as ArduPilot reports them) and the
+PX4 one (:data:`PX4_SPECS`: the same but GUID_TIMEOUT, plus PX4's own offboard-loss pair
+``COM_OF_LOSS_T`` (FLOAT) and ``COM_OBL_RC_ACT`` (INT32, sent byte-wise: ``sim_vehicle/px4.py``)).
+Each parameter has a range; PARAM_SET outside it is clipped to the range (and the clipped value is
+echoed in PARAM_VALUE, as ArduPilot does for bounded parameters). The vehicle reads its limits from
+here on every physics tick, so a change acts at once.
 """
 
 from __future__ import annotations
@@ -68,11 +68,6 @@ PX4_SPECS: tuple[ParamSpec, ...] = (
 
 INTEGER_PARAMS = frozenset({"SIM_SEED", "ARMING_CHECK", "FS_GCS_ENABLE", "SYSID_MYGCS", "COM_OBL_RC_ACT"})
 """Parameters whose values are rounded to whole numbers when set."""
-
-
-def specs_for(autopilot: str) -> tuple[ParamSpec, ...]:
-    """The parameter set of a personality (``VehicleConfig.autopilot``)."""
-    return PX4_SPECS if autopilot == "px4" else SPECS
 
 
 def initial_values(config: VehicleConfig) -> dict[str, float]:
