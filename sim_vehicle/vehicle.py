@@ -1,4 +1,4 @@
-"""The autopilot: ArduCopter-like modes, arming, commands, guided setpoints, telemetry scheduling.
+"""The autopilot: ArduCopter-like modes, arming, take-off, guided setpoints, failsafes, physics.
 
 No sockets and no wall clock: :meth:`Vehicle.handle` takes a decoded pymavlink message and
 the channel (link) it came in on, :meth:`Vehicle.advance` moves vehicle time, and everything to
@@ -6,6 +6,13 @@ send is appended to the channels' outboxes (:mod:`sim_vehicle.channel`, drained 
 a reply to the asking channel, an event to all, each channel's streams at its own rates.
 A vehicle driven without a server has one channel, :data:`DEFAULT_CHANNEL`, whose queue is
 :attr:`Vehicle.outbox`. Same seed, same inputs -> same outputs.
+
+The vehicle is composed of parts, each made once here: the :class:`~sim_vehicle.channel.Router`
+(where messages go), the personality (:mod:`sim_vehicle.personality`: ArduPilot or PX4, chosen
+from ``VehicleConfig.autopilot`` in :data:`PERSONALITIES`), the command protocol
+(:mod:`sim_vehicle.commands`), the protocol services (:mod:`sim_vehicle.services`: parameters,
+mission, MAVFTP, TIMESYNC) and the telemetry streams (:mod:`sim_vehicle.streams`). Each sees the
+vehicle through a small protocol of its own, so none imports this module.
 """
 
 from __future__ import annotations
@@ -18,13 +25,23 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.referee import FriendlyFix, Referee
-from sim_vehicle import px4
 from sim_vehicle import telemetry as tm
-from sim_vehicle.channel import Channel
-from sim_vehicle.config import DEFAULT_RATES_HZ, LOCKSTEP_STEP_CMD, VehicleConfig
+from sim_vehicle.ardupilot import ArduPilot
+from sim_vehicle.channel import DEFAULT_CHANNEL as DEFAULT_CHANNEL
+from sim_vehicle.channel import Router
+from sim_vehicle.commands import ARM_FORCE_MAGIC as ARM_FORCE_MAGIC
+from sim_vehicle.commands import DISARM_FORCE_MAGIC as DISARM_FORCE_MAGIC
+from sim_vehicle.commands import CommandService
+from sim_vehicle.config import VehicleConfig
 from sim_vehicle.dynamics import KinematicState, Limits, Setpoint, hold_at, step
-from sim_vehicle.params import ParamStore, initial_values, specs_for
+from sim_vehicle.params import ParamStore, initial_values
+from sim_vehicle.personality import Autopilot
+from sim_vehicle.px4 import Px4
+from sim_vehicle.services import LinkServices, MissionService, ParamService
 from sim_vehicle.setpoints import Decoded, decode_global, decode_local
+from sim_vehicle.streams import STREAM_BY_ID as STREAM_BY_ID
+from sim_vehicle.streams import STREAM_IDS as STREAM_IDS
+from sim_vehicle.streams import Streams
 
 # ArduCopter custom modes we fly.
 STABILIZE, GUIDED, LOITER = mav.COPTER_MODE_STABILIZE, mav.COPTER_MODE_GUIDED, mav.COPTER_MODE_LOITER
@@ -32,27 +49,16 @@ RTL, LAND, BRAKE = mav.COPTER_MODE_RTL, mav.COPTER_MODE_LAND, mav.COPTER_MODE_BR
 MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
 NOT_ARMABLE = {RTL, LAND}
 
-ARM_FORCE_MAGIC = 2989
-DISARM_FORCE_MAGIC = 21196
-
-STREAM_IDS: dict[str, int] = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
-STREAM_BY_ID = {v: k for k, v in STREAM_IDS.items()}
-
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = mav.MAV_SEVERITY_CRITICAL, mav.MAV_SEVERITY_WARNING, mav.MAV_SEVERITY_INFO
 CLIP_REPORT_INTERVAL_S = 5.0
 OUTPUT_BATCH = 16
-MAX_STEP_REQUEST_S = 600.0
-"""Longest vehicle time one lockstep request may ask for."""
 
-DEFAULT_CHANNEL = 0
-"""The channel a vehicle starts with (its queue is :attr:`Vehicle.outbox`); a server replaces it
-with one channel per link."""
 GCS_FAILSAFE_MODES = {4: LAND, 5: LAND, 7: BRAKE}
 """FS_GCS_ENABLE -> mode (ArduCopter's numbering: 4 "SmartRTL or LAND" and 5 LAND land, 7 "BRAKE or
 LAND" brakes; 1, 2, 3 and 6, RTL and its SmartRTL / mission variants, are RTL here)."""
 
-# MAVFTP opcodes and error codes used to refuse file access.
-FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_ACK, FTP_NAK, FTP_ERR_FILE_NOT_FOUND = 1, 2, 128, 129, 10
+PERSONALITIES: dict[str, type[ArduPilot] | type[Px4]] = {"ardupilot": ArduPilot, "px4": Px4}
+"""``VehicleConfig.autopilot`` -> its personality (:mod:`sim_vehicle.personality`)."""
 
 
 class Vehicle:
@@ -62,7 +68,8 @@ class Vehicle:
         self.config = config
         self.lockstep = lockstep
         self.frame = NedFrame(config.home)
-        self.params = ParamStore(initial_values(config), specs_for(config.autopilot))
+        personality = PERSONALITIES[config.autopilot]
+        self.params = ParamStore(initial_values(config), personality.param_specs)
         self.t_s = 0.0
         self._tick_count = 0
         self.state = KinematicState()
@@ -76,48 +83,31 @@ class Vehicle:
         self.rtl_phase = ""
         self._last_clip_report_s = -math.inf
         self._last_reject_report_s = -math.inf
-        self.px4 = config.autopilot == "px4"
-        """PX4 personality (``sim_vehicle/px4.py``): PX4 modes over the same internal ones."""
-        self.px4_takeoff = False
-        self._stream_start_s: float | None = None
-        self._last_setpoint_rx_s = -math.inf
-        self._pending_setpoint: Decoded | None = None
         self.referee = self._new_referee(config.seed)
         """The scenario world the vehicle flies in (scores its trajectory while armed)."""
         self._limits: Limits | None = None
         self.output_hook: Callable[[], None] | None = None
         """Called after a physics tick that left ``OUTPUT_BATCH`` or more messages queued (the server
         sends them at once, so a client reads telemetry while a long lockstep step is still flown)."""
-        self.channels: dict[int, Channel] = {DEFAULT_CHANNEL: Channel(config.rates_hz, 0.0)}
-        """Per-link stream rates and queues, by channel id."""
-        self._next_channel = DEFAULT_CHANNEL + 1
-        self._reply_channel: int | None = None
-        """The channel of the message being handled (replies go there); None: to every channel."""
-        self._event_source: int | None = None
-        """The channel whose message is being handled, outside physics ticks: the events it causes."""
-        self.event_gate: Callable[[int], bool] | None = None
-        """Asked before an event caused by a message from channel ``c`` goes to the other channels;
-        False: it goes to ``c`` only (the server's per-link limit, :mod:`sim_vehicle.limits`)."""
         self.gcs_last_seen_s: float | None = None
         """Vehicle time of the last HEARTBEAT from the ground station (SYSID_MYGCS); None: never."""
         self.gcs_failsafe = False
+        # The parts, made once: where messages go, the personality, the protocol services, telemetry.
+        self.router = Router(config.rates_hz)
+        """The channels (one per link) and where each message goes."""
+        self.autopilot: Autopilot = personality(self)
+        """The personality (ArduPilot or PX4): what the vehicle looks like on the wire where they differ."""
+        self.param_service = ParamService(self.params, self.autopilot, self.router, self)
+        self.streams = Streams(self, self.router)
+        commands = CommandService(self, self.router, self.streams.command_handlers())
         self._dispatch: dict[str, Callable[[mav.MAVLink_message], None]] = {
-            "COMMAND_LONG": self._on_command_long,
-            "COMMAND_INT": self._on_command_int,
-            "SET_MODE": self._on_set_mode,
+            **commands.handlers(),
             "SET_POSITION_TARGET_LOCAL_NED": self._on_local_target,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_global_target,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "MISSION_REQUEST_INT": self._on_mission_request_item,
-            "MISSION_REQUEST": self._on_mission_request_item,
-            "TIMESYNC": self._on_timesync,
-            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             "HEARTBEAT": self._on_heartbeat,
+            **self.param_service.handlers(),
+            **MissionService(self.router).handlers(),
+            **LinkServices(self.router, lambda: self.t_s).handlers(),
         }
         if config.airborne_alt_m is not None:
             self._start_airborne(config.airborne_alt_m)
@@ -182,49 +172,14 @@ class Vehicle:
     @property
     def outbox(self) -> list[mav.MAVLink_message]:
         """The queue of :data:`DEFAULT_CHANNEL` (a vehicle driven without a server)."""
-        return self.channels[DEFAULT_CHANNEL].outbox
-
-    def open_channel(self) -> int:
-        """A new channel (a link connected) with the configured stream rates; returns its id."""
-        channel = self._next_channel
-        self._next_channel += 1
-        self.channels[channel] = Channel(self.config.rates_hz, self.t_s)
-        return channel
-
-    def close_channel(self, channel: int) -> None:
-        self.channels.pop(channel, None)
+        return self.router.outbox
 
     def send(self, msg: mav.MAVLink_message) -> None:
-        """Queue ``msg`` on every channel (events, STATUSTEXT, a changed parameter); an event a
-        message caused goes to the other channels only if :attr:`event_gate` allows it."""
-        source = self._event_source
-        if source is not None and self.event_gate is not None and not self.event_gate(source):
-            self.send_to(source, [msg])
-            return
-        for ch in self.channels.values():
-            ch.outbox.append(msg)
-
-    def send_to(self, channel: int, msgs: list[mav.MAVLink_message]) -> None:
-        ch = self.channels.get(channel)
-        if ch is not None:
-            ch.outbox.extend(msgs)
-
-    def reply(self, msg: mav.MAVLink_message) -> None:
-        """Queue ``msg`` on the channel that asked (every channel outside :meth:`handle`)."""
-        if self._reply_channel is None:
-            self.send(msg)
-        else:
-            self.send_to(self._reply_channel, [msg])
+        """Queue ``msg`` on every channel (:meth:`Router.send <sim_vehicle.channel.Router.send>`)."""
+        self.router.send(msg)
 
     def text(self, severity: int, text: str) -> None:
-        self.send(tm.statustext(severity, text))
-
-    def ack(self, src: mav.MAVLink_message, command: int, result: int, result_param2: int = 0) -> None:
-        self.reply(
-            mav.MAVLink_command_ack_message(
-                command, result, 0, result_param2, src.get_srcSystem(), src.get_srcComponent()
-            )
-        )
+        self.router.send(tm.statustext(severity, text))
 
     # ------------------------------------------------------------------------------------
     # time
@@ -248,8 +203,8 @@ class Vehicle:
         self._update_flight_phase()
         self._check_gcs_failsafe()
         self._report_to_referee()
-        self._stream_telemetry()
-        if self.output_hook is not None and any(len(ch.outbox) >= OUTPUT_BATCH for ch in self.channels.values()):
+        self.streams.stream()
+        if self.output_hook is not None and any(len(ch.outbox) >= OUTPUT_BATCH for ch in self.router.channels.values()):
             self.output_hook()
 
     def _fix(self) -> FriendlyFix:
@@ -282,7 +237,7 @@ class Vehicle:
 
     def _active_setpoint(self) -> Setpoint:
         if self.mode == GUIDED:
-            timeout_s = self.params["COM_OF_LOSS_T" if self.px4 else "GUID_TIMEOUT"]
+            timeout_s = self.params[self.autopilot.setpoint_timeout_param]
             if (
                 not self.timed_out
                 and self.setpoint.uses_velocity_or_accel
@@ -290,10 +245,7 @@ class Vehicle:
             ):
                 self.timed_out = True
                 self.setpoint = self._stopping_point()
-                if self.px4 and not self.px4_takeoff:
-                    self._px4_offboard_loss()
-                else:
-                    self.text(SEV_WARNING, "Guided: setpoint timeout, holding position")
+                self.autopilot.setpoint_lost()
             return self.setpoint
         if self.mode == LAND:
             n, e, _ = self.setpoint.hold_ned_m
@@ -334,9 +286,7 @@ class Vehicle:
         if taking_off and -s.down_m >= self.takeoff_alt_m - 0.5:
             self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
             self.takeoff_alt_m = None
-            if self.px4_takeoff:  # PX4: AUTO.TAKEOFF ends in AUTO.LOITER
-                self.px4_takeoff = False
-                self.set_mode(LOITER)
+            self.autopilot.takeoff_reached()
         landing = self.mode == LAND or (self.mode == RTL and self.rtl_phase == "land")
         if self.armed and not self.landed and landing:
             self.landed_state = mav.MAV_LANDED_STATE_LANDING
@@ -360,61 +310,9 @@ class Vehicle:
                 self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
         return True
 
-    def px4_mode(self) -> tuple[int, int]:
-        """The PX4 (main, sub) mode the vehicle reports."""
-        if self.px4_takeoff:
-            return (px4.AUTO, px4.SUB_TAKEOFF)
-        return px4.FROM_INTERNAL[self.mode]
-
-    def offboard_stream_ok(self) -> bool:
-        """Setpoints streaming above 2 Hz for at least 1 s, the last one fresh (PX4's condition)."""
-        start = self._stream_start_s
-        fresh = self.t_s - self._last_setpoint_rx_s <= px4.OFFBOARD_MAX_GAP_S
-        return start is not None and fresh and self.t_s - start >= px4.OFFBOARD_STREAM_S - 1e-9
-
-    def _px4_stream(self, decoded: Decoded) -> bool:
-        """Count a setpoint into PX4's offboard stream; True if it is to be flown now (OFFBOARD)."""
-        if self.t_s - self._last_setpoint_rx_s > px4.OFFBOARD_MAX_GAP_S:
-            self._stream_start_s = self.t_s
-        self._last_setpoint_rx_s = self.t_s
-        self._pending_setpoint = decoded
-        return self.mode == GUIDED and not self.px4_takeoff
-
-    def _px4_offboard_loss(self) -> None:
-        """PX4's offboard loss: leave OFFBOARD for the mode COM_OBL_RC_ACT names."""
-        action = int(self.params["COM_OBL_RC_ACT"])
-        main, sub = px4.OBL_RC_ACT_MODES[action]
-        self.text(SEV_WARNING, f"Failsafe: offboard lost, {px4.NAMES[(main, sub)]}")  # 50 characters at most
-        self.set_mode(px4.TO_INTERNAL[(main, sub)])
-
-    def _px4_set_mode(self, main: int, sub: int) -> int:
-        internal = px4.TO_INTERNAL.get((main, sub))
-        if internal is None:
-            self.text(SEV_WARNING, f"Mode change rejected: unsupported mode {main}/{sub}")
-            return mav.MAV_RESULT_FAILED
-        if main == px4.OFFBOARD and not self.offboard_stream_ok():
-            self.text(SEV_CRITICAL, "Switching to Offboard rejected: no setpoint stream (> 2 Hz for 1 s)")
-            return mav.MAV_RESULT_FAILED
-        self.px4_takeoff = False
-        self.set_mode(internal)
-        if main == px4.OFFBOARD and self._pending_setpoint is not None:
-            self.accept_setpoint(self._pending_setpoint)
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _px4_takeoff(self, p: tuple[float, ...]) -> int:
-        """NAV_TAKEOFF on PX4: param7 is the altitude AMSL (NaN: 2.5 m above home); armed, landed."""
-        alt_amsl = p[6]
-        alt = 2.5 if not math.isfinite(alt_amsl) else alt_amsl - self.frame.home.alt_m
-        if not self.armed or not self.landed or not 0.0 < alt <= 1000.0:
-            self.text(SEV_WARNING, "Takeoff rejected: needs armed, landed, a valid altitude")
-            return mav.MAV_RESULT_FAILED
-        self.set_mode(GUIDED)
-        self.px4_takeoff = True
-        return self._begin_takeoff(alt)
-
     def accept_setpoint(self, decoded: Decoded) -> None:
-        if self.px4 and decoded is not self._pending_setpoint and not self._px4_stream(decoded):
-            return  # outside OFFBOARD a setpoint only feeds the stream PX4 wants before OFFBOARD
+        if not self.autopilot.admits_setpoint(decoded):
+            return  # PX4: outside OFFBOARD a setpoint only feeds the stream PX4 wants before OFFBOARD
         if self.mode != GUIDED or not self.armed or self.landed:
             return  # ArduCopter ignores guided targets unless flying in GUIDED
         self.setpoint = decoded.setpoint
@@ -446,11 +344,8 @@ class Vehicle:
             return
         if getattr(msg, "target_component", 0) not in (0, self.config.component_id):
             return
-        self._reply_channel = self._event_source = channel
-        try:
+        with self.router.handling(channel):
             handler(msg)
-        finally:
-            self._reply_channel = self._event_source = None
 
     def _on_heartbeat(self, msg: mav.MAVLink_message) -> None:
         if msg.get_srcSystem() != round(self.params["SYSID_MYGCS"]):
@@ -495,65 +390,6 @@ class Vehicle:
         else:
             self.reject_setpoint(result.reason)
 
-    def _on_set_mode(self, msg: mav.MAVLink_message) -> None:
-        if self.px4:
-            result = self._px4_set_mode(*px4.decode(int(msg.custom_mode)))
-            self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, result)
-            return
-        ok = self.set_mode(int(msg.custom_mode))
-        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id.
-        self.ack(msg, mav.MAVLINK_MSG_ID_SET_MODE, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED)
-
-    def _on_command_long(self, msg: mav.MAVLink_message) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        self._command(msg, int(msg.command), params)
-
-    def _on_command_int(self, msg: mav.MAVLink_message) -> None:
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-        self._command(msg, int(msg.command), params)
-
-    def _command(self, msg: mav.MAVLink_message, command: int, p: tuple[float, ...]) -> None:
-        handlers: dict[int, Callable[[tuple[float, ...], mav.MAVLink_message], int | None]] = {
-            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
-            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            mav.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            mav.MAV_CMD_NAV_LAND: lambda p, m: self._mode_result(LAND),
-            mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, m: self._mode_result(RTL),
-            mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
-            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, m: self._send_requested(
-                mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-            ),
-            mav.MAV_CMD_GET_HOME_POSITION: lambda p, m: self._send_requested(mav.MAVLINK_MSG_ID_HOME_POSITION),
-            mav.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
-            LOCKSTEP_STEP_CMD: self._cmd_step,
-        }
-        handler = handlers.get(command)
-        if handler is None:
-            self.ack(msg, command, mav.MAV_RESULT_UNSUPPORTED)
-            return
-        result = handler(p, msg)
-        if result is not None:
-            self.ack(msg, command, result)
-
-    def _mode_result(self, mode: int) -> int:
-        return mav.MAV_RESULT_ACCEPTED if self.set_mode(mode) else mav.MAV_RESULT_FAILED
-
-    def _cmd_set_mode(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if not math.isfinite(p[0]) or not math.isfinite(p[1]) or not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return mav.MAV_RESULT_DENIED
-        if self.px4:
-            return self._px4_set_mode(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
-        return self._mode_result(int(p[1]))
-
-    def _cmd_arm(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if p[0] == 1.0:
-            return self.arm(force=p[1] == ARM_FORCE_MAGIC)
-        if p[0] == 0.0:
-            return self.disarm(force=p[1] == DISARM_FORCE_MAGIC)
-        return mav.MAV_RESULT_DENIED
-
     def arm(self, force: bool = False) -> int:
         if self.armed:
             return mav.MAV_RESULT_ACCEPTED
@@ -586,265 +422,60 @@ class Vehicle:
         self.text(SEV_INFO, "Disarming motors")
         return mav.MAV_RESULT_ACCEPTED
 
-    def _cmd_takeoff(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if self.px4:
-            return self._px4_takeoff(p)
-        alt = p[6]
-        if self.mode != GUIDED or not self.armed:
-            self.text(SEV_WARNING, "Takeoff: needs GUIDED and armed")
-            return mav.MAV_RESULT_FAILED
-        if not math.isfinite(alt) or alt <= 0.0 or alt > 1000.0:
-            return mav.MAV_RESULT_DENIED
-        if not self.landed:
-            return mav.MAV_RESULT_FAILED  # ArduCopter refuses a takeoff when already flying
-        return self._begin_takeoff(alt)
-
-    def _begin_takeoff(self, alt: float) -> int:
-        """Climb to ``alt`` m above home from where the vehicle stands (both autopilots' take-off)."""
+    def begin_takeoff(self, alt_m: float) -> int:
+        """Climb to ``alt_m`` above home from where the vehicle stands (both personalities' take-off,
+        once they accepted the command)."""
         s = self.state
-        self.takeoff_alt_m = alt
+        self.takeoff_alt_m = alt_m
         self.landed_state = mav.MAV_LANDED_STATE_TAKEOFF
-        self.setpoint = hold_at((s.north_m, s.east_m, -alt))
+        self.setpoint = hold_at((s.north_m, s.east_m, -alt_m))
         self.setpoint_time_s = self.t_s
         self.timed_out = False
-        self.text(SEV_INFO, f"Takeoff to {alt:.1f} m")
+        self.text(SEV_INFO, f"Takeoff to {alt_m:.1f} m")
         return mav.MAV_RESULT_ACCEPTED
 
-    def _cmd_reposition(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        """DO_REPOSITION (a ground station's "go here"): fly to lat/lon/alt in GUIDED, as ArduCopter.
-
-        COMMAND_INT carries degE7 in x/y and its frame; COMMAND_LONG degrees, altitude relative.
-        """
-        if msg.get_type() == "COMMAND_INT":
-            lat, lon, frame = p[4] * 1e-7, p[5] * 1e-7, int(msg.frame)
-        else:
-            lat, lon, frame = p[4], p[5], mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
-            return mav.MAV_RESULT_DENIED
-        if math.isfinite(p[1]) and int(p[1]) & mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
-            self.set_mode(GUIDED)
+    def fly_to(self, lat_deg: float, lon_deg: float, alt_m: float, amsl: bool, yaw_deg: float) -> int:
+        """Fly to a point in GUIDED, armed and flying (DO_REPOSITION): ``alt_m`` above home, or AMSL
+        if ``amsl`` (NaN: the present altitude); ``yaw_deg`` from north (NaN: any); a MAV_RESULT."""
         if self.mode != GUIDED or not self.armed or self.landed:
             return mav.MAV_RESULT_FAILED
         s = self.state
-        n, e, _ = self.frame.to_ned(lat, lon, self.config.home.alt_m)
-        alt = p[6]
-        if not math.isfinite(alt):
+        n, e, _ = self.frame.to_ned(lat_deg, lon_deg, self.config.home.alt_m)
+        if not math.isfinite(alt_m):
             down = s.down_m
-        elif frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
-            down = -(alt - self.config.home.alt_m)
+        elif amsl:
+            down = -(alt_m - self.config.home.alt_m)
         else:
-            down = -alt
-        yaw = math.radians(p[3]) if math.isfinite(p[3]) else None
+            down = -alt_m
+        yaw = math.radians(yaw_deg) if math.isfinite(yaw_deg) else None
         self.setpoint = Setpoint(pos_ned_m=(n, e, min(down, 0.0)), yaw_rad=yaw, hold_ned_m=s.pos)
         self.setpoint_time_s = self.t_s
         self.timed_out = False
         return mav.MAV_RESULT_ACCEPTED
 
-    def _cmd_request_message(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if not math.isfinite(p[0]):
-            return mav.MAV_RESULT_DENIED
-        return self._send_requested(int(p[0]))
+    # --- parameters (:class:`~sim_vehicle.services.ParamService` asks) ----------------------
+    def param_changing(self, name: str, value: float) -> bool:
+        """A new SIM_SEED starts a new episode (disarmed only)."""
+        if name != "SIM_SEED":
+            return True
+        if self.armed:
+            self.text(SEV_WARNING, "SIM_SEED: disarm first")
+            return False
+        self.referee = self._new_referee(int(value))
+        self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
+        return True
 
-    def _send_requested(self, msg_id: int) -> int:
-        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.reply(tm.autopilot_version(uid=self.config.system_id))
-            return mav.MAV_RESULT_ACCEPTED
-        name = STREAM_BY_ID.get(msg_id)
-        if name is None:
-            return mav.MAV_RESULT_DENIED
-        for m in self._build(name):
-            self.reply(m)
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _asking_channel(self) -> Channel | None:
-        channel = DEFAULT_CHANNEL if self._reply_channel is None else self._reply_channel
-        return self.channels.get(channel)
-
-    def _cmd_set_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-            return mav.MAV_RESULT_DENIED
-        name = STREAM_BY_ID.get(int(p[0]))
-        channel = self._asking_channel()
-        if name is None or channel is None:
-            return mav.MAV_RESULT_DENIED
-        channel.set_interval_us(name, p[1], self.t_s, self.config.physics_dt_s)  # this link's stream only
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _cmd_get_message_interval(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int:
-        name = STREAM_BY_ID.get(int(p[0])) if math.isfinite(p[0]) else None
-        channel = self._asking_channel()
-        if name is None or channel is None:
-            return mav.MAV_RESULT_DENIED
-        interval = channel.intervals_s[name]
-        self.reply(mav.MAVLink_message_interval_message(int(p[0]), int(interval * 1e6) if interval else -1))
-        return mav.MAV_RESULT_ACCEPTED
-
-    def _cmd_step(self, p: tuple[float, ...], msg: mav.MAVLink_message) -> int | None:
-        """Lockstep: advance ``p1`` steps (default 1) of ``p2`` seconds (default scenario dt_s)."""
-        if not self.lockstep:
-            self.text(SEV_WARNING, "Step: vehicle not in lockstep")
-            return mav.MAV_RESULT_DENIED
-        steps = int(p[0]) if math.isfinite(p[0]) and p[0] >= 1 else 1
-        step_s = p[1] if math.isfinite(p[1]) and p[1] > 0 else self.config.scenario.dt_s
-        if steps * step_s > MAX_STEP_REQUEST_S:
-            self.text(SEV_WARNING, f"Step: {steps} x {step_s:g} s exceeds {MAX_STEP_REQUEST_S:g} s")
-            return mav.MAV_RESULT_DENIED
-        source, self._event_source = self._event_source, None  # what the ticks report is the world's news
-        try:
-            for _ in range(steps):
-                self.advance(step_s)
-        finally:
-            self._event_source = source
-        self.ack(msg, LOCKSTEP_STEP_CMD, mav.MAV_RESULT_ACCEPTED, result_param2=self.time_boot_ms)
-        return None
-
-    # --- parameters -----------------------------------------------------------------------
-    def _param_value(self, name: str) -> mav.MAVLink_message:
-        index, spec = self.params.index(name), self.params.spec(name)
-        param_type = mav.MAV_PARAM_TYPE_REAL32 if spec is None else spec.param_type
-        field = self.params[name]
-        if self.px4 and param_type == mav.MAV_PARAM_TYPE_INT32:
-            field = px4.int32_to_field(int(field))  # PX4: the int's bytes in the float field
-        return mav.MAVLink_param_value_message(
-            name.encode(), field, param_type, len(self.params), -1 if index is None else index
-        )
-
-    def _on_param_request_list(self, msg: mav.MAVLink_message) -> None:
-        for spec in self.params.specs:
-            self.reply(self._param_value(spec.name))
-
-    def _on_param_request_read(self, msg: mav.MAVLink_message) -> None:
-        name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else _param_name(msg.param_id)
-        if name is not None and self.params.index(name) is not None:
-            self.reply(self._param_value(name))
-
-    def _on_param_set(self, msg: mav.MAVLink_message) -> None:
-        name = _param_name(msg.param_id)
-        spec = self.params.spec(name)
-        wanted = float(msg.param_value)
-        if self.px4 and spec is not None:
-            if msg.param_type != spec.param_type:  # PX4 answers a mismatch with a text, no PARAM_VALUE
-                self.text(SEV_INFO, f"[pm] param types mismatch param: {name}")
-                return
-            if spec.param_type == mav.MAV_PARAM_TYPE_INT32:
-                wanted = float(px4.field_to_int32(msg.param_value))
-        value = self.params.clipped(name, wanted)
-        if value is None:
-            if self.params.index(name) is not None:
-                self.reply(self._param_value(name))  # non-finite value: echo the unchanged one
-            return
-        if name == "SIM_SEED" and value != self.params[name]:
-            if self.armed:
-                self.text(SEV_WARNING, "SIM_SEED: disarm first")
-                self.reply(self._param_value(name))
-                return
-            self.referee = self._new_referee(int(value))
-            self.text(SEV_INFO, f"Scenario: new episode, seed {int(value)}")
-        changed = value != self.params[name]
-        self.params.values[name] = value
+    def param_changed(self, name: str) -> None:
         self._limits = None
-        # As ArduPilot: a changed value is announced on every link (their parameter lists stay
-        # true), an unchanged one only answers the asking link.
-        (self.send if changed else self.reply)(self._param_value(name))
-
-    # --- mission protocol (always empty) ----------------------------------------------------
-    def _on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
-        self.reply(
-            mav.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-            )
-        )
-
-    def _mission_ack(self, msg: mav.MAVLink_message, result: int) -> None:
-        self.reply(
-            mav.MAVLink_mission_ack_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0)
-            )
-        )
-
-    def _on_mission_count(self, msg: mav.MAVLink_message) -> None:
-        self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED if msg.count == 0 else mav.MAV_MISSION_NO_SPACE)
-
-    def _on_mission_clear_all(self, msg: mav.MAVLink_message) -> None:
-        self._mission_ack(msg, mav.MAV_MISSION_ACCEPTED)
-
-    def _on_mission_request_item(self, msg: mav.MAVLink_message) -> None:
-        self._mission_ack(msg, mav.MAV_MISSION_INVALID_SEQUENCE)
-
-    def _on_ftp(self, msg: mav.MAVLink_message) -> None:
-        """No file system: NAK every MAVFTP request at once, so clients (MAVProxy's parameter
-        download) fall back to the plain protocols instead of waiting for a timeout."""
-        req = bytes(msg.payload)
-        if len(req) < 12:
-            return
-        seq = (req[0] | req[1] << 8) + 1
-        opcode = req[3]
-        reply = bytearray(251)
-        reply[0], reply[1], reply[2] = seq & 0xFF, (seq >> 8) & 0xFF, req[2]
-        reply[5] = opcode
-        if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS):
-            reply[3], reply[4] = FTP_ACK, 0
-        else:
-            reply[3], reply[4], reply[12] = FTP_NAK, 1, FTP_ERR_FILE_NOT_FOUND
-        self.reply(
-            mav.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply))
-        )
-
-    def _on_timesync(self, msg: mav.MAVLink_message) -> None:
-        if msg.tc1 == 0:
-            self.reply(mav.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
 
     # ------------------------------------------------------------------------------------
-    # telemetry
+    # telemetry (:class:`~sim_vehicle.streams.Streams` reads)
     # ------------------------------------------------------------------------------------
-    def _stream_telemetry(self) -> None:
-        for channel in self.channels.values():
-            for name in channel.due(self.t_s):
-                channel.outbox.extend(self._build(name))
+    def guided_target(self) -> Setpoint | None:
+        """The setpoint flown in GUIDED, its timeout checked now; None unless armed in GUIDED."""
+        return self._active_setpoint() if self.mode == GUIDED and self.armed else None
 
     def heartbeat(self) -> mav.MAVLink_message:
         guided_like = self.mode in (GUIDED, RTL, LAND)
-        if self.px4:
-            mode = px4.encode(*self.px4_mode())
-            return tm.heartbeat(mode, self.armed, guided_like, self.system_status(), mav.MAV_AUTOPILOT_PX4)
-        return tm.heartbeat(self.mode, self.armed, guided_like, self.system_status())
-
-    def _build(self, name: str) -> list[mav.MAVLink_message]:
-        """The message(s) of stream ``name`` now (none where it has nothing to say)."""
-        s, t_ms = self.state, self.time_boot_ms
-        if name == "HEARTBEAT":
-            return [self.heartbeat()]
-        if name == "SYS_STATUS":
-            return [tm.sys_status(self.ready, max(0, 100 - int(self.referee.episode_time_s / 12)))]
-        if name == "SYSTEM_TIME":
-            return [tm.system_time(self.config.epoch_unix_s, self.t_s)]
-        if name == "GPS_RAW_INT":
-            return [tm.gps_raw_int(self.frame, s, self.t_s, self.ready)]
-        if name == "GLOBAL_POSITION_INT":
-            return [tm.global_position_int(self.frame, s, t_ms)]
-        if name == "LOCAL_POSITION_NED":
-            return [tm.local_position_ned(s, t_ms)]
-        if name == "ATTITUDE":
-            return [tm.attitude(s, t_ms)]
-        if name == "VFR_HUD":
-            return [tm.vfr_hud(self.frame, s, self.armed)]
-        if name == "HOME_POSITION":
-            return [tm.home_position(self.frame, self.t_s)] if self.ready else []
-        if name == "EXTENDED_SYS_STATE":
-            return [tm.extended_sys_state(self.landed_state)]
-        if name == "POSITION_TARGET_LOCAL_NED":
-            if self.mode == GUIDED and self.armed:
-                return [tm.position_target_local_ned(self._active_setpoint(), t_ms)]
-            return []
-        if name == "NAMED_VALUE_FLOAT":
-            return list(tm.scenario_values(self.referee, t_ms))
-        if name == "ADSB_VEHICLE":
-            alt = self.params["SIM_ADSB_ALT_M"]
-            return [tm.adsb_vehicle(self.frame, h, alt) for h in self.referee.visible_hostiles()]
-        return []
-
-
-def _param_name(raw: str | bytes) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", errors="replace")
-    return raw.split("\x00", 1)[0].strip()
+        custom_mode, autopilot = self.autopilot.heartbeat_mode()
+        return tm.heartbeat(custom_mode, self.armed, guided_like, self.system_status(), autopilot)
