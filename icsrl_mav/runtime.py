@@ -48,7 +48,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import struct
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -59,13 +58,14 @@ from typing import IO, Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from icsrl_mav.errors import ConfigError, InputError, LinkError
+from icsrl_mav.errors import ConfigError, LinkError
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.link import autopilot
+from icsrl_mav.link.decisions import decision_frame, header_frame
 from icsrl_mav.link.mavlink import connect
-from icsrl_mav.link.replay import DECISION_RECORD_TYPE, DECISION_RECORD_VER, HEADER_PREFIX
 from icsrl_mav.link.session import LockstepSession, RealtimeSession, Session
 from icsrl_mav.link.setpoint import velocity_target
+from icsrl_mav.link.sim_threats import SimThreats
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE
 from icsrl_mav.methods import Method
 from icsrl_mav.pipeline import (
@@ -78,7 +78,7 @@ from icsrl_mav.pipeline import (
     mission_time_s,
     summarise_experts,
 )
-from icsrl_mav.referee import EXPOSED_TEXT, FriendlyFix, Referee
+from icsrl_mav.referee import EXPOSED_TEXT, Referee
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world import OUTCOMES, RUNNING, SUCCESS
 
@@ -90,9 +90,6 @@ EPISODE_WAIT_S = 0.3
 (``ep_t_s`` advancing) before it is made on the episode time carried forward."""
 CLOCK_STALL_WALL_S = 1.0
 """A real-time decision clock that has not moved for this long (wall) counts as no telemetry."""
-SIM_THREAT_ALT_M = 100.0
-SIM_THREAT_FLAGS = 0x1FF
-"""ADSB flags of the referee's hostiles: coords, altitude, heading, velocity, callsign, simulated."""
 LOCKSTEP_START_STREAMS = ("HOME_POSITION", "LOCAL_POSITION_NED", "ATTITUDE", "NAMED_VALUE_FLOAT", "ADSB_VEHICLE")
 
 
@@ -266,132 +263,6 @@ def _lockstep_start(session: LockstepSession) -> None:
         session.command(mav.MAV_CMD_REQUEST_MESSAGE, getattr(mav, f"MAVLINK_MSG_ID_{name}"))
 
 
-def _decision_frame(record: DecisionRecord) -> mav.MAVLink_message:
-    """The decision as a MEMORY_VECT for the tlog: ``<dddd`` t_s, a, w, expert (-1: none)."""
-    a, w = record.command
-    expert = -1 if record.expert is None else record.expert
-    raw = struct.pack("<dddd", record.t_s, a, w, float(expert))
-    values = list(struct.unpack("<32b", raw))
-    return mav.MAVLink_memory_vect_message(record.step & 0xFFFF, DECISION_RECORD_VER, DECISION_RECORD_TYPE, values)
-
-
-_DECODER = mav.MAVLink(None)
-
-
-class SimThreats:
-    """``--threats sim:SEED``: the referee in this process, fed with the vehicle's position.
-
-    At each referee step its hostiles and scenario state become the ADSB_VEHICLE and
-    NAMED_VALUE_FLOAT frames a vehicle would send (source system 255, logged into the tlog),
-    decoded by the same :class:`Telemetry` as a vehicle's: live flight and replay see the same
-    values, quantisation included.
-    """
-
-    def __init__(self, config: ScenarioConfig, seed: int, scale: float) -> None:
-        self.referee = Referee(config, seed)
-        self.scale = scale
-        self.last_step = -1
-        self.start_ne_m = (0.0, 0.0)
-        """Local position (vehicle scale) the mission starts from (:meth:`start_at`)."""
-
-    def start_at(self, north_m: float, east_m: float) -> None:
-        """The mission starts where the vehicle is, local (``north_m``, ``east_m``) at vehicle scale:
-        the scenario's start is put there (a second flight starts where the first one ended; a
-        vehicle's local origin is where its estimator started, not where it took off). The values
-        are rounded to float32 as the log carries them (``st_n_m``, ``st_e_m``), so a replay places
-        the same start."""
-        import numpy as np
-
-        n, e = float(np.float32(north_m)), float(np.float32(east_m))
-        self.start_ne_m = (n, e)
-        self.referee.start_at(n / self.scale, e / self.scale)
-
-    def report(self, session: Session) -> list[str]:
-        tel = session.telemetry
-        own = tel.own
-        if own is None:
-            return []
-        k = 1.0 / self.scale
-        fix = FriendlyFix.from_velocity(
-            own.t_s, own.north_m * k, own.east_m * k, own.vn_m_s * k, own.ve_m_s * k, own.yaw_rad
-        )
-        try:
-            events = self.referee.report(fix)
-        except InputError:
-            return []  # an older fix than the last (telemetry reordered): skip it
-        if self.referee.steps != self.last_step or self.last_step < 0:
-            self.last_step = self.referee.steps
-            tel.scenario_sources = frozenset({session.conn.mav.srcSystem})
-            if not tel.scenario_exclusive:  # a vehicle's own scenario (sim_vehicle's) is not this mission's
-                tel.scenario_exclusive = True
-                tel.hostiles.clear()
-                tel.scenario.clear()
-            frame = NedFrame(tel.home) if tel.home is not None else None
-            for msg in self.frames(frame, tel.time_boot_ms):
-                session.log_only(msg)  # packs it with our system id
-                tel.update(_DECODER.decode(bytearray(msg.get_msgbuf())))  # as replay will read it: float32
-        return [e.text for e in events]
-
-    def set_target(self, north_m: float, east_m: float) -> tuple[float, float]:
-        """Put the target at (north_m, east_m) from home, at vehicle scale (``--target-ne``); returns
-        its area-frame position (full scale). :class:`ConfigError` if that lies outside the area."""
-        import numpy as np
-
-        w, c = self.referee.world, self.referee.config
-        start_n, start_e = self.start_ne_m  # home is where the mission starts
-        centre = self.referee.origin_ne_m + np.array([north_m + start_n, east_m + start_e]) / self.scale
-        if not bool(np.all((centre >= 0.0) & (centre <= c.area_m))):
-            raise ConfigError(
-                f"target {north_m:.0f} m north, {east_m:.0f} m east of home is at ({centre[0]:.0f}, {centre[1]:.0f}) m "
-                f"of the area at scale {self.scale:g}, outside its 0..{c.area_m:.0f} m square (home is at "
-                f"({self.referee.origin_ne_m[0]:.0f}, {self.referee.origin_ne_m[1]:.0f}) m)"
-            )
-        w.target[0] = centre
-        w.prev_dist[0] = float(np.linalg.norm(centre - w.pos[0]))
-        return float(centre[0]), float(centre[1])
-
-    def frames(self, frame: NedFrame | None, t_ms: int) -> list[mav.MAVLink_message]:
-        """The hostiles and scenario state as the frames a vehicle would send."""
-        r, s = self.referee, self.scale
-        tn, te = r.target_ne_m
-        values = {
-            "tgt_n_m": tn * s,
-            "tgt_e_m": te * s,
-            "ep_t_s": r.episode_time_s,
-            "att_t_s": r.attack_time_s,
-            "outcome": float(r.outcome_code),
-            "exp_n": float(r.world.exposure_events[0]),  # so that a replay of the log knows them
-            "org_n_m": float(r.origin_ne_m[0]),
-            "org_e_m": float(r.origin_ne_m[1]),
-            "st_n_m": self.start_ne_m[0],  # for a replay's referee (start_at)
-            "st_e_m": self.start_ne_m[1],
-        }
-        out = [mav.MAVLink_named_value_float_message(t_ms, name.encode(), v) for name, v in values.items()]
-        if frame is None:
-            return out
-        for h in r.visible_hostiles():
-            lat, lon, alt = frame.to_geodetic(h.north_m * s, h.east_m * s, -SIM_THREAT_ALT_M)
-            heading_cdeg = round(math.degrees(math.atan2(h.ve_m_s, h.vn_m_s)) % 360.0 * 100) % 36000
-            out.append(
-                mav.MAVLink_adsb_vehicle_message(
-                    SIM_ICAO_BASE + h.index,
-                    round(lat * 1e7),
-                    round(lon * 1e7),
-                    mav.ADSB_ALTITUDE_TYPE_GEOMETRIC,
-                    round(alt * 1000),
-                    heading_cdeg,
-                    round(math.hypot(h.vn_m_s, h.ve_m_s) * s * 100),
-                    0,
-                    f"HOST{h.index}".encode(),
-                    mav.ADSB_EMITTER_TYPE_UAV,
-                    0,
-                    SIM_THREAT_FLAGS,
-                    0,
-                )
-            )
-        return out
-
-
 class ThreatFeed(Protocol):
     """Hostiles from outside the MAVLink link (``--threats mqtt://``, :class:`~icsrl_mav.link.mqtt.MqttThreats`)."""
 
@@ -519,8 +390,7 @@ def fly_mission(
         start_t = own.t_s  # the decision clock (module docstring)
         pipeline.start(start_t)
         clock = StallWatch(start_t, enabled=not session.lockstep)
-        text = f"{HEADER_PREFIX} {header.replace('K=?', f'K={options.scale!r}')}".strip()[:50]
-        session.log_only(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_INFO, text.encode(), 0, 0))
+        session.log_only(header_frame(header.replace("K=?", f"K={options.scale!r}")))
         limit_s = options.max_mission_s if options.max_mission_s is not None else c.time_limit_s + 60.0
         stale_since: float | None = None
         drops_seen = session.link_drops
@@ -599,7 +469,7 @@ def fly_mission(
                     decision_log.write(json.dumps(record.to_json()) + "\n")
                 if publisher is not None:
                     publisher.decision(record)
-                session.log_only(_decision_frame(record))
+                session.log_only(decision_frame(record))
                 if options.progress and record.step % 10 == 0:
                     say(_progress(record, mission))
             sp = integrator.setpoint(tel.t_s)

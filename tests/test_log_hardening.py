@@ -18,9 +18,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import InputError, LinkError
 from icsrl_mav.link import dataflash, tlog
 from icsrl_mav.link.dataflash import FMT_LENGTH, FMT_STRUCT, FMT_TYPE, HEAD, read_dataflash
+from icsrl_mav.link.decisions import DECISION_RECORD_TYPE, DECISION_RECORD_VER
 from icsrl_mav.link.replay import (
-    DECISION_RECORD_TYPE,
-    DECISION_RECORD_VER,
     LOG_FORMATS,
     ClockRestart,
     check_has_frames,
@@ -265,7 +264,7 @@ def test_decisions_given_apart_must_go_forward_in_time(tmp_path: Path, times: li
     import json
 
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.link.replay import load_decisions
+    from icsrl_mav.link.decisions import load_decisions
 
     path = tmp_path / "decisions.jsonl"
     path.write_text("".join(json.dumps({"t_s": t, "command": [0.0, 0.0]}) + "\n" for t in times))

@@ -97,14 +97,8 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.commands._common import plural, write_json
     from icsrl_mav.errors import ConfigError
-    from icsrl_mav.link.replay import (
-        check_has_frames,
-        check_publish,
-        load_decisions,
-        publish_log,
-        read_header,
-        replay_log,
-    )
+    from icsrl_mav.link.decisions import load_decisions
+    from icsrl_mav.link.replay import check_has_frames, check_publish, publish_log, read_header, replay_log
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 

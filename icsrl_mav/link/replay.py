@@ -6,7 +6,7 @@ the frames the vehicle streamed). The format comes from the file's first bytes, 
 (:func:`detect_format`); the readers stream, so memory does not grow with the log.
 
 Our own tlogs (``icsrl fly``, ``icsrl demo``) also hold two kinds of records logged but never
-sent (source system 255):
+sent (source system 255), both written and read by :mod:`icsrl_mav.link.decisions`:
 
 - a STATUSTEXT ``icsrl fly: METHOD seed S SCENARIO K=SCALE`` at the mission start;
 - one MEMORY_VECT per decision (``DECISION_RECORD_TYPE``): vehicle time, a, w, expert as
@@ -26,7 +26,8 @@ sent (source system 255):
 The hostiles and scenario state come from the log (``sim_vehicle``'s ADSB_VEHICLE and
 NAMED_VALUE_FLOAT, or those ``--threats sim:SEED`` logged), or, with ``threats_seed``, from the
 scenario's referee run here against the log's own state from the first decision on, as
-``icsrl fly --threats sim:SEED`` runs it (an autopilot's own log knows no hostiles). A log cut
+``icsrl fly --threats sim:SEED`` runs it (:class:`~icsrl_mav.link.sim_threats.SimThreats`, one
+step for both; an autopilot's own log knows no hostiles). A log cut
 short or corrupt ends the replay with the reader's error (its byte offset) in
 :attr:`ReplayResult.error`, after replaying what was readable.
 
@@ -40,7 +41,6 @@ flight is replayed from its own log, or cut off with ``tests/data/cut_tlog.py``)
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +51,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import ConfigError, InputError, LinkError
 from icsrl_mav.link.autopilot import mode_name
 from icsrl_mav.link.dataflash import FMT_TYPE, HEAD, DataflashTruncated, dataflash_frames
+from icsrl_mav.link.decisions import MissionHeader, RecordedDecision, decode_decision, parse_header
 from icsrl_mav.link.mavlink import GCS_SYSTEM_ID, ConnectionSpec
+from icsrl_mav.link.sim_threats import SimThreats
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
 from icsrl_mav.link.tlog import (
     MAGIC_V1,
@@ -68,83 +70,6 @@ from icsrl_mav.link.ulog import UlogTruncated, ulog_frames
 from icsrl_mav.methods import Method
 from icsrl_mav.pipeline import DecisionPipeline, DecisionRecord, OwnState, PipelineConfig
 from icsrl_mav.scenario import ScenarioConfig
-
-HEADER_PREFIX = "icsrl fly:"
-DECISION_RECORD_TYPE = 0x1C
-DECISION_RECORD_VER = 1
-
-
-@dataclass(frozen=True)
-class MissionHeader:
-    method: str
-    seed: int
-    scenario: str
-    scale: float
-
-
-def parse_header(text: str) -> MissionHeader | None:
-    """``icsrl fly: pso seed 4 static K=1`` -> its fields (None if it is not one)."""
-    if not text.startswith(HEADER_PREFIX):
-        return None
-    words = text[len(HEADER_PREFIX) :].split()
-    try:
-        method, _, seed, scenario, scale = words[:5]
-        return MissionHeader(method, int(seed), scenario, float(scale.removeprefix("K=")))
-    except ValueError:
-        return None
-
-
-@dataclass(frozen=True)
-class RecordedDecision:
-    """A decision as the live loop made it: vehicle time, command, winning expert."""
-
-    t_s: float
-    a: float
-    w: float
-    expert: int | None
-
-
-def decode_decision(msg: mav.MAVLink_message) -> RecordedDecision | None:
-    """One of our decision records as a :class:`RecordedDecision`, else None."""
-    if msg.get_type() != "MEMORY_VECT" or msg.type != DECISION_RECORD_TYPE or msg.ver != DECISION_RECORD_VER:
-        return None
-    t_s, a, w, expert = struct.unpack("<dddd", struct.pack("<32b", *msg.value))
-    return RecordedDecision(t_s, a, w, None if expert < 0 else int(expert))
-
-
-def load_decisions(path: Path | str) -> tuple[list[RecordedDecision], float | None]:
-    """The decisions of an ``icsrl fly`` decision log (``decisions.jsonl``) and its scale K.
-
-    Raises :class:`ConfigError` naming the file and line of anything that is not one, or of a
-    decision whose time is not finite or not after the one before (the pipeline decides forward).
-    """
-    import json
-
-    path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"--decisions {path}: cannot read it: {exc}") from None
-    out, scale = [], None
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-            a, w = (float(v) for v in row["command"])
-            expert = row.get("expert")
-            out.append(RecordedDecision(float(row["t_s"]), a, w, None if expert is None else int(expert)))
-            scale = float(row.get("scale", 1.0)) if scale is None else scale
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ConfigError(f"--decisions {path}, line {number}: not an icsrl fly decision ({exc!r})") from None
-        t_s = out[-1].t_s
-        if not math.isfinite(t_s) or (len(out) > 1 and not t_s > out[-2].t_s):
-            before = f" after the previous decision's t_s={out[-2].t_s}" if len(out) > 1 else ""
-            raise ConfigError(f"--decisions {path}, line {number}: t_s={t_s} is not a finite time{before}")
-    if not out:
-        raise ConfigError(f"--decisions {path}: no decisions in it")
-    return out, scale
-
 
 SNIFF_BYTES = 1024
 """How much of a file's start :func:`detect_format` reads (room for three tlog records)."""
@@ -554,10 +479,8 @@ class ResultBuilder:
         self.result = ReplayResult()
         self.pending = list(reversed(decisions)) if decisions is not None else None
         """Decisions given apart, next one last (None: the log's own records are used)."""
-        self.threats = None
-        if threats_seed is not None:
-            from icsrl_mav.runtime import SimThreats  # the same referee and encoder as icsrl fly
-
+        self.threats: SimThreats | None = None
+        if threats_seed is not None:  # the same referee and encoder as icsrl fly
             self.threats = SimThreats(config, threats_seed, scale)
             self.result.waypoints = self.threats.referee.world.h_waypoints[0]
             self.encoder = mav.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=0)
@@ -577,7 +500,7 @@ class ResultBuilder:
             if kind in TICK_FRAMES:
                 self._ticks = True
                 if self._started and tel.own is not None and tel.own is not self._reported:
-                    self._report(tel.own.t_s)  # fly reported to its referee first thing in a tick
+                    self._report()  # fly reported to its referee first thing in a tick
             if kind == "STATUSTEXT" and self.result.header is None:
                 self.result.header = parse_header(_text(msg))
                 if self.result.header is not None:
@@ -604,7 +527,7 @@ class ResultBuilder:
         if tel.own is not None and tel.own is not own_before:
             self.result.flight.add(tel.own, tel.down_m)
             if self._started and not self._ticks:
-                self._report(tel.own.t_s)
+                self._report()
 
     def finish(self) -> None:
         """The log ended: decisions left run on the last state (a log that stops at the last one)."""
@@ -616,7 +539,7 @@ class ResultBuilder:
 
     def scenario_metrics(self) -> None:
         """Mission time, exposure events and expert usage once the log is read, as ``icsrl fly``
-        computes them (``runtime.fly_mission``)."""
+        computes them (``runtime.mission.Mission.finish``)."""
         from icsrl_mav.pipeline import mission_time_s, summarise_experts
         from icsrl_mav.referee import EXPOSED_TEXT, SCENARIO_TEXT_PREFIX
 
@@ -640,31 +563,20 @@ class ResultBuilder:
         code = self.telemetry.scenario.get("outcome")
         return None if code is None else int(code)
 
-    def _report(self, t_s: float) -> None:
-        """Give the referee the own state at ``t_s``; its hostiles and state become telemetry."""
-        from icsrl_mav.geo import NedFrame
-        from icsrl_mav.referee import FriendlyFix
-
+    def _report(self) -> None:
+        """Give the referee the own state (:meth:`SimThreats.step`, as fly does); its hostiles and
+        state become telemetry."""
         tel, threats = self.telemetry, self.threats
         if threats is None or tel.own is None:
             return
-        own, k = tel.own, 1.0 / self.scale
-        self._reported = own
-        fix = FriendlyFix.from_velocity(
-            t_s, own.north_m * k, own.east_m * k, own.vn_m_s * k, own.ve_m_s * k, own.yaw_rad
-        )
-        try:
-            threats.referee.report(fix)
-        except InputError:
-            return  # an older fix than the last (a log's streams interleaved): skip it, as fly does
-        if threats.referee.steps != threats.last_step or threats.last_step < 0:
-            threats.last_step = threats.referee.steps
-            frame = NedFrame(tel.home) if tel.home is not None else None
-            for msg in threats.frames(frame, tel.time_boot_ms):
-                tel.update(self._decoder.decode(bytearray(msg.pack(self.encoder))))
+        self._reported = tel.own
+        if threats.step(tel, self._pack, GCS_SYSTEM_ID) is None:
+            return  # an older fix than the last (a log's streams interleaved): skipped, as fly does
         self.result.exposure_events = int(threats.referee.stats().exposure_events[0])
 
-    _decoder = mav.MAVLink(None)
+    def _pack(self, msg: mav.MAVLink_message) -> bytes:
+        """A referee frame packed as fly's session packs it (our ids)."""
+        return msg.pack(self.encoder)
 
     def _place_target(self) -> None:
         from icsrl_mav.geo import NedFrame
@@ -693,7 +605,7 @@ class ResultBuilder:
             self.threats.start_at(start.get("st_n_m", 0.0), start.get("st_e_m", 0.0))
             # the referee's clock starts with the mission, as in fly: at the own state the first decision sees
             self._place_target()
-            self._report(tel.own.t_s if tel.own is not None else t_s)
+            self._report()
         if self.make_method is None:
             return
         if self.pipeline is None:
