@@ -34,3 +34,7 @@ class SolverError(IcsrlError):
 
 class ClusterError(IcsrlError):
     """A Ray cluster could not be reached, or a task failed there beyond its retries."""
+
+
+EXIT_SUCCESS, EXIT_MISSION_FAILED, EXIT_BAD_ARGS, EXIT_LINK_LOST = 0, 1, 2, 3
+"""The exit codes of ``icsrl`` commands."""

@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from icsrl_mav.commands._via_mavlink import run_episodes_via_mavlink
 from icsrl_mav.evaluate import run_episodes
 from icsrl_mav.methods import get_method
 from icsrl_mav.metrics import summarize
-from icsrl_mav.runtime import run_episodes_via_mavlink
 from icsrl_mav.scenario import get_scenario
 from icsrl_mav.world import OUTCOMES
 

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         cluster, progress = RayConfig(args.ray), not args.no_progress
         result = evaluate_on_ray(cluster, ev.method, args.policy, config, ev.episodes, ev.seed, progress=progress)
     elif args.via_mavlink:
-        from icsrl_mav.runtime import run_episodes_via_mavlink
+        from icsrl_mav.commands._via_mavlink import run_episodes_via_mavlink
 
         result, _ = run_episodes_via_mavlink(build, config, ev.episodes, ev.seed, progress=not args.no_progress)
     else:
