@@ -36,5 +36,17 @@ class ClusterError(IcsrlError):
     """A Ray cluster could not be reached, or a task failed there beyond its retries."""
 
 
+class LinkUnavailable(LinkError):
+    """A link the command line names could not be opened (the vehicle's, a broker's): exit 3."""
+
+
+class LinkLost(LinkError):
+    """The link to the vehicle failed during a mission: exit 3 (``cli.EXIT_CODES``)."""
+
+
+class MissionNotFlown(IcsrlError):
+    """The vehicle refused what the mission needs (arming, a mode): exit 1."""
+
+
 EXIT_SUCCESS, EXIT_MISSION_FAILED, EXIT_BAD_ARGS, EXIT_LINK_LOST = 0, 1, 2, 3
-"""The exit codes of ``icsrl`` commands."""
+"""The exit codes of ``icsrl`` commands (``cli.EXIT_CODES`` maps the errors onto them)."""

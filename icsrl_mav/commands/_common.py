@@ -14,11 +14,12 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, IcsrlError
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
@@ -26,6 +27,16 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2) + "\n")
     print(f"wrote {path}")
+
+
+@contextmanager
+def raised_as(kind: type[IcsrlError], meaning: type[IcsrlError]) -> Iterator[None]:
+    """A ``kind`` error raised in the block is raised again as ``meaning``, same message: what it
+    means at this point of the command, and so its exit code (``cli.EXIT_CODES``)."""
+    try:
+        yield
+    except kind as exc:
+        raise meaning(str(exc)) from exc
 
 
 def default(cls: type, name: str) -> Any:

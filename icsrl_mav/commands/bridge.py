@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from contextlib import closing
 
-from icsrl_mav.commands._common import connection, mqtt_url, positive_float
+from icsrl_mav.commands._common import connection, mqtt_url, positive_float, raised_as
+from icsrl_mav.errors import LinkError, LinkUnavailable
 
 EXIT_CODES = "exit codes: 0 ended (--duration, SIGINT/SIGTERM), 2 bad arguments, 3 MAVLink or broker link lost"
 
@@ -55,22 +57,15 @@ def run(args: argparse.Namespace) -> int:
 
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    from icsrl_mav.errors import ConfigError, LinkError
     from icsrl_mav.link import autopilot
     from icsrl_mav.link.mavlink import connect
     from icsrl_mav.link.mqtt import AdsbRelay, MqttConfig, MqttPublisher
     from icsrl_mav.link.session import RealtimeSession
-    from icsrl_mav.runtime import EXIT_BAD_ARGS, EXIT_LINK_LOST, EXIT_SUCCESS, stop_on_signals
+    from icsrl_mav.runtime import EXIT_LINK_LOST, EXIT_SUCCESS, stop_on_signals
 
-    try:
-        config = MqttConfig.from_url(args.broker)
-        publisher = MqttPublisher.open(config, role="bridge")
-    except ConfigError as exc:
-        print(f"icsrl bridge: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_ARGS
-    except LinkError as exc:
-        print(f"icsrl bridge: error: {exc}", file=sys.stderr)
-        return EXIT_LINK_LOST
+    # A link not opened is exit 3, a bad broker URL 2 (cli.EXIT_CODES).
+    with raised_as(LinkError, LinkUnavailable):
+        publisher = MqttPublisher.open(MqttConfig.from_url(args.broker), role="bridge")
     relay = AdsbRelay()
 
     class TapSession(RealtimeSession):
@@ -84,41 +79,35 @@ def run(args: argparse.Namespace) -> int:
                 if report is not None:
                     publisher.track(report)
 
-    try:
-        conn = connect(args.connect)
-    except LinkError as exc:
-        publisher.close()
-        print(f"icsrl bridge: error: {exc}", file=sys.stderr)
-        return EXIT_LINK_LOST
-    session = TapSession(conn, address=args.connect)
     code = EXIT_SUCCESS
-    try:
-        if not args.no_stream_requests:
-            refused = autopilot.request_streams(session)
-            if refused:
-                print(f"bridge: stream requests refused: {', '.join(refused)}")
-        print(f"bridge: {args.connect} -> {publisher.link.config.address}", flush=True)
-        start = time.monotonic()
-        stale_since: float | None = None
-        with stop_on_signals() as stop:
-            while stop.signal is None:
-                if args.duration is not None and time.monotonic() - start >= args.duration:
-                    break
-                session.advance(0.05)
-                publisher.vehicle(session)
-                for text in publisher.link.events():
-                    print(f"bridge: mqtt: {text}", flush=True)
-                if session.stale:
-                    stale_since = stale_since or time.monotonic()
-                    if time.monotonic() - stale_since > args.link_lost:
-                        print(f"icsrl bridge: no MAVLink for {args.link_lost} s", file=sys.stderr)
-                        code = EXIT_LINK_LOST
+    with closing(publisher):
+        with raised_as(LinkError, LinkUnavailable):
+            conn = connect(args.connect)
+        session = TapSession(conn, address=args.connect)
+        with closing(session):
+            if not args.no_stream_requests:
+                refused = autopilot.request_streams(session)
+                if refused:
+                    print(f"bridge: stream requests refused: {', '.join(refused)}")
+            print(f"bridge: {args.connect} -> {publisher.link.config.address}", flush=True)
+            start = time.monotonic()
+            stale_since: float | None = None
+            with stop_on_signals() as stop:
+                while stop.signal is None:
+                    if args.duration is not None and time.monotonic() - start >= args.duration:
                         break
-                else:
-                    stale_since = None
-    finally:
-        session.close()
-        publisher.close()
+                    session.advance(0.05)
+                    publisher.vehicle(session)
+                    for text in publisher.link.events():
+                        print(f"bridge: mqtt: {text}", flush=True)
+                    if session.stale:
+                        stale_since = stale_since or time.monotonic()
+                        if time.monotonic() - stale_since > args.link_lost:
+                            print(f"icsrl bridge: no MAVLink for {args.link_lost} s", file=sys.stderr)
+                            code = EXIT_LINK_LOST
+                            break
+                    else:
+                        stale_since = None
     tracks = sum(relay.seq.values()) + len(relay.seq)
     print(f"bridge: published {tracks} track reports of {len(relay.seq)} tracks, {publisher.published} messages in all")
     return code

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
+import sys
+from contextlib import ExitStack, closing
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from icsrl_mav.commands._common import (
     add_gcs_arguments,
@@ -13,14 +17,24 @@ from icsrl_mav.commands._common import (
     latlon,
     mqtt_url,
     number_pair,
+    outcome_text,
     output_dir,
     output_file,
+    plural,
     positive_float,
+    raised_as,
     seed,
     signing_key_file,
     sim_seed,
+    write_json,
 )
+from icsrl_mav.errors import EXIT_LINK_LOST, ConfigError, LinkError, LinkLost, LinkUnavailable, MissionNotFlown
 from icsrl_mav.scenario import SCENARIOS
+
+if TYPE_CHECKING:
+    from icsrl_mav.link.gcs import GcsForwarder
+    from icsrl_mav.link.mqtt import FlyMqtt
+    from icsrl_mav.runtime import MissionOptions, MissionResult
 
 DEFAULT_METHOD = "ics"
 """Until the ICS-RL policy ships; then ``ics``."""
@@ -178,8 +192,6 @@ def scale(text: str) -> float | str:
 
 def set_params(text: str) -> dict[str, float]:
     """``--set-params`` through :func:`parse_params`."""
-    from icsrl_mav.errors import ConfigError
-
     try:
         return parse_params(text)
     except ConfigError as exc:
@@ -188,10 +200,6 @@ def set_params(text: str) -> dict[str, float]:
 
 def parse_params(text: str) -> dict[str, float]:
     """``"WPNAV_SPEED=1500,GUID_TIMEOUT=3"`` -> ``{name: value}``; :class:`ConfigError` naming the bad item."""
-    import math
-
-    from icsrl_mav.errors import ConfigError
-
     out: dict[str, float] = {}
     for item in text.split(","):
         name, sep, value = item.strip().partition("=")
@@ -208,195 +216,106 @@ def parse_params(text: str) -> dict[str, float]:
     return out
 
 
-def _set_params(session: object, wanted: dict[str, float]) -> dict[str, float]:
-    """Set ``wanted`` on the vehicle, each with the type and encoding the vehicle reports it in
-    (``Session.set_param``); returns the old values of those set (to restore). Raises
-    :class:`ConfigError` for a parameter the vehicle does not have or a value its type cannot
-    hold, after restoring those already set."""
-    from icsrl_mav.errors import ConfigError
-    from icsrl_mav.link.params import REAL32, type_name
-
-    old: dict[str, float] = {}
-    for name, value in wanted.items():
-        before = session.param(name)  # type: ignore[attr-defined]
-        if before is None:
-            _restore_params(session, old)
-            raise ConfigError(f"--set-params {name}: the vehicle has no parameter {name} (or did not answer)")
-        try:
-            now = session.set_param(name, value)  # type: ignore[attr-defined]
-        except ConfigError as exc:
-            _restore_params(session, old)
-            raise ConfigError(f"--set-params {exc}") from None
-        if now is None:
-            _restore_params(session, old)
-            raise ConfigError(f"--set-params {name}={value:g}: the vehicle did not confirm the new value")
-        old[name] = before
-        clipped = "" if now == value else f" (the vehicle took {now:g})"
-        param_type = session.param_types.get(name, REAL32)  # type: ignore[attr-defined]
-        kind = "" if param_type == REAL32 else f" ({type_name(param_type)})"
-        print(f"fly: set {name} = {value:g}{kind}{clipped}, was {before:g}")
-    return old
-
-
-def _restore_params(session: object, old: dict[str, float]) -> None:
-    """Put back the values :func:`_set_params` replaced; a lost link is said, not raised (it must not
-    hide the mission's outcome or the other parameters)."""
-    import sys
-
-    from icsrl_mav.errors import LinkError
-
-    for name, value in old.items():
-        try:
-            now = session.set_param(name, value)  # type: ignore[attr-defined]
-        except (LinkError, OSError) as exc:
-            now, why = None, f": {exc}"
-        else:
-            why = ""
-        if now is None:
-            print(f"icsrl fly: warning: could not restore {name} = {value:g}{why}", file=sys.stderr)
-        else:
-            print(f"fly: restored {name} = {now:g}")
-
-
 def run(args: argparse.Namespace) -> int:
-    import sys
-
-    from icsrl_mav.commands._common import outcome_text, plural, write_json
-    from icsrl_mav.errors import ConfigError, LinkError
-    from icsrl_mav.link.autopilot import CommandRefused, UnsupportedVehicle
+    """Open the links, set the parameters, fly, restore, say the outcome. Errors are raised:
+    ``cli.EXIT_CODES`` says them and gives the exit code (a link not opened: 3, lost in flight: 3,
+    a command the vehicle refused: 1, anything else: 2)."""
+    from icsrl_mav.link.autopilot import CommandRefused
     from icsrl_mav.link.gcs import open_gcs
     from icsrl_mav.link.mqtt import open_mqtt
+    from icsrl_mav.link.vehicle_params import applied_params
     from icsrl_mav.methods import get_method
-    from icsrl_mav.pipeline import format_expert_usage
-    from icsrl_mav.runtime import (
-        EXIT_BAD_ARGS,
-        EXIT_LINK_LOST,
-        EXIT_MISSION_FAILED,
-        MissionOptions,
-        fan_out,
-        fly_mission,
-        open_session,
-        stop_on_signals,
-    )
-    from icsrl_mav.scenario import get_scenario
+    from icsrl_mav.runtime import fan_out, fly_mission, open_session, stop_on_signals
+    from icsrl_mav.runtime.scale import scale_from_params
 
-    try:
-        # Every value was checked by its type= (icsrl_mav.commands._common); here only how they combine.
-        threats_seed = parse_threats(args.threats)
-        measure = args.scale == "measure"
-        if threats_seed is None and args.scale not in (None, 1.0):
-            raise ConfigError(
-                "--scale needs --threats sim:SEED: with --threats mavlink the vehicle plays the scenario at full scale"
-            )
-        config = get_scenario(args.scenario)
-        options = MissionOptions(
-            config,
-            threats_seed=threats_seed,
-            scale=1.0 if args.scale is None or measure else args.scale,
-            rate_hz=args.rate_hz,
-            on_exit=args.on_exit,
-            takeoff_alt_m=args.takeoff_alt,
-            link_lost_s=args.link_lost,
-            target_ne_m=args.target_ne,
-            target_latlon=args.target_latlon,
-            measure_scale=measure,
-        )
-        wanted_params = args.set_params or {}
-        # Checked here (files only); loaded once connected, so that a refused connection is said at once.
-        build_method = get_method(args.method).builder(args.policy)
-    except ConfigError as exc:
-        print(f"icsrl fly: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_ARGS
+    options = _mission_options(args)
+    # Checked here (files only); loaded once connected, so that a refused connection is said at once.
+    build_method = get_method(args.method).builder(args.policy)
     log_dir: Path | None = args.log
     tlog = log_dir / "flight.tlog" if log_dir is not None else None
-    try:
-        mqtt = open_mqtt(args.threats, args.publish)
-    except ConfigError as exc:
-        print(f"icsrl fly: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_ARGS
-    except LinkError as exc:
-        print(f"icsrl fly: error: {exc}", file=sys.stderr)
-        return EXIT_LINK_LOST
-    try:
-        session = open_session(
-            args.connect, allow_real_vehicle=args.allow_real_vehicle, tlog_path=tlog, signing_key=args.signing_key_file
-        )
-    except UnsupportedVehicle as exc:
-        mqtt.close()
-        print(f"icsrl fly: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_ARGS
-    except LinkError as exc:
-        mqtt.close()
-        print(f"icsrl fly: error: {exc}", file=sys.stderr)
-        return EXIT_LINK_LOST
-    old_params: dict[str, float] = {}
-    decision_log = None
-    try:
+    with ExitStack() as stack:
+        with raised_as(LinkError, LinkUnavailable):
+            mqtt = stack.enter_context(closing(open_mqtt(args.threats, args.publish)))
+            session = open_session(
+                args.connect,
+                allow_real_vehicle=args.allow_real_vehicle,
+                tlog_path=tlog,
+                signing_key=args.signing_key_file,
+            )
+        stack.callback(session.close)
         gcs = open_gcs(args, session)
-    except LinkError as exc:
-        session.close()
-        mqtt.close()
-        print(f"icsrl fly: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_ARGS
-    try:
-        method = build_method(config, args.seed)
-        try:
-            old_params = _set_params(session, wanted_params)
-        except ConfigError as exc:
-            print(f"icsrl fly: error: {exc}", file=sys.stderr)
-            return EXIT_BAD_ARGS
-        if args.scale is None and threats_seed is not None:
-            import dataclasses
-
-            from icsrl_mav.link.autopilot import vehicle_top_speed
-
-            top = vehicle_top_speed(session)
-            if top is None:
-                print("fly: no speed limit reported: the scale will be measured after the take-off")
-                options = dataclasses.replace(options, measure_scale=True)
-            else:
-                # 3 significant digits: the value is printed, logged in the tlog header and replayed exactly
-                scale = float(f"{min(1.0, top[1] / config.v_max_m_s):.3g}")
-                print(f"fly: scale K = {scale:.3g} ({top[0]} = {top[1]:g} m/s, v_max {config.v_max_m_s:g} m/s)")
-                options = dataclasses.replace(options, scale=scale)
+        if gcs is not None:
+            stack.callback(gcs.close)
+        method = build_method(options.scenario, args.seed)
+        stack.enter_context(applied_params(session, args.set_params or {}, say=_say, warn=_warn))
+        if args.scale is None and options.threats_seed is not None:
+            options = scale_from_params(session, options, print)
         clock = "lockstep" if session.lockstep else "real time"
         scale_text = "measured after the take-off" if options.measure_scale else f"{options.scale:g}"
         print(f"fly: {args.method} on {args.connect} ({clock}), scale {scale_text}")
+        decision_log = None
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
-            decision_log = (log_dir / "decisions.jsonl").open("w")
-        with stop_on_signals() as stop:
-            try:
-                k = "?" if options.measure_scale else repr(options.scale)  # fly_mission fills in a measured K
-                header = f"{args.method} seed {args.seed} {args.scenario} K={k}"
-                result = fly_mission(
-                    session,
-                    method,
-                    options,
-                    decision_log=decision_log,
-                    stop=stop,
-                    say=print,
-                    header=header,
-                    feed=mqtt.feed,
-                    publisher=fan_out(mqtt.publisher, gcs),
-                )
-            except LinkError as exc:
-                print(f"icsrl fly: link lost: {exc}", file=sys.stderr)
-                return EXIT_LINK_LOST
-            except CommandRefused as exc:
-                print(f"icsrl fly: mission not flown: {exc}", file=sys.stderr)
-                return EXIT_MISSION_FAILED
-            except ConfigError as exc:  # a --target-ne/--target-latlon outside the area (known once flying)
-                print(f"icsrl fly: error: {exc}", file=sys.stderr)
-                return EXIT_BAD_ARGS
-    finally:
-        if decision_log is not None:
-            decision_log.close()
-        _restore_params(session, old_params)
-        session.close()
-        mqtt.close()
-        if gcs is not None:
-            gcs.close()
+            decision_log = stack.enter_context((log_dir / "decisions.jsonl").open("w"))
+        stop = stack.enter_context(stop_on_signals())
+        k = "?" if options.measure_scale else repr(options.scale)  # fly_mission fills in a measured K
+        header = f"{args.method} seed {args.seed} {args.scenario} K={k}"
+        with raised_as(LinkError, LinkLost), raised_as(CommandRefused, MissionNotFlown):
+            result = fly_mission(
+                session,
+                method,
+                options,
+                decision_log=decision_log,
+                stop=stop,
+                say=print,
+                header=header,
+                feed=mqtt.feed,
+                publisher=fan_out(mqtt.publisher, gcs),
+            )
+    _say_result(args, result, mqtt, gcs)
+    if result.exit_code == EXIT_LINK_LOST:
+        print(f"icsrl fly: {result.reason}", file=sys.stderr)
+    return result.exit_code
+
+
+def _mission_options(args: argparse.Namespace) -> MissionOptions:
+    """The flags as :class:`~icsrl_mav.runtime.MissionOptions` (each value was checked by its
+    ``type=``, icsrl_mav.commands._common; here only how they combine)."""
+    from icsrl_mav.runtime import MissionOptions
+    from icsrl_mav.scenario import get_scenario
+
+    threats_seed = parse_threats(args.threats)
+    measure = args.scale == "measure"
+    if threats_seed is None and args.scale not in (None, 1.0):
+        raise ConfigError(
+            "--scale needs --threats sim:SEED: with --threats mavlink the vehicle plays the scenario at full scale"
+        )
+    return MissionOptions(
+        get_scenario(args.scenario),
+        threats_seed=threats_seed,
+        scale=1.0 if args.scale is None or measure else args.scale,
+        rate_hz=args.rate_hz,
+        on_exit=args.on_exit,
+        takeoff_alt_m=args.takeoff_alt,
+        link_lost_s=args.link_lost,
+        target_ne_m=args.target_ne,
+        target_latlon=args.target_latlon,
+        measure_scale=measure,
+    )
+
+
+def _say(text: str) -> None:
+    print(f"fly: {text}")
+
+
+def _warn(text: str) -> None:
+    print(f"icsrl fly: warning: {text}", file=sys.stderr)
+
+
+def _say_result(args: argparse.Namespace, result: MissionResult, mqtt: FlyMqtt, gcs: GcsForwarder | None) -> None:
+    """The outcome line, the expert usage, the ``--json`` summary and where the logs are."""
+    from icsrl_mav.pipeline import format_expert_usage
+
     summary = {"method": args.method, "scenario": args.scenario, "connect": args.connect, **result.summary()}
     if mqtt.active:
         summary["mqtt"] = mqtt.summary()
@@ -411,8 +330,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"fly: expert usage {format_expert_usage(result.expert_usage)}")
     if args.json:
         write_json(args.json, summary)
-    if log_dir is not None:
-        print(f"fly: logs in {log_dir} (decisions.jsonl, flight.tlog)")
-    if result.exit_code == EXIT_LINK_LOST:
-        print(f"icsrl fly: {result.reason}", file=sys.stderr)
-    return result.exit_code
+    if args.log is not None:
+        print(f"fly: logs in {args.log} (decisions.jsonl, flight.tlog)")
