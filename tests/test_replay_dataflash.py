@@ -105,7 +105,8 @@ def test_the_plot_of_the_bin_draws_its_decisions_exposure_speed_and_altitude_ove
     (tests/replay_figure.py): the mission as the demo draws it, the EKF's speed and height over time."""
     from replay_figure import check_replay_figure  # tests/replay_figure.py
 
-    from icsrl_mav.link.replay import load_decisions, replay_log
+    from icsrl_mav.link.decisions import load_decisions
+    from icsrl_mav.link.replay import replay_log
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 

@@ -61,7 +61,8 @@ def test_the_plot_of_mavproxys_log_draws_the_flight_from_it() -> None:
     is the log's (tests/replay_figure.py); the window is a cruise at 25 m/s, 50 m up."""
     from replay_figure import check_replay_figure  # tests/replay_figure.py
 
-    from icsrl_mav.link.replay import load_decisions, replay_log
+    from icsrl_mav.link.decisions import load_decisions
+    from icsrl_mav.link.replay import replay_log
     from icsrl_mav.methods import get_method
     from icsrl_mav.scenario import get_scenario
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from replay_figure import check_replay_figure  # tests/replay_figure.py
 
-from icsrl_mav.link.replay import load_decisions, replay_log
+from icsrl_mav.link.decisions import load_decisions
+from icsrl_mav.link.replay import replay_log
 from icsrl_mav.methods import get_method
 from icsrl_mav.scenario import get_scenario
 

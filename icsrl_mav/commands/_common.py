@@ -14,11 +14,12 @@ import ipaddress
 import json
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from icsrl_mav.errors import ConfigError
+from icsrl_mav.errors import ConfigError, IcsrlError
 
 # The validators that know no command live in icsrl_mav.validate (sim_vehicle's command line uses them too).
 from icsrl_mav.validate import finite_float as finite_float
@@ -38,6 +39,16 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2) + "\n")
     print(f"wrote {path}")
+
+
+@contextmanager
+def raised_as(kind: type[IcsrlError], meaning: type[IcsrlError]) -> Iterator[None]:
+    """A ``kind`` error raised in the block is raised again as ``meaning``, same message: what it
+    means at this point of the command, and so its exit code (``cli.EXIT_CODES``)."""
+    try:
+        yield
+    except kind as exc:
+        raise meaning(str(exc)) from exc
 
 
 def default(cls: type, name: str) -> Any:
