@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import io
 import os
 import pkgutil
 import sys
@@ -17,7 +18,25 @@ from typing import Any
 
 from icsrl_mav import commands
 from icsrl_mav.commands._common import positive_int
-from icsrl_mav.errors import IcsrlError
+from icsrl_mav.errors import (
+    EXIT_BAD_ARGS,
+    EXIT_LINK_LOST,
+    EXIT_MISSION_FAILED,
+    IcsrlError,
+    LinkLost,
+    LinkUnavailable,
+    MissionNotFlown,
+)
+
+EXIT_CODES: tuple[tuple[type[IcsrlError], int, str], ...] = (
+    (MissionNotFlown, EXIT_MISSION_FAILED, "mission not flown"),
+    (LinkLost, EXIT_LINK_LOST, "link lost"),
+    (LinkUnavailable, EXIT_LINK_LOST, "error"),
+    (IcsrlError, EXIT_BAD_ARGS, "error"),
+)
+"""An error a command raises -> (exit code, the word before its message: ``icsrl fly: link lost:
+...``); the first row whose type the error is an instance of decides."""
+EXIT_INTERRUPTED = 130
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -84,14 +103,24 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     set_torch_threads(args.torch_threads)
+    # A line said is a line seen, also through a pipe (`icsrl fly | tee`, a supervisor reading fly's
+    # progress to act on it): stdout is otherwise block-buffered when it is not a terminal.
+    if isinstance(sys.stdout, io.TextIOWrapper):
+        sys.stdout.reconfigure(line_buffering=True)
     try:
         return int(args.func(args) or 0)
     except IcsrlError as exc:
-        print(f"icsrl {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        code, label = exit_code(exc)
+        print(f"icsrl {args.command}: {label}: {exc}", file=sys.stderr)
+        return code
     except KeyboardInterrupt:
         print(f"icsrl {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+
+
+def exit_code(exc: IcsrlError) -> tuple[int, str]:
+    """(exit code, label) of ``exc`` from :data:`EXIT_CODES`."""
+    return next((code, label) for kind, code, label in EXIT_CODES if isinstance(exc, kind))
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ PX4 SIH in tests/test_autopilots.py.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -70,11 +71,13 @@ def test_what_the_ground_station_sends_reaches_the_vehicle_only_with_gcs_command
                 [*args, *(["--gcs-commands"] if forward else [])],
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             )  # fmt: skip
-            said = []
+            said, asked = [], False
             assert fly.stdout is not None
             for line in fly.stdout:
                 said.append(line)
-                if line.startswith("fly: t=   20 s"):
+                progress = re.match(r"fly: t=\s*(\d+) s", line)
+                if not asked and progress and int(progress.group(1)) >= 20:
+                    asked = True  # fly's progress lines come every 10 s of mission time, from wherever it started
                     gcs.ask("mode LOITER")
                 if "not forwarded to the vehicle" in line:
                     fly.send_signal(signal.SIGINT)  # seen: the rest of the mission would show nothing new
@@ -82,6 +85,7 @@ def test_what_the_ground_station_sends_reaches_the_vehicle_only_with_gcs_command
         text = "".join(said)
         result = json.loads((folder / "s.json").read_text())
         if forward:
+            assert asked, text[-2000:]
             assert result["gcs"]["from_gcs"] > 0 and result["outcome"] != "success", (result, text[-2000:])
         else:
             assert result["gcs"]["dropped_from_gcs"] >= 1 and "not forwarded to the vehicle" in text, text[-2000:]
