@@ -12,7 +12,8 @@ from icsrl_mav.agents.config import PRESETS, DQNConfig, get_preset
 from icsrl_mav.agents.dqn import double_dqn_targets, update_target
 from icsrl_mav.agents.experts import EXPERTS
 from icsrl_mav.agents.network import DuelingOutput, DuelingQNetwork
-from icsrl_mav.agents.replay import ReplayBuffer, next_observations
+from icsrl_mav.agents.policy import epsilon_greedy
+from icsrl_mav.agents.replay import PLAIN, LabelSampler, ReplayBuffer, UniformSampler, next_observations
 from icsrl_mav.env import InfiltrationVectorEnv
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.observation import ObservationLayout
@@ -116,11 +117,12 @@ def test_a_truncated_transition_points_at_the_final_obs_and_bootstraps() -> None
     assert len(rb) == 5 * 3
     last = slice(len(rb) - 3, len(rb))
     elapsed = ObservationLayout.for_scenario(config).index("elapsed")
-    np.testing.assert_array_equal(rb.next_obs[last], end["infos"]["final_obs"])
-    np.testing.assert_allclose(rb.next_obs[last, elapsed], 1.0)  # the episode's last state ...
+    next_obs = rb.next_obs[PLAIN]
+    np.testing.assert_array_equal(next_obs[last], end["infos"]["final_obs"])
+    np.testing.assert_allclose(next_obs[last, elapsed], 1.0)  # the episode's last state ...
     np.testing.assert_allclose(end["obs"][:, elapsed], 0.0)  # ... not the next episode's first
     np.testing.assert_array_equal(rb.dones[last], 0.0)  # timeout: not terminal
-    assert not np.array_equal(rb.next_obs[last], end["obs"])
+    assert not np.array_equal(next_obs[last], end["obs"])
 
 
 def test_a_terminated_transition_is_done_and_ends_at_the_final_obs() -> None:
@@ -130,8 +132,8 @@ def test_a_terminated_transition_is_done_and_ends_at_the_final_obs() -> None:
     end = _fill_until_episode_end(env, rb)
     assert end["terminated"].all() and not end["truncated"].any()
     np.testing.assert_array_equal(rb.dones[:2], 1.0)
-    np.testing.assert_array_equal(rb.next_obs[:2], end["infos"]["final_obs"])
-    assert not np.array_equal(rb.next_obs[:2], end["obs"])
+    np.testing.assert_array_equal(rb.next_obs[PLAIN][:2], end["infos"]["final_obs"])
+    assert not np.array_equal(rb.next_obs[PLAIN][:2], end["obs"])
 
 
 def test_next_observations_substitutes_only_the_ended_rows() -> None:
@@ -149,13 +151,55 @@ def test_replay_ring_overwrites_the_oldest_and_samples_reproducibly() -> None:
         rows = np.array([[2 * step], [2 * step + 1]], dtype=np.float32)
         rb.add(rows, np.array([step, step]), np.ones(2), rows + 1, np.zeros(2))
     assert len(rb) == 5
-    assert sorted(rb.obs[:, 0].tolist()) == [1, 2, 3, 4, 5]  # transition 0 was overwritten
+    assert sorted(rb.obs[PLAIN][:, 0].tolist()) == [1, 2, 3, 4, 5]  # transition 0 was overwritten
     a, b = ReplayBuffer(5, 1, seed=9), ReplayBuffer(5, 1, seed=9)
     for buf in (a, b):
         buf.add(rb.obs, rb.actions, rb.rewards, rb.next_obs, rb.dones)
     assert torch.equal(a.sample(16).obs, b.sample(16).obs)
     with pytest.raises(ConfigError):
         ReplayBuffer(5, 1).sample(1)
+    with pytest.raises(ConfigError, match="exceed the capacity"):
+        ReplayBuffer(1, 1).add(np.zeros((2, 1)), np.zeros(2), np.zeros(2), np.zeros((2, 1)), np.zeros(2))
+
+
+def _ensemble_replay(capacity: int = 8) -> ReplayBuffer:
+    """Two views, two reward columns, labels 0/1: row i holds obs i, reward (i, -i), label i % 2."""
+    rb = ReplayBuffer(capacity, {PLAIN: 1, "aug": 2}, seed=4, reward_columns=2)
+    rows = np.arange(6, dtype=np.float32)
+    obs = {PLAIN: rows[:, None], "aug": np.stack([rows, 10 * rows], axis=1)}
+    rb.add(obs, rows.astype(np.int64), np.stack([rows, -rows], axis=1), obs, np.zeros(6), rows.astype(np.int64) % 2)
+    return rb
+
+
+def test_one_replay_holds_several_views_and_reward_columns() -> None:
+    rb = _ensemble_replay()
+    idx = np.array([5, 2])
+    aug = rb.batch(idx, "aug", column=1)
+    np.testing.assert_array_equal(aug.obs.numpy(), [[5, 50], [2, 20]])
+    np.testing.assert_array_equal(aug.rewards.numpy(), [-5, -2])
+    plain = rb.batch(idx)  # the plain view, the first column
+    np.testing.assert_array_equal(plain.obs.numpy(), [[5], [2]])
+    np.testing.assert_array_equal(plain.rewards.numpy(), [5, 2])
+    assert plain.rewards.dtype == torch.float32 and plain.actions.dtype == torch.int64
+
+
+def test_the_label_sampler_draws_only_its_labels_and_drops_overwritten_rows() -> None:
+    rb = _ensemble_replay()
+    sampler = LabelSampler(rb, batch_size=64, n_labels=3, refresh_updates=10)
+    for k in (0, 1):
+        assert set(rb.labels[sampler.indices(k, updates=0)].tolist()) == {k}
+    assert sampler.indices(2, updates=0).size == 0  # nothing labelled 2 yet
+    # The ring overwrites rows 6, 7, 0, 1 with label 1; the pools (built at update 0) are stale
+    # until update 10: label 0's draws drop the overwritten row 0.
+    four = {PLAIN: np.ones((4, 1)), "aug": np.ones((4, 2))}
+    rb.add(four, np.ones(4), np.ones((4, 2)), four, np.zeros(4), np.ones(4, np.int64))
+    stale = sampler.indices(0, updates=5)
+    assert 0 < stale.size < 64 and 0 not in stale.tolist() and set(rb.labels[stale].tolist()) == {0}
+    assert set(sampler.indices(0, updates=10).tolist()) == {2, 4}  # rebuilt
+    uniform = UniformSampler(rb, batch_size=32).indices(0, updates=0)
+    assert uniform.size == 32 and uniform.max() < len(rb)
+    with pytest.raises(ConfigError, match="one array given for the views"):
+        rb.add(np.ones((4, 1)), np.ones(4), np.ones((4, 2)), np.ones((4, 1)), np.zeros(4))
 
 
 # --- config and experts -----------------------------------------------------------------------
@@ -208,3 +252,15 @@ def test_expert_profiles_follow_the_paper_roles() -> None:
     assert not nav.uses_intent and not eva.uses_intent
     assert nav.weights.c_enemy == 0.0 and nav.weights.lambda_dis > main.weights.lambda_dis
     assert eva.weights.c_enemy < main.weights.c_enemy < 0 and eva.weights.c_fail <= main.weights.c_fail
+
+
+def test_the_loop_rules_stop_learn_and_explore_as_configured() -> None:
+    config = get_preset("ci").replace(total_env_steps=100, total_episodes=3, learning_starts=8, train_frequency=2)
+    assert [config.finished(s, e) for s, e in ((99, 2), (100, 0), (12, 3))] == [False, True, True]
+    assert not config.replace(total_episodes=0).finished(99, 10**6)
+    assert [config.updates_due(s, v) for s, v in ((4, 2), (8, 3), (8, 4))] == [False, False, True]
+    greedy = np.full(1000, 7)
+    actions, explore = epsilon_greedy(np.random.default_rng(0), 0.25, greedy, 15)
+    assert abs(explore.mean() - 0.25) < 0.05 and (actions[~explore] == 7).all()
+    assert set(actions[explore].tolist()) > {0, 14}  # uniform over the 15 actions
+    assert (epsilon_greedy(np.random.default_rng(0), 0.0, greedy, 15)[0] == 7).all()

@@ -153,6 +153,14 @@ class DQNConfig:
         frac = min(1.0, env_step / self.epsilon_decay_steps)
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
 
+    def finished(self, env_steps: int, episodes: int) -> bool:
+        """Whether a run has reached ``total_env_steps`` or, when set, ``total_episodes``."""
+        return env_steps >= self.total_env_steps or bool(self.total_episodes and episodes >= self.total_episodes)
+
+    def updates_due(self, env_steps: int, vector_steps: int) -> bool:
+        """Whether learning follows vector step number ``vector_steps`` (counted from 1), after ``env_steps``."""
+        return env_steps >= self.learning_starts and vector_steps % self.train_frequency == 0
+
     def learning_rate(self, env_step: int) -> float:
         """Adam's learning rate after ``env_step`` env steps (linear from ``lr`` to
         ``lr * lr_end_fraction`` over ``total_env_steps``)."""

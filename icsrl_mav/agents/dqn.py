@@ -9,13 +9,15 @@
 4. every ``eval_interval`` env steps: a greedy evaluation on the same seeded episodes and one
    line of the training log; with ``keep_best`` the best evaluated network is the one returned.
 
+:class:`DQNTrainer` is that loop; :func:`train_dqn` runs it. :class:`QLearner` (one network, its
+target and optimiser) and :class:`TrainRecord` serve the ensemble trainer too.
+
 Deterministic for a seed on one torch thread: same seed, same weights and loss curve.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,18 +28,16 @@ import torch
 import torch.nn.functional as F
 
 from icsrl_mav.agents.config import DQNConfig
+from icsrl_mav.agents.ensemble import warm_start
 from icsrl_mav.agents.network import DuelingQNetwork
-from icsrl_mav.agents.policy import greedy_actions
+from icsrl_mav.agents.policy import epsilon_greedy, greedy_actions
 from icsrl_mav.agents.replay import ReplayBatch, ReplayBuffer
 from icsrl_mav.agents.store import save_q_network
-from icsrl_mav.agents.trainlog import postfix, run_logs
+from icsrl_mav.agents.trainlog import BestSnapshot, EpisodeWindow, TrainLog, postfix, run_logs
 from icsrl_mav.env import InfiltrationVectorEnv, MixedVectorEnv
 from icsrl_mav.observation import ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix, get_training_scenario
 from icsrl_mav.world import OUTCOMES, SUCCESS, RewardWeights
-
-RECENT_EPISODES = 100
-"""Training-episode window of the logged mean return and success rate."""
 
 
 def double_dqn_targets(
@@ -84,6 +84,30 @@ def update_target(online: torch.nn.Module, target: torch.nn.Module, tau: float) 
     with torch.no_grad():
         for t, o in zip(target.parameters(), online.parameters(), strict=True):
             t.copy_(o) if tau >= 1.0 else t.lerp_(o, tau)
+
+
+class QLearner:
+    """One online Q-network, its target copy (synced at construction) and its Adam optimiser."""
+
+    def __init__(self, online: DuelingQNetwork, target: DuelingQNetwork, config: DQNConfig) -> None:
+        target.load_state_dict(online.state_dict())
+        self.online, self.target, self.config = online, target, config
+        # foreach: one fused kernel per step over all parameters (about 1.3x faster updates of small
+        # networks on CPU, where torch otherwise loops over the tensors one by one).
+        self.optimizer = torch.optim.Adam(online.parameters(), lr=config.lr, foreach=True)
+
+    def update(self, batch: ReplayBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """One Huber-loss step towards the double-DQN targets, gradient norm clipped; (loss, Q taken)."""
+        loss, q_taken = td_loss(self.online, self.target, batch, self.config)
+        self.optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
+        self.optimizer.step()
+        return loss, q_taken
+
+    def sync_target(self) -> None:
+        """The target network follows the online one (by ``tau``)."""
+        update_target(self.online, self.target, self.config.tau)
 
 
 def evaluate_greedy(
@@ -151,6 +175,17 @@ class TrainRecord:
     """Which monitoring evaluation's network was kept (``keep_best``), with the last one's numbers."""
     init_from: dict[str, Any] | None = None
     """The policy the run started from (``init_from``: folder and its command), else None."""
+    vector_steps: int = 0
+    """Vector steps taken (each ``num_envs`` env steps)."""
+
+    def counters(self, config: DQNConfig) -> dict[str, Any]:
+        """The first fields of a log entry: the counters and the exploration rate."""
+        return {
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "epsilon": round(config.epsilon(self.env_steps), 4),
+        }
 
     def metrics(self) -> dict[str, Any]:
         """The summary stored in a checkpoint's ``metrics``."""
@@ -172,6 +207,186 @@ class TrainResult:
     """The kept online network (eval mode): the best monitored one with ``keep_best``, else the last."""
     record: TrainRecord
     checkpoint: Path | None = None
+
+
+class DQNTrainer:
+    """One Dueling Double DQN on ``scenario`` with reward ``weights``; :meth:`run` trains it.
+
+    The arguments are :func:`train_dqn`'s. Construction does step 1 (seeds, threads, env, networks,
+    replay); :meth:`run` the loop and the saving.
+    """
+
+    def __init__(
+        self,
+        config: DQNConfig,
+        scenario: ScenarioConfig | ScenarioMix | str = "static",
+        weights: RewardWeights | None = None,
+        *,
+        log_path: str | Path | None = None,
+        csv_path: str | Path | None = None,
+        tensorboard_dir: str | Path | None = None,
+        checkpoint_dir: str | Path | None = None,
+        command: str = "",
+        extra: dict[str, Any] | None = None,
+        progress: bool = False,
+        on_log: Callable[[dict[str, Any]], None] | None = None,
+        init_from: str | Path | None = None,
+    ) -> None:
+        self.config = config
+        self.scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
+        self.weights = weights or RewardWeights()
+        self.logs = {"jsonl": log_path, "csv_path": csv_path, "tensorboard": tensorboard_dir, "progress": progress}
+        self.checkpoint_dir, self.command, self.extra, self.on_log = checkpoint_dir, command, extra, on_log
+        self.start = time.perf_counter()
+
+        # 1. Seeds, threads, env, networks, replay.
+        torch.set_num_threads(config.torch_threads)
+        torch.manual_seed(config.seed)
+        explore_seed, replay_seed = np.random.SeedSequence(config.seed).spawn(2)
+        self.rng = np.random.default_rng(explore_seed)
+        self.env: InfiltrationVectorEnv | MixedVectorEnv = (
+            MixedVectorEnv(config.num_envs, self.scenario, self.weights)
+            if isinstance(self.scenario, ScenarioMix)
+            else InfiltrationVectorEnv(config.num_envs, self.scenario, self.weights)
+        )
+        self.obs, _ = self.env.reset(seed=config.seed)
+        self.layout = self.env.layout
+        obs_size = int(self.env.single_observation_space.shape[0])
+        self.n_actions = int(self.env.single_action_space.n)
+
+        self.record = TrainRecord()
+        device = torch.device(config.device)
+        online = DuelingQNetwork(obs_size, self.n_actions, config.hidden_sizes).to(device)
+        target = DuelingQNetwork(obs_size, self.n_actions, config.hidden_sizes).to(device)
+        if init_from is not None:
+            self.record.init_from = warm_start(init_from, self.scenario, {".": online}, {".": self.layout})
+        self.learner = QLearner(online, target, config)
+        self.network = online
+        self.replay = ReplayBuffer(config.buffer_size, obs_size, seed=replay_seed, device=config.device)
+        self.window = EpisodeWindow()
+        self.losses: list[float] = []
+        self.q_means: list[float] = []
+
+    def run(self) -> TrainResult:
+        """Steps 2-4 until ``total_env_steps`` (or ``total_episodes``); then the kept network, saved."""
+        config, record = self.config, self.record
+        best, log = run_logs(config, "train-dqn", **self.logs)
+        with log:
+            next_log = config.eval_interval
+            while not config.finished(record.env_steps, record.episodes):
+                # 2. Epsilon-greedy per row, one env step, store the true transitions.
+                epsilon = config.epsilon(record.env_steps)
+                self.collect(epsilon)
+                # 3. Double-DQN updates, gradient clipping, target updates.
+                if config.updates_due(record.env_steps, record.vector_steps):
+                    self.learn()
+                # 4. Periodic greedy evaluation and log line.
+                if record.env_steps >= next_log:
+                    next_log += config.eval_interval
+                    self.log_interval(best, log)
+                log.advance(config.num_envs, lambda: self.postfix(epsilon))  # noqa: B023
+        self.select(best)
+        return TrainResult(network=self.network, record=record, checkpoint=self.save())
+
+    def postfix(self, epsilon: float) -> dict[str, str]:
+        """The progress bar's postfix."""
+        return postfix(self.window.successes, self.record.history[-1] if self.record.history else {}, epsilon)
+
+    def collect(self, epsilon: float) -> None:
+        """One vector step under epsilon-greedy actions, stored in the replay and counted."""
+        config = self.config
+        actions, _ = epsilon_greedy(self.rng, epsilon, greedy_actions(self.network, self.obs), self.n_actions)
+        # Truncation (the time limit) is not terminal: only `terminated` becomes `done`, unless
+        # the config makes the time limit a penalised end (`timeout_penalty`).
+        next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
+        if config.timeout_penalty:
+            rewards = rewards + config.timeout_penalty * truncated
+            terminated = terminated | truncated
+        self.replay.add_vector_step(self.obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
+        self.obs = next_obs
+        self.record.vector_steps += 1
+        self.record.env_steps += config.num_envs
+        if "_episode" in infos:
+            ended = np.flatnonzero(infos["_episode"])
+            self.window.add(infos["episode"]["return"][ended], infos["episode"]["outcome"][ended] == SUCCESS)
+            self.record.episodes += ended.size
+
+    def learn(self) -> None:
+        """``gradient_steps`` updates on uniform batches; the target follows every ``target_update_interval``."""
+        config, record = self.config, self.record
+        set_learning_rate([self.learner.optimizer], config.learning_rate(record.env_steps))
+        for _ in range(config.gradient_steps):
+            loss, q_taken = self.learner.update(self.replay.sample(config.batch_size))
+            record.updates += 1
+            self.losses.append(loss.item())
+            self.q_means.append(q_taken.mean().item())
+            if record.updates % config.target_update_interval == 0:
+                self.learner.sync_target()
+
+    def log_interval(self, best: BestSnapshot, log: TrainLog) -> None:
+        """One log entry: the counters, the interval's loss and Q, a greedy evaluation."""
+        config = self.config
+        entry = self.record.counters(config) | self.window.fields()
+        entry["loss"] = float(np.mean(self.losses)) if self.losses else None
+        entry["q_mean"] = float(np.mean(self.q_means)) if self.q_means else None
+        if config.eval_episodes:
+            ev = self.evaluate()
+            entry |= {
+                "eval_sr": ev["sr"],
+                "eval_aec": ev["exposure_events_mean"],
+                "eval_return_mean": ev["return_mean"],
+            }
+            for name, each in ev.get("per_scenario", {}).items():  # a mix: each member's too
+                entry |= {f"eval_sr_{name}": each["sr"], f"eval_aec_{name}": each["exposure_events_mean"]}
+            entry["eval"] = ev
+        entry["wall_s"] = round(time.perf_counter() - self.start, 2)
+        self.losses.clear()
+        self.q_means.clear()
+        self.record.history.append(entry)
+        best.offer(entry, [self.network])
+        log.write(entry)
+        if self.on_log is not None:
+            self.on_log(entry)
+
+    def evaluate(self) -> dict[str, Any]:
+        """The greedy network on the monitoring episodes (:func:`evaluate_greedy`)."""
+        config = self.config
+        return evaluate_greedy(
+            self.network, self.scenario, self.weights, config.eval_episodes, config.eval_seed, self.layout
+        )
+
+    def select(self, best: BestSnapshot) -> None:
+        """Eval mode; the kept network (``keep_best``: the best monitored one) and its evaluation."""
+        record = self.record
+        self.network.eval()
+        if self.config.eval_episodes:
+            last = record.history[-1] if record.history else None
+            if last is None or last["env_steps"] != record.env_steps:
+                ev = self.evaluate()
+                last = {"env_steps": record.env_steps, "eval_sr": ev["sr"], "eval_aec": ev["exposure_events_mean"]}
+                last["eval"] = ev
+                best.offer(last, [self.network])
+            record.selected = best.restore([self.network], last)
+            record.final_eval = (best.entry or last)["eval"]
+        record.wall_s = time.perf_counter() - self.start
+
+    def save(self) -> Path | None:
+        """The network and its record in ``checkpoint_dir`` (if given)."""
+        if self.checkpoint_dir is None:
+            return None
+        history = [{k: v for k, v in h.items() if k != "eval"} for h in self.record.history]
+        save_q_network(
+            self.checkpoint_dir,
+            self.network,
+            scenario=self.scenario,
+            layout=self.layout,
+            config=self.config,
+            weights=self.weights,
+            command=self.command,
+            metrics=self.record.metrics(),
+            extra={"history": history, **(self.extra or {})},
+        )
+        return Path(self.checkpoint_dir)
 
 
 def train_dqn(
@@ -198,154 +413,17 @@ def train_dqn(
     among its members (:class:`~icsrl_mav.env.MixedVectorEnv`), the monitor plays
     ``eval_episodes`` on each and keeps the best mean. ``torch.set_num_threads`` is set process-wide.
     """
-    scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
-    weights = weights or RewardWeights()
-    start = time.perf_counter()
-
-    # 1. Seeds, threads, env, networks, replay.
-    torch.set_num_threads(config.torch_threads)
-    torch.manual_seed(config.seed)
-    explore_seed, replay_seed = np.random.SeedSequence(config.seed).spawn(2)
-    rng = np.random.default_rng(explore_seed)
-    device = torch.device(config.device)
-
-    env: InfiltrationVectorEnv | MixedVectorEnv
-    if isinstance(scenario, ScenarioMix):
-        env = MixedVectorEnv(config.num_envs, scenario, weights)
-    else:
-        env = InfiltrationVectorEnv(config.num_envs, scenario, weights)
-    obs, _ = env.reset(seed=config.seed)
-    layout = env.layout
-    obs_size = int(env.single_observation_space.shape[0])
-    n_actions = int(env.single_action_space.n)
-
-    record = TrainRecord()
-    q_network = DuelingQNetwork(obs_size, n_actions, config.hidden_sizes).to(device)
-    target_network = DuelingQNetwork(obs_size, n_actions, config.hidden_sizes).to(device)
-    if init_from is not None:
-        from icsrl_mav.agents.ensemble import warm_start
-
-        record.init_from = warm_start(init_from, scenario, {".": q_network}, {".": layout})
-    target_network.load_state_dict(q_network.state_dict())
-    # foreach: one fused kernel per step over all parameters (about 1.3x faster updates of small
-    # networks on CPU, where torch otherwise loops over the tensors one by one).
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=config.lr, foreach=True)
-    rb = ReplayBuffer(config.buffer_size, obs_size, seed=replay_seed, device=config.device)
-
-    recent_return: deque[float] = deque(maxlen=RECENT_EPISODES)
-    recent_success: deque[bool] = deque(maxlen=RECENT_EPISODES)
-    losses: list[float] = []
-    q_means: list[float] = []
-    best, log = run_logs(
-        config, "train-dqn", jsonl=log_path, csv_path=csv_path, tensorboard=tensorboard_dir, progress=progress
-    )
-
-    def log_entry() -> dict[str, Any]:
-        entry = {
-            "env_steps": record.env_steps,
-            "episodes": record.episodes,
-            "updates": record.updates,
-            "epsilon": round(config.epsilon(record.env_steps), 4),
-            "train_return_mean": float(np.mean(recent_return)) if recent_return else None,
-            "train_sr": float(np.mean(recent_success)) if recent_success else None,
-            "loss": float(np.mean(losses)) if losses else None,
-            "q_mean": float(np.mean(q_means)) if q_means else None,
-        }
-        if config.eval_episodes:
-            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed, layout)
-            entry |= {
-                "eval_sr": ev["sr"],
-                "eval_aec": ev["exposure_events_mean"],
-                "eval_return_mean": ev["return_mean"],
-            }
-            for name, each in ev.get("per_scenario", {}).items():  # a mix: each member's too
-                entry |= {f"eval_sr_{name}": each["sr"], f"eval_aec_{name}": each["exposure_events_mean"]}
-            entry["eval"] = ev
-        entry["wall_s"] = round(time.perf_counter() - start, 2)
-        losses.clear()
-        q_means.clear()
-        return entry
-
-    with log:
-        next_log = config.eval_interval
-        iteration = 0
-        while record.env_steps < config.total_env_steps and not (
-            config.total_episodes and record.episodes >= config.total_episodes
-        ):
-            # 2. Epsilon-greedy per row, one env step, store the true transitions.
-            epsilon = config.epsilon(record.env_steps)
-            explore = rng.random(config.num_envs) < epsilon
-            random_actions = rng.integers(0, n_actions, size=config.num_envs)
-            actions = np.where(explore, random_actions, greedy_actions(q_network, obs))
-            # Truncation (the time limit) is not terminal: only `terminated` becomes `done`, unless
-            # the config makes the time limit a penalised end (`timeout_penalty`).
-            next_obs, rewards, terminated, truncated, infos = env.step(actions)
-            if config.timeout_penalty:
-                rewards = rewards + config.timeout_penalty * truncated
-                terminated = terminated | truncated
-            rb.add_vector_step(obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
-            obs = next_obs
-            iteration += 1
-            record.env_steps += config.num_envs
-            if "_episode" in infos:
-                ended = np.flatnonzero(infos["_episode"])
-                recent_return.extend(infos["episode"]["return"][ended].tolist())
-                recent_success.extend((infos["episode"]["outcome"][ended] == SUCCESS).tolist())
-                record.episodes += ended.size
-
-            # 3. Double-DQN updates, gradient clipping, target updates.
-            if record.env_steps >= config.learning_starts and iteration % config.train_frequency == 0:
-                set_learning_rate([optimizer], config.learning_rate(record.env_steps))
-                for _ in range(config.gradient_steps):
-                    batch = rb.sample(config.batch_size)
-                    loss, q_taken = td_loss(q_network, target_network, batch, config)
-                    optimizer.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(q_network.parameters(), config.max_grad_norm)
-                    optimizer.step()
-                    record.updates += 1
-                    losses.append(loss.item())
-                    q_means.append(q_taken.mean().item())
-                    if record.updates % config.target_update_interval == 0:
-                        update_target(q_network, target_network, config.tau)
-
-            # 4. Periodic greedy evaluation and log line.
-            if record.env_steps >= next_log:
-                next_log += config.eval_interval
-                entry = log_entry()
-                record.history.append(entry)
-                best.offer(entry, [q_network])
-                log.write(entry)
-                if on_log is not None:
-                    on_log(entry)
-            log.advance(
-                config.num_envs,
-                lambda: postfix(recent_success, record.history[-1] if record.history else {}, epsilon),  # noqa: B023
-            )
-
-    q_network.eval()
-    if config.eval_episodes:
-        last = record.history[-1] if record.history else None
-        if last is None or last["env_steps"] != record.env_steps:
-            last = {"env_steps": record.env_steps}
-            ev = evaluate_greedy(q_network, scenario, weights, config.eval_episodes, config.eval_seed, layout)
-            last |= {"eval_sr": ev["sr"], "eval_aec": ev["exposure_events_mean"], "eval": ev}
-            best.offer(last, [q_network])
-        record.selected = best.restore([q_network], last)
-        record.final_eval = (best.entry or last)["eval"]
-    record.wall_s = time.perf_counter() - start
-    checkpoint = None
-    if checkpoint_dir is not None:
-        save_q_network(
-            checkpoint_dir,
-            q_network,
-            scenario=scenario,
-            layout=layout,
-            config=config,
-            weights=weights,
-            command=command,
-            metrics=record.metrics(),
-            extra={"history": [{k: v for k, v in h.items() if k != "eval"} for h in record.history], **(extra or {})},
-        )
-        checkpoint = Path(checkpoint_dir)
-    return TrainResult(network=q_network, record=record, checkpoint=checkpoint)
+    return DQNTrainer(
+        config,
+        scenario,
+        weights,
+        log_path=log_path,
+        csv_path=csv_path,
+        tensorboard_dir=tensorboard_dir,
+        checkpoint_dir=checkpoint_dir,
+        command=command,
+        extra=extra,
+        progress=progress,
+        on_log=on_log,
+        init_from=init_from,
+    ).run()

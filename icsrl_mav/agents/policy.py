@@ -53,6 +53,17 @@ def greedy_actions(network: DuelingQNetwork, obs: np.ndarray) -> np.ndarray:
     return q.argmax(dim=1).cpu().numpy()
 
 
+def epsilon_greedy(
+    rng: np.random.Generator, epsilon: float, greedy: np.ndarray, n_actions: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(actions, explore)``: each row explores with probability ``epsilon`` (a uniform random
+    action of ``n_actions``), else takes its ``greedy`` action. Draws ``rng.random`` then ``rng.integers``."""
+    n = len(greedy)
+    explore = rng.random(n) < epsilon
+    random_actions = rng.integers(0, n_actions, size=n)
+    return np.where(explore, random_actions, greedy), explore
+
+
 class DQNPolicy:
     """Greedy policy of one Dueling Q-network, batched over ``N`` rows; stateless.
 

@@ -1,5 +1,8 @@
-"""What both trainers share around the learning itself: the training log and the best snapshot.
+"""What both trainers share around the learning itself: the episode window, the training log and
+the best snapshot.
 
+- :class:`EpisodeWindow` holds the last training episodes' returns and successes (the log's
+  ``train_return_mean`` and ``train_sr``).
 - :class:`TrainLog` writes each evaluation-interval entry as a JSON line, a CSV row and (when the
   ``tensorboard`` package is installed) TensorBoard scalars at ``env_steps``, and drives the
   progress bar.
@@ -16,12 +19,16 @@ import copy
 import csv
 import json
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
+RECENT_EPISODES = 100
+"""Training-episode window of the logged mean return and success rate."""
 TENSORBOARD_HINT = "TensorBoard logs need the tensorboard package (pip install 'icsrl-mav[train]')"
 
 
@@ -31,6 +38,26 @@ def tensorboard_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+class EpisodeWindow:
+    """The returns and successes of the last ``size`` training episodes."""
+
+    def __init__(self, size: int = RECENT_EPISODES) -> None:
+        self.returns: deque[float] = deque(maxlen=size)
+        self.successes: deque[bool] = deque(maxlen=size)
+
+    def add(self, returns: np.ndarray, successes: np.ndarray) -> None:
+        """Episodes that just ended: their ``(M,)`` returns and success flags."""
+        self.returns.extend(returns.tolist())
+        self.successes.extend(successes.tolist())
+
+    def fields(self) -> dict[str, float | None]:
+        """The log's ``train_return_mean`` and ``train_sr`` (None before the first episode ends)."""
+        return {
+            "train_return_mean": float(np.mean(self.returns)) if self.returns else None,
+            "train_sr": float(np.mean(self.successes)) if self.successes else None,
+        }
 
 
 class TrainLog:
