@@ -38,13 +38,12 @@ def _stored(monkeypatch: pytest.MonkeyPatch, cls: type, method: str, run) -> tup
 
 @pytest.mark.parametrize("trainer", ["ddqn", "ics"])
 def test_the_time_limit_step_is_penalised_and_terminal_and_nothing_else_changes(trainer: str, monkeypatch) -> None:
+    cls, method = ReplayBuffer, "add"  # the one replay of both trainers
     if trainer == "ddqn":
-        cls, method = ReplayBuffer, "add_vector_step"
 
         def run(config):
             return lambda: dqn.train_dqn(config, SHORT)
     else:
-        cls, method = ensemble_train.EnsembleReplay, "add"
 
         def run(config):
             return lambda: ensemble_train.train_ensemble(config, SHORT, intent=False, method="ca")

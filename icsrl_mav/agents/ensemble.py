@@ -42,10 +42,9 @@ import numpy as np
 import torch
 
 from icsrl_mav.agents.network import DuelingQNetwork, StackedDuelingForward, acting_forward
-from icsrl_mav.agents.policy import check_q_checkpoint
+from icsrl_mav.agents.policy import check_q_checkpoint, clip_observations
 from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.checkpoint import MANIFEST, is_policy_folder
-from icsrl_mav.env import OBS_BOUND
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
@@ -112,16 +111,11 @@ def expert_outputs(experts: Sequence[Expert], obs: Sequence[np.ndarray]) -> tupl
     qs, vs = [], []
     with torch.no_grad():
         for expert, o in zip(experts, obs, strict=True):
-            x = torch.from_numpy(np.clip(o, -OBS_BOUND, OBS_BOUND).astype(np.float32, copy=False))
+            x = torch.from_numpy(clip_observations(o))
             out = expert.network(x)
             qs.append(out.q.numpy())
             vs.append(out.value[:, 0].numpy())
     return np.stack(qs, axis=1), np.stack(vs, axis=1)
-
-
-def _clip(obs: np.ndarray) -> np.ndarray:
-    """``obs`` as float32 clipped to the observation bound: np.clip's values (NaN stays NaN), without its wrapper."""
-    return np.minimum(np.maximum(np.asarray(obs, dtype=np.float32), -OBS_BOUND), OBS_BOUND)
 
 
 def acting_outputs(
@@ -134,7 +128,7 @@ def acting_outputs(
     q = value = None
     for e, (forward, o) in enumerate(zip(forwards, obs, strict=True)):
         if id(o) not in clipped:
-            clipped[id(o)] = _clip(o)
+            clipped[id(o)] = clip_observations(o)
         q_e, value_e = forward(clipped[id(o)])
         if q is None or value is None:
             q = np.empty((q_e.shape[0], len(forwards), q_e.shape[1]), dtype=q_e.dtype)
@@ -300,7 +294,7 @@ class EnsemblePolicy:
     def decide(self, x: DecisionInput) -> Decision:
         encoded = self._encode(x)
         if self._stack is not None:
-            q, value = self._stack([_clip(encoded[key]) for key in self._inputs])
+            q, value = self._stack([clip_observations(encoded[key]) for key in self._inputs])
         else:
             q, value = acting_outputs(self._forwards, [encoded[key] for key in self._input_of])
         chosen = switch(q, value, self.rule, self.names)

@@ -1,11 +1,16 @@
 """Training the expert ensemble (``ca``, ``ics``): one collection loop, one shared replay, E learners.
 
+:class:`EnsembleTrainer` composes the parts: :class:`EnsembleWorlds` (the worlds, their views and
+rewards), the :class:`~icsrl_mav.agents.replay.ReplayBuffer` with the scheme's sampler, one
+:class:`~icsrl_mav.agents.dqn.QLearner` per expert; its :meth:`~EnsembleTrainer.run` is the loop
+below. :func:`train_ensemble` runs it.
+
 1. seeds and threads; ``num_envs`` worlds driven directly (the world, not the gymnasium env,
    so that the *final* state of an ending episode is still there to encode as S_aug); one
    online and one target :class:`DuelingQNetwork` per expert; one replay buffer holding both
-   observations (plain S and, for ``ics``, S_aug), one reward column per expert (each expert's
+   views (plain S and, for ``ics``, S_aug), one reward column per expert (each expert's
    :class:`RewardWeights` applied to the step's raw :class:`RewardTerms`), and the expert that
-   won each transition;
+   won each transition as its label;
 2. each vector step: the ensemble acts (the max-advantage switch, epsilon-greedy per row), the
    worlds step, the transitions are stored; ending rows are reset, with their intent tracks;
 3. every ``train_frequency`` vector steps, per expert ``gradient_steps`` double-DQN updates on
@@ -29,8 +34,8 @@ a fresh stage gives at its first call), and the stage sees the row again from t 
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +45,7 @@ import numpy as np
 import torch
 
 from icsrl_mav.agents.config import DQNConfig
-from icsrl_mav.agents.dqn import set_learning_rate, td_loss, update_target
+from icsrl_mav.agents.dqn import QLearner, TrainRecord, set_learning_rate
 from icsrl_mav.agents.ensemble import (
     INTENT_LEADS,
     EnsemblePolicy,
@@ -53,11 +58,12 @@ from icsrl_mav.agents.ensemble import (
 )
 from icsrl_mav.agents.experts import get_expert
 from icsrl_mav.agents.network import DuelingQNetwork
-from icsrl_mav.agents.replay import ReplayBatch
+from icsrl_mav.agents.policy import clip_observations, epsilon_greedy
+from icsrl_mav.agents.replay import PLAIN, LabelSampler, ReplayBuffer, Sampler, UniformSampler
 from icsrl_mav.agents.store import save_q_network
-from icsrl_mav.agents.trainlog import postfix, run_logs
-from icsrl_mav.env import OBS_BOUND
+from icsrl_mav.agents.trainlog import BestSnapshot, EpisodeWindow, TrainLog, postfix, run_logs
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.evaluate import run_episodes
 from icsrl_mav.observation import DecisionInput, ObservationLayout, action_grid
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix, get_training_scenario
 from icsrl_mav.tracking import cv_extrapolate
@@ -69,59 +75,24 @@ SCHEMES = ("winner", "shared")
 DEFAULT_SCHEMES = {"ics": "winner", "ca": "shared"}
 """The scheme ``icsrl train`` uses per method unless told: the one that trained it best on the same
 budget (``docs/training.md``, "Comparison": ``winner`` for ``ics``, ``shared`` for ``ca``)."""
-RECENT_EPISODES = 100
-POOL_REFRESH_UPDATES = 200
-"""``winner`` scheme: updates between rebuilds of each expert's index pool (stale entries that the
-ring has since overwritten with another expert's transition are filtered at sampling)."""
+AUG = "aug"
+"""The replay's view of S_aug (the plain S is :data:`~icsrl_mav.agents.replay.PLAIN`)."""
 
 
 def cv_augmented(x: DecisionInput, lead_s: np.ndarray) -> DecisionInput:
     """``x`` with constant-velocity predictions of its valid hostiles at ``lead_s`` (zero elsewhere)."""
-    import dataclasses
-
     state = np.concatenate([x.hostile_pos_m, x.hostile_vel_m_s], axis=-1)
     predicted = np.where(x.hostile_valid[..., None, None], cv_extrapolate(state, lead_s), 0.0)
     return dataclasses.replace(x, predicted_m=predicted, lead_s=np.asarray(lead_s, dtype=float).copy())
 
 
-class EnsembleReplay:
-    """Preallocated ring of ensemble transitions: plain and augmented observations, E reward columns."""
-
-    def __init__(self, capacity: int, plain_size: int, aug_size: int, n_experts: int, seed: Any) -> None:
-        self.capacity = capacity
-        self.obs = {"plain": np.zeros((capacity, plain_size), np.float32)}
-        self.next_obs = {"plain": np.zeros((capacity, plain_size), np.float32)}
-        if aug_size:
-            self.obs["aug"] = np.zeros((capacity, aug_size), np.float32)
-            self.next_obs["aug"] = np.zeros((capacity, aug_size), np.float32)
-        self.actions = np.zeros(capacity, np.int64)
-        self.rewards = np.zeros((capacity, n_experts), np.float32)
-        self.dones = np.zeros(capacity, np.float32)
-        self.winner = np.zeros(capacity, np.int64)
-        self.rng = np.random.default_rng(seed)
-        self._pos = 0
-        self.size = 0
-
-    def add(
-        self, obs: dict, actions: np.ndarray, rewards: np.ndarray, next_obs: dict, dones: np.ndarray, winner: np.ndarray
-    ) -> None:
-        rows = (self._pos + np.arange(len(actions))) % self.capacity
-        for key in self.obs:
-            self.obs[key][rows] = obs[key]
-            self.next_obs[key][rows] = next_obs[key]
-        self.actions[rows], self.rewards[rows], self.dones[rows], self.winner[rows] = actions, rewards, dones, winner
-        self._pos = (self._pos + len(actions)) % self.capacity
-        self.size = min(self.size + len(actions), self.capacity)
-
-    def batch(self, idx: np.ndarray, key: str, k: int) -> ReplayBatch:
-        t = torch.from_numpy
-        return ReplayBatch(
-            obs=t(self.obs[key][idx]),
-            actions=t(self.actions[idx]),
-            rewards=t(self.rewards[idx, k]),
-            next_obs=t(self.next_obs[key][idx]),
-            dones=t(self.dones[idx]),
-        )
+def make_sampler(scheme: str, replay: ReplayBuffer, batch_size: int, n_experts: int) -> Sampler:
+    """The batch rows of each expert under ``scheme``: ``winner`` its own transitions, ``shared`` all."""
+    if scheme == "winner":
+        return LabelSampler(replay, batch_size, n_experts)
+    if scheme == "shared":
+        return UniformSampler(replay, batch_size)
+    raise ConfigError(f"unknown training scheme {scheme!r}; choose one of {SCHEMES}")
 
 
 @dataclass
@@ -132,8 +103,349 @@ class EnsembleTrainResult:
     checkpoint: Path | None = None
 
 
-def _clip(obs: np.ndarray) -> np.ndarray:
-    return np.clip(obs, -OBS_BOUND, OBS_BOUND)
+@dataclass(frozen=True)
+class WorldStep:
+    """One vector step of the training worlds, as the replay stores it and the log counts it."""
+
+    rewards: np.ndarray
+    """``(N, E)`` each expert's reward, times ``reward_scale`` (with the timeout penalty)."""
+    total: np.ndarray
+    """``(N,)`` the paper's total reward (unscaled, no penalty): the logged training return."""
+    dones: np.ndarray
+    """``(N,)`` float32: 1 where the transition is terminal (the time limit too with a penalty)."""
+    ended: np.ndarray
+    """``(N,)`` bool: the row's episode ended (on any outcome, the time limit included)."""
+    success: np.ndarray
+    """``(N,)`` bool: the row's episode ended in success."""
+    next_obs: dict[str, np.ndarray]
+    """``{view: (N, size)}`` the true successors (an ended episode's last observation)."""
+
+
+class EnsembleWorlds:
+    """The ``num_envs`` training worlds, driven directly and observed in the ``plain`` view and,
+    with ``intent``, in the ``aug`` view (S_aug through an intent stage over the rows).
+
+    The world, not the gymnasium env, so that the *final* state of an ending episode is still
+    there to encode as S_aug. A :class:`ScenarioMix`: one World and one intent stage per member,
+    side by side (:class:`MixedWorld`, :class:`MixedStage`), observed in a shared layout.
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig | ScenarioMix,
+        config: DQNConfig,
+        seed: Any,
+        weights: Sequence[RewardWeights],
+        *,
+        intent: bool,
+    ) -> None:
+        self.config = config
+        self.mix = scenario if isinstance(scenario, ScenarioMix) else None
+        self.members = list(self.mix.members) if self.mix is not None else [scenario]
+        n = config.num_envs
+        self.world: World | MixedWorld = (
+            World(scenario, n, seed=seed) if self.mix is None else MixedWorld(self.mix, n, seed)
+        )
+        self.grid = action_grid(self.members[0])
+        self.plain = ObservationLayout.shared(self.members)
+        self.aug = ObservationLayout.shared(self.members, intent_leads=INTENT_LEADS)
+        self.stage_factories = [load_intent_stage_factory(m) for m in self.members] if intent else None
+        """One ``n -> IntentStage`` per member (the evaluation builds its own stages from them)."""
+        self.stage: Any = None
+        if self.stage_factories is not None:
+            self.stage = (
+                self.stage_factories[0](n) if self.mix is None else MixedStage(self.world.split, self.stage_factories)
+            )
+        self.weights = list(weights)
+        self.total_weights = RewardWeights()
+
+    def view_sizes(self) -> dict[str, int]:
+        """``{view: observation size}`` of the views observed."""
+        return {PLAIN: self.plain.size} | ({AUG: self.aug.size} if self.stage is not None else {})
+
+    def observe(self, x: DecisionInput, fresh: bool = False) -> dict[str, np.ndarray]:
+        """``{view: (N, size)}`` of ``x``, clipped; ``fresh`` rows (t = 0) take constant-velocity
+        predictions instead of the stage's (what a fresh stage gives at its first call)."""
+        obs = {PLAIN: clip_observations(self.plain.encode(x))}
+        if self.stage is not None:
+            obs[AUG] = clip_observations(
+                self.aug.encode(cv_augmented(x, self.stage.lead_s) if fresh else self.stage(x))
+            )
+        return obs
+
+    def first_observations(self) -> dict[str, np.ndarray]:
+        """The observations of the worlds as they are (the first step)."""
+        return self.observe(self.world.decision_input())
+
+    def step(self, actions: np.ndarray) -> WorldStep:
+        """Step every world by the grid's commands of ``actions`` ``(N,)``; the ended rows stay ended
+        (their last state observed) until :meth:`restart`."""
+        config = self.config
+        terms = self.world.step(self.grid[actions])
+        rewards = np.stack([w.total(terms) for w in self.weights], axis=1) * config.reward_scale
+        outcome = self.world.outcome
+        terminated = (outcome == SUCCESS) | (outcome == SHOT_DOWN) | (outcome == OUT_OF_AREA)
+        timed_out = outcome == TIMEOUT
+        ended = terminated | timed_out
+        if config.timeout_penalty:
+            rewards[timed_out] += config.timeout_penalty * config.reward_scale
+            terminated = ended
+        return WorldStep(
+            rewards=rewards,
+            total=self.total_weights.total(terms),
+            dones=terminated.astype(np.float32),
+            ended=ended,
+            success=outcome == SUCCESS,
+            next_obs=self.observe(self.world.decision_input()),
+        )
+
+    def restart(self, step: WorldStep) -> dict[str, np.ndarray]:
+        """The observations to act on next: ``step.next_obs`` (overwritten in place, so store it
+        first) with each ended row reset to its new episode's first observation."""
+        if not step.ended.any():
+            return step.next_obs
+        rows = np.flatnonzero(step.ended)
+        self.world.reset(step.ended)
+        if self.stage is not None:
+            self.stage.reset(step.ended)
+        first = self.observe(self.world.decision_input(rows), fresh=True)
+        for view in step.next_obs:
+            step.next_obs[view][rows] = first[view]
+        return step.next_obs
+
+
+class EnsembleTrainer:
+    """The experts ``experts`` trained together; :meth:`run` trains them. The arguments are
+    :func:`train_ensemble`'s; construction does step 1 (seeds, threads, worlds, networks, replay)."""
+
+    def __init__(
+        self,
+        config: DQNConfig,
+        scenario: ScenarioConfig | ScenarioMix | str = "static",
+        experts: Sequence[str] = ("nav", "main", "eva"),
+        *,
+        intent: bool = True,
+        scheme: str = "winner",
+        method: str = "ics",
+        log_path: str | Path | None = None,
+        csv_path: str | Path | None = None,
+        tensorboard_dir: str | Path | None = None,
+        checkpoint_dir: str | Path | None = None,
+        command: str = "",
+        progress: bool = False,
+        init_from: str | Path | None = None,
+    ) -> None:
+        if scheme not in SCHEMES:
+            raise ConfigError(f"unknown training scheme {scheme!r}; choose one of {SCHEMES}")
+        self.config, self.scheme, self.method = config, scheme, method
+        self.scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
+        self.profiles = [get_expert(name) for name in experts]
+        self.logs = {"jsonl": log_path, "csv_path": csv_path, "tensorboard": tensorboard_dir, "progress": progress}
+        self.checkpoint_dir, self.command = checkpoint_dir, command
+        self.start = time.perf_counter()
+
+        # 1. Seeds, threads, worlds, networks, replay.
+        torch.set_num_threads(config.torch_threads)
+        torch.manual_seed(config.seed)
+        explore_seed, replay_seed, world_seed = np.random.SeedSequence(config.seed).spawn(3)
+        self.rng = np.random.default_rng(explore_seed)
+        reads_aug = [intent and p.uses_intent for p in self.profiles]
+        weights = [p.weights for p in self.profiles]
+        self.worlds = EnsembleWorlds(self.scenario, config, world_seed, weights, intent=any(reads_aug))
+        self.views = [AUG if r else PLAIN for r in reads_aug]
+        layouts = [self.worlds.aug if r else self.worlds.plain for r in reads_aug]
+        n_actions = len(self.worlds.grid)
+        online = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
+        target = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
+        names = [p.name for p in self.profiles]
+        self.record = TrainRecord()
+        if init_from is not None:
+            networks, views = dict(zip(names, online, strict=True)), dict(zip(names, layouts, strict=True))
+            self.record.init_from = warm_start(init_from, self.scenario, networks, views)
+        self.learners = [QLearner(o, t, config) for o, t in zip(online, target, strict=True)]
+        self.online = online
+        self.team = [Expert(name, o, lay) for name, o, lay in zip(names, online, layouts, strict=True)]
+        self.replay = ReplayBuffer(
+            config.buffer_size, self.worlds.view_sizes(), seed=replay_seed, reward_columns=len(self.team)
+        )
+        self.sampler = make_sampler(scheme, self.replay, config.batch_size, len(self.team))
+
+        # What the log counts between its entries.
+        self.window = EpisodeWindow()
+        self.returns = np.zeros(config.num_envs)
+        self.losses: list[list[float]] = [[] for _ in self.team]
+        self.wins = np.zeros(len(self.team), np.int64)
+        self.positive_steps = self.steps_since_log = 0
+
+    def run(self) -> EnsembleTrainResult:
+        """Steps 2-4 until ``total_env_steps`` (or ``total_episodes``); then the kept experts, saved."""
+        config, record = self.config, self.record
+        obs = self.worlds.first_observations()
+        best, log = run_logs(config, f"train-{self.method}", **self.logs)
+        with log:
+            next_log = config.eval_interval
+            while not config.finished(record.env_steps, record.episodes):
+                # 2. The ensemble acts (epsilon-greedy per row); the worlds step; store; restart.
+                epsilon = config.epsilon(record.env_steps)
+                actions, winner = self.act(obs, epsilon)
+                step = self.worlds.step(actions)
+                self.replay.add(obs, actions, step.rewards, step.next_obs, step.dones, winner)
+                self.count(step, winner)
+                obs = self.worlds.restart(step)
+                # 3. Each expert: double-DQN updates on its own reward, batch by the scheme.
+                if config.updates_due(record.env_steps, record.vector_steps):
+                    self.learn()
+                # 4. Periodic greedy evaluation and log line (and one at the end).
+                if record.env_steps >= next_log or record.env_steps >= config.total_env_steps:
+                    next_log += config.eval_interval
+                    self.log_interval(best, log)
+                log.advance(config.num_envs, lambda: self.postfix(epsilon))  # noqa: B023
+        self.select(best)
+        return self.save()
+
+    def act(self, obs: dict[str, np.ndarray], epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(actions, winner)`` ``(N,)``: the max-advantage switch, epsilon-greedy per row; on an
+        exploratory row the winner is the expert whose advantage of the taken action is largest."""
+        q, value = expert_outputs(self.team, [obs[view] for view in self.views])
+        greedy = switch(q, value)
+        actions, explore = epsilon_greedy(self.rng, epsilon, greedy.action, len(self.worlds.grid))
+        advantage = q - value[:, :, None]
+        n = len(actions)
+        return actions, np.where(explore, advantage[np.arange(n), :, actions].argmax(axis=1), greedy.expert)
+
+    def count(self, step: WorldStep, winner: np.ndarray) -> None:
+        """The step in the counters, the returns and the log's interval statistics."""
+        n = self.config.num_envs
+        self.returns += step.total
+        self.positive_steps += int((step.total > 0).sum())
+        self.steps_since_log += n
+        np.add.at(self.wins, winner, 1)
+        if step.ended.any():
+            rows = np.flatnonzero(step.ended)
+            self.window.add(self.returns[rows], step.success[rows])
+            self.record.episodes += rows.size
+            self.returns[rows] = 0.0
+        self.record.vector_steps += 1
+        self.record.env_steps += n
+
+    def learn(self) -> None:
+        """``gradient_steps`` rounds: each expert one update on its scheme's batch of its own reward
+        column (skipped while the batch has fewer than 2 rows); the targets follow every
+        ``target_update_interval`` rounds."""
+        config, record = self.config, self.record
+        set_learning_rate([learner.optimizer for learner in self.learners], config.learning_rate(record.env_steps))
+        for _ in range(config.gradient_steps):
+            for k, learner in enumerate(self.learners):
+                idx = self.sampler.indices(k, record.updates)
+                if idx.size < 2:
+                    continue
+                loss, _ = learner.update(self.replay.batch(idx, self.views[k], k))
+                self.losses[k].append(loss.item())
+            record.updates += 1
+            if record.updates % config.target_update_interval == 0:
+                for learner in self.learners:
+                    learner.sync_target()
+
+    def log_interval(self, best: BestSnapshot, log: TrainLog) -> None:
+        """One log entry: the counters, the interval's losses, positive-reward and win shares, and a
+        greedy evaluation (a mix: the means over its members and each member's SR / AEC)."""
+        config, team = self.config, self.team
+        entry: dict[str, Any] = self.record.counters(config) | self.window.fields()
+        entry["positive_reward_share"] = self.positive_steps / max(self.steps_since_log, 1)
+        for e, ls in zip(team, self.losses, strict=True):
+            entry[f"loss_{e.name}"] = float(np.mean(ls)) if ls else None
+            ls.clear()
+        share = self.wins / max(self.wins.sum(), 1)
+        for e, s in zip(team, share, strict=True):
+            entry[f"train_share_{e.name}"] = round(float(s), 4)
+        self.wins[:] = 0
+        self.positive_steps = self.steps_since_log = 0
+        if config.eval_episodes:
+            each = self.evaluate()
+            entry |= {
+                "eval_sr": float(np.mean([ev["success_rate"] for ev in each.values()])),
+                "eval_aec": float(np.mean([ev["aec"] for ev in each.values()])),
+            }
+            usage = np.mean([list(ev.get("expert_usage", [])) + [0.0] * len(team) for ev in each.values()], axis=0)
+            for e, s in zip(team, usage, strict=False):
+                entry[f"eval_share_{e.name}"] = round(float(s), 4)
+            if self.worlds.mix is not None:
+                for name, ev in each.items():
+                    entry |= {f"eval_sr_{name}": ev["success_rate"], f"eval_aec_{name}": ev["aec"]}
+        entry["wall_s"] = round(time.perf_counter() - self.start, 2)
+        self.record.history.append(entry)
+        best.offer(entry, self.online)
+        log.write(entry)
+
+    def evaluate(self) -> dict[str, dict[str, Any]]:
+        """The greedy ensemble on ``eval_episodes`` of each member scenario, by name."""
+        factories = self.worlds.stage_factories
+        for o in self.online:
+            o.eval()
+        out = {}
+        for i, member in enumerate(self.worlds.members):
+            policy = EnsemblePolicy(self.team, member, "max_advantage", factories[i] if factories else None)
+            out[member.name] = run_episodes(
+                lambda c, s: policy,  # noqa: B023 - called inside this iteration
+                member,
+                self.config.eval_episodes,
+                self.config.eval_seed,
+            ).summary()
+        for o in self.online:
+            o.train()
+        return out
+
+    def postfix(self, epsilon: float) -> dict[str, str]:
+        """The progress bar's postfix."""
+        return postfix(self.window.successes, self.record.history[-1] if self.record.history else {}, epsilon)
+
+    def select(self, best: BestSnapshot) -> None:
+        """The kept experts (``keep_best``: the best monitored ones) in eval mode, and their record."""
+        record = self.record
+        record.selected = best.restore(self.online, record.history[-1] if record.history else None)
+        for o in self.online:
+            o.eval()
+        record.wall_s = time.perf_counter() - self.start
+        kept = best.entry or (record.history[-1] if record.history else {})
+        record.final_eval = {k: v for k, v in kept.items() if k.startswith("eval")}
+
+    def save(self) -> EnsembleTrainResult:
+        """The result; the experts and the manifest in ``checkpoint_dir`` (if given)."""
+        record, scenario, mix = self.record, self.scenario, self.worlds.mix
+        metrics = record.metrics()
+        result = EnsembleTrainResult(experts=self.team, history=record.history, metrics=metrics)
+        if self.checkpoint_dir is None:
+            return result
+        folder = Path(self.checkpoint_dir)
+        for expert, profile in zip(self.team, self.profiles, strict=True):
+            save_q_network(
+                folder / expert.name,
+                expert.network,
+                scenario=scenario,
+                layout=expert.layout,
+                config=self.config,
+                weights=profile.weights,
+                command=self.command,
+                metrics=metrics,
+                extra={"method": self.method, "expert": expert.name, "scheme": self.scheme},
+            )
+        write_manifest(
+            folder,
+            [e.name for e in self.team],
+            rule="max_advantage",
+            method=self.method,
+            scheme=self.scheme,
+            scenario=scenario.name,
+            scenario_digest=scenario.digest(),
+            **({"scenarios": mix.member_names} if mix is not None else {}),
+            command=self.command,
+            seed=self.config.seed,
+            metrics=metrics,
+            dqn_config=self.config.to_dict(),
+            history=record.history,
+        )
+        result.checkpoint = folder
+        return result
 
 
 def train_ensemble(
@@ -160,255 +472,18 @@ def train_ensemble(
     (:class:`~icsrl_mav.world.mixed.MixedWorld`, an intent stage each), observed in their shared
     layout, and the monitor plays ``eval_episodes`` of each member (the log holds the means and
     each member's SR / AEC)."""
-    if scheme not in SCHEMES:
-        raise ConfigError(f"unknown training scheme {scheme!r}; choose one of {SCHEMES}")
-    scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
-    mix = scenario if isinstance(scenario, ScenarioMix) else None
-    members = list(mix.members) if mix is not None else [scenario]
-    profiles = [get_expert(name) for name in experts]
-    start = time.perf_counter()
-
-    # 1. Seeds, threads, worlds, networks, replay.
-    torch.set_num_threads(config.torch_threads)
-    torch.manual_seed(config.seed)
-    explore_seed, replay_seed, world_seed = np.random.SeedSequence(config.seed).spawn(3)
-    rng = np.random.default_rng(explore_seed)
-    n = config.num_envs
-    # A mix: one World and one intent stage per member, side by side, observed in a shared layout.
-    world: World | MixedWorld = World(scenario, n, seed=world_seed) if mix is None else MixedWorld(mix, n, world_seed)
-    grid = action_grid(members[0])
-    n_actions = len(grid)
-    plain = ObservationLayout.shared(members)
-    aug = ObservationLayout.shared(members, intent_leads=INTENT_LEADS)
-    reads_aug = [intent and p.uses_intent for p in profiles]
-    layouts = [aug if r else plain for r in reads_aug]
-    keys = ["aug" if r else "plain" for r in reads_aug]
-    stage_factories = [load_intent_stage_factory(m) for m in members] if any(reads_aug) else None
-    stage: Any = None
-    if stage_factories is not None:
-        stage = stage_factories[0](n) if mix is None else MixedStage(world.split, stage_factories)
-    lead_s = stage.lead_s if stage is not None else None
-
-    online = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
-    target = [DuelingQNetwork(lay.size, n_actions, config.hidden_sizes) for lay in layouts]
-    names = [p.name for p in profiles]
-    initial = (
-        warm_start(init_from, scenario, dict(zip(names, online, strict=True)), dict(zip(names, layouts, strict=True)))
-        if init_from is not None
-        else None
-    )
-    for o, t in zip(online, target, strict=True):
-        t.load_state_dict(o.state_dict())
-    optimizers = [torch.optim.Adam(o.parameters(), lr=config.lr, foreach=True) for o in online]
-    team = [Expert(p.name, o, lay) for p, o, lay in zip(profiles, online, layouts, strict=True)]
-    rb = EnsembleReplay(config.buffer_size, plain.size, aug.size if any(reads_aug) else 0, len(team), replay_seed)
-    weights = [p.weights for p in profiles]
-    total_weights = RewardWeights()
-
-    def observe(x: DecisionInput, fresh: bool = False) -> dict[str, np.ndarray]:
-        obs = {"plain": _clip(plain.encode(x))}
-        if stage is not None:
-            obs["aug"] = _clip(aug.encode(cv_augmented(x, lead_s) if fresh else stage(x)))
-        return obs
-
-    obs = observe(world.decision_input())
-
-    # Logging.
-    history: list[dict[str, Any]] = []
-    recent_return: deque[float] = deque(maxlen=RECENT_EPISODES)
-    recent_success: deque[bool] = deque(maxlen=RECENT_EPISODES)
-    returns = np.zeros(n)
-    losses: list[list[float]] = [[] for _ in team]
-    wins = np.zeros(len(team), np.int64)
-    positive_steps = 0
-    steps_since_log = 0
-    env_steps = episodes = updates = 0
-    pools: list[np.ndarray] = [np.zeros(0, np.int64) for _ in team]
-    best, log = run_logs(
-        config, f"train-{method}", jsonl=log_path, csv_path=csv_path, tensorboard=tensorboard_dir, progress=progress
-    )
-
-    def evaluate() -> dict[str, dict[str, Any]]:
-        """The greedy ensemble on ``eval_episodes`` of each member scenario, by name."""
-        from icsrl_mav.evaluate import run_episodes
-
-        for o in online:
-            o.eval()
-        out = {}
-        for i, member in enumerate(members):
-            factory = stage_factories[i] if stage_factories is not None else None
-            policy = EnsemblePolicy(team, member, "max_advantage", factory)
-            out[member.name] = run_episodes(
-                lambda c, s: policy,  # noqa: B023 - called inside this iteration
-                member,
-                config.eval_episodes,
-                config.eval_seed,
-            ).summary()
-        for o in online:
-            o.train()
-        return out
-
-    def log_entry() -> dict[str, Any]:
-        nonlocal positive_steps, steps_since_log
-        entry: dict[str, Any] = {
-            "env_steps": env_steps,
-            "episodes": episodes,
-            "updates": updates,
-            "epsilon": round(config.epsilon(env_steps), 4),
-            "train_return_mean": float(np.mean(recent_return)) if recent_return else None,
-            "train_sr": float(np.mean(recent_success)) if recent_success else None,
-            "positive_reward_share": positive_steps / max(steps_since_log, 1),
-        }
-        for e, ls in zip(team, losses, strict=True):
-            entry[f"loss_{e.name}"] = float(np.mean(ls)) if ls else None
-            ls.clear()
-        share = wins / max(wins.sum(), 1)
-        for e, s in zip(team, share, strict=True):
-            entry[f"train_share_{e.name}"] = round(float(s), 4)
-        wins[:] = 0
-        positive_steps = steps_since_log = 0
-        if config.eval_episodes:
-            each = evaluate()
-            # A mix: the means over its members (each weighted alike), and each member's SR / AEC.
-            entry |= {
-                "eval_sr": float(np.mean([ev["success_rate"] for ev in each.values()])),
-                "eval_aec": float(np.mean([ev["aec"] for ev in each.values()])),
-            }
-            usage = np.mean([list(ev.get("expert_usage", [])) + [0.0] * len(team) for ev in each.values()], axis=0)
-            for e, s in zip(team, usage, strict=False):
-                entry[f"eval_share_{e.name}"] = round(float(s), 4)
-            if mix is not None:
-                for name, ev in each.items():
-                    entry |= {f"eval_sr_{name}": ev["success_rate"], f"eval_aec_{name}": ev["aec"]}
-        entry["wall_s"] = round(time.perf_counter() - start, 2)
-        return entry
-
-    def sample(k: int) -> np.ndarray:
-        if scheme == "shared":
-            return rb.rng.integers(0, rb.size, size=config.batch_size)
-        if updates % POOL_REFRESH_UPDATES == 0 or pools[k].size == 0:
-            pools[k] = np.flatnonzero(rb.winner[: rb.size] == k)
-        if pools[k].size == 0:
-            return pools[k]
-        idx = pools[k][rb.rng.integers(0, pools[k].size, size=config.batch_size)]
-        return idx[rb.winner[idx] == k]
-
-    with log:
-        next_log = config.eval_interval
-        iteration = 0
-        while env_steps < config.total_env_steps and not (config.total_episodes and episodes >= config.total_episodes):
-            # 2. The ensemble acts (epsilon-greedy per row); the worlds step; store.
-            epsilon = config.epsilon(env_steps)
-            q, value = expert_outputs(team, [obs[key] for key in keys])
-            greedy = switch(q, value)
-            explore = rng.random(n) < epsilon
-            actions = np.where(explore, rng.integers(0, n_actions, size=n), greedy.action)
-            advantage = q - value[:, :, None]
-            winner = np.where(explore, advantage[np.arange(n), :, actions].argmax(axis=1), greedy.expert)
-            terms = world.step(grid[actions])
-            rewards = np.stack([w.total(terms) for w in weights], axis=1) * config.reward_scale
-            total = total_weights.total(terms)
-            returns += total
-            positive_steps += int((total > 0).sum())
-            steps_since_log += n
-            outcome = world.outcome
-            terminated = (outcome == SUCCESS) | (outcome == SHOT_DOWN) | (outcome == OUT_OF_AREA)
-            timed_out = outcome == TIMEOUT
-            done = terminated | timed_out
-            if config.timeout_penalty:
-                rewards[timed_out] += config.timeout_penalty * config.reward_scale
-                terminated = done
-            next_obs = observe(world.decision_input())
-            rb.add(obs, actions, rewards, next_obs, terminated.astype(np.float32), winner)
-            np.add.at(wins, winner, 1)
-            if done.any():
-                rows = np.flatnonzero(done)
-                recent_return.extend(returns[rows].tolist())
-                recent_success.extend((outcome[rows] == SUCCESS).tolist())
-                episodes += rows.size
-                returns[rows] = 0.0
-                world.reset(done)
-                if stage is not None:
-                    stage.reset(done)
-                first = observe(world.decision_input(rows), fresh=True)
-                for key in next_obs:
-                    next_obs[key][rows] = first[key]
-            obs = next_obs
-            iteration += 1
-            env_steps += n
-
-            # 3. Each expert: double-DQN updates on its own reward, batch by the scheme.
-            if env_steps >= config.learning_starts and iteration % config.train_frequency == 0:
-                set_learning_rate(optimizers, config.learning_rate(env_steps))
-                for _ in range(config.gradient_steps):
-                    for k, expert in enumerate(team):
-                        idx = sample(k)
-                        if idx.size < 2:
-                            continue
-                        loss, _ = td_loss(online[k], target[k], rb.batch(idx, keys[k], k), config)
-                        optimizers[k].zero_grad()
-                        loss.backward()
-                        torch.nn.utils.clip_grad_norm_(expert.network.parameters(), config.max_grad_norm)
-                        optimizers[k].step()
-                        losses[k].append(loss.item())
-                    updates += 1
-                    if updates % config.target_update_interval == 0:
-                        for o, t in zip(online, target, strict=True):
-                            update_target(o, t, config.tau)
-
-            # 4. Periodic greedy evaluation and log line.
-            if env_steps >= next_log or env_steps >= config.total_env_steps:
-                next_log += config.eval_interval
-                entry = log_entry()
-                history.append(entry)
-                best.offer(entry, online)
-                log.write(entry)
-            log.advance(n, lambda: postfix(recent_success, history[-1] if history else {}, epsilon))  # noqa: B023
-
-    selected = best.restore(online, history[-1] if history else None)
-    for o in online:
-        o.eval()
-    wall_s = time.perf_counter() - start
-    kept = best.entry or (history[-1] if history else {})
-    metrics = {
-        "env_steps": env_steps,
-        "episodes": episodes,
-        "updates": updates,
-        "wall_s": round(wall_s, 1),
-        "env_steps_per_s": round(env_steps / max(wall_s, 1e-9), 1),
-        "final_eval": {k: v for k, v in kept.items() if k.startswith("eval")},
-        "selected": selected,
-        "init_from": initial,
-    }
-    result = EnsembleTrainResult(experts=team, history=history, metrics=metrics)
-    if checkpoint_dir is not None:
-        folder = Path(checkpoint_dir)
-        for expert, profile in zip(team, profiles, strict=True):
-            save_q_network(
-                folder / expert.name,
-                expert.network,
-                scenario=scenario,
-                layout=expert.layout,
-                config=config,
-                weights=profile.weights,
-                command=command,
-                metrics=metrics,
-                extra={"method": method, "expert": expert.name, "scheme": scheme},
-            )
-        write_manifest(
-            folder,
-            [e.name for e in team],
-            rule="max_advantage",
-            method=method,
-            scheme=scheme,
-            scenario=scenario.name,
-            scenario_digest=scenario.digest(),
-            **({"scenarios": mix.member_names} if mix is not None else {}),
-            command=command,
-            seed=config.seed,
-            metrics=metrics,
-            dqn_config=config.to_dict(),
-            history=history,
-        )
-        result.checkpoint = folder
-    return result
+    return EnsembleTrainer(
+        config,
+        scenario,
+        experts,
+        intent=intent,
+        scheme=scheme,
+        method=method,
+        log_path=log_path,
+        csv_path=csv_path,
+        tensorboard_dir=tensorboard_dir,
+        checkpoint_dir=checkpoint_dir,
+        command=command,
+        progress=progress,
+        init_from=init_from,
+    ).run()

@@ -45,6 +45,12 @@ def check_q_checkpoint(directory: str | Path, config: ScenarioConfig | None = No
         )
 
 
+def clip_observations(obs: np.ndarray) -> np.ndarray:
+    """``obs`` as float32 clipped to +-``OBS_BOUND`` as the env does: np.clip's values (NaN stays
+    NaN), without its wrapper. The one clip of every network input, in training and acting."""
+    return np.minimum(np.maximum(np.asarray(obs, dtype=np.float32), -OBS_BOUND), OBS_BOUND)
+
+
 def greedy_actions(network: DuelingQNetwork, obs: np.ndarray) -> np.ndarray:
     """``(N,)`` int64 argmax-Q actions for flat observations ``(N, obs_size)`` (already clipped)."""
     device = next(network.parameters()).device
@@ -109,7 +115,7 @@ class DQNPolicy:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """``(N, A)`` Q-values of flat observations (clipped here as the env clips them)."""
-        x = torch.from_numpy(np.clip(obs, -OBS_BOUND, OBS_BOUND).astype(np.float32, copy=False))
+        x = torch.from_numpy(clip_observations(obs))
         with torch.no_grad():
             return self.network(x.to(self._device)).q.cpu().numpy()
 
