@@ -158,6 +158,23 @@ def test_ensemble_method_runs_episodes_and_reports_expert_usage(tiny_ics) -> Non
     assert policy.last_input is not None and policy.last_input.predicted_m.shape == (6, 5, 10, 2)
 
 
+@pytest.mark.parametrize("scheme", ["winner", "shared"])
+def test_ensemble_training_with_the_same_seed_gives_the_same_experts_and_log(scheme: str) -> None:
+    config = get_preset("ci").replace(total_env_steps=800, eval_episodes=2, eval_interval=400)
+    first, again = (train_ensemble(config, "static", scheme=scheme) for _ in range(2))
+    assert first.metrics["updates"] == again.metrics["updates"] > 0
+
+    def steady(history: list[dict]) -> list[dict]:
+        return [{k: v for k, v in entry.items() if k != "wall_s"} for entry in history]
+
+    assert len(first.history) == 2 and steady(first.history) == steady(again.history)
+    for a, b in zip(first.experts, again.experts, strict=True):
+        for (name, x), y in zip(a.network.state_dict().items(), b.network.state_dict().values(), strict=True):
+            assert torch.equal(x, y), f"{a.name}.{name} differs between two runs with seed {config.seed}"
+    other = train_ensemble(config.replace(seed=1, eval_episodes=0), "static", scheme=scheme)
+    assert not torch.equal(other.experts[1].network.trunk[0].weight, first.experts[1].network.trunk[0].weight)
+
+
 def test_shared_scheme_updates_every_expert_on_every_batch() -> None:
     config = get_preset("ci").replace(total_env_steps=800, eval_episodes=0, learning_starts=200)
     result = train_ensemble(config, "static", ("nav", "eva"), intent=False, scheme="shared")
