@@ -1,11 +1,16 @@
 """Value-based agents: the dueling Q-network, the Double-DQN trainer, replay, expert profiles.
 
 - :mod:`.network`: :class:`DuelingQNetwork` (Q = V + A - mean A).
-- :mod:`.replay`: :class:`ReplayBuffer`, preallocated, filled from the vector env.
+- :mod:`.replay`: :class:`ReplayBuffer`, preallocated, the one replay of both trainers (named
+  observation views, reward columns, labels), and its samplers.
 - :mod:`.config`: :class:`DQNConfig` and the presets ``fast`` (default), ``paper``, ``ci``.
 - :mod:`.experts`: the reward profiles of ``nav``, ``main`` and ``eva``.
-- :mod:`.dqn`: :func:`train_dqn`, the trainer.
-- :mod:`.policy`: :class:`DQNPolicy`, greedy, as a method (``reset``, ``decide``).
+- :mod:`.dqn`: :class:`DQNTrainer` (:func:`train_dqn` runs it) and :class:`QLearner`, the
+  update of one network that the ensemble trainer uses per expert.
+- :mod:`.ensemble_train`: :class:`EnsembleTrainer` (:func:`train_ensemble` runs it).
+- :mod:`.trainlog`: the episode window, the training log and the best snapshot.
+- :mod:`.policy`: :class:`DQNPolicy`, greedy, as a method (``reset``, ``decide``); epsilon-greedy
+  and the one observation clip.
 - :mod:`.store`: checkpoint save/load.
 """
 

@@ -64,6 +64,7 @@ from icsrl_mav.agents.store import save_q_network
 from icsrl_mav.agents.trainlog import BestSnapshot, EpisodeWindow, TrainLog, postfix, run_logs
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.evaluate import run_episodes
+from icsrl_mav.intent.stage import IntentStage
 from icsrl_mav.observation import DecisionInput, ObservationLayout, action_grid
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix, get_training_scenario
 from icsrl_mav.tracking import cv_extrapolate
@@ -134,7 +135,7 @@ class EnsembleWorlds:
         self,
         scenario: ScenarioConfig | ScenarioMix,
         config: DQNConfig,
-        seed: Any,
+        seed: np.random.SeedSequence | int | None,
         weights: Sequence[RewardWeights],
         *,
         intent: bool,
@@ -151,7 +152,7 @@ class EnsembleWorlds:
         self.aug = ObservationLayout.shared(self.members, intent_leads=INTENT_LEADS)
         self.stage_factories = [load_intent_stage_factory(m) for m in self.members] if intent else None
         """One ``n -> IntentStage`` per member (the evaluation builds its own stages from them)."""
-        self.stage: Any = None
+        self.stage: IntentStage | MixedStage | None = None
         if self.stage_factories is not None:
             self.stage = (
                 self.stage_factories[0](n) if self.mix is None else MixedStage(self.world.split, self.stage_factories)

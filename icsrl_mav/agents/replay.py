@@ -74,7 +74,7 @@ class ReplayBuffer:
         self,
         capacity: int,
         obs_size: int | Mapping[str, int],
-        seed: Any = None,
+        seed: np.random.SeedSequence | int | None = None,
         device: str = "cpu",
         *,
         reward_columns: int = 1,
