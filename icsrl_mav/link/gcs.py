@@ -18,14 +18,19 @@ ground station sends (its HEARTBEAT, commands, parameter requests) goes to the v
 
 from __future__ import annotations
 
+import argparse
 import copy
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from icsrl_mav.errors import LinkError
 from icsrl_mav.link.mavlink import mavutil
+
+if TYPE_CHECKING:  # types only: the session and the pipeline's record are handed in, never built here
+    from icsrl_mav.link.session import Session
+    from icsrl_mav.pipeline import DecisionRecord
 
 COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 OURS_FORWARDED = frozenset({"ADSB_VEHICLE", "NAMED_VALUE_FLOAT", "STATUSTEXT"})
@@ -53,9 +58,9 @@ class GcsForwarder:
         self._expert: int | None = None
         self._exposures = 0
         self._said_dropping = False
-        self._session: Any = None
+        self._session: Session | None = None
 
-    def attach(self, session: Any) -> None:
+    def attach(self, session: Session) -> None:
         """Mirror ``session``'s frames from now on (``Session.mirror``)."""
         self._session = session
         session.mirror = self.mirror
@@ -91,7 +96,7 @@ class GcsForwarder:
     def _text(self, text: str) -> None:
         self._send(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_INFO, text[:50].encode(), 0, 0))
 
-    def decision(self, record: Any) -> None:
+    def decision(self, record: DecisionRecord) -> None:
         a, w = record.command
         expert = record.expert
         self._named("ics_a", a)
@@ -104,7 +109,7 @@ class GcsForwarder:
             self._text(f"icsrl: expert {name}")
         self._expert = expert
 
-    def vehicle(self, session: Any) -> None:
+    def vehicle(self, session: Session) -> None:
         """Once a tick: exposures as STATUSTEXT; what the ground station sent, forwarded or dropped."""
         exposures = int(session.telemetry.scenario.get("exp_n", 0))
         if exposures > self._exposures:
@@ -143,7 +148,7 @@ class GcsForwarder:
         }
 
 
-def open_gcs(args: Any, session: Any, prefix: str = "fly") -> GcsForwarder | None:
+def open_gcs(args: argparse.Namespace, session: Session, prefix: str = "fly") -> GcsForwarder | None:
     """The forwarder of ``--gcs`` (None without it), attached to ``session``."""
     if getattr(args, "gcs", None) is None:
         return None
