@@ -5,7 +5,8 @@ Three units, each the one a local run already has, so a run on Ray gives the sam
 - an **evaluation batch**: ``run_episodes(..., batches={b})``, worlds from ``SeedSequence([seed, b])``
   and the method seeded ``seed + b`` (``icsrl evaluate --ray``);
 - a **report cell's batch**: the same batch of one (scenario, method) cell with the intent metrics
-  of its method (``icsrl report --ray``);
+  of its method (``icsrl report --ray``; the task and its join sit beside the local run of the
+  cells, in :mod:`icsrl_mav.report.run`);
 - a **training run**: one (method, seed) of ``icsrl train`` (``--ray`` with ``--seeds``), which
   trains into a scratch folder on the worker and sends back the bytes of every file it wrote
   (safetensors + JSON, as :mod:`icsrl_mav.checkpoint` writes them), never a pickled policy.
@@ -263,16 +264,6 @@ def _evaluation_batch(
         raise type(exc)(str(exc).replace(str(folder), policy_name)) from None
 
 
-def _report_batch(method: str, config: Any, episodes: int, seed: int, batch: int) -> Any:
-    from icsrl_mav.errors import CheckpointError
-    from icsrl_mav.report.run import evaluate_batches
-
-    try:
-        return evaluate_batches(method, config, episodes, seed, progress=False, batches={batch})
-    except CheckpointError as exc:  # as a local run: the cell is skipped with the reason
-        return f"CheckpointError: {exc}"
-
-
 def _training_run(train: Any) -> dict[str, bytes]:
     """Train into a scratch folder on the worker; every file it wrote, as bytes."""
     from icsrl_mav.commands.train import train_run
@@ -319,47 +310,6 @@ def evaluate_on_ray(
         calls = [(method, policy, str(policy_dir), config, episodes, seed, b) for b in range(batch_count(episodes))]
         parts = run_tasks(ray, _evaluation_batch, calls, ray_config, progress=progress, desc="batches")
     return merge_results(parts)
-
-
-def run_cells_on_ray(
-    ray_config: RayConfig,
-    episodes: int,
-    seed: int,
-    methods: Sequence[str],
-    scenarios: dict[str, Any],
-    on_done: Callable[[str, str, Any], None],
-    *,
-    progress: bool = True,
-) -> dict[str, dict[str, Any]]:
-    """The report's cells, one Ray task per cell and batch; ``cells[scenario][method]`` as
-    :func:`icsrl_mav.report.run.run_cells` gives them (``on_done`` called in cell order)."""
-    from icsrl_mav.evaluate import merge_results
-    from icsrl_mav.report.run import method_run
-
-    cells = [(s, m) for s in scenarios for m in methods]
-    n_batches = batch_count(episodes)
-    calls = [(m, scenarios[s], episodes, seed, b) for s, m in cells for b in range(n_batches)]
-    runs: dict[str, dict[str, Any]] = {}
-    parts: list[Any] = []  # the finished batches of the cell in turn
-
-    def on_ready(i: int, part: Any) -> None:
-        parts.append(part)
-        if len(parts) < n_batches:
-            return
-        scenario, method = cells[i // n_batches]
-        reason = next((p for p in parts if isinstance(p, str)), None)
-        if reason is not None:
-            run: Any = reason
-        else:
-            result = merge_results([p[0] for p in parts])
-            run = method_run(method, scenarios[scenario], seed, result, [d for p in parts for d in p[1]])
-        parts.clear()
-        runs.setdefault(scenario, {})[method] = run
-        on_done(scenario, method, run)
-
-    with ray_session(ray_config) as ray:
-        run_tasks(ray, _report_batch, calls, ray_config, progress=progress, desc="ray tasks", on_ready=on_ready)
-    return {s: {m: runs[s][m] for m in methods} for s in scenarios}
 
 
 def train_on_ray(

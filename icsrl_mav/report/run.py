@@ -7,15 +7,18 @@ weighting); the report averages it over the evaluation batches.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection
-from typing import Any
+from collections.abc import Callable, Collection, Sequence
+from typing import TYPE_CHECKING, Any
 
 from icsrl_mav.errors import CheckpointError, ConfigError
-from icsrl_mav.evaluate import EvaluationResult, run_episodes
+from icsrl_mav.evaluate import EvaluationResult, merge_results, run_episodes
 from icsrl_mav.methods import METHODS, Method, available_methods, make_method
 from icsrl_mav.report.data import MethodRun, Report, ReportConfig, average_intent
 from icsrl_mav.report.render import write_boxplot, write_gallery, write_json, write_markdown
 from icsrl_mav.scenario import ScenarioConfig, get_scenario
+
+if TYPE_CHECKING:
+    from icsrl_mav.scale import RayConfig
 
 
 def evaluate_method(method: str, config: ScenarioConfig, episodes: int, seed: int, progress: bool) -> MethodRun:
@@ -91,7 +94,7 @@ def run_cells(
     cells = [(s, m) for s in scenarios for m in methods]
     runs: dict[str, dict[str, MethodRun | str]] = {}
     if config.ray is not None:
-        from icsrl_mav.scale import RayConfig, run_cells_on_ray
+        from icsrl_mav.scale import RayConfig
 
         cluster = RayConfig(config.ray)
         return run_cells_on_ray(
@@ -113,6 +116,54 @@ def run_cells(
             for (scenario, method), future in futures.items():
                 runs.setdefault(scenario, {})[method] = future.result()
                 on_done(scenario, method, runs[scenario][method])
+    return {s: {m: runs[s][m] for m in methods} for s in scenarios}
+
+
+def _report_batch(method: str, config: Any, episodes: int, seed: int, batch: int) -> Any:
+    """One Ray task of :func:`run_cells_on_ray`: a batch of one cell and the intent metrics of its method."""
+    try:
+        return evaluate_batches(method, config, episodes, seed, progress=False, batches={batch})
+    except CheckpointError as exc:  # as a local run: the cell is skipped with the reason
+        return f"CheckpointError: {exc}"
+
+
+def run_cells_on_ray(
+    ray_config: RayConfig,
+    episodes: int,
+    seed: int,
+    methods: Sequence[str],
+    scenarios: dict[str, Any],
+    on_done: Callable[[str, str, Any], None],
+    *,
+    progress: bool = True,
+) -> dict[str, dict[str, Any]]:
+    """The report's cells, one Ray task per cell and batch; ``cells[scenario][method]`` as
+    :func:`run_cells` gives them (``on_done`` called in cell order)."""
+    from icsrl_mav.scale import batch_count, ray_session, run_tasks
+
+    cells = [(s, m) for s in scenarios for m in methods]
+    n_batches = batch_count(episodes)
+    calls = [(m, scenarios[s], episodes, seed, b) for s, m in cells for b in range(n_batches)]
+    runs: dict[str, dict[str, Any]] = {}
+    parts: list[Any] = []  # the finished batches of the cell in turn
+
+    def on_ready(i: int, part: Any) -> None:
+        parts.append(part)
+        if len(parts) < n_batches:
+            return
+        scenario, method = cells[i // n_batches]
+        reason = next((p for p in parts if isinstance(p, str)), None)
+        if reason is not None:
+            run: Any = reason
+        else:
+            result = merge_results([p[0] for p in parts])
+            run = method_run(method, scenarios[scenario], seed, result, [d for p in parts for d in p[1]])
+        parts.clear()
+        runs.setdefault(scenario, {})[method] = run
+        on_done(scenario, method, run)
+
+    with ray_session(ray_config) as ray:
+        run_tasks(ray, _report_batch, calls, ray_config, progress=progress, desc="ray tasks", on_ready=on_ready)
     return {s: {m: runs[s][m] for m in methods} for s in scenarios}
 
 
