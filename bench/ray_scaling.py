@@ -129,7 +129,7 @@ def sweep_rows(args: argparse.Namespace) -> list[dict[str, Any]]:
                 for train, out in zip(runs, outs, strict=True):
                     train_run(train, out)
             else:
-                train_on_ray(_ray_config(workers), runs, outs, progress=False)
+                train_on_ray(_ray_config(workers), runs, outs, train_run, progress=False)
             return all(_same_tensors(out, root / "reference" / out.name) for out in outs)
 
         return _rounds(f"train ddqn ci x {args.seeds} seeds, {args.steps} steps", run, args.repeats)

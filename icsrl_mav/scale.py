@@ -264,10 +264,8 @@ def _evaluation_batch(
         raise type(exc)(str(exc).replace(str(folder), policy_name)) from None
 
 
-def _training_run(train: Any) -> dict[str, bytes]:
-    """Train into a scratch folder on the worker; every file it wrote, as bytes."""
-    from icsrl_mav.commands.train import train_run
-
+def _training_run(train_run: Callable[[Any, Path], Any], train: Any) -> dict[str, bytes]:
+    """``train_run(train, folder)`` into a scratch folder on the worker; every file it wrote, as bytes."""
     scratch = Path(tempfile.mkdtemp(prefix="icsrl-train-"))
     try:
         train_run(train, scratch / "out")
@@ -313,10 +311,17 @@ def evaluate_on_ray(
 
 
 def train_on_ray(
-    ray_config: RayConfig, runs: Sequence[Any], outs: Sequence[Path], *, progress: bool = True
+    ray_config: RayConfig,
+    runs: Sequence[Any],
+    outs: Sequence[Path],
+    train_run: Callable[[Any, Path], Any],
+    *,
+    progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Every :class:`~icsrl_mav.commands.train.TrainRun` as a Ray task; run ``i``'s files are written
-    under ``outs[i]`` as it finishes (the files a local run writes there). Returns the training records."""
+    """Every :class:`~icsrl_mav.commands.train.TrainRun` as a Ray task, trained by ``train_run(run, folder)``
+    (:func:`icsrl_mav.commands.train.train_run`, passed in: this module imports no command); run ``i``'s
+    files are written under ``outs[i]`` as it finishes (the files a local run writes there). Returns the
+    training records."""
     if len(runs) != len(outs):
         raise ValueError(f"train_on_ray: {len(runs)} runs but {len(outs)} output folders")
 
@@ -324,6 +329,6 @@ def train_on_ray(
         unpack_folder(files, outs[i])
 
     with ray_session(ray_config) as ray:
-        calls = [(train,) for train in runs]
+        calls = [(train_run, train) for train in runs]
         run_tasks(ray, _training_run, calls, ray_config, progress=progress, desc="runs", on_ready=write)
     return [json.loads((out / "training_record.json").read_text()) for out in outs]

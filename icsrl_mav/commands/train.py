@@ -177,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         from icsrl_mav.scale import RayConfig, train_on_ray
 
         cluster = RayConfig(args.ray, cpus_per_task=threads)  # a run reserves the CPUs its torch threads use
-        for record, run_out in zip(train_on_ray(cluster, runs, outs, progress=progress), outs, strict=True):
+        for record, run_out in zip(train_on_ray(cluster, runs, outs, train_run, progress=progress), outs, strict=True):
             _print_record(record, run_out)
         return 0
     for train, run_out in zip(runs, outs, strict=True):
