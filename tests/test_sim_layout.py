@@ -1,5 +1,6 @@
-"""The vehicle's shape: parts of a size one can read, no import cycles, the personality chosen once,
-and no command line or policy code loaded by running the vehicle."""
+"""The vehicle's shape: the personality chosen once, and no command line or policy code loaded by running
+the vehicle. Its import cycles and the size of its parts are checked with the rest of the code, in
+tests/test_import_graph.py."""
 
 from __future__ import annotations
 
@@ -18,53 +19,6 @@ from sim_vehicle.px4 import Px4
 from sim_vehicle.vehicle import PERSONALITIES, Vehicle
 
 SIM_VEHICLE_DIR = Path(__file__).resolve().parent.parent / "sim_vehicle"
-MAX_CLASS_LINES = 450
-MAX_FUNCTION_LINES = 150
-
-
-def _modules() -> dict[str, ast.Module]:
-    return {f"sim_vehicle.{p.stem}": ast.parse(p.read_text()) for p in sorted(SIM_VEHICLE_DIR.glob("*.py"))}
-
-
-def test_no_class_over_450_lines_and_no_function_over_150_lines() -> None:
-    too_long = []
-    for name, tree in _modules().items():
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
-                lines = node.end_lineno - node.lineno + 1  # type: ignore[operator]
-                limit = MAX_CLASS_LINES if isinstance(node, ast.ClassDef) else MAX_FUNCTION_LINES
-                if lines > limit:
-                    too_long.append(f"{name}.{node.name}: {lines} lines (> limit {limit})")
-    assert not too_long, too_long
-
-
-def test_sim_vehicle_modules_import_each_other_without_cycles() -> None:
-    """Every import counts, function-level ones included."""
-    modules = _modules()
-    graph: dict[str, set[str]] = {}
-    for name, tree in modules.items():
-        deps = set()
-        for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                deps.add(node.module)
-                deps.update(f"{node.module}.{a.name}" for a in node.names)
-            elif isinstance(node, ast.Import):
-                deps.update(a.name for a in node.names)
-        graph[name] = {d for d in deps if d in modules and d != name}
-
-    def cycle_from(start: str) -> list[str] | None:
-        stack = [(start, [start])]
-        while stack:
-            node, path = stack.pop()
-            for dep in graph[node]:
-                if dep == start:
-                    return [*path, start]
-                if dep not in path:
-                    stack.append((dep, [*path, dep]))
-        return None
-
-    cycles = [c for c in (cycle_from(m) for m in graph) if c]
-    assert not cycles, " ; ".join(" -> ".join(c) for c in cycles)
 
 
 def test_running_the_vehicle_loads_no_command_line_and_no_policy() -> None:
