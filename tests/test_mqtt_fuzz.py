@@ -34,6 +34,7 @@ from typing import Any
 
 import pytest
 from mosquitto import Mosquitto  # tests/mosquitto.py
+from mqtt_raw import RawPublisher  # tests/mqtt_raw.py
 
 from icsrl_mav.link.mqtt import MqttConfig, MqttLink
 from icsrl_mav.link.mqtt_schema import MAX_PAYLOAD_BYTES, FeedLimits, TrackReport, encode_track, track_topic
@@ -264,7 +265,7 @@ class FloodProcess:
 
 
 def flood_main(url: str, seed: int, rate_hz: float, duration_s: float) -> dict[str, Any]:
-    link = MqttLink(MqttConfig.from_url(url), role="fuzz-flood").start()
+    link = RawPublisher(url)  # tests/mqtt_raw.py: the flood should cost the broker and fly, not this machine
     fuzzer, stop = Fuzzer(link, seed), threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     timer = threading.Timer(duration_s, stop.set)
