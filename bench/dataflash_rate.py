@@ -27,7 +27,6 @@ import argparse
 import contextlib
 import io
 import json
-import struct
 import subprocess
 import sys
 import tempfile
@@ -38,9 +37,12 @@ from _timing import best_of, write_json
 from pymavlink import DFReader
 
 from icsrl_mav.errors import LinkError
-from icsrl_mav.link.dataflash import FMT_LENGTH, FMT_STRUCT, FMT_TYPE, HEAD, read_dataflash
+from icsrl_mav.link.dataflash import read_dataflash
 from icsrl_mav.link.replay import replay_log
 from icsrl_mav.scenario import get_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_log_hardening import grow_dataflash  # tests/test_log_hardening.py: the test's large logs, grown the same way
 
 
 def dfreader(path: Path) -> int:
@@ -63,35 +65,6 @@ def ours(path: Path) -> int:
 
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
-
-
-def grow_dataflash(src: Path, dst: Path, target_bytes: int) -> int:
-    """A valid dataflash log of about ``target_bytes`` from ``src`` (module docstring); its size."""
-    data = src.read_bytes()
-    lengths, stamped = {FMT_TYPE: FMT_LENGTH}, set()
-    timed: list[tuple[int, int, int]] = []  # offset, length, TimeUS
-    off = 0
-    while off + 3 <= len(data) and data[off : off + 2] == HEAD and off + lengths[data[off + 2]] <= len(data):
-        type_id, n = data[off + 2], lengths[data[off + 2]]
-        if type_id == FMT_TYPE:
-            new_type, new_length, _, fmt, columns = FMT_STRUCT.unpack_from(data, off + 3)
-            lengths[new_type] = new_length
-            if fmt[:1] == b"Q" and columns.split(b",")[0] == b"TimeUS":
-                stamped.add(new_type)
-        elif type_id in stamped:
-            timed.append((off, n, struct.unpack_from("<Q", data, off + 3)[0]))
-        off += n
-    span = timed[-1][2] - timed[0][2] + 1_000_000
-    with dst.open("wb") as f:
-        f.write(data[:off])
-        written, k = off, 1
-        while written < target_bytes:
-            out = bytearray()
-            for o, n, us in timed:
-                out += data[o : o + 3] + struct.pack("<Q", us + k * span) + data[o + 11 : o + n]
-            f.write(out)
-            written, k = written + len(out), k + 1
-    return written
 
 
 def repeat_tlog(src: Path, dst: Path, target_bytes: int) -> int:
@@ -126,7 +99,7 @@ def large(mb: float) -> dict[str, dict[str, float]]:
     with tempfile.TemporaryDirectory() as tmp:
         big_bin, big_tlog = Path(tmp) / "large.bin", Path(tmp) / "large.tlog"
         sizes = {
-            "bin": grow_dataflash(DATA / "arducopter_pso.bin", big_bin, int(mb * 1e6)),
+            "bin": grow_dataflash(big_bin, int(mb * 1e6), DATA / "arducopter_pso.bin"),
             "tlog": repeat_tlog(DATA / "mavproxy_straight.tlog", big_tlog, int(mb * 1e6)),
         }
         cases = (

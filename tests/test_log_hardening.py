@@ -40,10 +40,11 @@ def icsrl(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*ICSRL, *args], capture_output=True, text=True, timeout=300)
 
 
-def grow_dataflash(dst: Path, target_bytes: int) -> int:
-    """A valid dataflash log of about ``target_bytes``: BIN, then its timed messages again and again,
-    each copy's ``TimeUS`` moved on by the log's span (one boot, its clock always going forward)."""
-    data = BIN.read_bytes()
+def grow_dataflash(dst: Path, target_bytes: int, src: Path = BIN) -> int:
+    """A valid dataflash log of about ``target_bytes``: ``src``, then its timed messages again and
+    again, each copy's ``TimeUS`` moved on by the log's span (one boot, its clock always going
+    forward); its size. ``bench/dataflash_rate.py --large-mb`` grows its logs with it too."""
+    data = src.read_bytes()
     lengths, stamped = {FMT_TYPE: FMT_LENGTH}, set()
     timed: list[tuple[int, int, int]] = []  # offset, length, TimeUS
     off = 0
