@@ -23,7 +23,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from icsrl_mav.link.mqtt import MqttConfig, MqttLink, MqttThreats
-from icsrl_mav.link.mqtt_schema import TrackOrder, TrackReport, encode_track, parse_track, track_topic
+from icsrl_mav.link.mqtt.schema import TrackOrder, TrackReport, encode_track, parse_track, track_topic
 from icsrl_mav.link.telemetry import Telemetry
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))

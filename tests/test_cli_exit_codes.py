@@ -110,13 +110,13 @@ def _imports(path: Path) -> set[str]:
 
 
 def test_the_live_loop_imports_no_vehicle_and_link_no_runtime() -> None:
-    for path in sorted((PACKAGE / "runtime").glob("*.py")) + sorted((PACKAGE / "link").glob("*.py")):
+    for path in sorted((PACKAGE / "runtime").glob("*.py")) + sorted((PACKAGE / "link").rglob("*.py")):
         bad = [
             m
             for m in _imports(path)
             if m.startswith(("sim_vehicle", "torch", "icsrl_mav.agents", "icsrl_mav.commands"))
         ]
         assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
-    for path in sorted((PACKAGE / "link").glob("*.py")):
+    for path in sorted((PACKAGE / "link").rglob("*.py")):
         bad = [m for m in _imports(path) if m.startswith("icsrl_mav.runtime")]
         assert not bad, f"{path.relative_to(PACKAGE)} imports {bad} (the edge's loop uses link/, not the other way)"

@@ -158,10 +158,10 @@ def test_a_tlog_is_read_only_and_never_run_whatever_its_path(tmp_path: Path) -> 
 
 def test_link_imports_no_policy_no_torch_and_no_vehicle() -> None:
     forbidden = ("torch", "icsrl_mav.agents", "icsrl_mav.intent", "icsrl_mav.tracking", "sim_vehicle")
-    for path in sorted(LINK_DIR.glob("*.py")):
+    for path in sorted(LINK_DIR.rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
             if isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
             bad = [n for n in names if n.startswith(forbidden)]
-            assert not bad, f"{path.name} imports {bad}"
+            assert not bad, f"{path.relative_to(LINK_DIR)} imports {bad}"

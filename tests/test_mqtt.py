@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.geo import GeoPoint, NedFrame
 from icsrl_mav.link.mqtt import CLOCK_TOLERANCE_S, AdsbRelay, MqttConfig, MqttThreats, redact
-from icsrl_mav.link.mqtt_schema import (
+from icsrl_mav.link.mqtt.schema import (
     FeedLimits,
     Rejection,
     TrackOrder,

@@ -24,7 +24,7 @@ from mosquitto import Mosquitto, mosquitto_binary  # tests/mosquitto.py
 
 from icsrl_mav.errors import LinkError
 from icsrl_mav.link.mqtt import MqttConfig, MqttLink, MqttThreats
-from icsrl_mav.link.mqtt_schema import TrackReport, encode_track, track_topic
+from icsrl_mav.link.mqtt.schema import TrackReport, encode_track, track_topic
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE, Telemetry
 from sim_vehicle.testing import VehicleProcess, stop_process
 

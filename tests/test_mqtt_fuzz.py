@@ -36,7 +36,7 @@ import pytest
 from mosquitto import Mosquitto  # tests/mosquitto.py
 
 from icsrl_mav.link.mqtt import MqttConfig, MqttLink
-from icsrl_mav.link.mqtt_schema import MAX_PAYLOAD_BYTES, FeedLimits, TrackReport, encode_track, track_topic
+from icsrl_mav.link.mqtt.schema import MAX_PAYLOAD_BYTES, FeedLimits, TrackReport, encode_track, track_topic
 from icsrl_mav.link.telemetry import SIM_ICAO_BASE
 from sim_vehicle.testing import VehicleProcess, stop_process
 

@@ -26,7 +26,7 @@ import pytest
 from mosquitto import Mosquitto  # tests/mosquitto.py
 
 from icsrl_mav.link.mqtt import MAX_MESSAGES_PER_TICK, MqttConfig, MqttLink, MqttThreats
-from icsrl_mav.link.mqtt_schema import (
+from icsrl_mav.link.mqtt.schema import (
     MAX_JSON_DEPTH,
     REJECTION_KINDS,
     FeedLimits,

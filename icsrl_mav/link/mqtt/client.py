@@ -18,7 +18,7 @@ loop and hands messages over through thread-safe queues:
   connect (later ones retry, as the broker's password file or ACL may be fixed meanwhile).
 
 :class:`MqttThreats` is ``icsrl fly --threats mqtt://...``: tracks parsed by
-:mod:`icsrl_mav.link.mqtt_schema` become :class:`~icsrl_mav.pipeline.HostileMeasurement` in the
+:mod:`icsrl_mav.link.mqtt.schema` become :class:`~icsrl_mav.pipeline.HostileMeasurement` in the
 vehicle's local frame and time. :class:`MqttPublisher` is ``--publish mqtt://...`` and the
 publishing half of ``icsrl bridge``. See docs/mqtt.md.
 """
@@ -43,7 +43,7 @@ from urllib.parse import parse_qs, unquote, urlsplit
 
 from icsrl_mav.errors import ConfigError, LinkError
 from icsrl_mav.geo import NedFrame
-from icsrl_mav.link.mqtt_schema import (
+from icsrl_mav.link.mqtt.schema import (
     TRACKS_LEVEL,
     FeedLimits,
     FeedStats,
@@ -84,7 +84,7 @@ PRIORITY_INBOX_SIZE = 100
 """Messages of :attr:`MqttLink.priority_topics` (commands) waiting at most, in their own inbox."""
 FLUSH_BATCH = 200
 """QoS 0 messages sent at once by the MQTT thread (their writes shared; see :meth:`MqttLink._take_batch`)."""
-LOGGER = logging.getLogger(__name__)
+LOGGER = logging.getLogger(__package__)  # icsrl_mav.link.mqtt, as before the split
 """paho's and aiomqtt's log (silent unless configured): what matters is said through :meth:`MqttLink.events`."""
 LOGGER.addHandler(logging.NullHandler())
 
