@@ -6,6 +6,7 @@ The broker tests (a real Mosquitto, sim_vehicle, ``icsrl fly`` and ``icsrl bridg
 
 from __future__ import annotations
 
+import ast
 import json
 import math
 from dataclasses import dataclass
@@ -14,6 +15,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+import icsrl_mav.link.mqtt
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.geo import GeoPoint, NedFrame
 from icsrl_mav.link.mqtt import CLOCK_TOLERANCE_S, AdsbRelay, MqttConfig, MqttThreats, redact
@@ -246,3 +248,28 @@ def test_the_example_message_of_docs_mqtt_md_parses() -> None:
     r = parse_track("icsrl/tracks/C1C500", example.encode(), data["time_unix_s"] + 0.1)
     assert isinstance(r, TrackReport), r
     assert r.icao == 0xC1C500 and r.callsign == "HOST0" and r.vn_m_s > 0 > r.ve_m_s  # heading 271.5: west, a bit north
+
+
+MQTT_LAYERS = {
+    "schema": set(),
+    "config": set(),
+    "client": {"config"},
+    "feed": {"schema", "config", "client"},
+    "publish": {"schema", "config", "client"},
+    "fly": {"config", "feed", "publish"},
+}
+"""Which modules of ``icsrl_mav/link/mqtt/`` each one may import: only those before it, no cycle."""
+
+
+def test_the_mqtt_modules_import_only_those_before_them_and_the_package_exports_them() -> None:
+    folder = Path(icsrl_mav.link.mqtt.__file__).parent
+    assert {p.stem for p in folder.glob("*.py")} == {*MQTT_LAYERS, "__init__"}
+    for name, allowed in MQTT_LAYERS.items():
+        imported = {
+            node.module.removeprefix("icsrl_mav.link.mqtt.")
+            for node in ast.walk(ast.parse((folder / f"{name}.py").read_text()))
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("icsrl_mav.link.mqtt.")
+        }
+        assert imported <= allowed, f"{name}.py imports {sorted(imported - allowed)}"
+    for name in icsrl_mav.link.mqtt.__all__:
+        assert getattr(icsrl_mav.link.mqtt, name) is not None, name

@@ -240,7 +240,7 @@ def connection(kinds: tuple[str, ...] | None = None) -> Callable[[str], str]:
 
 def mqtt_url(text: str) -> str:
     """An ``mqtt://`` / ``mqtts://`` broker URL (``MqttConfig.from_url``), kept as given."""
-    from icsrl_mav.link.mqtt import MqttConfig
+    from icsrl_mav.link.mqtt.config import MqttConfig
 
     try:
         MqttConfig.from_url(text)

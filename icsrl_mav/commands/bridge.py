@@ -59,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
     from icsrl_mav.link import autopilot
     from icsrl_mav.link.mavlink import connect
-    from icsrl_mav.link.mqtt import AdsbRelay, MqttConfig, MqttPublisher
+    from icsrl_mav.link.mqtt.config import MqttConfig
+    from icsrl_mav.link.mqtt.publish import AdsbRelay, MqttPublisher
     from icsrl_mav.link.session import RealtimeSession
     from icsrl_mav.runtime import EXIT_LINK_LOST, EXIT_SUCCESS, stop_on_signals
 

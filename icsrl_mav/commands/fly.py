@@ -33,7 +33,7 @@ from icsrl_mav.scenario import SCENARIOS
 
 if TYPE_CHECKING:
     from icsrl_mav.link.gcs import GcsForwarder
-    from icsrl_mav.link.mqtt import FlyMqtt
+    from icsrl_mav.link.mqtt.fly import FlyMqtt
     from icsrl_mav.runtime import MissionOptions, MissionResult
 
 DEFAULT_METHOD = "ics"
@@ -222,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     a command the vehicle refused: 1, anything else: 2)."""
     from icsrl_mav.link.autopilot import CommandRefused
     from icsrl_mav.link.gcs import open_gcs
-    from icsrl_mav.link.mqtt import open_mqtt
+    from icsrl_mav.link.mqtt.fly import open_mqtt
     from icsrl_mav.link.vehicle_params import applied_params
     from icsrl_mav.methods import get_method
     from icsrl_mav.runtime import fan_out, fly_mission, open_session, stop_on_signals

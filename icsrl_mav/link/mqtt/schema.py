@@ -1,7 +1,7 @@
 """The MQTT track schema: one JSON message per hostile report, checked and typed here (pure).
 
-No sockets, no clock of its own (``now_unix_s`` is passed in), no asyncio: the MQTT client
-(:mod:`icsrl_mav.link.mqtt`) hands every received message to :func:`parse_track`, which answers
+No sockets, no clock of its own (``now_unix_s`` is passed in), no asyncio: the MQTT feed
+(:mod:`icsrl_mav.link.mqtt.feed`) hands every received message to :func:`parse_track`, which answers
 a typed :class:`TrackReport` or a :class:`Rejection` with its reason; :class:`TrackOrder` then
 drops duplicates and late (reordered) reports by sequence number and timestamp, and
 :class:`FeedStats` counts what was kept and why the rest was not. A bad message is never an
