@@ -24,6 +24,7 @@ from types import SimpleNamespace
 
 import pytest
 from mosquitto import Mosquitto  # tests/mosquitto.py
+from mqtt_raw import RawPublisher  # tests/mqtt_raw.py
 
 from icsrl_mav.link.mqtt import MAX_MESSAGES_PER_TICK, MqttConfig, MqttLink, MqttThreats
 from icsrl_mav.link.mqtt.schema import (
@@ -156,8 +157,10 @@ REAL_ICAOS = (0xC1C500, 0xC1C501, 0xC1C502)
 REAL_PERIOD_S = 0.1
 
 
-def _flood(feeder: MqttLink, seed: int, stop: threading.Event, sent: list[int]) -> None:
-    """Distinct random ICAO addresses at FLOOD_RATE_HZ, in 10 ms bursts, until ``stop``."""
+def _flood(feeder: RawPublisher, seed: int, stop: threading.Event, sent: list[int]) -> None:
+    """Distinct random ICAO addresses at FLOOD_RATE_HZ, in 10 ms bursts, until ``stop``; written by a
+    bare MQTT publisher (tests/mqtt_raw.py): a paho one in this process could not hand the broker
+    2,000 msg/s on a loaded 2-core machine (its outbox dropped most), and the test measured that."""
     rng = random.Random(seed)
     start = time.monotonic()
     n = 0
@@ -206,7 +209,7 @@ class _FlyLoop:
 def test_a_flood_of_distinct_icaos_stays_bounded_and_real_tracks_come_through(broker: Mosquitto) -> None:
     limits = FeedLimits(max_age_s=1.0, max_future_s=0.5)  # a short TTL (1.5 s), so the flood sees expiry
     feed = MqttThreats.open(MqttConfig.from_url(broker.url("icsrl")), limits=limits)
-    feeder, real, operator = _link(broker, "feeder"), _link(broker, "feeder"), _link(broker, "icsrl")
+    feeder, real, operator = RawPublisher(broker.url("feeder")), _link(broker, "feeder"), _link(broker, "icsrl")
     loop = _FlyLoop(feed, real)
     stop, sent = threading.Event(), []
     flooder = threading.Thread(target=_flood, args=(feeder, 24, stop, sent), daemon=True)
@@ -225,6 +228,7 @@ def test_a_flood_of_distinct_icaos_stays_bounded_and_real_tracks_come_through(br
     finally:
         stop.set()
         flooder.join(5.0)
+        feeder.flush()
         feed.close()
         for other in (feeder, real, operator):
             other.close()
