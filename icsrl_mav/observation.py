@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from icsrl_mav.errors import ConfigError, InputError
+from icsrl_mav.one_world import scalar_path
 from icsrl_mav.scenario import ScenarioConfig
 
 OWN_FEATURES = (
@@ -277,7 +278,7 @@ class ObservationLayout:
         n, k = x.n, x.k
         if k != self.n_hostiles:
             raise InputError(f"ObservationLayout.encode: {k} hostile slots, layout has {self.n_hostiles}")
-        if n == 1:
+        if scalar_path(n):
             return self._encode_one(x)
         obs = np.empty((n, self.size), dtype=f32)
         pos, heading = x.pos_m, x.heading_rad
@@ -306,11 +307,11 @@ class ObservationLayout:
             return obs
         rel = x.hostile_pos_m[wi, ki] - pos[wi]
         rng_m = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
-        # Nearest first within each world: sort by (world, range); np.nonzero gives ties in slot order.
-        # One world (live flight): the same order and slots without the per-world bookkeeping.
-        order = np.argsort(rng_m, kind="stable") if n == 1 else np.lexsort((rng_m, wi))
+        # Nearest first within each world: sort by (world, range); np.nonzero gives ties in slot order
+        # (lexsort is stable; with one world it is the stable argsort by range).
+        order = np.lexsort((rng_m, wi))
         wi, ki, rel, rng_m = wi[order], ki[order], rel[order], rng_m[order]
-        slot = np.arange(wi.size) if n == 1 else np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
+        slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r = 1.0 / self.sensor_range_m
         # The slot rows in float64, as computed, rounded to float32 once when stored.
         rows = np.empty((wi.size, len(self.slot_features)))
@@ -328,7 +329,7 @@ class ObservationLayout:
 
     def _encode_one(self, x: DecisionInput) -> np.ndarray:
         """:meth:`encode` of one row (live flight) on Python floats: the same operations in the same
-        order, so the same bits (tests/test_decision_input.py), without NumPy's per-call cost on
+        order, so the same bits (tests/test_one_world.py), without NumPy's per-call cost on
         arrays of one or two elements (a third of a live decision's time went there).
 
         Why the bits agree: +, -, *, / and sqrt are correctly rounded in Python as in NumPy; cos and

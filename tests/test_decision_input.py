@@ -47,37 +47,3 @@ def test_encode_finds_each_intent_lead_or_names_the_missing_one() -> None:
             layout.encode(dataclasses.replace(rows, predicted_m=None, lead_s=None))
         with pytest.raises(InputError, match=r"no prediction at lead 3"):
             layout.encode(dataclasses.replace(rows, predicted_m=rows.predicted_m[:, :, :2], lead_s=lead_s[:2]))
-
-
-@pytest.mark.parametrize("intent_leads", [(), (5, 10)])
-def test_encode_of_one_row_equals_its_row_of_the_batch_bit_for_bit(intent_leads: tuple[int, ...]) -> None:
-    """Live flight encodes one row on Python floats (``_encode_one``), evaluation many rows in NumPy:
-    the same bits, over real episodes (hostiles entering and leaving range, ties in range included)."""
-    config = get_scenario("contested")
-    layout = ObservationLayout.for_scenario(config, intent_leads=intent_leads)
-    world = World(config, 6, seed=4, measure_all=True)
-    rng = np.random.default_rng(0)
-    lead_s = np.arange(1, 11) * config.dt_s
-    rows_with_hostiles = 0
-    for step in range(150):
-        x = world.decision_input()
-        pos = x.hostile_pos_m.copy()
-        if step % 7 == 0:  # two hostiles at exactly the same range: the tie goes to the lower slot
-            pos[:, 1] = 2 * x.pos_m - pos[:, 0]  # slot 1 mirrors slot 0 through the friendly
-        valid = rng.random(x.hostile_valid.shape) < 0.6  # some slots measured, some not
-        valid[:, :2] |= step % 7 == 0
-        pos[~valid] = 0.0
-        vel = np.where(valid[..., None], x.hostile_vel_m_s, 0.0)
-        x = dataclasses.replace(x, hostile_pos_m=pos, hostile_vel_m_s=vel, hostile_valid=valid)
-        if intent_leads:
-            noise = rng.normal(0.0, 30.0, (*x.hostile_pos_m.shape[:2], lead_s.size, 2))
-            predicted = x.hostile_pos_m[:, :, None, :] + lead_s[None, None, :, None] * noise
-            x = dataclasses.replace(x, predicted_m=predicted, lead_s=lead_s)
-        batch = layout.encode(x)
-        for i in range(x.n):
-            one = layout.encode(x.take(np.array([i])))
-            assert one.dtype == np.float32 and one.shape == (1, layout.size)
-            np.testing.assert_array_equal(one[0], batch[i], err_msg=f"step {step}, row {i}")
-        rows_with_hostiles += int((x.hostile_valid.sum(axis=1) > 1).sum())
-        world.step(rng.uniform(-1.0, 1.0, (x.n, 2)) * [config.a_max_m_s2, config.w_max_rad_s])
-    assert rows_with_hostiles > 500, "too few rows saw a hostile: the slot part was hardly compared"

@@ -94,29 +94,6 @@ def test_a_reborn_track_restarts_its_window_and_a_dead_one_is_not_ready() -> Non
     assert ring.step[0] == -1 and not ring.ready.any()
 
 
-def test_a_one_world_ring_holds_the_same_bits_as_its_world_in_a_batched_ring() -> None:
-    """``n = 1`` pushes with Python ints (``_push_one``), ``n > 1`` with arrays: the same windows,
-    counts and readiness through births, deaths, repeated, late (off-grid) and missing steps."""
-    rng = np.random.default_rng(2)
-    n, k, big_l = 3, 4, 5
-    batched = HistoryRing(n, k, big_l, 1.0)
-    ones = [HistoryRing(1, k, big_l, 1.0) for _ in range(n)]
-    t = np.zeros(n)
-    for _ in range(80):
-        t = t + rng.choice([0.0, 1.0, 1.0, 1.0, 2.0, 4.0], n) + rng.choice([0.0, 0.0, 0.3, -0.2], n)
-        t = np.maximum(t, batched.step * 1.0 + 0.6)  # never back a step
-        state = rng.normal(0.0, 100.0, (n, k, 4))
-        live = rng.random((n, k)) < 0.8
-        born = live & (rng.random((n, k)) < 0.1)
-        own = rng.normal(0.0, 100.0, (n, 4))
-        batched.push(t, state, live, born, own)
-        for i, one in enumerate(ones):
-            one.push(t[i : i + 1], state[i : i + 1], live[i : i + 1], born[i : i + 1], own[i : i + 1])
-            for name in ("track", "own", "head", "step", "count", "ready"):
-                np.testing.assert_array_equal(getattr(one, name)[0], getattr(batched, name)[i], err_msg=name)
-    assert batched.ready.any() and (batched.count < big_l).any()
-
-
 def test_features_written_out_equal_the_rotation_definition() -> None:
     rng = np.random.default_rng(0)
     track = np.cumsum(rng.normal(0, 5, (6, 7, 4)), axis=1)
@@ -198,7 +175,8 @@ def test_stage_predicts_every_ready_slot_with_the_lstm_and_young_ones_by_cv() ->
     assert encoded.shape == (3, ObservationLayout.for_scenario(config, intent_leads=(1, 5)).size)
 
 
-def test_stage_is_deterministic_and_one_batched_call_equals_one_call_per_world() -> None:
+def test_stage_is_deterministic() -> None:
+    """(One world against its row of a batch: tests/test_one_world.py.)"""
     config = get_scenario("static")
     predictor = _small_predictor()
     batched = _run_stage(IntentStage.for_scenario(config, predictor, 3), World(config, 3, seed=9, measure_all=True), 8)
@@ -206,19 +184,6 @@ def test_stage_is_deterministic_and_one_batched_call_equals_one_call_per_world()
     for (_, a), (_, b) in zip(batched, again, strict=True):
         np.testing.assert_array_equal(a.predicted_m, b.predicted_m)
         np.testing.assert_array_equal(a.hostile_pos_m, b.hostile_pos_m)
-    singles = [IntentStage.for_scenario(config, predictor, 1) for _ in range(3)]
-    for x, y in batched:
-        for i, stage in enumerate(singles):
-            one = stage(x.take(np.array([i])))
-            # float32 network: kernels for other batch sizes round differently (a few micrometres)
-            np.testing.assert_allclose(one.predicted_m[0], y.predicted_m[i], rtol=0, atol=1e-4)
-            np.testing.assert_array_equal(one.hostile_valid[0], y.hostile_valid[i])
-            np.testing.assert_array_equal(one.hostile_id[0], y.hostile_id[i])
-            # one world tracks on Python floats (tracking/axis.py): equal to the batch to rounding
-            np.testing.assert_allclose(one.hostile_pos_m[0], y.hostile_pos_m[i], rtol=1e-12, atol=1e-9)
-            np.testing.assert_allclose(one.hostile_vel_m_s[0], y.hostile_vel_m_s[i], rtol=1e-12, atol=1e-9)
-            young = y.hostile_valid[i] & ~stage.ready[0]
-            np.testing.assert_allclose(one.predicted_m[0, young], y.predicted_m[i, young], rtol=1e-12, atol=1e-9)
 
 
 def test_a_hostile_leaving_sensor_range_coasts_then_ends() -> None:

@@ -47,6 +47,7 @@ from icsrl_mav.agents.store import layout_for, load_q_network
 from icsrl_mav.checkpoint import MANIFEST, is_policy_folder
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
+from icsrl_mav.one_world import scalar_path
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
 
 SWITCH_RULES = ("max_advantage", "max_q", "mean_q", "scaled_advantage")
@@ -239,7 +240,8 @@ class EnsemblePolicy:
         measured now (same id, row not reset since, time advanced by exactly L steps)."""
         if self._age is None or self._age.shape[0] != x.n or self._past is None:
             self._age = np.zeros(x.n, dtype=np.int64)
-            self._past = _OneWorldPredictions(PA_LEAD_STEPS) if x.n == 1 else _PastPredictions(PA_LEAD_STEPS, aug)
+            one_world = scalar_path(x.n)
+            self._past = _OneWorldPredictions(PA_LEAD_STEPS) if one_world else _PastPredictions(PA_LEAD_STEPS, aug)
         past = self._past
         if isinstance(past, _OneWorldPredictions):  # live flight: the same comparisons on Python floats
             scored = past.score(x, int(self._age[0]), self.config.dt_s)
@@ -331,7 +333,8 @@ class _PastPredictions:
 class _OneWorldPredictions:
     """:class:`_PastPredictions` of a single world as Python values (live flight, ``N = 1``), with the
     comparison of :meth:`EnsemblePolicy._score_past_predictions` on floats: the same errors in the
-    same order (back by back, slot by slot), bit for bit (tests/test_ensemble.py)."""
+    same order (back by back, slot by slot), bit for bit (tests/test_one_world.py). Used where
+    :func:`icsrl_mav.one_world.scalar_path` says so."""
 
     def __init__(self, depth: int) -> None:
         self.depth = depth

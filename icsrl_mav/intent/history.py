@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from icsrl_mav.errors import ConfigError, InputError
+from icsrl_mav.one_world import scalar_path
 
 
 class HistoryRing:
@@ -46,6 +47,8 @@ class HistoryRing:
         self._rows = np.arange(n)
         self._window_offsets = np.arange(1 - window_steps, 1)[None, :]
         """Ring offsets of a window's steps from its head, oldest first ``(1, L)``."""
+        self._one_world = scalar_path(n)
+        """Pushes after the first run :meth:`_push_one` (Python ints), chosen by :mod:`icsrl_mav.one_world`."""
 
     @property
     def ready(self) -> np.ndarray:
@@ -74,7 +77,7 @@ class HistoryRing:
                 f"HistoryRing.push: need t_s ({n},), state ({n}, {k}, 4), own ({n}, 4); "
                 f"got {np.shape(t_s)}, {state.shape}, {own.shape}"
             )
-        if n == 1 and not self.step[0] < 0:
+        if self._one_world and not self.step[0] < 0:
             return self._push_one(float(t_s[0]), state, live, born, own)
         step = np.rint(t_s / dt).astype(np.int64)
         gap = step - self.step

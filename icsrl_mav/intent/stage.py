@@ -22,7 +22,8 @@ lives). Deterministic: the same inputs give the same outputs.
 
 One world (``N = 1``, live flight) does the stage's own bookkeeping (slots, constant-velocity
 forecasts, the tracked estimates) on Python values; tracker, ring and LSTM are called as for a
-batch, and the answer equals its row of a batched call (tests/test_intent_stage.py).
+batch, and the answer equals a batched call of one world (tests/test_one_world.py);
+:func:`icsrl_mav.one_world.scalar_path` chooses, when the stage is built.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.intent.history import HistoryRing
 from icsrl_mav.intent.predictor import IntentPredictor
 from icsrl_mav.observation import DecisionInput
+from icsrl_mav.one_world import scalar_path
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.tracking import BatchTracker, TrackerConfig, cv_extrapolate
 
@@ -52,6 +54,8 @@ class IntentStage:
         self.lead_s = layout.lead_s.copy()
         self.slot_id = np.full((n, k), -1, dtype=np.int64)
         """Id of the hostile each slot tracks (-1: none yet)."""
+        self._one_world = scalar_path(n)
+        """Calls run :meth:`_call_one` (Python values), chosen by :mod:`icsrl_mav.one_world`."""
         predictor.warm_up(range(1, k + 1))  # every batch size one world can ask for (live flight), now
 
     @classmethod
@@ -87,7 +91,7 @@ class IntentStage:
         """
         if x.hostile_valid.shape != (self.n, self.k):
             raise InputError(f"IntentStage: expected ({self.n}, {self.k}) hostile slots, got {x.hostile_valid.shape}")
-        if self.n == 1 and x.pos_m.shape == (1, 2) and x.vel_m_s.shape == (1, 2):
+        if self._one_world and x.pos_m.shape == (1, 2) and x.vel_m_s.shape == (1, 2):
             return self._call_one(x)
         own = np.concatenate([x.pos_m, x.vel_m_s], axis=1)
         if own.shape != (self.n, 4) or not np.isfinite(own).all():

@@ -17,7 +17,8 @@ is one scan per world at that world's time ``t_s[i]``, with the same roles as
 
 One world (``n = 1``, live flight) runs the same steps on Python floats, slot by slot and axis by
 axis (:mod:`~icsrl_mav.tracking.axis`): equal to the batched filter to rounding, and several times
-faster for a handful of tracks (tests/test_tracking_batched.py compares the two).
+faster for a handful of tracks. :func:`icsrl_mav.one_world.scalar_path` chooses, when the tracker
+is built (tests/test_one_world.py compares the two).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from icsrl_mav.errors import InputError
+from icsrl_mav.one_world import scalar_path
 from icsrl_mav.tracking import axis, batched
 from icsrl_mav.tracking.config import TrackerConfig
 
@@ -67,6 +69,8 @@ class BatchTracker:
         self.last_update_s = np.zeros((n, k))
         self.t_s = np.full(n, np.nan)
         """Time of each world's last scan; NaN before the first (and after a reset)."""
+        self._one_world = scalar_path(n)
+        """Scans run :meth:`_update_one` (Python floats), chosen by :mod:`icsrl_mav.one_world`."""
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Forget every track in the worlds where ``mask`` is true (all worlds if None)."""
@@ -120,7 +124,7 @@ class BatchTracker:
             raise InputError(f"BatchTracker.update: vel_m_s must be ({n}, {k}, 2), got {np.shape(vel_m_s)}")
         if restart is not None:
             restart = self._mask(restart, (n, k), "update: restart")
-        if n == 1:
+        if self._one_world:
             return self._update_one(t_s, pos_m, vel_m_s, valid, restart)
         dt = t_s - self.t_s
         bad = ~np.isfinite(t_s) | (dt <= 0)  # NaN dt (first scan) compares False: fine
