@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The project's one test command (README and CI both run it): set up, lint, prepare the containers,
-# run pytest, then run the CPU-sensitive tests again with NumPy's and torch's SIMD dispatch narrowed.
+# run pytest, then run the CPU-sensitive tests again with NumPy's and torch's SIMD dispatch narrowed
+# and the one_world tests again on the batched code alone (ICSRL_BATCHED_ONLY=1).
 # Extra arguments go to pytest, e.g. `bash scripts/test.sh --runslow` for the full suite.
 # Each phase prints its wall time; the last line sums them up.
 set -euo pipefail
@@ -59,6 +60,14 @@ if [ -n "$narrow" ]; then
 else
   echo "test: this CPU has no NumPy SIMD level above the compiled baseline; the first run was the narrowed one"
 fi
+
+# The one-world copies off (icsrl_mav/one_world.py): the tests marked one_world (the copies'
+# equalities, the live decision end to end) again on the batched code alone; both runs must pass.
+echo "test: the one_world tests again with ICSRL_BATCHED_ONLY=1"
+batched_status=0
+ICSRL_BATCHED_ONLY=1 .venv/bin/python -m pytest -m one_world "$@" || batched_status=$?
+[ "$batched_status" -eq 0 ] || [ "$batched_status" -eq 5 ] || status=$batched_status
+phase "pytest (batched only)"
 
 bash scripts/containers.sh report || true
 echo "test: $(IFS=,; echo "${timings[*]}" | sed 's/,/, /g'); load average $(cut -d' ' -f1-3 /proc/loadavg)"

@@ -7,7 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 
+
+@pytest.mark.one_world
 def test_demo_flies_the_seeded_mission_and_writes_its_picture_and_logs(tmp_path: Path) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "icsrl_mav", "demo", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300

@@ -186,6 +186,7 @@ def test_stage_is_deterministic() -> None:
         np.testing.assert_array_equal(a.hostile_pos_m, b.hostile_pos_m)
 
 
+@pytest.mark.one_world
 def test_a_hostile_leaving_sensor_range_coasts_then_ends() -> None:
     config = get_scenario("contested")
     predictor = _small_predictor()

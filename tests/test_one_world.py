@@ -16,7 +16,7 @@ tolerance where the order differs (the batched Kalman filter's 4x4 products go t
 which may use fused multiply-adds and its own summation order, its kernel chosen by CPU; the
 LSTM's float32 kernels differ by batch size). Every exact assertion below holds on any x86-64
 CPU for the reason given beside it; the cases are ``cpu_sensitive`` (scripts/test.sh runs them
-again with NumPy's SIMD dispatch narrowed).
+again with NumPy's SIMD dispatch narrowed) and ``one_world`` (again with ``ICSRL_BATCHED_ONLY=1``).
 
 Under ``ICSRL_BATCHED_ONLY=1`` there is no one-world copy to run: the ``scalar`` comparison is
 skipped (the test says so) and ``batched`` is still compared with ``batch``.
@@ -43,7 +43,7 @@ from icsrl_mav.scenario import get_scenario
 from icsrl_mav.tracking import BatchTracker, TrackerConfig
 from icsrl_mav.world import World
 
-pytestmark = pytest.mark.cpu_sensitive
+pytestmark = [pytest.mark.cpu_sensitive, pytest.mark.one_world]
 
 SCALAR = not one_world.BATCHED_ONLY
 """Whether the one-world copies exist in this run (not under ICSRL_BATCHED_ONLY)."""

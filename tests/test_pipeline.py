@@ -195,6 +195,7 @@ def test_the_pipeline_imports_no_pymavlink_and_the_edge_no_torch() -> None:
     assert done.returncode == 0, done.stderr
 
 
+@pytest.mark.one_world
 def test_the_pipeline_has_an_intent_method_build_its_stage_before_the_first_decision() -> None:
     """``prepare(1)`` at construction: the first live decision neither builds the tracker and ring nor
     waits for ONNX Runtime's first runs; a new pipeline (``reset(None)``) starts the same stage afresh."""

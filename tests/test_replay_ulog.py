@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from replay_figure import check_replay_figure  # tests/replay_figure.py
 
 from icsrl_mav.link.decisions import load_decisions
@@ -27,6 +28,7 @@ DATA = Path(__file__).parent / "data"
 ULOG = DATA / "px4_sih_ics.ulg"
 DECISIONS = DATA / "px4_sih_ics_decisions.jsonl"
 ICSRL = [sys.executable, "-m", "icsrl_mav"]
+pytestmark = pytest.mark.one_world  # a flight decided on the one-world copies replays on the batched code too
 
 
 def test_the_ulog_window_replays_its_decisions_and_the_modes_px4_flew(tmp_path: Path) -> None:

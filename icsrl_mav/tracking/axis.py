@@ -9,7 +9,7 @@ position ``p``, a velocity ``v`` and a covariance ``(a, b, c)`` = ``[[a, b], [b,
 a handful of tracks), where NumPy's cost per call on ``(1, 5, 4, 4)`` arrays was most of a
 decision's tracking time. The equations are the batched ones (``x = F x``, ``P = F P F' + Q``;
 ``K = P H' S^-1``, Joseph-form update), written out per axis; the two agree to rounding
-(tests/test_tracking_batched.py).
+(tests/test_one_world.py).
 """
 
 from __future__ import annotations
