@@ -23,11 +23,12 @@ UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6}
 
 
 @contextmanager
-def lap(samples: list[float]) -> Iterator[None]:
-    """Append the seconds the ``with`` body took to ``samples``."""
-    t0 = time.perf_counter()
+def lap(samples: list[float], clock: Callable[[], float] = time.perf_counter) -> Iterator[None]:
+    """Append the seconds the ``with`` body took to ``samples`` (on ``clock``: wall time, or e.g.
+    ``time.thread_time`` for this thread's CPU time)."""
+    t0 = clock()
     yield
-    samples.append(time.perf_counter() - t0)
+    samples.append(clock() - t0)
 
 
 def best_of(fn: Callable[[], T], repeat: int) -> tuple[T, float, float]:

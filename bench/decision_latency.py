@@ -23,8 +23,17 @@ Four measurements, one run, torch on one thread:
 Scans come from a seeded world rollout with every hostile measured (``measure_all``), so the
 inputs are realistic. Prints a table and writes ``bench/results/decision_latency.json``.
 
+One world runs the one-world copies of the batched code (:mod:`icsrl_mav.one_world`: the
+tracker's, the ring's and the stage's). ``--compare`` times section 1 both ways in the same run,
+in alternating rounds (so that the machine's load falls on both alike): on the copies
+(``scalar``) and on the batched code at N = 1 (``batched``, what ``ICSRL_BATCHED_ONLY=1`` runs),
+and writes both, with the ratio batched / scalar of each percentile, under ``one_world_vs_batched``
+(in ``bench/results/decision_latency_one_world.json`` unless ``--json`` says otherwise).
+``--batched-only`` times everything on the batched code (as ``ICSRL_BATCHED_ONLY=1`` does).
+
     python bench/decision_latency.py                 # 3000 timed decisions, 200 S_aug calls
     python bench/decision_latency.py --quick         # 300 and 20, for a smoke test
+    python bench/decision_latency.py --compare       # section 1 on the copies and on the batched code
     python bench/decision_latency.py --json PATH     # the result elsewhere (--out is the same)
 """
 
@@ -33,12 +42,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 from _timing import busy_wait, lap, percentiles, write_json
 
+from icsrl_mav import one_world
 from icsrl_mav.intent.history import HistoryRing
 from icsrl_mav.intent.predictor import IntentPredictor
 from icsrl_mav.intent.stage import IntentStage
@@ -68,6 +80,16 @@ def record_inputs(n: int, steps: int, seed: int) -> list[DecisionInput]:
 
 def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], decisions: int) -> dict[str, dict]:
     """Section 1: IntentStage N = 1 whole, then its tracker and inference parts, each in its own loop."""
+    return {name: percentiles(samples) for name, samples in single_world_samples(predictor, inputs, decisions).items()}
+
+
+def single_world_samples(
+    predictor: IntentPredictor,
+    inputs: list[DecisionInput],
+    decisions: int,
+    clock: Callable[[], float] = time.perf_counter,
+) -> dict[str, list[float]]:
+    """The laps of :func:`time_single_world` (seconds on ``clock``), by part."""
     window = predictor.layout.window_steps
     config = get_scenario("static")
     total: list[float] = []
@@ -75,7 +97,7 @@ def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], d
         stage = IntentStage.for_scenario(config, predictor, 1)
         for step, x in enumerate(inputs):
             laps: list[float] = []
-            with lap(laps):
+            with lap(laps, clock):
                 stage(x)
             if step >= window - 1:
                 if not stage.ready.all():
@@ -91,7 +113,7 @@ def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], d
         for step, x in enumerate(inputs):
             own = np.concatenate([x.pos_m, x.vel_m_s], 1)
             laps = []
-            with lap(laps):
+            with lap(laps, clock):
                 scan = parts.update(x.t_s, x.hostile_pos_m, x.hostile_vel_m_s, x.hostile_valid)
                 ring.push(x.t_s, scan.state, scan.live, scan.born, own)
             if step >= window - 1:
@@ -102,13 +124,40 @@ def time_single_world(predictor: IntentPredictor, inputs: list[DecisionInput], d
                 break
     intent: list[float] = []
     for track, own in windows:
-        with lap(intent):
+        with lap(intent, clock):
             predictor.positions(track, own)
-    return {
-        "tracker_update": percentiles(tracker),
-        "intent_inference": percentiles(intent),
-        "total": percentiles(total),
-    }
+    return {"tracker_update": tracker, "intent_inference": intent, "total": total}
+
+
+def compare_paths(
+    predictor: IntentPredictor, inputs: list[DecisionInput], decisions: int, rounds: int
+) -> dict[str, object]:
+    """Section 1 on the one-world copies and on the batched code at N = 1, ``rounds`` alternating rounds
+    of ``decisions / rounds`` each, on the wall clock and again on the thread's CPU clock (which leaves
+    out the time the process waited for a core: on a shared machine, the code's own cost); the ratio
+    batched / scalar of each part's p50 and p99."""
+    samples: dict[str, dict[str, list[float]]] = {p: {} for p in ("scalar", "batched", "scalar_cpu", "batched_cpu")}
+    for r in range(rounds):
+        for path in ("scalar", "batched") if r % 2 == 0 else ("batched", "scalar"):
+            for key, clock in ((path, time.perf_counter), (f"{path}_cpu", time.thread_time)):
+                with one_world.batched_only(path == "batched"):
+                    got = single_world_samples(predictor, inputs, max(1, decisions // rounds), clock)
+                for part, laps in got.items():
+                    samples[key].setdefault(part, []).extend(laps)
+    out: dict[str, object] = {p: {part: percentiles(v) for part, v in parts.items()} for p, parts in samples.items()}
+    for suffix in ("", "_cpu"):
+        scalar, batched = out[f"scalar{suffix}"], out[f"batched{suffix}"]
+        assert isinstance(scalar, dict) and isinstance(batched, dict)
+        out[f"ratio_batched_over_scalar{suffix}"] = {
+            part: {q: batched[part][f"{q}_us"] / scalar[part][f"{q}_us"] for q in ("p50", "p99")} for part in scalar
+        }
+    out["rounds"] = rounds
+    out["what"] = (
+        "section 1 (IntentStage N=1, 5 tracks) on the one-world copies (scalar: the live path) and on the "
+        "batched code at N=1 (batched: ICSRL_BATCHED_ONLY=1), alternating rounds in one run; "
+        "wall clock (scalar, batched) and this thread's CPU time (*_cpu)"
+    )
+    return out
 
 
 def time_track_manager(inputs: list[DecisionInput], decisions: int) -> dict[str, float]:
@@ -176,14 +225,27 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the recorded world")
     parser.add_argument("--quick", action="store_true", help="300 decisions and 20 S_aug calls (smoke test)")
     parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="also time section 1 on the batched code at N = 1, alternating with the one-world copies",
+    )
+    parser.add_argument("--rounds", type=int, default=10, help="alternating rounds of --compare (default: 10)")
+    parser.add_argument(
+        "--batched-only", action="store_true", help="time everything on the batched code (as ICSRL_BATCHED_ONLY=1)"
+    )
+    parser.add_argument(
         "--json",
         "--out",
         dest="out",
         type=Path,
-        default=Path(__file__).parent / "results" / "decision_latency.json",
-        help="result file (default: bench/results/decision_latency.json)",
+        default=None,
+        help="result file (default: bench/results/decision_latency.json; --compare: decision_latency_one_world.json)",
     )
     args = parser.parse_args()
+    if args.out is None:
+        args.out = Path(__file__).parent / "results" / f"decision_latency{'_one_world' if args.compare else ''}.json"
+    if args.batched_only:
+        one_world.BATCHED_ONLY = True
     load_before = [round(v, 2) for v in os.getloadavg()]
     decisions, calls = (300, 20) if args.quick else (args.decisions, args.calls)
 
@@ -198,6 +260,10 @@ def main() -> None:
     manager = time_track_manager(single, decisions)
     s_aug = time_many_worlds(predictor, many, calls)
     crowded = time_crowded_scan(3)
+    compared = compare_paths(predictor, single, decisions, args.rounds) if args.compare else None
+    flags = "".join(f" --{f}" for f in ("quick", "compare") if getattr(args, f)) + (
+        " --batched-only" if args.batched_only else ""
+    )
     result = {
         "what": "IntentStage per decision (N=1, 5 tracks: tracker + history ring + LSTM); "
         "TrackManager.step (5 tagged detections); IntentStage S_aug for N worlds (K=5, every window full)",
@@ -214,7 +280,9 @@ def main() -> None:
         "crowded_scan_10000": crowded,
         "torch": torch.__version__,
         "numpy": np.__version__,
-        "command": "python bench/decision_latency.py" + (" --quick" if args.quick else ""),
+        "command": "python bench/decision_latency.py" + flags,
+        "one_world_path": "batched" if one_world.BATCHED_ONLY else "scalar",
+        **({"one_world_vs_batched": compared} if compared is not None else {}),
         "note": "IntentStage alone (tracker, history ring, LSTM); the whole decision is bench/pipeline_latency.py",
     }
     print(f"decision latency (wall time per call), torch threads {args.threads}, load average {load_before}")
@@ -231,6 +299,18 @@ def main() -> None:
     for key, label in rows:
         r = result[key]
         print(f"{label:<44}{r['p50_us']:>10.0f}{r['p99_us']:>10.0f}{r['mean_us']:>11.0f}{r['n']:>7}")
+    if compared is not None:
+        print(f"one world on its copies (scalar) and on the batched code (batched), {args.rounds} alternating rounds")
+        print(f"{'part (us)':<26}{'scalar p50':>11}{'p99':>8}{'batched p50':>13}{'p99':>8}{'ratio p50':>11}{'p99':>7}")
+        for suffix, clock in (("", "wall"), ("_cpu", "cpu")):
+            ratio = compared[f"ratio_batched_over_scalar{suffix}"]
+            assert isinstance(ratio, dict)
+            for part in ("tracker_update", "intent_inference", "total"):
+                a, b = compared[f"scalar{suffix}"][part], compared[f"batched{suffix}"][part]  # type: ignore[index]
+                print(
+                    f"{part + ', ' + clock:<26}{a['p50_us']:>11.0f}{a['p99_us']:>8.0f}{b['p50_us']:>13.0f}"
+                    f"{b['p99_us']:>8.0f}{ratio[part]['p50']:>11.2f}{ratio[part]['p99']:>7.2f}"
+                )
     print(
         f"load average after: {[round(v, 2) for v in os.getloadavg()]}; the busy-wait row is what the machine "
         "alone adds to a call that long (its p99 above its p50 is scheduler noise, not code)"
