@@ -18,6 +18,10 @@ LSTM's float32 kernels differ by batch size). Every exact assertion below holds 
 CPU for the reason given beside it; the cases are ``cpu_sensitive`` (scripts/test.sh runs them
 again with NumPy's SIMD dispatch narrowed) and ``one_world`` (again with ``ICSRL_BATCHED_ONLY=1``).
 
+The dueling forwards (torch ``DuelingQNetwork.forward``, NumPy ``DuelingForward`` and
+``StackedDuelingForward``) have no one-world copy: every batch size, one included, runs the same
+row-by-row code (tests/test_agents_inference.py compares them, batch 1 against its row of a batch).
+
 Under ``ICSRL_BATCHED_ONLY=1`` there is no one-world copy to run: the ``scalar`` comparison is
 skipped (the test says so) and ``batched`` is still compared with ``batch``.
 """
