@@ -151,7 +151,11 @@ def test_the_old_spelling_checkpoint_is_the_policy_flag(ddqn_copy: Path, capsys)
 
 @pytest.mark.parametrize(
     ("content", "why"),
-    [(b"", "the file is empty"), (b"hello, this is not a flight log\n" * 40, "starts no MAVLink frame")],
+    [
+        (b"", "holds no MAVLink frames (the file is empty)"),
+        # the format is told by the content, not the name: a text file named .tlog is foreign
+        (b"hello, this is not a flight log\n" * 40, "is not a tlog or dataflash log: it starts 68 65 6c 6c 6f"),
+    ],
     ids=["empty", "text"],
 )
 def test_replay_of_a_file_without_mavlink_frames_exits_2(
@@ -161,7 +165,7 @@ def test_replay_of_a_file_without_mavlink_frames_exits_2(
     log.write_bytes(content)
     report = tmp_path / "r.json"
     err = error_of(capsys, ["replay", str(log), "--json", str(report)])
-    assert f"{log} holds no MAVLink frames" in err and why in err, err
+    assert f"{log} {why}" in err, err
     assert not report.exists()
 
 
