@@ -30,10 +30,8 @@ import numpy as np
 from icsrl_mav.checkpoint import MANIFEST, META_FILE, is_policy_folder, read_json
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput
+from icsrl_mav.paths import REPO_ROOT as REPO_ROOT  # re-exported: where policies/ lives
 from icsrl_mav.scenario import ScenarioConfig
-
-REPO_ROOT = Path(__file__).resolve().parents[1]
-"""Where ``policies/`` lives (a source checkout; ``MethodSpec.requires`` paths are relative to it)."""
 
 
 @runtime_checkable

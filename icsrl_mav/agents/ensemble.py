@@ -36,7 +36,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -48,7 +48,11 @@ from icsrl_mav.checkpoint import MANIFEST, is_policy_folder
 from icsrl_mav.errors import CheckpointError, ConfigError
 from icsrl_mav.observation import Decision, DecisionInput, ObservationLayout, action_grid
 from icsrl_mav.one_world import scalar_path
+from icsrl_mav.paths import POLICIES
 from icsrl_mav.scenario import ScenarioConfig, ScenarioMix
+
+if TYPE_CHECKING:  # for the factories' type; the stage is imported where one is built
+    from icsrl_mav.intent.stage import IntentStage
 
 SWITCH_RULES = ("max_advantage", "max_q", "mean_q", "scaled_advantage")
 """Combination rules over all experts; an expert's name is also a rule (that expert alone)."""
@@ -140,13 +144,14 @@ def acting_outputs(
     return q, value
 
 
-def load_intent_stage_factory(config: ScenarioConfig, model_dir: str | Path | None = None) -> Any:
+def load_intent_stage_factory(
+    config: ScenarioConfig, model_dir: str | Path | None = None
+) -> Callable[[int], IntentStage]:
     """``n -> IntentStage`` for ``config`` with the shipped intent model (or ``model_dir``)."""
     from icsrl_mav.intent.predictor import IntentPredictor
     from icsrl_mav.intent.stage import IntentStage
-    from icsrl_mav.methods import REPO_ROOT
 
-    predictor = IntentPredictor.load(model_dir or REPO_ROOT / "policies" / "intent")
+    predictor = IntentPredictor.load(model_dir or POLICIES / "intent")
     return lambda n: IntentStage.for_scenario(config, predictor, n)
 
 
@@ -168,7 +173,7 @@ class EnsemblePolicy:
         experts: Sequence[Expert],
         config: ScenarioConfig,
         rule: str = "max_advantage",
-        intent_stage_factory: Any = None,
+        intent_stage_factory: Callable[[int], IntentStage] | None = None,
     ) -> None:
         if not experts:
             raise ConfigError("EnsemblePolicy: need at least one expert")
@@ -194,7 +199,7 @@ class EnsemblePolicy:
         if self.uses_intent and intent_stage_factory is None:
             intent_stage_factory = load_intent_stage_factory(config)
         self._stage_factory = intent_stage_factory
-        self.stage: Any = None
+        self.stage: IntentStage | None = None
         self.last_input: DecisionInput | None = None
         """S_aug of the last decision (for intent metrics), None without intent."""
         self._past: _PastPredictions | _OneWorldPredictions | None = None
@@ -478,7 +483,10 @@ def _resolve(root: str | Path, config: ScenarioConfig) -> tuple[Path, dict[str, 
 
 
 def load_ensemble(
-    directory: str | Path, config: ScenarioConfig, rule: str | None = None, intent_stage_factory: Any = None
+    directory: str | Path,
+    config: ScenarioConfig,
+    rule: str | None = None,
+    intent_stage_factory: Callable[[int], IntentStage] | None = None,
 ) -> EnsemblePolicy:
     """The ensemble policy in ``directory`` (resolved for ``config``, see :func:`resolve_policy`)."""
     folder, layouts = _resolve(directory, config)
@@ -532,9 +540,7 @@ def warm_start(
 
 def _factory(method: str) -> Any:
     def build(config: ScenarioConfig, seed: int | None = None, policy_dir: str | Path | None = None) -> EnsemblePolicy:
-        from icsrl_mav.methods import REPO_ROOT
-
-        return load_ensemble(policy_dir or REPO_ROOT / "policies" / method, config)
+        return load_ensemble(policy_dir or POLICIES / method, config)
 
     build.__name__ = f"make_{method}"
     build.__doc__ = f"The ``{method}`` method: its policy from ``policy_dir`` (default: ``policies/{method}/``)."
