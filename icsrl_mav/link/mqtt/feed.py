@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING
 
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.link.mqtt.client import MqttLink
@@ -26,6 +26,10 @@ from icsrl_mav.link.mqtt.schema import (
     tracks_filter,
 )
 from icsrl_mav.pipeline import HostileMeasurement
+
+if TYPE_CHECKING:  # types only: fly hands in its session
+    from icsrl_mav.link.session import Session
+    from icsrl_mav.link.telemetry import Telemetry
 
 COMMANDS = ("stop",)
 """What ``PREFIX/command`` may say: ``{"command": "stop"}`` ends the mission as SIGTERM does."""
@@ -75,7 +79,7 @@ class MqttThreats:
         subscriptions = [(tracks_filter(config.prefix), QOS_STREAM), (command, QOS_STATUS)]
         return cls(MqttLink(config, subscriptions, role="fly", priority_topics=[command]).start(wait_s), limits)
 
-    def report(self, session: Any) -> list[str]:
+    def report(self, session: Session) -> list[str]:
         """Take what arrived, within this tick's budget; the texts to say (connection events, the
         first rejections).
 
@@ -121,7 +125,7 @@ class MqttThreats:
         self.stop_reason = f"MQTT command stop on {self.command_topic}"
         return f"command stop on {self.command_topic}: ending the mission"
 
-    def take(self, topic: str, payload: bytes, now_unix_s: float, telemetry: Any) -> Rejection | None:
+    def take(self, topic: str, payload: bytes, now_unix_s: float, telemetry: Telemetry) -> Rejection | None:
         """One message: kept as its track's latest report (None), or counted and returned as rejected."""
         if telemetry.home is not None and (self.frame is None or self.frame.home != telemetry.home):
             self.frame = NedFrame(telemetry.home)

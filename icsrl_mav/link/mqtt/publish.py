@@ -10,7 +10,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from icsrl_mav.geo import NedFrame
 from icsrl_mav.link.mqtt.client import MqttLink
@@ -18,11 +18,17 @@ from icsrl_mav.link.mqtt.config import QOS_STREAM, MqttConfig
 from icsrl_mav.link.mqtt.schema import TrackReport, encode_track, track_topic
 from icsrl_mav.pipeline import DecisionRecord
 
+if TYPE_CHECKING:  # types only: fly hands in its session
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from icsrl_mav.link.session import Session
+    from icsrl_mav.link.telemetry import Telemetry
+
 VEHICLE_PERIOD_S = 0.2
 """Vehicle state is published at most every 0.2 s (wall time)."""
 
 
-def vehicle_state(telemetry: Any, now_unix_s: float) -> dict[str, Any] | None:
+def vehicle_state(telemetry: Telemetry, now_unix_s: float) -> dict[str, Any] | None:
     """The vehicle as JSON (``PREFIX/vehicle``): local NED from home, lat/lon when home is known."""
     own = telemetry.own
     if own is None:
@@ -63,7 +69,7 @@ class MqttPublisher:
     def decision(self, record: DecisionRecord) -> None:
         self._send(f"{self.prefix}/decisions", {"time_unix_s": self.clock(), **record.to_json()})
 
-    def vehicle(self, session: Any) -> None:
+    def vehicle(self, session: Session) -> None:
         """The vehicle state, at most every :data:`VEHICLE_PERIOD_S` of wall time."""
         now = self.clock()
         if now < self._next_vehicle_s:
@@ -91,7 +97,7 @@ class AdsbRelay:
 
     seq: dict[int, int] = field(default_factory=dict)
 
-    def report(self, msg: Any, now_unix_s: float) -> TrackReport | None:
+    def report(self, msg: mav.MAVLink_message, now_unix_s: float) -> TrackReport | None:
         """The track report of one ADSB_VEHICLE, stamped ``now_unix_s`` (ADSB carries no time);
         None when it has no valid coordinates."""
         from pymavlink.dialects.v20 import ardupilotmega as mav
