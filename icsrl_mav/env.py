@@ -93,7 +93,8 @@ class _WorldEnv:
         return self._world
 
     def _observe(self, rows: np.ndarray | None = None) -> np.ndarray:
-        return clip_observation(self.world.observe(rows))
+        obs = self.world.observe(rows)  # a new array: clip_observation's clip, in place
+        return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
 
 
 class InfiltrationEnv(_WorldEnv, gym.Env[np.ndarray, np.int64]):
@@ -198,7 +199,7 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
             raise InputError(f"InfiltrationVectorEnv.step: need {self.num_envs} integer actions, got {actions!r}")
-        if ((actions < 0) | (actions >= len(self.grid))).any():
+        if actions.min() < 0 or actions.max() >= len(self.grid):
             raise InputError(f"InfiltrationVectorEnv.step: actions must lie in [0, {len(self.grid)})")
         world = self.world
         terms = world.step(self.grid[actions])

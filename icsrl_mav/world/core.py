@@ -18,7 +18,7 @@ from icsrl_mav.errors import ConfigError, InputError
 from icsrl_mav.observation import DecisionInput, ObservationLayout
 from icsrl_mav.scenario import ScenarioConfig
 from icsrl_mav.world.hostiles import HOSTILE_DTYPE, Hostiles
-from icsrl_mav.world.kinematics import row_norm, step_friendly, wrap_angle
+from icsrl_mav.world.kinematics import row_norm, step_friendly_trig, wrap_angle
 from icsrl_mav.world.scoring import (
     RUNNING,
     EpisodeStats,
@@ -97,6 +97,9 @@ class World:
         self.path_length_m = np.zeros(n)
         self.outcome = np.zeros(n, dtype=np.int8)
         self._all = np.ones(n, dtype=bool)
+        self._hostile_id = np.broadcast_to(np.arange(self.k, dtype=np.int64), (n, self.k))  # read-only
+        self._trig: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        """(heading, cos, sin) of the last :meth:`step`'s friendly move; see :meth:`_heading_trig`."""
         self.reset()
 
     # ------------------------------------------------------------------------------------
@@ -203,10 +206,11 @@ class World:
         c = self.config
         h = c.dt_s / c.substeps
         for _ in range(c.substeps):
-            self.pos, self.speed, self.heading = step_friendly(
+            self.pos, self.speed, self.heading, cos_h, sin_h = step_friendly_trig(
                 c, self.pos, self.speed, self.heading, commands[:, 0], commands[:, 1], h
             )
             self._hostiles.advance(self.pos, self.speed, self.heading, h)
+        self._trig = (self.heading.copy(), cos_h, sin_h)
         self.path_length_m += self.speed * c.dt_s
         return self._score(c.dt_s)
 
@@ -226,6 +230,7 @@ class World:
         if not (np.isfinite(pos).all() and np.isfinite(speed).all() and np.isfinite(heading).all()):
             raise InputError("World.step_external: non-finite friendly state")
         moved = np.linalg.norm(pos - self.pos, axis=1)
+        self._trig = None
         self.pos = pos.copy()
         self.speed = speed.copy()
         self.heading = wrap_angle(heading)
@@ -279,42 +284,68 @@ class World:
     def decision_input(self, rows: np.ndarray | None = None) -> DecisionInput:
         """What a method sees in every world (or the worlds ``rows``): own state, target, and the
         measured hostiles inside sensor range, each in its own slot (slot k = hostile k)."""
-        sel = slice(None) if rows is None else rows
-        k = self.k
-        visible = self._visible[:, sel].T
-        n = visible.shape[0]
-        h_pos = np.zeros((n, k, 2))
-        h_vel = np.zeros((n, k, 2))
-        wi, ki = np.nonzero(visible)
-        if wi.size:
-            cols = self._meas[:, :, sel][:, ki, wi]  # (4, M): north, east, vn, ve
-            h_pos[wi, ki] = cols[:2].T
-            h_vel[wi, ki] = cols[2:].T
-        speed, heading = self.speed[sel], self.heading[sel]
-        return DecisionInput(
-            t_s=self.t_s[sel].copy(),
-            pos_m=self.pos[sel].copy(),
-            vel_m_s=speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1),
-            speed_m_s=speed.copy(),
-            heading_rad=heading.copy(),
-            target_m=self.target[sel].copy(),
-            attack_time_s=self.attack_time_s[sel].copy(),
-            hostile_id=np.broadcast_to(np.arange(k, dtype=np.int64), (n, k)).copy(),
-            hostile_valid=visible.copy(),
-            hostile_pos_m=h_pos,
-            hostile_vel_m_s=h_vel,
-        )
+        return self._decision_input(rows, copy=True)
 
     def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
         """The flat, normalised observation (:meth:`ObservationLayout.encode` of :meth:`decision_input`).
 
         ``(N, size)`` for all worlds, or ``(len(rows), size)`` for the given row indices.
         """
-        return self.layout.encode(self.decision_input(rows))
+        # The same values as decision_input's, but views of the world's arrays where it copies:
+        # encode only reads them, and the DecisionInput does not outlive this call.
+        return self.layout.encode(self._decision_input(rows, copy=False))
+
+    def _decision_input(self, rows: np.ndarray | None, *, copy: bool) -> DecisionInput:
+        """:meth:`decision_input`; with ``copy=False`` its arrays may be views of (or, for
+        ``hostile_id``, a read-only broadcast shared with) the world's state."""
+        sel = slice(None) if rows is None else rows
+        k = self.k
+        vis = self._visible if rows is None else self._visible[:, rows]  # (K, n) hostile-major
+        n = vis.shape[1]
+        h_pos = np.zeros((n, k, 2))
+        h_vel = np.zeros((n, k, 2))
+        flat = np.flatnonzero(vis)  # flat (K, n) indices: cheaper than np.nonzero of the (n, K) view
+        if flat.size:
+            ki, wi = np.divmod(flat, n)
+            meas = self._meas if rows is None else self._meas[:, :, rows]
+            cols = meas.reshape(4, -1)[:, flat]  # (4, M): north, east, vn, ve
+            slot = wi * k + ki  # flat (n, K) index
+            h_pos.reshape(-1, 2)[slot] = cols[:2].T
+            h_vel.reshape(-1, 2)[slot] = cols[2:].T
+        speed, heading = self.speed[sel], self.heading[sel]
+        cos_h, sin_h = self._heading_trig() if rows is None else (np.cos(heading), np.sin(heading))
+        keep = np.copy if copy else np.asarray
+        ids = self._hostile_id if rows is None else np.broadcast_to(self._hostile_id[:1], (n, k))
+        return DecisionInput(
+            t_s=keep(self.t_s[sel]),
+            pos_m=keep(self.pos[sel]),
+            vel_m_s=speed[:, None] * np.stack([cos_h, sin_h], axis=1),
+            speed_m_s=keep(speed),
+            heading_rad=keep(heading),
+            target_m=keep(self.target[sel]),
+            attack_time_s=keep(self.attack_time_s[sel]),
+            hostile_id=ids.copy() if copy else ids,
+            hostile_valid=vis.T.copy(),
+            hostile_pos_m=h_pos,
+            hostile_vel_m_s=h_vel,
+        )
+
+    def _heading_trig(self) -> tuple[np.ndarray, np.ndarray]:
+        """``cos`` and ``sin`` of ``heading``: those :meth:`step` computed for the friendly's move
+        while ``heading`` holds exactly (bit for bit) the heading they were computed from, else new."""
+        heading, trig = self.heading, self._trig
+        if (
+            trig is not None
+            and heading.dtype == np.float64
+            and heading.shape == trig[0].shape
+            and (heading.view(np.int64) == trig[0].view(np.int64)).all()
+        ):
+            return trig[1], trig[2]
+        return np.cos(heading), np.sin(heading)
 
     def episode_stats(self, mask: np.ndarray | None = None) -> EpisodeStats:
         """Statistics of the current episodes (copies), for the worlds where ``mask`` is true."""
-        sel = self._all if mask is None else mask
+        sel = slice(None) if mask is None else mask
         return EpisodeStats(
             outcome=self.outcome[sel].copy(),
             time_s=self.t_s[sel].copy(),

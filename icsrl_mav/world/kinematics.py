@@ -60,6 +60,23 @@ def step_friendly(
     ``pos_m`` is ``(..., 2)`` [north_m, east_m]; the other arrays are ``(...)``. The command is
     clipped by :func:`clip_command` first. Returns new ``(pos_m, speed_m_s, heading_rad)``.
     """
+    pos, speed, heading, _, _ = step_friendly_trig(
+        config, pos_m, speed_m_s, heading_rad, accel_m_s2, turn_rate_rad_s, dt_s
+    )
+    return pos, speed, heading
+
+
+def step_friendly_trig(
+    config: ScenarioConfig,
+    pos_m: np.ndarray,
+    speed_m_s: np.ndarray,
+    heading_rad: np.ndarray,
+    accel_m_s2: np.ndarray,
+    turn_rate_rad_s: np.ndarray,
+    dt_s: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step_friendly`, also returning ``cos`` and ``sin`` of the new heading (which it
+    computes anyway), so the world need not compute them again for the step's observation."""
     c = config
     dt_s = c.dt_s if dt_s is None else dt_s
     a, w = clip_command(c, accel_m_s2, turn_rate_rad_s, speed_m_s)
@@ -67,6 +84,7 @@ def step_friendly(
     heading = wrap_angle(heading_rad + w * dt_s)
     step = speed * dt_s
     pos = np.empty(np.broadcast_shapes(np.shape(pos_m), (*np.shape(step), 2)))
-    pos[..., 0] = pos_m[..., 0] + step * np.cos(heading)
-    pos[..., 1] = pos_m[..., 1] + step * np.sin(heading)
-    return pos, speed, heading
+    cos_h, sin_h = np.cos(heading), np.sin(heading)
+    pos[..., 0] = pos_m[..., 0] + step * cos_h
+    pos[..., 1] = pos_m[..., 1] + step * sin_h
+    return pos, speed, heading, cos_h, sin_h
