@@ -302,32 +302,35 @@ class World:
         k = self.k
         vis = self._visible if rows is None else self._visible[:, rows]  # (K, n) hostile-major
         n = vis.shape[1]
-        h_pos = np.zeros((n, k, 2))
-        h_vel = np.zeros((n, k, 2))
+        hostile = np.zeros((2, n * k, 2))  # positions, velocities: (n, K, 2) each, zero where not seen
+        valid = np.zeros(n * k, bool)
         flat = np.flatnonzero(vis)  # flat (K, n) indices: cheaper than np.nonzero of the (n, K) view
         if flat.size:
             ki, wi = np.divmod(flat, n)
             meas = self._meas if rows is None else self._meas[:, :, rows]
-            cols = meas.reshape(4, -1)[:, flat]  # (4, M): north, east, vn, ve
+            cols = meas.reshape(2, 2, -1)[:, :, flat]  # (2, 2, M): (north, east), (vn, ve)
             slot = wi * k + ki  # flat (n, K) index
-            h_pos.reshape(-1, 2)[slot] = cols[:2].T
-            h_vel.reshape(-1, 2)[slot] = cols[2:].T
+            hostile[:, slot] = cols.transpose(0, 2, 1)
+            valid[slot] = True
         speed, heading = self.speed[sel], self.heading[sel]
         cos_h, sin_h = self._heading_trig() if rows is None else (np.cos(heading), np.sin(heading))
+        vel = np.empty((n, 2))  # speed * (cos, sin) of the heading
+        np.multiply(speed, cos_h, out=vel[:, 0])
+        np.multiply(speed, sin_h, out=vel[:, 1])
         keep = np.copy if copy else np.asarray
-        ids = self._hostile_id if rows is None else np.broadcast_to(self._hostile_id[:1], (n, k))
+        ids = self._hostile_id[:n]  # a read-only broadcast of arange(K)
         return DecisionInput(
             t_s=keep(self.t_s[sel]),
             pos_m=keep(self.pos[sel]),
-            vel_m_s=speed[:, None] * np.stack([cos_h, sin_h], axis=1),
+            vel_m_s=vel,
             speed_m_s=keep(speed),
             heading_rad=keep(heading),
             target_m=keep(self.target[sel]),
             attack_time_s=keep(self.attack_time_s[sel]),
             hostile_id=ids.copy() if copy else ids,
-            hostile_valid=vis.T.copy(),
-            hostile_pos_m=h_pos,
-            hostile_vel_m_s=h_vel,
+            hostile_valid=valid.reshape(n, k),
+            hostile_pos_m=hostile[0].reshape(n, k, 2),
+            hostile_vel_m_s=hostile[1].reshape(n, k, 2),
         )
 
     def _heading_trig(self) -> tuple[np.ndarray, np.ndarray]:

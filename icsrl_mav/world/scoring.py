@@ -132,7 +132,9 @@ def step_outcome(
     out: np.ndarray, fail: np.ndarray, success: np.ndarray, steps: np.ndarray, max_steps: int
 ) -> np.ndarray:
     """The outcome this step would give, ``(M,)`` codes: failures first, then success, then timeout."""
-    return np.select([out, fail, success, steps >= max_steps], [OUT_OF_AREA, SHOT_DOWN, SUCCESS, TIMEOUT], RUNNING)
+    # np.select's choice, first condition first, without its Python-level setup (it ran every step).
+    later = np.where(success, SUCCESS, np.where(steps >= max_steps, TIMEOUT, RUNNING))
+    return np.where(out, OUT_OF_AREA, np.where(fail, SHOT_DOWN, later))
 
 
 def settle_outcomes(

@@ -79,8 +79,11 @@ class EpisodeSpawn:
 def draw_spawn(config: ScenarioConfig, rng: np.random.Generator, m: int) -> EpisodeSpawn:
     """Draw ``m`` new episodes (the order of the draws is part of the seeded behaviour)."""
     c = config
-    centre = np.stack([rng.uniform(*c.defended_north_m, m), rng.uniform(*c.defended_east_m, m)], axis=1)
-    start = np.stack([rng.uniform(*c.start_north_m, m), rng.uniform(*c.start_east_m, m)], axis=1)
+    centre, start = np.empty((m, 2)), np.empty((m, 2))  # [north, east] columns, drawn in this order
+    centre[:, 0] = rng.uniform(*c.defended_north_m, m)
+    centre[:, 1] = rng.uniform(*c.defended_east_m, m)
+    start[:, 0] = rng.uniform(*c.start_north_m, m)
+    start[:, 1] = rng.uniform(*c.start_east_m, m)
     to_target = centre - start
     bearing = np.arctan2(to_target[:, 1], to_target[:, 0])
     heading = wrap_angle(bearing + rng.uniform(-1, 1, m) * c.start_heading_spread_rad)
