@@ -173,6 +173,8 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         self.weights = weights or RewardWeights()
         self.num_envs = num_envs
         self.grid = action_grid(self.config)
+        self._grid_columns = np.ascontiguousarray(self.grid.T)
+        """``grid.T``: ``_grid_columns[:, actions].T`` is ``grid[actions]`` with contiguous (a, w) columns."""
         self.layout = layout or ObservationLayout.for_scenario(self.config)
         """The observation's layout: the scenario's own unless one is given (a shared one, see
         :class:`MixedVectorEnv`)."""
@@ -202,7 +204,7 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         if actions.min() < 0 or actions.max() >= len(self.grid):
             raise InputError(f"InfiltrationVectorEnv.step: actions must lie in [0, {len(self.grid)})")
         world = self.world
-        terms = world.step(self.grid[actions])
+        terms = world.step(self._grid_columns[:, actions].T)
         rewards = self.weights.total(terms)
         self._returns += rewards
         terminated, truncated = _terminal_flags(world.outcome)

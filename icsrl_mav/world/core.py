@@ -98,6 +98,8 @@ class World:
         self.outcome = np.zeros(n, dtype=np.int8)
         self._all = np.ones(n, dtype=bool)
         self._hostile_id = np.broadcast_to(np.arange(self.k, dtype=np.int64), (n, self.k))  # read-only
+        self._observe_buffers = (np.zeros((2, n * self.k, 2)), np.zeros(n * self.k, bool), np.empty(0, np.int64))
+        """:meth:`observe`'s hostile positions/velocities, valid mask, and the slots its last call filled."""
         self._trig: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         """(heading, cos, sin) of the last :meth:`step`'s friendly move; see :meth:`_heading_trig`."""
         self.reset()
@@ -302,16 +304,28 @@ class World:
         k = self.k
         vis = self._visible if rows is None else self._visible[:, rows]  # (K, n) hostile-major
         n = vis.shape[1]
-        hostile = np.zeros((2, n * k, 2))  # positions, velocities: (n, K, 2) each, zero where not seen
-        valid = np.zeros(n * k, bool)
-        flat = np.flatnonzero(vis)  # flat (K, n) indices: cheaper than np.nonzero of the (n, K) view
-        if flat.size:
-            ki, wi = np.divmod(flat, n)
+        if copy or rows is not None:
+            hostile = np.zeros((2, n * k, 2))  # positions, velocities: (n, K, 2) each, zero where not seen
+            valid = np.zeros(n * k, bool)
+        else:  # observe(): reuse the buffers, zeroing only the slots the last call filled
+            hostile, valid, filled = self._observe_buffers
+            hostile[:, filled] = 0.0
+            valid[filled] = False
+        slot = np.empty(0, np.int64)
+        last = self._sensor.last_all if rows is None else None  # this step's measurements, if still current
+        if last is not None:
+            flat, cols = last[0], last[1].reshape(2, 2, -1)
+        else:
+            flat = np.flatnonzero(vis)  # flat (K, n) indices: cheaper than np.nonzero of the (n, K) view
             meas = self._meas if rows is None else self._meas[:, :, rows]
             cols = meas.reshape(2, 2, -1)[:, :, flat]  # (2, 2, M): (north, east), (vn, ve)
+        if flat.size:
+            ki, wi = np.divmod(flat, n)
             slot = wi * k + ki  # flat (n, K) index
             hostile[:, slot] = cols.transpose(0, 2, 1)
             valid[slot] = True
+        if not (copy or rows is not None):
+            self._observe_buffers = (hostile, valid, slot)
         speed, heading = self.speed[sel], self.heading[sel]
         cos_h, sin_h = self._heading_trig() if rows is None else (np.cos(heading), np.sin(heading))
         vel = np.empty((n, 2))  # speed * (cos, sin) of the heading

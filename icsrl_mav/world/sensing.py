@@ -35,6 +35,10 @@ class Sensor:
         self.meas = np.zeros((4, k, n), HOSTILE_DTYPE)
         self.measured = np.zeros((k, n), bool)
         self.visible = np.zeros((k, n), bool)
+        self.last_all: tuple[np.ndarray, np.ndarray] | None = None
+        """After a measurement of every world without ``measure_all``: the flat ``(K, N)`` indices of
+        the visible hostiles, ascending, and their ``(4, M)`` measurements (``meas[:, :, flat]``);
+        None after any other measurement."""
 
     def measure(
         self, d2: np.ndarray, hostiles: Hostiles, rng: np.random.Generator, idx: np.ndarray | None = None
@@ -43,6 +47,7 @@ class Sensor:
         the worlds ``idx`` only."""
         c, n = self.config, self.n
         r2 = HOSTILE_DTYPE(c.sensor_range_m**2)
+        self.last_all = None
         if idx is None:
             np.less(d2, r2, out=self.visible)
             if self.measure_all:
@@ -62,11 +67,14 @@ class Sensor:
         noise = rng.standard_normal((4, flat.size), dtype=HOSTILE_DTYPE)
         v = HOSTILE_DTYPE(c.hostile_speed_m_s)
         sp, sv = HOSTILE_DTYPE(c.pos_noise_m), HOSTILE_DTYPE(c.vel_noise_m_s)
-        meas = self.meas.reshape(4, -1)
-        meas[0, flat] = hostiles.north_m.ravel()[flat] + sp * noise[0]
-        meas[1, flat] = hostiles.east_m.ravel()[flat] + sp * noise[1]
-        meas[2, flat] = v * hostiles.dir_north.ravel()[flat] + sv * noise[2]
-        meas[3, flat] = v * hostiles.dir_east.ravel()[flat] + sv * noise[3]
+        new = np.empty((4, flat.size), HOSTILE_DTYPE)
+        np.add(hostiles.north_m.ravel()[flat], sp * noise[0], out=new[0])
+        np.add(hostiles.east_m.ravel()[flat], sp * noise[1], out=new[1])
+        np.add(v * hostiles.dir_north.ravel()[flat], sv * noise[2], out=new[2])
+        np.add(v * hostiles.dir_east.ravel()[flat], sv * noise[3], out=new[3])
+        self.meas.reshape(4, -1)[:, flat] = new
+        if idx is None and not self.measure_all:
+            self.last_all = (flat, new)
 
     def measured_pair(self, first: int) -> np.ndarray:
         """World-major ``(N, K, 2)`` float64 of ``meas[first]``, ``meas[first + 1]``; NaN where not measured."""
