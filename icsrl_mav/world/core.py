@@ -332,7 +332,7 @@ class World:
         np.multiply(speed, cos_h, out=vel[:, 0])
         np.multiply(speed, sin_h, out=vel[:, 1])
         keep = np.copy if copy else np.asarray
-        ids = self._hostile_id[:n]  # a read-only broadcast of arange(K)
+        ids = self._hostile_id if rows is None else np.broadcast_to(self._hostile_id[0], (n, k))  # read-only
         return DecisionInput(
             t_s=keep(self.t_s[sel]),
             pos_m=keep(self.pos[sel]),
