@@ -93,7 +93,8 @@ class _WorldEnv:
         return self._world
 
     def _observe(self, rows: np.ndarray | None = None) -> np.ndarray:
-        return clip_observation(self.world.observe(rows))
+        obs = self.world.observe(rows)  # a new array: clip_observation's clip, in place
+        return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
 
 
 class InfiltrationEnv(_WorldEnv, gym.Env[np.ndarray, np.int64]):
@@ -172,6 +173,8 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         self.weights = weights or RewardWeights()
         self.num_envs = num_envs
         self.grid = action_grid(self.config)
+        self._grid_columns = np.ascontiguousarray(self.grid.T)
+        """``grid.T``: ``_grid_columns[:, actions].T`` is ``grid[actions]`` with contiguous (a, w) columns."""
         self.layout = layout or ObservationLayout.for_scenario(self.config)
         """The observation's layout: the scenario's own unless one is given (a shared one, see
         :class:`MixedVectorEnv`)."""
@@ -198,10 +201,10 @@ class InfiltrationVectorEnv(_WorldEnv, VectorEnv):
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
             raise InputError(f"InfiltrationVectorEnv.step: need {self.num_envs} integer actions, got {actions!r}")
-        if ((actions < 0) | (actions >= len(self.grid))).any():
+        if actions.min() < 0 or actions.max() >= len(self.grid):
             raise InputError(f"InfiltrationVectorEnv.step: actions must lie in [0, {len(self.grid)})")
         world = self.world
-        terms = world.step(self.grid[actions])
+        terms = world.step(self._grid_columns[:, actions].T)
         rewards = self.weights.total(terms)
         self._returns += rewards
         terminated, truncated = _terminal_flags(world.outcome)
