@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -272,8 +273,13 @@ class ObservationLayout:
     def to_dict(self) -> dict[str, object]:
         return {**dataclasses.asdict(self), "intent_leads": list(self.intent_leads), "names": self.names()}
 
-    def encode(self, x: DecisionInput) -> np.ndarray:
-        """The flat observation ``(N, size)`` float32 of ``x``."""
+    def encode(self, x: DecisionInput, *, heading_trig: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The flat observation ``(N, size)`` float32 of ``x``.
+
+        ``heading_trig``, if given, must be ``(np.cos(x.heading_rad), np.sin(x.heading_rad))``
+        as computed (the world passes those of its step's move, the same function on the same
+        bits): they are not computed again.
+        """
         f32 = np.float32
         n, k = x.n, x.k
         if k != self.n_hostiles:
@@ -282,48 +288,67 @@ class ObservationLayout:
             return self._encode_one(x)
         obs = np.empty((n, self.size), dtype=f32)
         pos, heading = x.pos_m, x.heading_rad
-        to_t = x.target_m - pos
-        d_t = np.sqrt(to_t[:, 0] ** 2 + to_t[:, 1] ** 2)
-        cos_h, sin_h = np.cos(heading), np.sin(heading)
-        inv_d = 1.0 / np.maximum(d_t, 1e-9)
+        cos_h, sin_h = (np.cos(heading), np.sin(heading)) if heading_trig is None else heading_trig
+        # Feature-major float64 scratch (reused across calls), each feature computed as before and
+        # rounded to float32 once where it is stored (the ufuncs' out= casts as an assignment does).
+        to_n, to_e, d_t, tmp, tmp2 = _scratch(n, 5)
+        np.subtract(x.target_m[:, 0], pos[:, 0], out=to_n)
+        np.subtract(x.target_m[:, 1], pos[:, 1], out=to_e)
+        np.square(to_n, out=d_t)  # x ** 2 is np.square(x)
+        np.square(to_e, out=tmp)
+        np.add(d_t, tmp, out=d_t)
+        np.sqrt(d_t, out=d_t)
+        inv_area = 1.0 / self.area_m
         # Built feature-major (contiguous rows), then written into obs with one transpose.
         own = np.empty((self.n_own, n), dtype=f32)
-        own[0:2] = pos.T * (1.0 / self.area_m)
-        own[2] = x.speed_m_s * (1.0 / self.v_max_m_s)
+        np.multiply(pos.T, inv_area, out=own[0:2])
+        np.multiply(x.speed_m_s, 1.0 / self.v_max_m_s, out=own[2])
         own[3] = cos_h
         own[4] = sin_h
-        own[5:7] = to_t.T * (1.0 / self.area_m)
-        own[7] = d_t * (1.0 / self.area_m)
-        own[8] = (to_t[:, 0] * cos_h + to_t[:, 1] * sin_h) * inv_d  # cos(bearing to target - heading)
-        own[9] = (to_t[:, 1] * cos_h - to_t[:, 0] * sin_h) * inv_d  # sin(bearing to target - heading)
-        own[10] = x.attack_time_s * (1.0 / max(self.t_safe_s, 1e-9))
-        own[11] = x.t_s * (1.0 / self.time_limit_s)
+        np.multiply(to_n, inv_area, out=own[5])
+        np.multiply(to_e, inv_area, out=own[6])
+        np.multiply(d_t, inv_area, out=own[7])
+        np.maximum(d_t, 1e-9, out=d_t)
+        np.divide(1.0, d_t, out=d_t)  # inv_d
+        np.multiply(to_n, cos_h, out=tmp)  # cos(bearing to target - heading)
+        np.multiply(to_e, sin_h, out=tmp2)
+        np.add(tmp, tmp2, out=tmp)
+        np.multiply(tmp, d_t, out=own[8])
+        np.multiply(to_e, cos_h, out=tmp)  # sin(bearing to target - heading)
+        np.multiply(to_n, sin_h, out=tmp2)
+        np.subtract(tmp, tmp2, out=tmp)
+        np.multiply(tmp, d_t, out=own[9])
+        np.multiply(x.attack_time_s, 1.0 / max(self.t_safe_s, 1e-9), out=own[10])
+        np.multiply(x.t_s, 1.0 / self.time_limit_s, out=own[11])
         obs[:, : self.n_own] = own.T
 
         hostile = self.hostile_block(obs)  # a view into obs
         hostile[:] = 0.0
-        wi, ki = np.nonzero(x.hostile_valid)  # only valid slots (a few percent) are touched
-        if wi.size == 0:
+        flat = np.flatnonzero(x.hostile_valid)  # only valid slots (a few percent) are touched
+        if flat.size == 0:
             return obs
-        rel = x.hostile_pos_m[wi, ki] - pos[wi]
+        wi, ki = np.divmod(flat, k)  # world-major: np.nonzero's order
+        rel = x.hostile_pos_m.reshape(-1, 2)[flat] - pos[wi]
         rng_m = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
-        # Nearest first within each world: sort by (world, range); np.nonzero gives ties in slot order
-        # (lexsort is stable; with one world it is the stable argsort by range).
+        # Nearest first within each world: sort by (world, range); ties in slot order (lexsort is
+        # stable; with one world it is the stable argsort by range).
         order = np.lexsort((rng_m, wi))
-        wi, ki, rel, rng_m = wi[order], ki[order], rel[order], rng_m[order]
+        wi, flat, rel, rng_m = wi[order], flat[order], rel[order], rng_m[order]
         slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r = 1.0 / self.sensor_range_m
-        # The slot rows in float64, as computed, rounded to float32 once when stored.
-        rows = np.empty((wi.size, len(self.slot_features)))
+        # Each slot value computed in float64 and rounded to float32 once when stored.
+        rows = np.empty((wi.size, len(self.slot_features)), dtype=f32)
         rows[:, 0] = 1.0
-        rows[:, 1:3] = rel * inv_r
+        np.multiply(rel, inv_r, out=rows[:, 1:3])
         # Velocities are scaled in float32, as the world stores them (bit-identical to its sensor).
-        rows[:, 3:5] = x.hostile_vel_m_s[wi, ki].astype(f32) * f32(1.0 / self.hostile_speed_m_s)
-        rows[:, 5] = rng_m * inv_r
+        vel = x.hostile_vel_m_s.reshape(-1, 2)[flat].astype(f32)
+        np.multiply(vel, f32(1.0 / self.hostile_speed_m_s), out=rows[:, 3:5])
+        np.multiply(rng_m, inv_r, out=rows[:, 5])
         if self.intent_leads:
             leads, predicted = self._intent_predictions(x)
+            ki = ki[order]
             for j, h in enumerate(leads):
-                rows[:, 6 + 2 * j : 8 + 2 * j] = (predicted[wi, ki, h] - pos[wi]) * inv_r
+                np.multiply(predicted[wi, ki, h] - pos[wi], inv_r, out=rows[:, 6 + 2 * j : 8 + 2 * j])
         hostile[wi, slot] = rows
         return obs
 
@@ -382,6 +407,21 @@ class ObservationLayout:
         if x.predicted_m is None or x.lead_s is None:
             raise InputError("ObservationLayout.encode: this layout needs intent predictions (predicted_m)")
         return _lead_indices(self.intent_leads, self.dt_s, tuple(np.ravel(x.lead_s).tolist())), x.predicted_m
+
+
+_SCRATCH: dict[tuple[int, int], np.ndarray] = {}
+"""Float64 scratch rows of :meth:`ObservationLayout.encode`, per (thread, N): reused across calls."""
+
+
+def _scratch(n: int, rows: int) -> np.ndarray:
+    """``rows`` float64 scratch rows of length ``n`` for this thread (their contents are garbage)."""
+    key = (threading.get_ident(), n)
+    buf = _SCRATCH.get(key)
+    if buf is None or buf.shape[0] < rows:
+        if len(_SCRATCH) >= 16:  # many sizes or threads: start again rather than grow
+            _SCRATCH.clear()
+        buf = _SCRATCH[key] = np.empty((rows, n))
+    return buf[:rows]
 
 
 @functools.lru_cache(maxsize=64)

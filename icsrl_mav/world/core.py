@@ -286,7 +286,7 @@ class World:
     def decision_input(self, rows: np.ndarray | None = None) -> DecisionInput:
         """What a method sees in every world (or the worlds ``rows``): own state, target, and the
         measured hostiles inside sensor range, each in its own slot (slot k = hostile k)."""
-        return self._decision_input(rows, copy=True)
+        return self._decision_input(rows, copy=True)[0]
 
     def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
         """The flat, normalised observation (:meth:`ObservationLayout.encode` of :meth:`decision_input`).
@@ -295,11 +295,17 @@ class World:
         """
         # The same values as decision_input's, but views of the world's arrays where it copies:
         # encode only reads them, and the DecisionInput does not outlive this call.
-        return self.layout.encode(self._decision_input(rows, copy=False))
+        # The cos/sin of the heading it computed the velocity with are np.cos/np.sin of the same
+        # float64 heading bits the layout would encode (the step's own while the heading is unchanged).
+        x, trig = self._decision_input(rows, copy=False)
+        return self.layout.encode(x, heading_trig=trig)
 
-    def _decision_input(self, rows: np.ndarray | None, *, copy: bool) -> DecisionInput:
-        """:meth:`decision_input`; with ``copy=False`` its arrays may be views of (or, for
-        ``hostile_id``, a read-only broadcast shared with) the world's state."""
+    def _decision_input(
+        self, rows: np.ndarray | None, *, copy: bool
+    ) -> tuple[DecisionInput, tuple[np.ndarray, np.ndarray]]:
+        """:meth:`decision_input`, and ``(np.cos, np.sin)`` of its ``heading_rad`` (for encode);
+        with ``copy=False`` its arrays may be views of (or, for ``hostile_id``, a read-only
+        broadcast shared with) the world's state."""
         sel = slice(None) if rows is None else rows
         k = self.k
         vis = self._visible if rows is None else self._visible[:, rows]  # (K, n) hostile-major
@@ -333,7 +339,7 @@ class World:
         np.multiply(speed, sin_h, out=vel[:, 1])
         keep = np.copy if copy else np.asarray
         ids = self._hostile_id if rows is None else np.broadcast_to(self._hostile_id[0], (n, k))  # read-only
-        return DecisionInput(
+        x = DecisionInput(
             t_s=keep(self.t_s[sel]),
             pos_m=keep(self.pos[sel]),
             vel_m_s=vel,
@@ -346,6 +352,7 @@ class World:
             hostile_pos_m=hostile[0].reshape(n, k, 2),
             hostile_vel_m_s=hostile[1].reshape(n, k, 2),
         )
+        return x, (cos_h, sin_h)
 
     def _heading_trig(self) -> tuple[np.ndarray, np.ndarray]:
         """``cos`` and ``sin`` of ``heading``: those :meth:`step` computed for the friendly's move
