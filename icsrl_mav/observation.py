@@ -286,27 +286,26 @@ class ObservationLayout:
             raise InputError(f"ObservationLayout.encode: {k} hostile slots, layout has {self.n_hostiles}")
         if scalar_path(n):
             return self._encode_one(x)
-        obs = np.empty((n, self.size), dtype=f32)
+        obs = np.zeros((n, self.size), dtype=f32)  # unused slots stay zero
         pos, heading = x.pos_m, x.heading_rad
         cos_h, sin_h = (np.cos(heading), np.sin(heading)) if heading_trig is None else heading_trig
-        # Feature-major float64 scratch (reused across calls), each feature computed as before and
-        # rounded to float32 once where it is stored (the ufuncs' out= casts as an assignment does).
-        to_n, to_e, d_t, tmp, tmp2 = _scratch(n, 5)
-        np.subtract(x.target_m[:, 0], pos[:, 0], out=to_n)
-        np.subtract(x.target_m[:, 1], pos[:, 1], out=to_e)
+        # Each own feature computed in float64 as before (scratch rows reused across calls) and
+        # rounded to float32 once where it is stored into its column of obs (out= casts as an
+        # assignment does).
+        own = obs[:, : self.n_own].T  # (n_own, n) view: own[i] is feature i of every row
+        to_t, d_t, tmp, tmp2 = _own_scratch(n)
+        to_n, to_e = to_t
+        np.subtract(x.target_m.T, pos.T, out=to_t)
         np.square(to_n, out=d_t)  # x ** 2 is np.square(x)
         np.square(to_e, out=tmp)
         np.add(d_t, tmp, out=d_t)
         np.sqrt(d_t, out=d_t)
         inv_area = 1.0 / self.area_m
-        # Built feature-major (contiguous rows), then written into obs with one transpose.
-        own = np.empty((self.n_own, n), dtype=f32)
-        np.multiply(pos.T, inv_area, out=own[0:2])
+        np.multiply(pos, inv_area, out=obs[:, 0:2])
         np.multiply(x.speed_m_s, 1.0 / self.v_max_m_s, out=own[2])
         own[3] = cos_h
         own[4] = sin_h
-        np.multiply(to_n, inv_area, out=own[5])
-        np.multiply(to_e, inv_area, out=own[6])
+        np.multiply(to_t, inv_area, out=own[5:7])
         np.multiply(d_t, inv_area, out=own[7])
         np.maximum(d_t, 1e-9, out=d_t)
         np.divide(1.0, d_t, out=d_t)  # inv_d
@@ -320,20 +319,19 @@ class ObservationLayout:
         np.multiply(tmp, d_t, out=own[9])
         np.multiply(x.attack_time_s, 1.0 / max(self.t_safe_s, 1e-9), out=own[10])
         np.multiply(x.t_s, 1.0 / self.time_limit_s, out=own[11])
-        obs[:, : self.n_own] = own.T
 
-        hostile = self.hostile_block(obs)  # a view into obs
-        hostile[:] = 0.0
         flat = np.flatnonzero(x.hostile_valid)  # only valid slots (a few percent) are touched
         if flat.size == 0:
             return obs
-        wi, ki = np.divmod(flat, k)  # world-major: np.nonzero's order
-        rel = x.hostile_pos_m.reshape(-1, 2)[flat] - pos[wi]
+        wi = flat // k  # world-major: np.nonzero's order
+        rel = np.take(x.hostile_pos_m.reshape(-1, 2), flat, axis=0)
+        rel -= np.take(pos, wi, axis=0)
         rng_m = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
-        # Nearest first within each world: sort by (world, range); ties in slot order (lexsort is
-        # stable; with one world it is the stable argsort by range).
-        order = np.lexsort((rng_m, wi))
-        wi, flat, rel, rng_m = wi[order], flat[order], rel[order], rng_m[order]
+        # Nearest first within each world: sort by (world, range), ties in slot order: the stable
+        # sort by range, then the stable sort by world (the permutation np.lexsort((rng_m, wi)) is).
+        order = np.argsort(rng_m, kind="stable")
+        order = order[np.argsort(wi[order], kind="stable")]
+        wi, flat, rel, rng_m = wi[order], flat[order], np.take(rel, order, axis=0), rng_m[order]
         slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r = 1.0 / self.sensor_range_m
         # Each slot value computed in float64 and rounded to float32 once when stored.
@@ -341,15 +339,15 @@ class ObservationLayout:
         rows[:, 0] = 1.0
         np.multiply(rel, inv_r, out=rows[:, 1:3])
         # Velocities are scaled in float32, as the world stores them (bit-identical to its sensor).
-        vel = x.hostile_vel_m_s.reshape(-1, 2)[flat].astype(f32)
+        vel = np.take(x.hostile_vel_m_s.reshape(-1, 2), flat, axis=0).astype(f32)
         np.multiply(vel, f32(1.0 / self.hostile_speed_m_s), out=rows[:, 3:5])
         np.multiply(rng_m, inv_r, out=rows[:, 5])
         if self.intent_leads:
             leads, predicted = self._intent_predictions(x)
-            ki = ki[order]
+            ki = flat - wi * k
             for j, h in enumerate(leads):
                 np.multiply(predicted[wi, ki, h] - pos[wi], inv_r, out=rows[:, 6 + 2 * j : 8 + 2 * j])
-        hostile[wi, slot] = rows
+        self.hostile_block(obs)[wi, slot] = rows
         return obs
 
     def _encode_one(self, x: DecisionInput) -> np.ndarray:
@@ -413,15 +411,15 @@ _SCRATCH: dict[tuple[int, int], np.ndarray] = {}
 """Float64 scratch rows of :meth:`ObservationLayout.encode`, per (thread, N): reused across calls."""
 
 
-def _scratch(n: int, rows: int) -> np.ndarray:
-    """``rows`` float64 scratch rows of length ``n`` for this thread (their contents are garbage)."""
+def _own_scratch(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Float64 scratch of length ``n`` for this thread (contents garbage): ``(2, n)`` rows and three rows."""
     key = (threading.get_ident(), n)
     buf = _SCRATCH.get(key)
-    if buf is None or buf.shape[0] < rows:
+    if buf is None:
         if len(_SCRATCH) >= 16:  # many sizes or threads: start again rather than grow
             _SCRATCH.clear()
-        buf = _SCRATCH[key] = np.empty((rows, n))
-    return buf[:rows]
+        buf = _SCRATCH[key] = np.empty((5, n))
+    return buf[0:2], buf[2], buf[3], buf[4]
 
 
 @functools.lru_cache(maxsize=64)
