@@ -327,10 +327,9 @@ class ObservationLayout:
         rel = np.take(x.hostile_pos_m.reshape(-1, 2), flat, axis=0)
         rel -= np.take(pos, wi, axis=0)
         rng_m = np.sqrt(rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1])
-        # Nearest first within each world: sort by (world, range), ties in slot order: the stable
-        # sort by range, then the stable sort by world (the permutation np.lexsort((rng_m, wi)) is).
-        order = np.argsort(rng_m, kind="stable")
-        order = order[np.argsort(wi[order], kind="stable")]
+        # Nearest first within each world: sort by (world, range); np.flatnonzero gives ties in slot
+        # order (lexsort is stable; with one world it is the stable argsort by range).
+        order = np.lexsort((rng_m, wi))
         wi, flat, rel, rng_m = wi[order], flat[order], np.take(rel, order, axis=0), rng_m[order]
         slot = np.arange(wi.size) - np.searchsorted(wi, wi, side="left")
         inv_r = 1.0 / self.sensor_range_m
