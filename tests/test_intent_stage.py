@@ -121,7 +121,7 @@ def test_features_written_out_equal_the_rotation_definition() -> None:
     np.testing.assert_allclose(feats, reference.astype(np.float32), rtol=1e-6, atol=1e-7)
 
 
-def _small_predictor(window: int = 4) -> IntentPredictor:
+def small_predictor(window: int = 4) -> IntentPredictor:
     torch.manual_seed(0)
     model = IntentLSTM(IntentModelConfig(hidden_size=8, horizon_steps=5))
     with torch.no_grad():
@@ -153,7 +153,7 @@ def _run_stage(stage: IntentStage, world: World, steps: int) -> list:
 
 def test_stage_predicts_every_ready_slot_with_the_lstm_and_young_ones_by_cv() -> None:
     config = get_scenario("static")
-    predictor = _small_predictor()
+    predictor = small_predictor()
     world = World(config, n=3, seed=4, measure_all=True)
     stage = IntentStage.for_scenario(config, predictor, n=3)
     outs = _run_stage(stage, world, 6)
@@ -178,7 +178,7 @@ def test_stage_predicts_every_ready_slot_with_the_lstm_and_young_ones_by_cv() ->
 def test_stage_is_deterministic() -> None:
     """(One world against its row of a batch: tests/test_one_world.py.)"""
     config = get_scenario("static")
-    predictor = _small_predictor()
+    predictor = small_predictor()
     batched = _run_stage(IntentStage.for_scenario(config, predictor, 3), World(config, 3, seed=9, measure_all=True), 8)
     again = _run_stage(IntentStage.for_scenario(config, predictor, 3), World(config, 3, seed=9, measure_all=True), 8)
     for (_, a), (_, b) in zip(batched, again, strict=True):
@@ -189,7 +189,7 @@ def test_stage_is_deterministic() -> None:
 @pytest.mark.one_world
 def test_a_hostile_leaving_sensor_range_coasts_then_ends() -> None:
     config = get_scenario("contested")
-    predictor = _small_predictor()
+    predictor = small_predictor()
     stage = IntentStage.for_scenario(config, predictor, n=1, coast_timeout_s=3.0)
     base = World(config, 1, seed=0).decision_input()
     k = base.k
@@ -229,7 +229,7 @@ def test_a_hostile_leaving_sensor_range_coasts_then_ends() -> None:
 
 
 def test_stage_takes_the_scenario_noise_and_the_checkpoint_q() -> None:
-    predictor = _small_predictor()
+    predictor = small_predictor()
     stage = IntentStage.for_scenario(get_scenario("static").replace(pos_noise_m=4.0), predictor, 2)
     assert stage.tracker.config == TrackerConfig(pos_noise_m=4.0)
     predictor.meta = dataclasses.replace(
@@ -278,7 +278,7 @@ def test_scans_off_the_step_grid_predict_the_same_motion_from_their_own_time() -
     """Hostiles at constant velocity, measured exactly, once on whole steps and once 0.3 s late:
     the late stage's windows are moved back onto the grid, so it predicts the same positions
     shifted by 0.3 s of motion."""
-    predictor = _small_predictor()
+    predictor = small_predictor()
     config = get_scenario("static")
     base = World(config, 1, seed=0).decision_input()
     k = base.k
@@ -310,7 +310,7 @@ def test_a_slot_keeps_the_id_of_its_track_while_it_coasts(n: int) -> None:
     """Slot 0 is taken by a new hostile (id 9 after 7): a new track, which keeps id 9 while it coasts
     unmeasured; a slot without a track passes the input's id through (both for one world and a batch)."""
     config = get_scenario("static")
-    stage = IntentStage.for_scenario(config, _small_predictor(), n)
+    stage = IntentStage.for_scenario(config, small_predictor(), n)
     base = World(config, n, seed=0).decision_input()
     k = base.k
 

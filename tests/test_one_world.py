@@ -33,14 +33,12 @@ from contextlib import AbstractContextManager
 
 import numpy as np
 import pytest
-import torch
+from test_intent_stage import small_predictor  # tests/test_intent_stage.py
+from test_tracking_batched import scans  # tests/test_tracking_batched.py: the same draws (its valid mask unused here)
 
 from icsrl_mav import one_world
 from icsrl_mav.errors import InputError
-from icsrl_mav.intent.features import IntentLayout
 from icsrl_mav.intent.history import HistoryRing
-from icsrl_mav.intent.model import IntentLSTM, IntentModelConfig
-from icsrl_mav.intent.predictor import IntentPredictor
 from icsrl_mav.intent.stage import IntentStage
 from icsrl_mav.observation import ObservationLayout
 from icsrl_mav.scenario import get_scenario
@@ -82,18 +80,6 @@ KALMAN = {"rtol": 1e-12, "atol": 1e-9}
 the same equations in another order, so equal to rounding, not bit for bit."""
 
 
-def _tracker_scans(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Two worlds, three slots: noisy measurements of straight-flying hostiles, some slots unseen."""
-    rng = np.random.default_rng(seed)
-    t = np.cumsum(rng.uniform(0.5, 1.5, (steps, 2)), axis=0)
-    start = rng.normal(0, 500, (2, 3, 2))
-    vel = rng.normal(0, 15, (2, 3, 2))
-    pos = start[None] + t[:, :, None, None] * vel[None] + rng.normal(0, 10, (steps, 2, 3, 2))
-    meas_vel = vel[None] + rng.normal(0, 0.5, (steps, 2, 3, 2))
-    valid = rng.random((steps, 2, 3)) < 0.7
-    return t, pos, meas_vel, valid
-
-
 @pytest.mark.parametrize("path", PATHS)
 @pytest.mark.parametrize("velocity", [True, False], ids=["position-velocity", "position"])
 def test_tracker(path: str, velocity: bool) -> None:
@@ -103,7 +89,7 @@ def test_tracker(path: str, velocity: bool) -> None:
     config = TrackerConfig(coast_timeout_s=3.0, use_velocity=velocity, max_abs_position_m=1e6, max_speed_m_s=100.0)
     rng = np.random.default_rng(11)
     n, k, steps = 4, 5, 60
-    t, pos, vel, _ = _tracker_scans(steps, seed=5)  # (steps, 2, 3, ...): widen to (n, k)
+    t, pos, vel, _ = scans(steps, seed=5)  # (steps, 2, 3, ...): widen to (n, k)
     pos = np.concatenate([pos, pos[:, :, :2] + 50.0], axis=2)[:, [0, 1, 0, 1]]
     vel = np.concatenate([vel, vel[:, :, :2]], axis=2)[:, [0, 1, 0, 1]]
     valid = rng.random((steps, n, k)) < 0.65
@@ -231,15 +217,6 @@ LSTM = {"rtol": 0.0, "atol": 1e-4}
 the scalar path its inputs come from the tracker on Python floats (:data:`KALMAN`)."""
 
 
-def _small_predictor(window: int = 4) -> IntentPredictor:
-    torch.manual_seed(0)
-    model = IntentLSTM(IntentModelConfig(hidden_size=8, horizon_steps=5))
-    with torch.no_grad():
-        model.head.weight.normal_(0, 0.5)
-        model.head.bias.normal_(0, 0.5)
-    return IntentPredictor(model, IntentLayout(window_steps=window, horizon_steps=5))
-
-
 def _measured_inputs(world: World, steps: int) -> list:
     """``steps`` decision inputs with every measured hostile (``measure_all``), the friendly turning."""
     out = []
@@ -263,7 +240,7 @@ def test_intent_stage(path: str) -> None:
     """Slots, ids and liveness exact (integers and flags); tracked states to :data:`KALMAN`;
     predictions to :data:`LSTM`, and the young tracks' constant-velocity forecasts to :data:`KALMAN`."""
     config = get_scenario("static")
-    predictor = _small_predictor()
+    predictor = small_predictor()
     inputs = _measured_inputs(World(config, 3, seed=9, measure_all=True), 8)
     stage = IntentStage.for_scenario(config, predictor, 3)
     with _path(path):

@@ -22,7 +22,7 @@ def _filterpy_track(x0: np.ndarray, p0: np.ndarray) -> KalmanFilter:
     return kf
 
 
-def test_batched_predict_and_update_equal_filterpy_per_track_on_the_same_scans() -> None:
+def test_batched_predict_and_update_equal_filterpy_per_track_on_the_samescans() -> None:
     """(N, K) = (3, 4) tracks, a different dt per world every scan, a random subset of slots
     updated (some position only, some position and velocity): equal to filterpy to 1e-9."""
     rng = np.random.default_rng(7)
@@ -71,7 +71,7 @@ def test_zero_dt_predict_leaves_the_track_and_initiate_matches_the_manager() -> 
     np.testing.assert_array_equal(snap.covariance, pb)
 
 
-def _scans(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def scans(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Two worlds, three slots: noisy measurements of straight-flying hostiles, some slots unseen."""
     rng = np.random.default_rng(seed)
     t = np.cumsum(rng.uniform(0.5, 1.5, (steps, 2)), axis=0)
@@ -87,7 +87,7 @@ def _scans(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
 
 def test_batch_tracker_equals_one_track_manager_per_world() -> None:
     config = TrackerConfig(coast_timeout_s=4.0)
-    t, pos, vel, valid = _scans(20, seed=3)
+    t, pos, vel, valid = scans(20, seed=3)
     tracker = BatchTracker(2, 3, config)
     managers = [TrackManager(config), TrackManager(config)]
     saw_delete = False
