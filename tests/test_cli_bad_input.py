@@ -27,6 +27,7 @@ SUB = True
 """Run this case as a subprocess (``python -m icsrl_mav`` / ``python -m sim_vehicle``)."""
 TLOG = str(REPO_ROOT / "tests" / "data" / "mavproxy_straight.tlog")
 TRAIN = ["train", "--method", "ddqn", "--preset", "ci", "--out", "{tmp}/run"]
+TRAIN_CA = ["train", "--method", "ca", "--preset", "ci", "--out", "{tmp}/run"]
 FLY = ["fly", "--connect", "tcp:127.0.0.1:1"]
 BRIDGE = ["bridge", "--connect", "tcp:127.0.0.1:1", "--broker", "mqtt://127.0.0.1:1/t"]
 SIM = ["python -m sim_vehicle"]
@@ -48,6 +49,14 @@ CASES: list[tuple[list[str], list[str], bool]] = [
     ([*TRAIN, "--set", "no_such_field=1"], ["--set", "FIELD=VALUE"], False),
     ([*TRAIN, "--set", "lr=nan"], ["lr"], False),
     ([*TRAIN, "--init", "{tmp}/missing"], ["--init", "no such policy folder"], False),
+    ([*TRAIN, "--expert-weights", "eva.c_dest=300"], ["--expert-weights", "ddqn has no experts"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva=300"], ["--expert-weights", "EXPERT.FIELD=VALUE"], False),
+    ([*TRAIN_CA, "--expert-weights", "pilot.c_dest=1"], ["--expert-weights", "no expert 'pilot'"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva.gamma=1"], ["--expert-weights", "no weight 'gamma'"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva.c_out=abc"], ["--expert-weights", "not a number"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva.c_out=nan"], ["--expert-weights", "not finite"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva.c_out=5"], ["--expert-weights", "c_out must be <= 0"], SUB),
+    ([*TRAIN_CA, "--expert-weights", "nav.c_dest=-5"], ["--expert-weights", "c_dest must be >= 0"], False),
     # icsrl train-intent
     (["train-intent", "--out", "{tmp}/i", "--lr", "nan"], ["--lr", "not a finite number"], SUB),
     (["train-intent", "--out", "{tmp}/i", "--lr", "0"], ["--lr", "must be > 0"], False),

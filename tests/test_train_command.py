@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -93,3 +94,62 @@ def test_init_names_what_does_not_match(tmp_path: Path, capsys) -> None:
     wider = ["--set", "hidden_sizes=16,16", "--init", str(tmp_path / "ca")]
     assert main([*base, "--method", "ca", "--out", str(tmp_path / "y"), *wider]) == 2
     assert "hidden_sizes: stored [32, 32], this run [16, 16]" in capsys.readouterr().err
+
+
+def test_expert_weights_reach_the_trainer_the_checkpoints_and_the_record(tmp_path: Path, capsys) -> None:
+    from icsrl_mav.agents.experts import EXPERTS
+
+    base = ["train", "--method", "ca", "--scenario", "static", "--preset", "ci", "--no-progress"]
+    changed = ["--expert-weights", "eva.c_dest=300", "--expert-weights", "eva.c_out=-300"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--set", "total_env_steps=200", *changed]) == 0
+    stored = {
+        name: json.loads((tmp_path / "a" / name / "checkpoint.json").read_text())["extra"]["reward_weights"]
+        for name in ("nav", "main", "eva")
+    }
+    assert stored["eva"] == {**dataclasses.asdict(EXPERTS["eva"].weights), "c_dest": 300.0, "c_out": -300.0}
+    assert stored["nav"] == dataclasses.asdict(EXPERTS["nav"].weights)  # the others keep their profiles
+    assert stored["main"] == dataclasses.asdict(EXPERTS["main"].weights)
+    record = json.loads((tmp_path / "a" / "training_record.json").read_text())
+    assert record["expert_weights"] == {"eva": {"c_dest": 300.0, "c_out": -300.0}}
+
+    # A polishing run must give the experts the weights they were trained on: without them it is refused,
+    # named, before any work; with them it runs, and its chain of stages records them.
+    polish = [*base, "--set", "total_env_steps=200", "--init", str(tmp_path / "a")]
+    capsys.readouterr()
+    assert main([*polish, "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "its eva expert was trained with c_dest=300.0, this run gives c_dest=100.0" in err
+    assert not (tmp_path / "b").exists()
+    assert main([*polish, "--out", str(tmp_path / "c"), *changed]) == 0
+    stages = json.loads((tmp_path / "c" / "training_record.json").read_text())["stages"]
+    assert [st["expert_weights"] for st in stages] == [{"eva": {"c_dest": 300.0, "c_out": -300.0}}] * 2
+
+
+def test_the_trainer_rewards_each_expert_with_its_own_weights() -> None:
+    """The reward column of an expert whose weights were changed is the changed weights' total of the
+    same step's terms; the other columns are their profiles' (the same worlds, the same actions)."""
+    import numpy as np
+
+    from icsrl_mav.agents.config import get_preset
+    from icsrl_mav.agents.ensemble_train import EnsembleTrainer
+    from icsrl_mav.agents.experts import EXPERTS, with_weights
+
+    config = get_preset("ci").replace(seed=5, num_envs=8)
+    eva = with_weights("eva", {"c_enemy": -7.0, "c_dest": 300.0})
+    profiles = [EXPERTS["nav"], EXPERTS["main"], eva]
+    changed = EnsembleTrainer(config, "static", profiles, intent=False, method="ca")
+    plain = EnsembleTrainer(config, "static", ["nav", "main", "eva"], intent=False, method="ca")
+    assert changed.worlds.weights == [p.weights for p in profiles]
+    rng = np.random.default_rng(0)
+    diffs = []
+    for _ in range(400):
+        actions = rng.integers(0, len(plain.worlds.grid), size=config.num_envs)
+        a, b = changed.worlds.step(actions), plain.worlds.step(actions)
+        np.testing.assert_array_equal(a.rewards[:, :2], b.rewards[:, :2])
+        np.testing.assert_array_equal(a.total, b.total)  # the logged total reward is the balanced one
+        # eva's column differs by (-7 - -5) per exposed step and (300 - 100) on reaching the target.
+        diffs.append((a.rewards[:, 2] - b.rewards[:, 2]) / config.reward_scale)
+        changed.worlds.restart(a), plain.worlds.restart(b)
+    diffs = np.round(np.concatenate(diffs), 3)
+    assert set(np.unique(diffs)) <= {0.0, -2.0, 200.0, 198.0}
+    assert (diffs == -2.0).any()  # random flight meets a hostile: the changed penalty was paid

@@ -56,7 +56,7 @@ from icsrl_mav.agents.ensemble import (
     warm_start,
     write_manifest,
 )
-from icsrl_mav.agents.experts import get_expert
+from icsrl_mav.agents.experts import ExpertProfile, get_expert
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.policy import clip_observations, epsilon_greedy
 from icsrl_mav.agents.replay import PLAIN, LabelSampler, ReplayBuffer, Sampler, UniformSampler
@@ -223,7 +223,7 @@ class EnsembleTrainer:
         self,
         config: DQNConfig,
         scenario: ScenarioConfig | ScenarioMix | str = "static",
-        experts: Sequence[str] = ("nav", "main", "eva"),
+        experts: Sequence[str | ExpertProfile] = ("nav", "main", "eva"),
         *,
         intent: bool = True,
         scheme: str = "winner",
@@ -240,7 +240,7 @@ class EnsembleTrainer:
             raise ConfigError(f"unknown training scheme {scheme!r}; choose one of {SCHEMES}")
         self.config, self.scheme, self.method = config, scheme, method
         self.scenario = get_training_scenario(scenario) if isinstance(scenario, str) else scenario
-        self.profiles = [get_expert(name) for name in experts]
+        self.profiles = [e if isinstance(e, ExpertProfile) else get_expert(e) for e in experts]
         self.logs = {"jsonl": log_path, "csv_path": csv_path, "tensorboard": tensorboard_dir, "progress": progress}
         self.checkpoint_dir, self.command = checkpoint_dir, command
         self.start = time.perf_counter()
@@ -452,7 +452,7 @@ class EnsembleTrainer:
 def train_ensemble(
     config: DQNConfig,
     scenario: ScenarioConfig | ScenarioMix | str = "static",
-    experts: Sequence[str] = ("nav", "main", "eva"),
+    experts: Sequence[str | ExpertProfile] = ("nav", "main", "eva"),
     *,
     intent: bool = True,
     scheme: str = "winner",
@@ -466,6 +466,9 @@ def train_ensemble(
     init_from: str | Path | None = None,
 ) -> EnsembleTrainResult:
     """Train the experts ``experts`` together (``intent``: those whose profile uses it read S_aug).
+
+    ``experts``: names from :data:`~icsrl_mav.agents.experts.EXPERTS`, or profiles (a name's
+    profile with other reward weights: :func:`~icsrl_mav.agents.experts.with_weights`).
 
     ``init_from``: a policy folder of the same method whose networks the run starts from (a
     polishing run, e.g. with a low ``epsilon_start`` and ``lr_end_fraction`` < 1). ``scenario`` may

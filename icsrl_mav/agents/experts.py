@@ -9,6 +9,9 @@ c_enemy -1 per exposed step, c_out -100, c_fail -100).
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from icsrl_mav.errors import ConfigError
@@ -63,3 +66,47 @@ def get_expert(name: str) -> ExpertProfile:
         return EXPERTS[name]
     except KeyError:
         raise ConfigError(f"unknown expert {name!r}; choose one of {sorted(EXPERTS)}") from None
+
+
+WEIGHT_FIELDS = tuple(f.name for f in dataclasses.fields(RewardWeights))
+"""The reward weights an expert's profile sets (``--expert-weights EXPERT.FIELD=VALUE``)."""
+PENALTIES = ("c_enemy", "c_out", "c_fail")
+"""Weights that must stay <= 0 (penalties); the others (progress, goal) must stay >= 0."""
+
+
+def parse_expert_weights(pairs: Sequence[str], experts: Sequence[str] = tuple(EXPERTS)) -> dict[str, dict[str, float]]:
+    """``["eva.c_dest=300", "eva.c_out=-300"]`` -> ``{"eva": {"c_dest": 300.0, "c_out": -300.0}}``.
+
+    Each pair names one of ``experts`` and one :class:`RewardWeights` field; the value is a finite
+    float of the field's sign (penalties <= 0, progress and goal >= 0). A :class:`ConfigError`
+    names the pair and what was wrong with it.
+    """
+    out: dict[str, dict[str, float]] = {}
+    for pair in pairs:
+        where, sep, text = pair.partition("=")
+        expert, dot, name = where.partition(".")
+        if not sep or not dot:
+            raise ConfigError(f"--expert-weights {pair!r}: need EXPERT.FIELD=VALUE, e.g. eva.c_dest=300")
+        if expert not in experts:
+            raise ConfigError(f"--expert-weights {pair!r}: no expert {expert!r}; this method has {list(experts)}")
+        if name not in WEIGHT_FIELDS:
+            raise ConfigError(f"--expert-weights {pair!r}: no weight {name!r}; choose one of {list(WEIGHT_FIELDS)}")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"--expert-weights {pair!r}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ConfigError(f"--expert-weights {pair!r}: {text!r} is not finite")
+        if (name in PENALTIES and value > 0) or (name not in PENALTIES and value < 0):
+            sign = "<= 0 (a penalty)" if name in PENALTIES else ">= 0"
+            raise ConfigError(f"--expert-weights {pair!r}: {name} must be {sign}")
+        out.setdefault(expert, {})[name] = value
+    return out
+
+
+def with_weights(name: str, overrides: Mapping[str, float] | None = None) -> ExpertProfile:
+    """Expert ``name``'s profile with the weight fields in ``overrides`` replaced."""
+    profile = get_expert(name)
+    if not overrides:
+        return profile
+    return dataclasses.replace(profile, weights=dataclasses.replace(profile.weights, **overrides))

@@ -72,6 +72,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="override a DQNConfig field (repeatable), e.g. --set total_env_steps=1000000",
     )
     p.add_argument(
+        "--expert-weights",
+        action="append",
+        default=[],
+        metavar="EXPERT.FIELD=VALUE",
+        help="ca, ics: change one reward weight of one expert (repeatable), e.g. --expert-weights eva.c_dest=300; "
+        "fields lambda_dis, c_dest, c_enemy, c_out, c_fail (docs/training.md); a run with --init must name the "
+        "weights its source was trained on",
+    )
+    p.add_argument(
         "--scheme",
         default=None,
         choices=("winner", "shared"),
@@ -145,6 +154,8 @@ class TrainRun:
     scheme: str | None = None
     command: str = ""
     init_from: str | None = None
+    expert_weights: dict[str, dict[str, float]] = field(default_factory=dict)
+    """Reward weights changed per expert (``--expert-weights``), ``{expert: {field: value}}``."""
 
 
 def run(args: argparse.Namespace) -> int:
@@ -152,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
     from icsrl_mav.errors import ConfigError
 
     overrides = parse_overrides(args.set)
+    expert_weights = _expert_weights(args.expert_weights, args.method)
     threads = get_preset(args.preset).replace(**overrides).torch_threads  # both checked before any run starts
     command = (
         shlex.join(["icsrl", *sys.argv[1:]])
@@ -160,14 +172,17 @@ def run(args: argparse.Namespace) -> int:
     )
     seeds = args.seeds or (args.seed,)
     if args.init is not None:
-        check_init(args.init, args.method)
+        check_init(args.init, args.method, expert_weights)
     if args.tensorboard is not None and args.ray is None:
         from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
 
         if not tensorboard_available():
             raise ConfigError(f"--tensorboard {args.tensorboard}: {TENSORBOARD_HINT}")
     init = str(args.init) if args.init is not None else None
-    runs = [TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command, init) for s in seeds]
+    runs = [
+        TrainRun(args.method, args.scenario, s, args.preset, overrides, args.scheme, command, init, expert_weights)
+        for s in seeds
+    ]
     out: Path = args.out
     outs = [out / f"seed_{s}" for s in seeds] if args.seeds else [out]
     progress = not args.no_progress
@@ -186,8 +201,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_init(folder: Path, method: str) -> None:
-    """Refuse ``--init FOLDER`` unless it is a policy folder made for ``method`` (before any run starts)."""
+def _expert_weights(pairs: list[str], method: str) -> dict[str, dict[str, float]]:
+    """``--expert-weights`` parsed for ``method`` (refused for ddqn, which has no experts)."""
+    from icsrl_mav.agents.experts import parse_expert_weights
+    from icsrl_mav.errors import ConfigError
+
+    if pairs and method == "ddqn":
+        raise ConfigError(f"--expert-weights {pairs[0]!r}: ddqn has no experts (it trains on the total reward)")
+    return parse_expert_weights(pairs)
+
+
+def check_init(folder: Path, method: str, expert_weights: dict[str, dict[str, float]] | None = None) -> None:
+    """Refuse ``--init FOLDER`` unless it is a policy folder made for ``method`` whose experts were trained
+    on the reward weights this run gives them (before any run starts)."""
     from icsrl_mav.errors import ConfigError
     from icsrl_mav.methods import policy_method
 
@@ -199,6 +225,34 @@ def check_init(folder: Path, method: str) -> None:
             f"--init {folder}: that policy folder was made for method {made_for!r}, not {method!r} "
             f"(--method {method} starts from a policy folder made for {method})"
         )
+    if method != "ddqn":
+        _check_init_weights(folder, expert_weights or {})
+
+
+def _check_init_weights(folder: Path, expert_weights: dict[str, dict[str, float]]) -> None:
+    """Each expert checkpoint under ``folder`` records the reward weights it was trained on; a weight
+    this run would give that expert differently is refused, named (a polishing run must not change
+    the reward its source learned unnoticed)."""
+    import dataclasses
+
+    from icsrl_mav.agents.experts import EXPERTS, with_weights
+    from icsrl_mav.errors import ConfigError
+
+    for name in EXPERTS:
+        meta = folder / name / "checkpoint.json"
+        if not meta.is_file():
+            continue
+        try:
+            stored = json.loads(meta.read_text())["extra"]["reward_weights"]
+        except (ValueError, KeyError, TypeError):
+            continue  # an old or damaged record: loading the networks says what is wrong with it
+        wanted = dataclasses.asdict(with_weights(name, expert_weights.get(name)).weights)
+        for key, value in wanted.items():
+            if key in stored and stored[key] != value:
+                raise ConfigError(
+                    f"--init {folder}: its {name} expert was trained with {key}={stored[key]}, this run gives "
+                    f"{key}={value} (pass --expert-weights {name}.{key}={stored[key]} to keep its reward)"
+                )
 
 
 def _print_record(record: dict[str, Any], out: Path) -> None:
@@ -249,11 +303,13 @@ def train_run(
         scheme = None
     else:
         from icsrl_mav.agents.ensemble_train import DEFAULT_SCHEMES, train_ensemble
+        from icsrl_mav.agents.experts import EXPERTS, with_weights
 
         scheme = train.scheme or DEFAULT_SCHEMES[train.method]
         result = train_ensemble(
             config,
             scenario,
+            [with_weights(name, train.expert_weights.get(name)) for name in EXPERTS],
             intent=train.method == "ics",
             scheme=scheme,
             method=train.method,
@@ -274,6 +330,7 @@ def train_run(
         "preset": train.preset,
         "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in train.overrides.items()},
         "scheme": scheme,
+        **({"expert_weights": train.expert_weights} if train.expert_weights else {}),
         "torch_threads": config.torch_threads,
         "wall_s": metrics["wall_s"],
         "metrics": metrics,
@@ -287,7 +344,7 @@ def train_run(
     return record
 
 
-STAGE_FIELDS = ("command", "seed", "scheme", "overrides", "wall_s", "selected", "init_from")
+STAGE_FIELDS = ("command", "seed", "scheme", "overrides", "expert_weights", "wall_s", "selected", "init_from")
 
 
 def _stages(source: Path, record: dict[str, Any]) -> dict[str, Any]:
