@@ -2,7 +2,8 @@
 
 For each method (``ddqn``: ``train_dqn``; ``ca``, ``ics``: ``train_ensemble``) a short run of the
 ``fast`` preset (evaluation off) is timed; then the same number of updates of the same network(s)
-on random data of the same shapes, in the same process. The ratio ``training updates/s / bare
+on random data of the same shapes, in the same process, after an untimed warm-up of each path
+(one-time imports and loads are not steady-state training). The ratio ``training updates/s / bare
 updates/s`` is the share of time spent learning (the issue's target: >= 0.8, i.e. collection, S_aug
 and the replay cost <= 20%).
 
@@ -66,6 +67,13 @@ def main() -> int:
     scenario = get_scenario(args.scenario)
     plain = ObservationLayout.for_scenario(scenario).size
     aug = ObservationLayout.for_scenario(scenario, intent_leads=(5, 10)).size
+    # Warm-up, untimed: the first run of a trainer in a process pays one-time costs (torch's lazy
+    # imports on the first optimiser step, ~3 s here; the intent model's load) that a 30-minute
+    # training run pays once and that would otherwise all fall on whichever row is timed first.
+    warm = config.replace(total_env_steps=2 * config.learning_starts)
+    train_dqn(warm, scenario)
+    train_ensemble(warm, scenario, intent=True, scheme="shared")
+    bare_updates(config, [plain, aug], 8)
     rows = []
     for method in args.methods.split(","):
         start = time.perf_counter()

@@ -54,7 +54,7 @@ CASES: list[tuple[list[str], list[str], bool]] = [
     ([*TRAIN_CA, "--expert-weights", "pilot.c_dest=1"], ["--expert-weights", "no expert 'pilot'"], False),
     ([*TRAIN_CA, "--expert-weights", "eva.gamma=1"], ["--expert-weights", "no weight 'gamma'"], False),
     ([*TRAIN_CA, "--expert-weights", "eva.c_out=abc"], ["--expert-weights", "not a number"], False),
-    ([*TRAIN_CA, "--expert-weights", "eva.c_out=nan"], ["--expert-weights", "not finite"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva.c_out=nan"], ["--expert-weights", "not a finite number"], False),
     ([*TRAIN_CA, "--expert-weights", "eva.c_out=5"], ["--expert-weights", "c_out must be <= 0"], SUB),
     ([*TRAIN_CA, "--expert-weights", "nav.c_dest=-5"], ["--expert-weights", "c_dest must be >= 0"], False),
     # icsrl train-intent

@@ -9,12 +9,13 @@ c_enemy -1 per exposed step, c_out -100, c_fail -100).
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from icsrl_mav.errors import ConfigError
+from icsrl_mav.validate import finite_float
 from icsrl_mav.world import RewardWeights
 
 
@@ -92,11 +93,9 @@ def parse_expert_weights(pairs: Sequence[str], experts: Sequence[str] = tuple(EX
         if name not in WEIGHT_FIELDS:
             raise ConfigError(f"--expert-weights {pair!r}: no weight {name!r}; choose one of {list(WEIGHT_FIELDS)}")
         try:
-            value = float(text)
-        except ValueError:
-            raise ConfigError(f"--expert-weights {pair!r}: {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise ConfigError(f"--expert-weights {pair!r}: {text!r} is not finite")
+            value = finite_float(text)
+        except argparse.ArgumentTypeError as e:
+            raise ConfigError(f"--expert-weights {pair!r}: {e}") from None
         if (name in PENALTIES and value > 0) or (name not in PENALTIES and value < 0):
             sign = "<= 0 (a penalty)" if name in PENALTIES else ">= 0"
             raise ConfigError(f"--expert-weights {pair!r}: {name} must be {sign}")
