@@ -71,10 +71,14 @@ class DQNConfig:
     reward carries the rest of the way to a target ~6 km off."""
     reward_scale: float = 0.1
     """Rewards are multiplied by this before they are stored. The paper's constants (+-100 at
-    episode end, ~0.25 per step of progress) give |Q| up to ~100; 0.1 keeps TD errors near the
-    Huber threshold so the loss is not pure L1. Returns in logs are always unscaled."""
+    episode end, ~0.25 per step of progress) give |Q| up to ~100; at 0.1 the per-step terms
+    (progress ~0.025, exposure -0.1 to -0.5) fall in the Huber loss's quadratic part, while the
+    terminal +-10 stay in its linear part until the values near them: there a terminal reward's
+    gradient does not grow with its size (docs/training.md, "Levers measured"). Returns in logs
+    are always unscaled."""
     huber_delta: float = 1.0
-    """Huber (smooth L1) threshold on the TD error, in scaled reward units."""
+    """Huber (smooth L1) threshold on the TD error, in scaled reward units. 10 (quadratic up to
+    the terminal rewards) was measured worse on two training seeds (docs/training.md)."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip (Stable-Baselines3's DQN default)."""
     double: bool = True
