@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -119,6 +120,13 @@ def test_expert_weights_reach_the_trainer_the_checkpoints_and_the_record(tmp_pat
     assert main([*polish, "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert "its eva expert was trained with c_dest=300.0, this run gives c_dest=100.0" in err
+    assert not (tmp_path / "b").exists()
+    # The same for a folder holding one policy per layout (as policies/ics/ does): resolved as the warm
+    # start resolves it.
+    shutil.copytree(tmp_path / "a", tmp_path / "layouts" / "static")
+    layouts = [*base, "--set", "total_env_steps=200", "--init", str(tmp_path / "layouts")]
+    assert main([*layouts, "--out", str(tmp_path / "b")]) == 2
+    assert "its eva expert was trained with c_dest=300.0" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
     assert main([*polish, "--out", str(tmp_path / "c"), *changed]) == 0
     stages = json.loads((tmp_path / "c" / "training_record.json").read_text())["stages"]

@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     )
     seeds = args.seeds or (args.seed,)
     if args.init is not None:
-        check_init(args.init, args.method, expert_weights)
+        check_init(args.init, args.method, expert_weights, args.scenario)
     if args.tensorboard is not None and args.ray is None:
         from icsrl_mav.agents.trainlog import TENSORBOARD_HINT, tensorboard_available
 
@@ -211,7 +211,9 @@ def _expert_weights(pairs: list[str], method: str) -> dict[str, dict[str, float]
     return parse_expert_weights(pairs)
 
 
-def check_init(folder: Path, method: str, expert_weights: dict[str, dict[str, float]] | None = None) -> None:
+def check_init(
+    folder: Path, method: str, expert_weights: dict[str, dict[str, float]] | None = None, scenario: str = "static"
+) -> None:
     """Refuse ``--init FOLDER`` unless it is a policy folder made for ``method`` whose experts were trained
     on the reward weights this run gives them (before any run starts)."""
     from icsrl_mav.errors import ConfigError
@@ -226,31 +228,41 @@ def check_init(folder: Path, method: str, expert_weights: dict[str, dict[str, fl
             f"(--method {method} starts from a policy folder made for {method})"
         )
     if method != "ddqn":
-        _check_init_weights(folder, expert_weights or {})
+        _check_init_weights(folder, scenario, expert_weights or {})
 
 
-def _check_init_weights(folder: Path, expert_weights: dict[str, dict[str, float]]) -> None:
-    """Each expert checkpoint under ``folder`` records the reward weights it was trained on; a weight
-    this run would give that expert differently is refused, named (a polishing run must not change
-    the reward its source learned unnoticed)."""
+def _check_init_weights(folder: Path, scenario: str, expert_weights: dict[str, dict[str, float]]) -> None:
+    """Each expert checkpoint of the policy the run starts from (``folder`` resolved for ``scenario``,
+    as the warm start resolves it) records the reward weights it was trained on; a weight this run
+    would give that expert differently is refused, named (a polishing run must not change the reward
+    its source learned unnoticed)."""
     import dataclasses
 
+    from icsrl_mav.agents.ensemble import resolve_policy
     from icsrl_mav.agents.experts import EXPERTS, with_weights
-    from icsrl_mav.errors import ConfigError
+    from icsrl_mav.checkpoint import read_meta
+    from icsrl_mav.errors import CheckpointError, ConfigError
+    from icsrl_mav.scenario import ScenarioMix, get_training_scenario
 
+    run_scenario = get_training_scenario(scenario)
+    # A mix's policy must serve every member (the warm start checks that); its first one names the folder.
+    first = run_scenario.members[0] if isinstance(run_scenario, ScenarioMix) else run_scenario
+    try:
+        source = resolve_policy(folder, first)
+    except CheckpointError:
+        return  # nothing there serves this scenario: the warm start says what is wrong, named
     for name in EXPERTS:
-        meta = folder / name / "checkpoint.json"
-        if not meta.is_file():
-            continue
         try:
-            stored = json.loads(meta.read_text())["extra"]["reward_weights"]
-        except (ValueError, KeyError, TypeError):
-            continue  # an old or damaged record: loading the networks says what is wrong with it
+            stored = read_meta(source / name).extra.get("reward_weights")
+        except CheckpointError:
+            continue  # no such expert, or a damaged record: loading the networks says what is wrong
+        if not isinstance(stored, dict):
+            continue
         wanted = dataclasses.asdict(with_weights(name, expert_weights.get(name)).weights)
         for key, value in wanted.items():
             if key in stored and stored[key] != value:
                 raise ConfigError(
-                    f"--init {folder}: its {name} expert was trained with {key}={stored[key]}, this run gives "
+                    f"--init {source}: its {name} expert was trained with {key}={stored[key]}, this run gives "
                     f"{key}={value} (pass --expert-weights {name}.{key}={stored[key]} to keep its reward)"
                 )
 
