@@ -261,9 +261,7 @@ def main() -> None:
     s_aug = time_many_worlds(predictor, many, calls)
     crowded = time_crowded_scan(3)
     compared = compare_paths(predictor, single, decisions, args.rounds) if args.compare else None
-    flags = "".join(f" --{f}" for f in ("quick", "compare") if getattr(args, f)) + (
-        " --batched-only" if args.batched_only else ""
-    )
+    flags = "".join(f" --{f.replace('_', '-')}" for f in ("quick", "compare", "batched_only") if getattr(args, f))
     result = {
         "what": "IntentStage per decision (N=1, 5 tracks: tracker + history ring + LSTM); "
         "TrackManager.step (5 tagged detections); IntentStage S_aug for N worlds (K=5, every window full)",
