@@ -69,6 +69,11 @@ class DQNConfig:
     gamma: float = 0.99
     """Discount (paper). Horizon ~100 steps = 2.5 km of flight at cruise; the dense progress
     reward carries the rest of the way to a target ~6 km off."""
+    n_step: int = 1
+    """Steps per stored transition (ours; 1 = the paper's one-step target). ``n`` > 1: the target
+    is ``r_t + ... + gamma^(n-1) r_{t+n-1} + gamma^n Q(s_{t+n})`` (fewer steps where the episode
+    ended; Sutton & Barto 7.1, Rainbow's n = 3): rewards reach the values ``n`` times faster, at
+    the bias of the behaviour policy's own later actions (no off-policy correction)."""
     reward_scale: float = 0.1
     """Rewards are multiplied by this before they are stored. The paper's constants (+-100 at
     episode end, ~0.25 per step of progress) give |Q| up to ~100; at 0.1 the per-step terms
@@ -135,6 +140,7 @@ class DQNConfig:
             (self.lr > 0, "lr must be > 0"),
             (0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction must be in (0, 1]"),
             (0.0 <= self.gamma <= 1.0, "gamma must be in [0, 1]"),
+            (self.n_step >= 1, "n_step must be >= 1"),
             (self.reward_scale > 0, "reward_scale must be > 0"),
             (self.timeout_penalty <= 0, "timeout_penalty must be <= 0 (a penalty)"),
             (self.huber_delta > 0, "huber_delta must be > 0"),

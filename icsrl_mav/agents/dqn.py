@@ -31,7 +31,7 @@ from icsrl_mav.agents.config import DQNConfig
 from icsrl_mav.agents.ensemble import warm_start
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.policy import epsilon_greedy, greedy_actions
-from icsrl_mav.agents.replay import ReplayBatch, ReplayBuffer
+from icsrl_mav.agents.replay import PLAIN, NStepWindow, ReplayBatch, ReplayBuffer, next_observations
 from icsrl_mav.agents.store import save_q_network
 from icsrl_mav.agents.trainlog import BestSnapshot, EpisodeWindow, TrainLog, postfix, run_logs
 from icsrl_mav.env import InfiltrationVectorEnv, MixedVectorEnv
@@ -46,11 +46,12 @@ def double_dqn_targets(
     rewards: torch.Tensor,
     next_obs: torch.Tensor,
     dones: torch.Tensor,
-    gamma: float,
+    gamma: float | torch.Tensor,
     double: bool = True,
 ) -> torch.Tensor:
     """TD targets ``(B,)``: ``r + gamma (1 - done) Q_target(s', a')`` with ``a'`` the online net's
-    argmax (double DQN; van Hasselt et al. 2016), or the target net's own max if not ``double``."""
+    argmax (double DQN; van Hasselt et al. 2016), or the target net's own max if not ``double``.
+    ``gamma``: one discount, or ``(B,)`` per transition (n-step returns: ``gamma^k``)."""
     with torch.no_grad():
         next_q_target = target(next_obs).q
         if double:
@@ -65,9 +66,8 @@ def td_loss(
     online: DuelingQNetwork, target: DuelingQNetwork, batch: ReplayBatch, config: DQNConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(Huber loss, Q of the taken actions ``(B,)``) of one batch."""
-    td_target = double_dqn_targets(
-        online, target, batch.rewards, batch.next_obs, batch.dones, config.gamma, config.double
-    )
+    gamma = config.gamma if batch.discounts is None else batch.discounts
+    td_target = double_dqn_targets(online, target, batch.rewards, batch.next_obs, batch.dones, gamma, config.double)
     q_taken = online(batch.obs).q.gather(1, batch.actions.unsqueeze(1)).squeeze(1)
     return F.huber_loss(q_taken, td_target, delta=config.huber_delta), q_taken
 
@@ -262,7 +262,12 @@ class DQNTrainer:
             self.record.init_from = warm_start(init_from, self.scenario, {".": online}, {".": self.layout})
         self.learner = QLearner(online, target, config)
         self.network = online
-        self.replay = ReplayBuffer(config.buffer_size, obs_size, seed=replay_seed, device=config.device)
+        self.replay = ReplayBuffer(
+            config.buffer_size, obs_size, seed=replay_seed, device=config.device, discounted=config.n_step > 1
+        )
+        self.n_step = None
+        if config.n_step > 1:
+            self.n_step = NStepWindow(config.n_step, config.gamma, config.num_envs, {PLAIN: obs_size}, 1)
         self.window = EpisodeWindow()
         self.losses: list[float] = []
         self.q_means: list[float] = []
@@ -299,10 +304,17 @@ class DQNTrainer:
         # Truncation (the time limit) is not terminal: only `terminated` becomes `done`, unless
         # the config makes the time limit a penalised end (`timeout_penalty`).
         next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
+        ended = terminated | truncated
         if config.timeout_penalty:
             rewards = rewards + config.timeout_penalty * truncated
-            terminated = terminated | truncated
-        self.replay.add_vector_step(self.obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
+            terminated = ended
+        if self.n_step is None:
+            self.replay.add_vector_step(self.obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
+        else:
+            true_next = {PLAIN: next_observations(next_obs, infos)}
+            done = terminated.astype(np.float32)
+            steps = self.n_step.push({PLAIN: self.obs}, actions, rewards * config.reward_scale, true_next, done, ended)
+            steps.store(self.replay)
         self.obs = next_obs
         self.record.vector_steps += 1
         self.record.env_steps += config.num_envs

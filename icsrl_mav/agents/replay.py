@@ -15,6 +15,10 @@ boundary.
 Only ``terminated`` is stored as ``done``: a truncated episode (the time limit) did not reach
 a terminal state, so its target still bootstraps from ``next_obs`` (the gymnasium contract).
 
+With ``n_step`` > 1 (:class:`NStepWindow`) a stored transition spans up to ``n`` steps of one
+row: ``(s_t, a_t, r_t + gamma r_{t+1} + ... , s_{t+k}, done, gamma^k)``, ``k = n`` or fewer where
+the episode ended first; its target bootstraps with the stored ``gamma^k`` instead of ``gamma``.
+
 Samplers pick the rows of a learner's batch: :class:`UniformSampler` (every learner from the
 whole replay) and :class:`LabelSampler` (learner ``k`` from the transitions labelled ``k``).
 """
@@ -51,6 +55,8 @@ class ReplayBatch:
     """``(B, obs_size)`` float32: the episode's last observation where it ended."""
     dones: torch.Tensor
     """``(B,)`` float32: 1 where the transition terminated (not where it was truncated)."""
+    discounts: torch.Tensor | None = None
+    """``(B,)`` float32 ``gamma^k`` of each n-step transition (None: one-step, the config's gamma)."""
 
 
 def next_observations(next_obs: np.ndarray, infos: Mapping[str, Any]) -> np.ndarray:
@@ -67,7 +73,8 @@ class ReplayBuffer:
     """``capacity`` transitions in preallocated numpy arrays; the oldest are overwritten first.
 
     ``obs_size``: the size of the one ``plain`` view, or ``{view: size}``. ``reward_columns``: rewards
-    per transition. Sampling draws from a generator seeded at construction.
+    per transition. ``discounted``: each transition also stores its bootstrap discount (n-step
+    returns). Sampling draws from a generator seeded at construction.
     """
 
     def __init__(
@@ -78,6 +85,7 @@ class ReplayBuffer:
         device: str = "cpu",
         *,
         reward_columns: int = 1,
+        discounted: bool = False,
     ) -> None:
         sizes = dict(obs_size) if isinstance(obs_size, Mapping) else {PLAIN: int(obs_size)}
         if capacity < 1 or reward_columns < 1 or not sizes or min(sizes.values()) < 1:
@@ -94,6 +102,7 @@ class ReplayBuffer:
         self.rewards = np.zeros((capacity, reward_columns), dtype=np.float32)
         self.dones = np.zeros(capacity, dtype=np.float32)
         self.labels = np.zeros(capacity, dtype=np.int64)
+        self.discounts = np.zeros(capacity, dtype=np.float32) if discounted else None
         self.rng = np.random.default_rng(seed)
         self.device = torch.device(device)
         self._pos = 0
@@ -110,14 +119,18 @@ class ReplayBuffer:
         next_obs: np.ndarray | Mapping[str, np.ndarray],
         terminated: np.ndarray,
         labels: np.ndarray | int = 0,
+        discounts: np.ndarray | None = None,
     ) -> None:
         """Store ``N`` transitions (one per row). ``obs`` / ``next_obs``: the ``plain`` view's
         ``(N, size)``, or ``{view: (N, size)}``; ``next_obs`` must already be the true successors (see
         :func:`next_observations`). ``rewards``: ``(N,)`` or ``(N, reward_columns)``;
-        ``terminated`` excludes truncation; ``labels``: ``(N,)``."""
+        ``terminated`` excludes truncation; ``labels``: ``(N,)``; ``discounts`` ``(N,)``: given
+        exactly when the buffer was built ``discounted``."""
         n = len(actions)
         if n > self.capacity:
             raise ConfigError(f"ReplayBuffer.add: {n} transitions exceed the capacity {self.capacity}")
+        if (discounts is None) != (self.discounts is None):
+            raise ConfigError("ReplayBuffer.add: discounts must be given exactly when the buffer is discounted")
         rows = (self._pos + np.arange(n)) % self.capacity
         obs_views, next_views = self._views(obs), self._views(next_obs)
         for view in self.obs:
@@ -127,6 +140,8 @@ class ReplayBuffer:
         self.rewards[rows] = np.reshape(rewards, (n, -1))
         self.dones[rows] = terminated
         self.labels[rows] = labels
+        if self.discounts is not None:
+            self.discounts[rows] = discounts
         self._pos = (self._pos + n) % self.capacity
         self._size = min(self._size + n, self.capacity)
 
@@ -160,6 +175,7 @@ class ReplayBuffer:
             rewards=put(self.rewards[idx, column]),
             next_obs=put(self.next_obs[view][idx]),
             dones=put(self.dones[idx]),
+            discounts=None if self.discounts is None else put(self.discounts[idx]),
         )
 
     def sample(self, batch_size: int, view: str = PLAIN, column: int = 0) -> ReplayBatch:
@@ -172,6 +188,110 @@ class ReplayBuffer:
         if len(self.obs) != 1:
             raise ConfigError(f"ReplayBuffer.add: one array given for the views {list(self.obs)}")
         return {PLAIN: obs}
+
+
+@dataclass(frozen=True)
+class NStepTransitions:
+    """The transitions an :class:`NStepWindow` completed on one vector step (``M`` rows, any order)."""
+
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    rewards: np.ndarray
+    """``(M, columns)`` discounted sums of up to ``n`` rewards."""
+    next_obs: dict[str, np.ndarray]
+    dones: np.ndarray
+    labels: np.ndarray
+    discounts: np.ndarray
+    """``(M,)`` ``gamma^k``, ``k`` the steps the transition spans."""
+
+    def store(self, replay: ReplayBuffer) -> None:
+        """Add them to ``replay`` (built ``discounted``)."""
+        if len(self.actions):
+            replay.add(self.obs, self.actions, self.rewards, self.next_obs, self.dones, self.labels, self.discounts)
+
+
+class NStepWindow:
+    """Each row's last ``n`` one-step transitions, held back until they make an n-step one.
+
+    :meth:`push` takes one vector step of ``rows`` one-step transitions and returns those it
+    completes: on a row with ``n`` held, the oldest becomes ``(s_t, a_t, sum_i gamma^i r_{t+i},
+    s_{t+n}, done_{t+n-1}, gamma^n)``; on a row whose episode ended (on any outcome: a truncated
+    one bootstraps from its last observation), every held transition is completed with the steps
+    left to the end (``gamma^k``, ``k <= n``) and the row starts empty. ``n`` = 1 passes each
+    transition through with ``gamma``. The rewards are summed in float64 and stored as float32.
+    Transitions still held when training stops are never stored.
+    """
+
+    def __init__(self, n: int, gamma: float, rows: int, obs_size: Mapping[str, int], reward_columns: int) -> None:
+        if n < 1 or rows < 1:
+            raise ConfigError(f"NStepWindow: n and rows must be >= 1, got {n}, {rows}")
+        self.n, self.gamma = int(n), float(gamma)
+        self.obs = {view: np.zeros((rows, n, size), np.float32) for view, size in obs_size.items()}
+        self.actions = np.zeros((rows, n), np.int64)
+        self.rewards = np.zeros((rows, n, reward_columns), np.float64)
+        self.labels = np.zeros((rows, n), np.int64)
+        self.held = np.zeros(rows, np.int64)
+        """Transitions held per row (0..n-1 between pushes)."""
+        self._powers = self.gamma ** np.arange(n)
+
+    def push(
+        self,
+        obs: Mapping[str, np.ndarray],
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: Mapping[str, np.ndarray],
+        dones: np.ndarray,
+        ended: np.ndarray,
+        labels: np.ndarray | int = 0,
+    ) -> NStepTransitions:
+        """One vector step (``next_obs`` the true successors, ``dones`` terminal, ``ended`` any end,
+        ``rewards`` ``(rows,)`` or ``(rows, columns)``); the n-step transitions it completes."""
+        rows = np.arange(len(self.held))
+        slot = self.held
+        for view, arr in self.obs.items():
+            arr[rows, slot] = obs[view]
+        self.actions[rows, slot] = actions
+        self.rewards[rows, slot] = np.reshape(rewards, (len(rows), -1))
+        self.labels[rows, slot] = labels
+        self.held = self.held + 1
+        ended = np.asarray(ended, dtype=bool)
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        full = np.flatnonzero((self.held == self.n) & ~ended)
+        if full.size:
+            returns = np.einsum("rnc,n->rc", self.rewards[full], self._powers)
+            parts.append((full, np.zeros(full.size, np.int64), returns, np.full(full.size, self.n)))
+        for row in np.flatnonzero(ended):
+            k = int(self.held[row])
+            returns = np.zeros((k, self.rewards.shape[2]))
+            tail = np.zeros(self.rewards.shape[2])
+            for i in range(k - 1, -1, -1):
+                tail = self.rewards[row, i] + self.gamma * tail
+                returns[i] = tail
+            parts.append((np.full(k, row), np.arange(k), returns, np.arange(k, 0, -1)))
+        out = self._gather(parts, next_obs, np.asarray(dones, np.float32))
+        if full.size:
+            for arr in (*self.obs.values(), self.actions, self.rewards, self.labels):
+                arr[full, :-1] = arr[full, 1:]
+            self.held[full] -= 1
+        self.held[ended] = 0
+        return out
+
+    def _gather(self, parts: list, next_obs: Mapping[str, np.ndarray], dones: np.ndarray) -> NStepTransitions:
+        """The transitions ``parts`` name: (rows, held slot, returns, steps spanned) each."""
+        if not parts:
+            row = slot = span = np.zeros(0, np.int64)
+            returns = np.zeros((0, self.rewards.shape[2]))
+        else:
+            row, slot, returns, span = (np.concatenate(p) for p in zip(*parts, strict=True))
+        return NStepTransitions(
+            obs={view: arr[row, slot] for view, arr in self.obs.items()},
+            actions=self.actions[row, slot],
+            rewards=returns.astype(np.float32),
+            next_obs={view: np.asarray(arr)[row] for view, arr in next_obs.items()},
+            dones=dones[row],
+            labels=self.labels[row, slot],
+            discounts=(self.gamma ** np.asarray(span, np.float64)).astype(np.float32),
+        )
 
 
 class Sampler(Protocol):
