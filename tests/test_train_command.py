@@ -161,3 +161,29 @@ def test_the_trainer_rewards_each_expert_with_its_own_weights() -> None:
     diffs = np.round(np.concatenate(diffs), 3)
     assert set(np.unique(diffs)) <= {0.0, -2.0, 200.0, 198.0}
     assert (diffs == -2.0).any()  # random flight meets a hostile: the changed penalty was paid
+
+
+def test_a_time_cost_is_paid_on_every_step_by_the_expert_given_it() -> None:
+    """``c_time`` (ours; 0 in the paper's reward): main's column lower by exactly the cost on every step,
+    ending steps included; the other columns and the logged total unchanged."""
+    import numpy as np
+
+    from icsrl_mav.agents.config import get_preset
+    from icsrl_mav.agents.ensemble_train import EnsembleTrainer
+    from icsrl_mav.agents.experts import EXPERTS, with_weights
+
+    config = get_preset("ci").replace(seed=3, num_envs=8)
+    profiles = [EXPERTS["nav"], with_weights("main", {"c_time": -0.5}), EXPERTS["eva"]]
+    changed = EnsembleTrainer(config, "static", profiles, intent=False, method="ca")
+    plain = EnsembleTrainer(config, "static", ["nav", "main", "eva"], intent=False, method="ca")
+    rng = np.random.default_rng(1)
+    ended = 0
+    for _ in range(300):
+        actions = rng.integers(0, len(plain.worlds.grid), size=config.num_envs)
+        a, b = changed.worlds.step(actions), plain.worlds.step(actions)
+        np.testing.assert_array_equal(a.rewards[:, [0, 2]], b.rewards[:, [0, 2]])
+        np.testing.assert_array_equal(a.total, b.total)
+        np.testing.assert_allclose((a.rewards[:, 1] - b.rewards[:, 1]) / config.reward_scale, -0.5, atol=1e-5)
+        ended += int(a.ended.sum())
+        changed.worlds.restart(a), plain.worlds.restart(b)
+    assert ended > 0  # the ending steps were among them

@@ -77,7 +77,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="EXPERT.FIELD=VALUE",
         help="ca, ics: change one reward weight of one expert (repeatable), e.g. --expert-weights eva.c_dest=300; "
-        "fields lambda_dis, c_dest, c_enemy, c_out, c_fail (docs/training.md); a run with --init must name the "
+        "fields lambda_dis, c_dest, c_enemy, c_out, c_fail, c_time (a per-step reward, ours; 0 by default) "
+        "(docs/training.md); a run with --init must name the "
         "weights its source was trained on",
     )
     p.add_argument(
@@ -243,7 +244,9 @@ def _check_init_weights(folder: Path, scenario: str, expert_weights: dict[str, d
     from icsrl_mav.checkpoint import read_meta
     from icsrl_mav.errors import CheckpointError, ConfigError
     from icsrl_mav.scenario import ScenarioMix, get_training_scenario
+    from icsrl_mav.world import RewardWeights
 
+    defaults = dataclasses.asdict(RewardWeights())
     run_scenario = get_training_scenario(scenario)
     # A mix's policy must serve every member (the warm start checks that); its first one names the folder.
     first = run_scenario.members[0] if isinstance(run_scenario, ScenarioMix) else run_scenario
@@ -260,10 +263,12 @@ def _check_init_weights(folder: Path, scenario: str, expert_weights: dict[str, d
             continue
         wanted = dataclasses.asdict(with_weights(name, expert_weights.get(name)).weights)
         for key, value in wanted.items():
-            if key in stored and stored[key] != value:
+            # A weight the record predates (c_time) was trained at the field's default.
+            was = stored.get(key, defaults[key])
+            if was != value:
                 raise ConfigError(
-                    f"--init {source}: its {name} expert was trained with {key}={stored[key]}, this run gives "
-                    f"{key}={value} (pass --expert-weights {name}.{key}={stored[key]} to keep its reward)"
+                    f"--init {source}: its {name} expert was trained with {key}={was}, this run gives "
+                    f"{key}={value} (pass --expert-weights {name}.{key}={was} to keep its reward)"
                 )
 
 

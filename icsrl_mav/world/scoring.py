@@ -59,7 +59,7 @@ class RewardWeights:
     R_nav = lambda_dis * (d_{t-1} - d_t) + I_goal * c_dest,
     R_threat = c_enemy * I[inside any detection radius],
     R_const = I_out * c_out + I_fail * c_fail,
-    R_total = R_nav + R_threat + R_const.
+    R_total = R_nav + R_threat + R_const (+ c_time on every step, ours; 0 in the paper's reward).
     """
 
     lambda_dis: float = 0.01
@@ -72,6 +72,10 @@ class RewardWeights:
     """Penalty on leaving the area (negative)."""
     c_fail: float = -100.0
     """Penalty when time under attack exceeds T_safe (negative)."""
+    c_time: float = 0.0
+    """Reward on every step, a time cost when negative (ours; 0 = the paper's reward, which has no
+    such term). Holding off a guarded target then costs something within the discount's horizon,
+    where a penalty at the time limit itself lies beyond it (docs/training.md)."""
 
     def nav(self, terms: RewardTerms) -> np.ndarray:
         return self.lambda_dis * terms.progress_m + self.c_dest * terms.goal
@@ -83,7 +87,8 @@ class RewardWeights:
         return self.c_out * terms.out + self.c_fail * terms.fail
 
     def total(self, terms: RewardTerms) -> np.ndarray:
-        return self.nav(terms) + self.threat(terms) + self.const(terms)
+        total = self.nav(terms) + self.threat(terms) + self.const(terms)
+        return total + self.c_time if self.c_time else total
 
 
 @dataclass(frozen=True)
