@@ -10,6 +10,7 @@ from icsrl_mav.agents.config import get_preset
 from icsrl_mav.agents.dqn import DQNTrainer, double_dqn_targets
 from icsrl_mav.agents.ensemble_train import EnsembleTrainer
 from icsrl_mav.agents.experts import EXPERTS
+from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.replay import PLAIN, NStepWindow
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.scenario import get_scenario
@@ -126,8 +127,6 @@ def test_a_transition_that_ends_the_episode_spans_only_the_steps_left() -> None:
 
 def test_the_target_bootstraps_with_each_transitions_own_discount() -> None:
     torch.manual_seed(0)
-    from icsrl_mav.agents.network import DuelingQNetwork
-
     online, target = DuelingQNetwork(3, 4, (8,)), DuelingQNetwork(3, 4, (8,))
     next_obs = torch.randn(5, 3)
     rewards, dones = torch.randn(5), torch.tensor([0.0, 0.0, 1.0, 0.0, 0.0])
