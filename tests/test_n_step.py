@@ -11,7 +11,7 @@ from icsrl_mav.agents.dqn import DQNTrainer, double_dqn_targets
 from icsrl_mav.agents.ensemble_train import EnsembleTrainer
 from icsrl_mav.agents.experts import EXPERTS
 from icsrl_mav.agents.network import DuelingQNetwork
-from icsrl_mav.agents.replay import PLAIN, NStepWindow
+from icsrl_mav.agents.replay import PLAIN, NStepWindow, ReplayBuffer
 from icsrl_mav.errors import ConfigError
 from icsrl_mav.scenario import get_scenario
 
@@ -162,3 +162,11 @@ def test_both_trainers_store_n_step_transitions_and_train() -> None:
 def test_n_step_below_one_is_refused() -> None:
     with pytest.raises(ConfigError, match="n_step must be >= 1"):
         CI.replace(n_step=0)
+
+
+def test_a_discounted_replay_refuses_a_transition_without_its_discount_and_the_other_way() -> None:
+    one = (np.zeros((1, 2), np.float32), np.zeros(1, np.int64), np.zeros(1), np.zeros((1, 2), np.float32), np.zeros(1))
+    with pytest.raises(ConfigError, match="discounts must be given exactly when"):
+        ReplayBuffer(4, 2, discounted=True).add(*one)
+    with pytest.raises(ConfigError, match="discounts must be given exactly when"):
+        ReplayBuffer(4, 2).add(*one, discounts=np.ones(1))
