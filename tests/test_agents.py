@@ -101,7 +101,7 @@ def _fill_until_episode_end(env: InfiltrationVectorEnv, rb: ReplayBuffer, steps:
     for _ in range(steps):
         actions = rng.integers(0, 15, env.num_envs)
         next_obs, rewards, terminated, truncated, infos = env.step(actions)
-        rb.add_vector_step(obs, actions, rewards, next_obs, terminated, infos)
+        rb.add(obs, actions, rewards, next_observations(next_obs, infos), terminated)
         if "_final_obs" in infos:
             return {"obs": next_obs, "terminated": terminated, "truncated": truncated, "infos": infos}
         obs = next_obs

@@ -31,7 +31,7 @@ from icsrl_mav.agents.config import DQNConfig
 from icsrl_mav.agents.ensemble import warm_start
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.policy import epsilon_greedy, greedy_actions
-from icsrl_mav.agents.replay import PLAIN, NStepWindow, ReplayBatch, ReplayBuffer, next_observations
+from icsrl_mav.agents.replay import PLAIN, ReplayBatch, make_replay, next_observations, store_step
 from icsrl_mav.agents.store import save_q_network
 from icsrl_mav.agents.trainlog import BestSnapshot, EpisodeWindow, TrainLog, postfix, run_logs
 from icsrl_mav.env import InfiltrationVectorEnv, MixedVectorEnv
@@ -262,12 +262,7 @@ class DQNTrainer:
             self.record.init_from = warm_start(init_from, self.scenario, {".": online}, {".": self.layout})
         self.learner = QLearner(online, target, config)
         self.network = online
-        self.replay = ReplayBuffer(
-            config.buffer_size, obs_size, seed=replay_seed, device=config.device, discounted=config.n_step > 1
-        )
-        self.n_step = None
-        if config.n_step > 1:
-            self.n_step = NStepWindow(config.n_step, config.gamma, config.num_envs, {PLAIN: obs_size}, 1)
+        self.replay, self.n_step = make_replay(config, {PLAIN: obs_size}, replay_seed, device=config.device)
         self.window = EpisodeWindow()
         self.losses: list[float] = []
         self.q_means: list[float] = []
@@ -304,17 +299,21 @@ class DQNTrainer:
         # Truncation (the time limit) is not terminal: only `terminated` becomes `done`, unless
         # the config makes the time limit a penalised end (`timeout_penalty`).
         next_obs, rewards, terminated, truncated, infos = self.env.step(actions)
-        ended = terminated | truncated
+        episode_end = terminated | truncated
         if config.timeout_penalty:
             rewards = rewards + config.timeout_penalty * truncated
-            terminated = ended
-        if self.n_step is None:
-            self.replay.add_vector_step(self.obs, actions, rewards * config.reward_scale, next_obs, terminated, infos)
-        else:
-            true_next = {PLAIN: next_observations(next_obs, infos)}
-            done = terminated.astype(np.float32)
-            steps = self.n_step.push({PLAIN: self.obs}, actions, rewards * config.reward_scale, true_next, done, ended)
-            steps.store(self.replay)
+            terminated = episode_end
+        true_next = {PLAIN: next_observations(next_obs, infos)}
+        store_step(
+            self.replay,
+            self.n_step,
+            {PLAIN: self.obs},
+            actions,
+            rewards * config.reward_scale,
+            true_next,
+            terminated,
+            episode_end,
+        )
         self.obs = next_obs
         self.record.vector_steps += 1
         self.record.env_steps += config.num_envs

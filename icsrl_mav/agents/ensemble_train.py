@@ -59,7 +59,7 @@ from icsrl_mav.agents.ensemble import (
 from icsrl_mav.agents.experts import ExpertProfile, get_expert
 from icsrl_mav.agents.network import DuelingQNetwork
 from icsrl_mav.agents.policy import clip_observations, epsilon_greedy
-from icsrl_mav.agents.replay import PLAIN, LabelSampler, NStepWindow, ReplayBuffer, Sampler, UniformSampler
+from icsrl_mav.agents.replay import PLAIN, LabelSampler, ReplayBuffer, Sampler, UniformSampler, make_replay, store_step
 from icsrl_mav.agents.store import save_q_network
 from icsrl_mav.agents.trainlog import BestSnapshot, EpisodeWindow, TrainLog, postfix, run_logs
 from icsrl_mav.errors import ConfigError
@@ -266,13 +266,7 @@ class EnsembleTrainer:
         self.learners = [QLearner(o, t, config) for o, t in zip(online, target, strict=True)]
         self.online = online
         self.team = [Expert(name, o, lay) for name, o, lay in zip(names, online, layouts, strict=True)]
-        sizes, columns = self.worlds.view_sizes(), len(self.team)
-        self.replay = ReplayBuffer(
-            config.buffer_size, sizes, seed=replay_seed, reward_columns=columns, discounted=config.n_step > 1
-        )
-        self.n_step = None
-        if config.n_step > 1:
-            self.n_step = NStepWindow(config.n_step, config.gamma, config.num_envs, sizes, columns)
+        self.replay, self.n_step = make_replay(config, self.worlds.view_sizes(), replay_seed, len(self.team))
         self.sampler = make_sampler(scheme, self.replay, config.batch_size, len(self.team))
 
         # What the log counts between its entries.
@@ -294,7 +288,9 @@ class EnsembleTrainer:
                 epsilon = config.epsilon(record.env_steps)
                 actions, winner = self.act(obs, epsilon)
                 step = self.worlds.step(actions)
-                self.store(obs, actions, step, winner)
+                store_step(
+                    self.replay, self.n_step, obs, actions, step.rewards, step.next_obs, step.dones, step.ended, winner
+                )
                 self.count(step, winner)
                 obs = self.worlds.restart(step)
                 # 3. Each expert: double-DQN updates on its own reward, batch by the scheme.
@@ -317,14 +313,6 @@ class EnsembleTrainer:
         advantage = q - value[:, :, None]
         n = len(actions)
         return actions, np.where(explore, advantage[np.arange(n), :, actions].argmax(axis=1), greedy.expert)
-
-    def store(self, obs: dict[str, np.ndarray], actions: np.ndarray, step: WorldStep, winner: np.ndarray) -> None:
-        """The step's transitions into the replay: one-step, or through the n-step window."""
-        if self.n_step is None:
-            self.replay.add(obs, actions, step.rewards, step.next_obs, step.dones, winner)
-        else:
-            done = self.n_step.push(obs, actions, step.rewards, step.next_obs, step.dones, step.ended, winner)
-            done.store(self.replay)
 
     def count(self, step: WorldStep, winner: np.ndarray) -> None:
         """The step in the counters, the returns and the log's interval statistics."""

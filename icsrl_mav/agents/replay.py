@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from icsrl_mav.agents.config import DQNConfig
 from icsrl_mav.errors import ConfigError
 
 PLAIN = "plain"
@@ -144,18 +145,6 @@ class ReplayBuffer:
             self.discounts[rows] = discounts
         self._pos = (self._pos + n) % self.capacity
         self._size = min(self._size + n, self.capacity)
-
-    def add_vector_step(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-        infos: Mapping[str, Any],
-    ) -> None:
-        """Store one step of the vector env as it returned it (substituting ``final_obs``)."""
-        self.add(obs, actions, rewards, next_observations(next_obs, infos), terminated)
 
     def uniform_indices(self, batch_size: int) -> np.ndarray:
         """``batch_size`` rows drawn uniformly from the stored ones (with replacement)."""
@@ -292,6 +281,40 @@ class NStepWindow:
             labels=self.labels[row, slot],
             discounts=(self.gamma ** np.asarray(span, np.float64)).astype(np.float32),
         )
+
+
+def make_replay(
+    config: DQNConfig,
+    obs_size: Mapping[str, int],
+    seed: np.random.SeedSequence,
+    reward_columns: int = 1,
+    device: str = "cpu",
+) -> tuple[ReplayBuffer, NStepWindow | None]:
+    """The replay of a run of ``config`` (batches on ``device``) and, with ``n_step`` > 1, the window
+    in front of it (None: one-step transitions go straight in, with no discount column)."""
+    n = config.n_step
+    replay = ReplayBuffer(config.buffer_size, obs_size, seed, device, reward_columns=reward_columns, discounted=n > 1)
+    window = NStepWindow(n, config.gamma, config.num_envs, obs_size, reward_columns) if n > 1 else None
+    return replay, window
+
+
+def store_step(
+    replay: ReplayBuffer,
+    window: NStepWindow | None,
+    obs: Mapping[str, np.ndarray],
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_obs: Mapping[str, np.ndarray],
+    dones: np.ndarray,
+    ended: np.ndarray,
+    labels: np.ndarray | int = 0,
+) -> None:
+    """One vector step into ``replay`` (``next_obs`` the true successors, ``dones`` terminal, ``ended``
+    any end): as it is, or the n-step transitions it completes through ``window``."""
+    if window is None:
+        replay.add(obs, actions, rewards, next_obs, dones, labels)
+    else:
+        window.push(obs, actions, rewards, next_obs, dones, ended, labels).store(replay)
 
 
 class Sampler(Protocol):
