@@ -128,6 +128,10 @@ class DQNConfig:
     keep_best: bool = True
     """Ship the networks of the best monitoring evaluation (highest SR, then fewest exposures)
     rather than the last ones (ours: runs can collapse late; the record names the pick)."""
+    keep_best_exposure_cost: float = 0.0
+    """SR given up per exposure per episode when ``keep_best`` ranks the evaluations: it keeps the
+    highest ``eval_sr - cost * eval_aec``, then the fewest exposures (ours; 0 = highest SR first;
+    0.1: an AEC of 0.1 costs one point of SR)."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -153,6 +157,7 @@ class DQNConfig:
             (len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1, "hidden_sizes must be positive"),
             (self.torch_threads >= 1, "torch_threads must be >= 1"),
             (self.eval_interval >= 1 and self.eval_episodes >= 0, "eval_interval >= 1, eval_episodes >= 0"),
+            (self.keep_best_exposure_cost >= 0, "keep_best_exposure_cost must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:

@@ -147,16 +147,24 @@ def postfix(recent_success: Sequence[bool], last: dict[str, Any], epsilon: float
 
 
 class BestSnapshot:
-    """The networks of the best monitoring evaluation so far: highest ``eval_sr``, then lowest ``eval_aec``."""
+    """The networks of the best monitoring evaluation so far: highest ``eval_sr - exposure_cost *
+    eval_aec`` (``DQNConfig.keep_best_exposure_cost``; 0: highest SR), then lowest ``eval_aec``."""
 
-    def __init__(self, enabled: bool = True) -> None:
+    def __init__(self, enabled: bool = True, exposure_cost: float = 0.0) -> None:
         self.enabled = enabled
+        self.exposure_cost = exposure_cost
         self.entry: dict[str, Any] | None = None
         self._states: list[dict[str, torch.Tensor]] | None = None
 
-    @staticmethod
-    def score(entry: dict[str, Any]) -> tuple[float, float]:
-        return (float(entry["eval_sr"]), -float(entry.get("eval_aec") or 0.0))
+    def score(self, entry: dict[str, Any]) -> tuple[float, float]:
+        aec = float(entry.get("eval_aec") or 0.0)
+        return (float(entry["eval_sr"]) - self.exposure_cost * aec, -aec)
+
+    @property
+    def rule(self) -> str:
+        if not self.exposure_cost:
+            return "best monitoring eval_sr, then lowest eval_aec"
+        return f"best monitoring eval_sr - {self.exposure_cost:g} * eval_aec, then lowest eval_aec"
 
     def offer(self, entry: dict[str, Any], networks: Sequence[torch.nn.Module]) -> bool:
         """Keep a copy of ``networks`` if ``entry`` (with ``eval_sr``) beats the best so far."""
@@ -179,7 +187,7 @@ class BestSnapshot:
         for network, state in zip(networks, self._states, strict=True):
             network.load_state_dict(state)
         pick = {k: v for k, v in self.entry.items() if k.startswith("eval") and not isinstance(v, dict)}
-        record = {"rule": "best monitoring eval_sr, then lowest eval_aec", "env_steps": self.entry["env_steps"], **pick}
+        record = {"rule": self.rule, "env_steps": self.entry["env_steps"], **pick}
         if last is not None:
             record["last"] = {"env_steps": last["env_steps"]} | {
                 k: v for k, v in last.items() if k.startswith("eval") and not isinstance(v, dict)
@@ -197,7 +205,7 @@ def run_logs(
     progress: bool,
 ) -> tuple[BestSnapshot, TrainLog]:
     """A run's best snapshot (``config.keep_best``, needs monitoring episodes) and its log."""
-    best = BestSnapshot(config.keep_best and config.eval_episodes > 0)
+    best = BestSnapshot(config.keep_best and config.eval_episodes > 0, config.keep_best_exposure_cost)
     log = TrainLog(
         jsonl=jsonl,
         csv_path=csv_path,
