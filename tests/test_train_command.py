@@ -84,6 +84,41 @@ def test_init_starts_from_the_stored_networks_and_records_where_from(method: str
     assert fresh["init_from"] is None and "stages" not in fresh
 
 
+def _log(folder: Path) -> list[dict]:
+    """The run's log lines without their wall times (which differ between any two runs)."""
+    lines = [json.loads(line) for line in (folder / "train_log.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in e.items() if k != "wall_s"} for e in lines]
+
+
+@pytest.mark.parametrize("method", ["ddqn", "ics"])
+def test_eval_at_start_scores_the_starting_networks_and_changes_nothing_else(
+    method: str, tmp_path: Path, capsys
+) -> None:
+    base = ["train", "--method", method, "--scenario", "static", "--preset", "ci", "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--seed", "1", "--set", "total_env_steps=400"]) == 0
+    stage = [*base, "--init", str(tmp_path / "a"), "--seed", "2", "--set", "total_env_steps=400"]
+    stage += ["--set", "eval_interval=200", "--set", "eval_episodes=4"]
+    # Frozen (no update): the networks at 0, 200 and 400 steps are the starting ones, so every
+    # evaluation scores the same, and keep_best keeps the first of the tie, the one at step 0.
+    frozen = ["--set", "learning_starts=100000", "--set", "eval_at_start=true"]
+    assert main([*stage, *frozen, "--out", str(tmp_path / "f")]) == 0
+    log = _log(tmp_path / "f")
+    assert [e["env_steps"] for e in log] == [0, 200, 400]
+    assert len({(e["eval_sr"], e["eval_aec"]) for e in log}) == 1
+    record = json.loads((tmp_path / "f" / "training_record.json").read_text())
+    assert record["selected"]["env_steps"] == 0
+    # Learning: the extra evaluation at step 0 leaves the rest of the run as it was without it.
+    assert main([*stage, "--set", "eval_at_start=true", "--out", str(tmp_path / "b")]) == 0
+    assert main([*stage, "--out", str(tmp_path / "c")]) == 0
+    with_start, without = _log(tmp_path / "b"), _log(tmp_path / "c")
+    assert with_start[0]["env_steps"] == 0 and with_start[1:] == without
+    picked = {run: json.loads((tmp_path / run / "training_record.json").read_text())["selected"] for run in "bc"}
+    if picked["b"]["env_steps"] == picked["c"]["env_steps"]:
+        for sub in ["."] if method == "ddqn" else ["nav", "main", "eva"]:
+            b, c = (_tensors(tmp_path / run / sub) for run in "bc")
+            assert all((b[k] == c[k]).all() for k in b)
+
+
 def test_init_names_what_does_not_match(tmp_path: Path, capsys) -> None:
     base = ["train", "--scenario", "static", "--preset", "ci", "--no-progress", "--set", "total_env_steps=200"]
     assert main([*base, "--method", "ca", "--out", str(tmp_path / "ca")]) == 0

@@ -128,6 +128,11 @@ class DQNConfig:
     keep_best: bool = True
     """Ship the networks of the best monitoring evaluation (highest SR, then fewest exposures)
     rather than the last ones (ours: runs can collapse late; the record names the pick)."""
+    eval_at_start: bool = False
+    """Evaluate the starting networks too, before the first step, so that with ``--init`` the
+    networks a stage starts from stay a ``keep_best`` candidate and a polishing stage cannot ship
+    worse ones than it began with on the monitor (ours; off: the first evaluation at
+    ``eval_interval``)."""
     keep_best_exposure_cost: float = 0.0
     """SR given up per exposure per episode when ``keep_best`` ranks the evaluations: it keeps the
     highest ``eval_sr - cost * eval_aec``, then the fewest exposures (ours; 0 = highest SR first;

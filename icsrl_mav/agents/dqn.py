@@ -273,6 +273,8 @@ class DQNTrainer:
         best, log = run_logs(config, "train-dqn", **self.logs)
         with log:
             next_log = config.eval_interval
+            if config.eval_at_start:  # 1b. The starting networks, a candidate of keep_best too.
+                self.log_interval(best, log)
             while not config.finished(record.env_steps, record.episodes):
                 # 2. Epsilon-greedy per row, one env step, store the true transitions.
                 epsilon = config.epsilon(record.env_steps)

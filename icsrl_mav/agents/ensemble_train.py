@@ -283,6 +283,8 @@ class EnsembleTrainer:
         best, log = run_logs(config, f"train-{self.method}", **self.logs)
         with log:
             next_log = config.eval_interval
+            if config.eval_at_start:  # 1b. The starting networks, a candidate of keep_best too.
+                self.log_interval(best, log)
             while not config.finished(record.env_steps, record.episodes):
                 # 2. The ensemble acts (epsilon-greedy per row); the worlds step; store; restart.
                 epsilon = config.epsilon(record.env_steps)
