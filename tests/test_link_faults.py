@@ -51,6 +51,9 @@ SUCCESS_RATE_TOLERANCE = 0.05
 FLY = [sys.executable, "-m", "icsrl_mav", "fly"]
 SIM = [sys.executable, "-m", "sim_vehicle"]
 WALL_CAP_S = 180.0
+MISSION_SEED = 1
+"""A mission the shipped ``ics`` policy flies to success on a clean link (of seeds 0-7, all but 2
+succeed with the policy shipped on 2026-12-25); the tests that need a whole mission fly it."""
 
 
 @dataclass
@@ -217,8 +220,8 @@ def test_one_lost_ep_t_s_frame_no_longer_ends_a_mission() -> None:
     def lose_one(proxy: FaultProxy) -> None:
         proxy.lose(named_value("ep_t_s"), count=1, skip=30)  # one, 30 s into the episode
 
-    lossy = fly_through(2, prepare=lose_one)
-    clean = fly_through(2)
+    lossy = fly_through(MISSION_SEED, prepare=lose_one)
+    clean = fly_through(MISSION_SEED)
     assert lossy.proxy is not None and lossy.proxy.stats.lost_by_match == 1
     assert lossy.result.exit_code == clean.result.exit_code == EXIT_SUCCESS, (lossy.result.summary(), lossy.said)
     carried = [r.episode_carried_s for r in lossy.result.records if r.episode_carried_s]
@@ -267,9 +270,9 @@ def test_twenty_ics_missions_with_five_percent_frame_loss_succeed_within_five_po
 def test_late_and_reordered_frames_keep_a_mission_flying() -> None:
     """Delays, jitter, reordering and duplicates: the mission flies to a scenario outcome. Which one
     is not fixed: the delays are wall time, so which frames a lockstep step's answer overtakes
-    depends on the machine's load (seed 2 mostly succeeds; one full-suite run at load ~3.5 was shot down)."""
+    depends on the machine's load."""
     faults = Faults(delay_s=0.002, jitter_s=0.02, reorder=0.05, reorder_s=0.03, duplicate=0.05)
-    flight = fly_through(2, faults)
+    flight = fly_through(MISSION_SEED, faults)
     r = flight.result
     assert r.exit_code != EXIT_BAD_ARGS and r.outcome in ("success", "shot_down", "timeout", "out_of_area"), (
         r.summary(),
@@ -341,7 +344,7 @@ def _cut_at_first_progress(duration_s: float) -> Callable[[str, FaultProxy], Non
 
 def test_a_three_second_cut_resumes_the_mission() -> None:
     t0 = time.perf_counter()
-    flight = fly_through(2, on_say=_cut_at_first_progress(3.0))
+    flight = fly_through(MISSION_SEED, on_say=_cut_at_first_progress(3.0))
     r = flight.result
     assert flight.proxy is not None
     assert r.link_drops == 1 and flight.proxy.accepted == 2, (r.summary(), flight.proxy.stats)
@@ -354,7 +357,7 @@ def test_a_three_second_cut_resumes_the_mission() -> None:
 
 
 def test_a_permanent_cut_ends_with_exit_3_and_the_vehicle_holding() -> None:
-    flight = fly_through(2, on_say=_cut_at_first_progress(math.inf), link_lost_s=2.0, check_hold=True)
+    flight = fly_through(MISSION_SEED, on_say=_cut_at_first_progress(math.inf), link_lost_s=2.0, check_hold=True)
     r = flight.result
     assert r.exit_code == EXIT_LINK_LOST and r.outcome == "link_lost", r.summary()
     after = flight.vehicle_after
