@@ -73,8 +73,12 @@ class MavproxyStation:
             self.proc.wait()
 
 
-def assert_sees_the_mission(said: str, names: tuple[str, ...] = ("ics_a", "ics_w", "ics_exp", "ep_t_s")) -> None:
-    """MAVProxy listed ADSB contacts (the hostiles) and the named values ``names``."""
-    assert "ADSB_VEHICLE {ICAO_address" in said and "callsign : HOST" in said, said[-3000:]
+def assert_sees_the_mission(
+    said: str, names: tuple[str, ...] = ("ics_a", "ics_w", "ics_exp", "ep_t_s"), *, hostiles: bool = True
+) -> None:
+    """MAVProxy listed the named values ``names`` and, if the mission's sensor saw ``hostiles``,
+    ADSB contacts (the hostiles), else none."""
+    contacts = "ADSB_VEHICLE {ICAO_address" in said and "callsign : HOST" in said
+    assert contacts == hostiles, f"ADSB contacts listed: {contacts}, hostiles seen: {hostiles}\n{said[-3000:]}"
     for name in names:
         assert f"name : {name}," in said, said[-3000:]

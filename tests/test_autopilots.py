@@ -215,7 +215,11 @@ def test_px4_sih_flies_two_ics_missions_in_a_row_the_second_after_a_land(
         )  # fmt: skip
         gcs.ask_what_it_sees()
         time.sleep(3.0)
-        assert_sees_the_mission(gcs.output())
+        # ADSB contacts only where the sensor saw a hostile (whether it does depends on the path
+        # flown); the station lists them if and only if the mission's decisions saw one.
+        decisions = (tmp_path / "second" / "decisions.jsonl").read_text().splitlines()
+        saw = any(json.loads(line)["hostiles"] for line in decisions)
+        assert_sees_the_mission(gcs.output(), hostiles=saw)
     assert "took off to 50 m" in said and "PX4 in OFFBOARD" in said, said
     # it flew its own mission from where it stood, not a finished one: the target was not at hand
     assert second["mission_time_s"] > 60 and second["decisions"] > 60, second

@@ -51,7 +51,7 @@ SUCCESS_RATE_TOLERANCE = 0.05
 FLY = [sys.executable, "-m", "icsrl_mav", "fly"]
 SIM = [sys.executable, "-m", "sim_vehicle"]
 WALL_CAP_S = 180.0
-MISSION_SEED = 1
+MISSION_SEED = 0
 """A mission the shipped ``ics`` policy flies to success on a clean link (of seeds 0-7, all but 2
 succeed with the policy shipped on 2026-12-25); the tests that need a whole mission fly it."""
 
@@ -378,7 +378,7 @@ def test_a_port_that_accepts_then_resets_is_a_lost_link_without_a_traceback() ->
 
 
 def test_a_reset_mid_mission_reconnects_without_a_traceback(tmp_path: Path) -> None:
-    with VehicleProcess(SIM, "--lockstep", "--seed", "2") as vehicle, FaultProxy(vehicle.port) as proxy:
+    with VehicleProcess(SIM, "--lockstep", "--seed", str(MISSION_SEED)) as vehicle, FaultProxy(vehicle.port) as proxy:
         proc = subprocess.Popen(
             [*FLY, "--connect", proxy.address, "--method", "ics", "--json", str(tmp_path / "s.json")],
             stdout=subprocess.PIPE,

@@ -14,7 +14,8 @@ What a seed reproduces:
   ``static``, with NumPy's and torch's AVX2 kernels and again without them (the same numbers
   both times): 6 of the 10 cells equal episode for episode (every return), the other 4 with 8-91
   episodes on another path but at most 1 successful episode and 4 exposure events apart (ics
-  ``static``: 959 against 958 successes, 113 against 115 exposure events).
+  ``static``, the one-step policy shipped before 2026-12-25: 959 against 958 successes, 113
+  against 115 exposure events). The committed report is now this CPU's (an EPYC without AVX-512).
 
 This test re-runs one cell of the report in full, ICS-RL on ``static`` (1000 episodes, seed 0:
 the product's method, on a cell that differs between CPUs), whatever SIMD level it runs on;
