@@ -53,7 +53,9 @@ SIM = [sys.executable, "-m", "sim_vehicle"]
 WALL_CAP_S = 180.0
 MISSION_SEED = 0
 """A mission the shipped ``ics`` policy flies to success on a clean link (of seeds 0-7, all but 2
-succeed with the policy shipped on 2026-12-25); the tests that need a whole mission fly it."""
+succeed with the policy shipped on 2026-12-25); the tests that need a whole mission fly it. Not 1:
+there the mission with one lost ``ep_t_s`` frame ends a step before the clean one (its decisions
+part from the clean run's at 133 s, long after the lost frame at 30 s; not traced yet)."""
 
 
 @dataclass
