@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from icsrl_mav.agents.curves import read_log
 from icsrl_mav.cli import main
 from icsrl_mav.commands.train import parse_overrides
 from icsrl_mav.errors import ConfigError
@@ -86,8 +87,7 @@ def test_init_starts_from_the_stored_networks_and_records_where_from(method: str
 
 def _log(folder: Path) -> list[dict]:
     """The run's log lines without their wall times (which differ between any two runs)."""
-    lines = [json.loads(line) for line in (folder / "train_log.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in e.items() if k != "wall_s"} for e in lines]
+    return [{k: v for k, v in e.items() if k != "wall_s"} for e in read_log(folder / "train_log.jsonl")]
 
 
 @pytest.mark.parametrize("method", ["ddqn", "ics"])
