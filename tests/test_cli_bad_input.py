@@ -58,6 +58,7 @@ CASES: list[tuple[list[str], list[str], bool]] = [
     ([*TRAIN_CA, "--expert-weights", "eva.c_out=5"], ["--expert-weights", "c_out must be <= 0"], SUB),
     ([*TRAIN_CA, "--expert-weights", "nav.c_dest=-5"], ["--expert-weights", "c_dest must be >= 0"], False),
     ([*TRAIN_CA, "--expert-weights", "main.c_time=0.1"], ["--expert-weights", "c_time must be <= 0"], False),
+    ([*TRAIN_CA, "--expert-weights", "eva.c_event=3"], ["--expert-weights", "c_event must be <= 0"], False),
     ([*TRAIN, "--set", "n_step=0"], ["n_step must be >= 1"], False),
     ([*TRAIN, "--set", "keep_best_exposure_cost=-0.1"], ["keep_best_exposure_cost must be >= 0"], False),
     # icsrl train-intent

@@ -222,3 +222,33 @@ def test_a_time_cost_is_paid_on_every_step_by_the_expert_given_it() -> None:
         ended += int(a.ended.sum())
         changed.worlds.restart(a), plain.worlds.restart(b)
     assert ended > 0  # the ending steps were among them
+
+
+def test_an_exposure_event_cost_is_paid_on_the_steps_that_aec_counts() -> None:
+    """``c_event`` (ours; 0 in the paper's reward): main's column lower by exactly the cost on the
+    steps where the world's exposure-event count rises (an event starts), and only there; the other
+    columns and the logged total unchanged."""
+    import numpy as np
+
+    from icsrl_mav.agents.config import get_preset
+    from icsrl_mav.agents.ensemble_train import EnsembleTrainer
+    from icsrl_mav.agents.experts import EXPERTS, with_weights
+
+    config = get_preset("ci").replace(seed=3, num_envs=8)
+    profiles = [EXPERTS["nav"], with_weights("main", {"c_event": -20.0}), EXPERTS["eva"]]
+    changed = EnsembleTrainer(config, "static", profiles, intent=False, method="ca")
+    plain = EnsembleTrainer(config, "static", ["nav", "main", "eva"], intent=False, method="ca")
+    rng = np.random.default_rng(1)
+    events = 0
+    for _ in range(300):
+        actions = rng.integers(0, len(plain.worlds.grid), size=config.num_envs)
+        before = changed.worlds.world.exposure_events.copy()
+        a, b = changed.worlds.step(actions), plain.worlds.step(actions)
+        started = changed.worlds.world.exposure_events - before
+        np.testing.assert_array_equal(a.rewards[:, [0, 2]], b.rewards[:, [0, 2]])
+        np.testing.assert_array_equal(a.total, b.total)
+        diff = (a.rewards[:, 1] - b.rewards[:, 1]) / config.reward_scale
+        np.testing.assert_allclose(diff, -20.0 * started, atol=1e-5)
+        events += int(started.sum())
+        changed.worlds.restart(a), plain.worlds.restart(b)
+    assert events > 0  # random flight enters detection: the cost was paid

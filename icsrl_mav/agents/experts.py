@@ -71,7 +71,7 @@ def get_expert(name: str) -> ExpertProfile:
 
 WEIGHT_FIELDS = tuple(f.name for f in dataclasses.fields(RewardWeights))
 """The reward weights an expert's profile sets (``--expert-weights EXPERT.FIELD=VALUE``)."""
-PENALTIES = ("c_enemy", "c_out", "c_fail", "c_time")
+PENALTIES = ("c_enemy", "c_out", "c_fail", "c_time", "c_event")
 """Weights that must stay <= 0 (penalties); the others (progress, goal) must stay >= 0."""
 
 

@@ -77,7 +77,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="EXPERT.FIELD=VALUE",
         help="ca, ics: change one reward weight of one expert (repeatable), e.g. --expert-weights eva.c_dest=300; "
-        "fields lambda_dis, c_dest, c_enemy, c_out, c_fail, c_time (a per-step reward, ours; 0 by default) "
+        "fields lambda_dis, c_dest, c_enemy, c_out, c_fail, c_time (a per-step reward, ours; 0 by default), "
+        "c_event (a reward on the step an exposure event starts, ours; 0 by default) "
         "(docs/training.md); a run with --init must name the "
         "weights its source was trained on",
     )
@@ -263,7 +264,7 @@ def _check_init_weights(folder: Path, scenario: str, expert_weights: dict[str, d
             continue
         wanted = dataclasses.asdict(with_weights(name, expert_weights.get(name)).weights)
         for key, value in wanted.items():
-            # A weight the record predates (c_time) was trained at the field's default.
+            # A weight the record predates (c_time, c_event) was trained at the field's default.
             was = stored.get(key, defaults[key])
             if was != value:
                 raise ConfigError(

@@ -36,13 +36,15 @@ class RewardTerms:
     ``progress_m`` is ``d_{t-1} - d_t`` (metres closer to the target; after a target
     relocation ``d_{t-1}`` is measured to the new target, so a jump is not rewarded).
     The others are 0/1 indicators: ``goal`` (entered the target radius), ``threat`` (inside
-    some hostile's detection radius), ``out`` (left the area), ``fail`` (time under attack
-    exceeded T_safe).
+    some hostile's detection radius), ``event`` (an exposure event starts: exposed on this step
+    and not on the one before, what AEC counts), ``out`` (left the area), ``fail`` (time under
+    attack exceeded T_safe).
     """
 
     progress_m: np.ndarray
     goal: np.ndarray
     threat: np.ndarray
+    event: np.ndarray
     out: np.ndarray
     fail: np.ndarray
 
@@ -57,7 +59,7 @@ class RewardWeights:
     """The paper's reward constants; one instance per expert.
 
     R_nav = lambda_dis * (d_{t-1} - d_t) + I_goal * c_dest,
-    R_threat = c_enemy * I[inside any detection radius],
+    R_threat = c_enemy * I[inside any detection radius] (+ c_event * I[an exposure event starts], ours),
     R_const = I_out * c_out + I_fail * c_fail,
     R_total = R_nav + R_threat + R_const (+ c_time on every step, ours; 0 in the paper's reward).
     """
@@ -76,12 +78,17 @@ class RewardWeights:
     """Reward on every step, a time cost when negative (ours; 0 = the paper's reward, which has no
     such term). Holding off a guarded target then costs something within the discount's horizon,
     where a penalty at the time limit itself lies beyond it (docs/training.md)."""
+    c_event: float = 0.0
+    """Penalty on the step an exposure event starts (ours; 0 = the paper's reward, whose exposure
+    penalty is per exposed step). AEC counts events, not steps: a brief graze of a detection radius
+    costs one step's ``c_enemy`` but a whole event on the metric (docs/training.md)."""
 
     def nav(self, terms: RewardTerms) -> np.ndarray:
         return self.lambda_dis * terms.progress_m + self.c_dest * terms.goal
 
     def threat(self, terms: RewardTerms) -> np.ndarray:
-        return self.c_enemy * terms.threat
+        threat = self.c_enemy * terms.threat
+        return threat + self.c_event * terms.event if self.c_event else threat
 
     def const(self, terms: RewardTerms) -> np.ndarray:
         return self.c_out * terms.out + self.c_fail * terms.fail
@@ -155,13 +162,20 @@ def settle_outcomes(
 
 
 def reward_terms(
-    progress_m: np.ndarray, exposed: np.ndarray, out: np.ndarray, fail: np.ndarray, success: np.ndarray
+    progress_m: np.ndarray,
+    exposed: np.ndarray,
+    was_exposed: np.ndarray,
+    out: np.ndarray,
+    fail: np.ndarray,
+    success: np.ndarray,
 ) -> RewardTerms:
-    """The step's :class:`RewardTerms`; the goal bonus is paid only on a step without failure."""
+    """The step's :class:`RewardTerms` (``was_exposed``: the step before's exposed mask); the goal
+    bonus is paid only on a step without failure."""
     return RewardTerms(
         progress_m=progress_m,
         goal=(success & ~out & ~fail).astype(float),
         threat=exposed.astype(float),
+        event=(exposed & ~was_exposed).astype(float),
         out=out.astype(float),
         fail=fail.astype(float),
     )
