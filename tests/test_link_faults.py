@@ -54,8 +54,11 @@ WALL_CAP_S = 180.0
 MISSION_SEED = 0
 """A mission the shipped ``ics`` policy flies to success on a clean link (of seeds 0-7, all but 2
 succeed with the policy shipped on 2026-12-25); the tests that need a whole mission fly it. Not 1:
-there the mission with one lost ``ep_t_s`` frame ends a step before the clean one (its decisions
-part from the clean run's at 133 s, long after the lost frame at 30 s; not traced yet)."""
+there the mission with one lost ``ep_t_s`` frame ends a step before the clean one. Traced: the
+decision whose report was lost waits ``EPISODE_WAIT_S`` (0.3 s) for it, the vehicle flies the
+old plan that much longer, and the two flights stay ~2 m apart from then on (the same commands,
+the same episode times); on seed 1 a decision near a boundary of the action grid parts at 131 s,
+on seed 0 not before the mission ends."""
 
 
 @dataclass
