@@ -57,8 +57,8 @@ succeed with the policy shipped on 2026-12-25); the tests that need a whole miss
 there the mission with one lost ``ep_t_s`` frame ends a step before the clean one. Traced: the
 decision whose report was lost waits ``EPISODE_WAIT_S`` (0.3 s) for it, the vehicle flies the
 old plan that much longer, and the two flights stay ~2 m apart from then on (the same commands,
-the same episode times); on seed 1 a decision near a boundary of the action grid parts at 131 s,
-on seed 0 not before the mission ends."""
+the same episode times); on seed 1 a decision near a boundary of the action grid parts at 131 s and the mission ends
+a step early, on seed 0 at 211 s with the same end."""
 
 
 @dataclass
