@@ -198,19 +198,26 @@ def test_the_trainer_rewards_each_expert_with_its_own_weights() -> None:
     assert (diffs == -2.0).any()  # random flight meets a hostile: the changed penalty was paid
 
 
-def test_a_time_cost_is_paid_on_every_step_by_the_expert_given_it() -> None:
-    """``c_time`` (ours; 0 in the paper's reward): main's column lower by exactly the cost on every step,
-    ending steps included; the other columns and the logged total unchanged."""
-    import numpy as np
-
+def _main_weight_changed(weights: dict[str, float]):
+    """A ``ci`` config and two ``ca`` trainers on ``static`` (seed 3, 8 worlds): one whose ``main``
+    expert has ``weights`` changed, one with the stock profiles."""
     from icsrl_mav.agents.config import get_preset
     from icsrl_mav.agents.ensemble_train import EnsembleTrainer
     from icsrl_mav.agents.experts import EXPERTS, with_weights
 
     config = get_preset("ci").replace(seed=3, num_envs=8)
-    profiles = [EXPERTS["nav"], with_weights("main", {"c_time": -0.5}), EXPERTS["eva"]]
+    profiles = [EXPERTS["nav"], with_weights("main", weights), EXPERTS["eva"]]
     changed = EnsembleTrainer(config, "static", profiles, intent=False, method="ca")
     plain = EnsembleTrainer(config, "static", ["nav", "main", "eva"], intent=False, method="ca")
+    return config, changed, plain
+
+
+def test_a_time_cost_is_paid_on_every_step_by_the_expert_given_it() -> None:
+    """``c_time`` (ours; 0 in the paper's reward): main's column lower by exactly the cost on every step,
+    ending steps included; the other columns and the logged total unchanged."""
+    import numpy as np
+
+    config, changed, plain = _main_weight_changed({"c_time": -0.5})
     rng = np.random.default_rng(1)
     ended = 0
     for _ in range(300):
@@ -230,14 +237,7 @@ def test_an_exposure_event_cost_is_paid_on_the_steps_that_aec_counts() -> None:
     columns and the logged total unchanged."""
     import numpy as np
 
-    from icsrl_mav.agents.config import get_preset
-    from icsrl_mav.agents.ensemble_train import EnsembleTrainer
-    from icsrl_mav.agents.experts import EXPERTS, with_weights
-
-    config = get_preset("ci").replace(seed=3, num_envs=8)
-    profiles = [EXPERTS["nav"], with_weights("main", {"c_event": -20.0}), EXPERTS["eva"]]
-    changed = EnsembleTrainer(config, "static", profiles, intent=False, method="ca")
-    plain = EnsembleTrainer(config, "static", ["nav", "main", "eva"], intent=False, method="ca")
+    config, changed, plain = _main_weight_changed({"c_event": -20.0})
     rng = np.random.default_rng(1)
     events = 0
     for _ in range(300):
