@@ -248,16 +248,16 @@ class World:
         self.t_s += dt_s
         self.steps += 1
         self._hostiles.squared_distance(self.pos, out=self._d2)
-        was_exposed = self.prev_exposed
-        self.prev_exposed = exposed = accumulate_exposure(
+        exposed, started = accumulate_exposure(
             c,
             self._d2.min(axis=0),
             dt_s,
-            was_exposed,
+            self.prev_exposed,
             self.attack_time_s,
             self.exposure_time_s,
             self.exposure_events,
         )
+        self.prev_exposed = exposed
 
         relocated = draw_relocations(c, self.rng, self.centre, dt_s)
         if relocated is not None:
@@ -274,7 +274,7 @@ class World:
         success = dist < c.success_radius_m
         settle_outcomes(self.outcome, out, fail, success, self.steps, c.max_steps)
         self._sensor.measure(self._d2, self._hostiles, self.rng)
-        return reward_terms(progress, exposed, was_exposed, out, fail, success)
+        return reward_terms(progress, exposed, started, out, fail, success)
 
     # ------------------------------------------------------------------------------------
     # observations and statistics

@@ -119,19 +119,21 @@ def accumulate_exposure(
     attack_time_s: np.ndarray,
     exposure_time_s: np.ndarray,
     exposure_events: np.ndarray,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """One step of exposure accounting from the squared distance to the nearest hostile ``(N,)``.
 
     Adds ``dt_s`` to ``attack_time_s`` / ``exposure_time_s`` where under attack / exposed and
     counts an exposure event where exposed now but not in ``prev_exposed`` (all in place).
-    Returns the new exposed mask (the caller's next ``prev_exposed``).
+    Returns the new exposed mask (the caller's next ``prev_exposed``) and the mask of the events
+    counted (``RewardTerms.event``).
     """
     exposed = d2_min < config.detect_radius_m**2
     attacked = d2_min < config.attack_radius_m**2
     attack_time_s += dt_s * attacked
     exposure_time_s += dt_s * exposed
-    exposure_events += exposed & ~prev_exposed
-    return exposed
+    started = exposed & ~prev_exposed
+    exposure_events += started
+    return exposed, started
 
 
 def outside_area(config: ScenarioConfig, pos_m: np.ndarray) -> np.ndarray:
@@ -164,18 +166,19 @@ def settle_outcomes(
 def reward_terms(
     progress_m: np.ndarray,
     exposed: np.ndarray,
-    was_exposed: np.ndarray,
+    started: np.ndarray,
     out: np.ndarray,
     fail: np.ndarray,
     success: np.ndarray,
 ) -> RewardTerms:
-    """The step's :class:`RewardTerms` (``was_exposed``: the step before's exposed mask); the goal
-    bonus is paid only on a step without failure."""
+    """The step's :class:`RewardTerms` (``started``: the exposure events that
+    :func:`accumulate_exposure` counted on this step); the goal bonus is paid only on a step without
+    failure."""
     return RewardTerms(
         progress_m=progress_m,
         goal=(success & ~out & ~fail).astype(float),
         threat=exposed.astype(float),
-        event=(exposed & ~was_exposed).astype(float),
+        event=started.astype(float),
         out=out.astype(float),
         fail=fail.astype(float),
     )
